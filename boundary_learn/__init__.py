@@ -1,0 +1,18 @@
+"""boundary_learn — learn smooth joint-space safety boundaries for robot arms.
+
+Pipeline (one subpackage per stage): ``robot`` → ``sampling`` → ``dataset`` → training → export →
+control. Heavy dependencies (torch) are imported lazily, only by the stages that need them.
+"""
+
+from boundary_learn._version import __version__
+from boundary_learn.errors import BoundaryLearnError
+
+__all__ = ["BoundaryLearnError", "__version__", "load_dataset"]
+
+
+def __getattr__(name: str):  # lazy public API (keeps `import boundary_learn` light)
+    if name == "load_dataset":
+        from boundary_learn.dataset import load_dataset
+
+        return load_dataset
+    raise AttributeError(name)

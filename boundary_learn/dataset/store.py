@@ -1,0 +1,334 @@
+"""Sharded, checksummed, resumable dataset directories.
+
+Layout of a dataset directory::
+
+    DIR/manifest.json          schema version, kind, robot identity, generator config, seed,
+                               field layout, counts, shard list (file, rows, sha256), complete
+    DIR/shard-00000.npy        one structured numpy array per shard (no pickle; memory-mappable)
+    ...
+
+Writing is shard by shard and atomic: a shard is written to ``*.tmp``, fsynced and renamed, then
+the manifest is rewritten the same way. A reader therefore never sees a partial shard, and a
+generator that is interrupted (Ctrl-C, ``kill -9``) resumes by regenerating only the shards the
+manifest does not list. Shard ``i`` is generated from ``SeedSequence([seed, i])`` alone, so the
+result does not depend on interruptions or on the number of worker processes.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn._version import __version__
+from boundary_learn.errors import (
+    DatasetConfigMismatchError,
+    DatasetCorruptedError,
+    DatasetError,
+    RobotMismatchError,
+)
+
+SCHEMA_VERSION = 1
+MANIFEST = "manifest.json"
+
+
+def shard_name(index: int) -> str:
+    return f"shard-{index:05d}.npy"
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    try:
+        dfd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dfd)
+        finally:
+            os.close(dfd)
+    except OSError:
+        pass
+
+
+def _npy_bytes(arr: np.ndarray) -> bytes:
+    import io
+
+    buf = io.BytesIO()
+    np.save(buf, arr, allow_pickle=False)
+    return buf.getvalue()
+
+
+def structured_dtype(fields: list[dict[str, Any]]) -> np.dtype:
+    """Numpy structured dtype from the manifest's field list ``[{name, dtype, shape}]``."""
+    return np.dtype([(f["name"], f["dtype"], tuple(f["shape"])) for f in fields])
+
+
+@dataclass
+class DatasetWriter:
+    """Creates or resumes a dataset directory and writes shards atomically.
+
+    Args:
+        out: dataset directory.
+        kind: dataset kind (``"self_collision"``, ``"jsdf"``).
+        robot: robot identity (``RobotModel.identity()``).
+        config: generator configuration (everything that determines the content, seed included).
+        fields: field layout ``[{name, dtype, shape, unit}]`` of every row.
+        n_shards: number of shards the complete dataset has.
+    """
+
+    out: Path
+    kind: str
+    robot: dict[str, Any]
+    config: dict[str, Any]
+    fields: list[dict[str, Any]]
+    n_shards: int
+    manifest: dict[str, Any] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.out = Path(self.out)
+        self.dtype = structured_dtype(self.fields)
+        identity = {
+            "kind": self.kind,
+            "robot": self.robot,
+            "config": self.config,
+            "fields": self.fields,
+            "n_shards": self.n_shards,
+        }
+        mpath = self.out / MANIFEST
+        if self.out.exists() and not self.out.is_dir():
+            raise DatasetError(f"output path {self.out} exists and is not a directory")
+        if mpath.is_file():
+            old = read_manifest(self.out)
+            diff = _diff(
+                {k: old.get(k) for k in identity}, json.loads(json.dumps(identity))
+            )
+            if diff:
+                raise DatasetConfigMismatchError(
+                    f"output directory {self.out} holds a dataset made with a different "
+                    f"configuration or robot ({'; '.join(diff[:4])}); use another --out, or delete "
+                    "it to start over"
+                )
+            self.manifest = old
+            self._drop_unverifiable()
+        else:
+            if self.out.is_dir() and any(self.out.iterdir()):
+                raise DatasetError(
+                    f"output directory {self.out} is not empty and has no {MANIFEST}; "
+                    "refusing to write into it (choose an empty or new directory)"
+                )
+            self.out.mkdir(parents=True, exist_ok=True)
+            self.manifest = {
+                "schema_version": SCHEMA_VERSION,
+                "toolkit_version": __version__,
+                **json.loads(json.dumps(identity)),
+                "shards": [],
+                "counts": {},
+                "complete": False,
+                "created_unix": time.time(),
+            }
+            self._write_manifest()
+        for tmp in self.out.glob("*.tmp"):
+            tmp.unlink()
+
+    def _drop_unverifiable(self) -> None:
+        """Keep only listed shards whose file exists with the recorded checksum."""
+        kept = []
+        for s in self.manifest["shards"]:
+            p = self.out / s["file"]
+            if p.is_file() and sha256_bytes(p.read_bytes()) == s["sha256"]:
+                kept.append(s)
+        if len(kept) != len(self.manifest["shards"]):
+            self.manifest["shards"] = kept
+            self.manifest["complete"] = False
+            self._write_manifest()
+
+    @property
+    def done_indices(self) -> set[int]:
+        return {int(s["index"]) for s in self.manifest["shards"]}
+
+    def pending(self) -> list[int]:
+        done = self.done_indices
+        return [i for i in range(self.n_shards) if i not in done]
+
+    def write_shard(self, index: int, columns: dict[str, np.ndarray]) -> None:
+        """Write shard ``index`` atomically from per-field arrays and record it in the manifest."""
+        n = len(next(iter(columns.values())))
+        arr = np.empty(n, dtype=self.dtype)
+        for f in self.fields:
+            arr[f["name"]] = columns[f["name"]]
+        data = _npy_bytes(arr)
+        name = shard_name(index)
+        _atomic_write_bytes(self.out / name, data)
+        shards = [s for s in self.manifest["shards"] if int(s["index"]) != index]
+        shards.append({"index": index, "file": name, "rows": n, "sha256": sha256_bytes(data)})
+        self.manifest["shards"] = sorted(shards, key=lambda s: s["index"])
+        self._write_manifest()
+
+    def finish(self, counts: dict[str, Any]) -> dict[str, Any]:
+        """Mark the dataset complete (all shards present) and store summary counts."""
+        missing = self.pending()
+        if missing:
+            raise DatasetError(f"cannot finish: shards {missing[:5]} missing")
+        self.manifest["counts"] = counts
+        self.manifest["complete"] = True
+        self._write_manifest()
+        return self.manifest
+
+    def _write_manifest(self) -> None:
+        data = json.dumps(self.manifest, indent=2, sort_keys=False).encode()
+        _atomic_write_bytes(self.out / MANIFEST, data)
+
+
+def _diff(a: Any, b: Any, path: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out: list[str] = []
+        for k in sorted(set(a) | set(b)):
+            out += _diff(a.get(k), b.get(k), f"{path}.{k}" if path else str(k))
+        return out
+    return [] if a == b else [f"{path}: existing {a!r} vs requested {b!r}"]
+
+
+def read_manifest(path: str | Path) -> dict[str, Any]:
+    p = Path(path)
+    mp = p / MANIFEST
+    if not p.is_dir():
+        raise DatasetError(f"dataset directory not found: {p}")
+    if not mp.is_file():
+        raise DatasetError(f"{p} is not a dataset directory (no {MANIFEST})")
+    try:
+        m = json.loads(mp.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetCorruptedError(f"{mp} is not valid JSON: {e}") from None
+    if m.get("schema_version") != SCHEMA_VERSION:
+        raise DatasetError(
+            f"{p}: dataset schema version {m.get('schema_version')} is not supported "
+            f"(this toolkit reads version {SCHEMA_VERSION})"
+        )
+    return m
+
+
+class Dataset:
+    """A loaded dataset. Columns are concatenated from memory-mapped shards on first access.
+
+    Attributes:
+        path: the directory.
+        manifest: the parsed manifest.
+        joint_names: joint order of ``q``.
+        columns: field names (``q``, ``collided``, ``min_distance`` / ``points``, ``distances``).
+    """
+
+    def __init__(self, path: Path, manifest: dict[str, Any], shards: list[np.ndarray]):
+        self.path = path
+        self.manifest = manifest
+        self._shards = shards
+        self._cache: dict[str, np.ndarray] = {}
+        self.joint_names: list[str] = list(manifest["robot"]["joint_names"])
+        self.columns = [f["name"] for f in manifest["fields"]]
+
+    def __len__(self) -> int:
+        return sum(len(s) for s in self._shards)
+
+    def column(self, name: str) -> np.ndarray:
+        if name not in self.columns:
+            raise DatasetError(
+                f"dataset {self.path} ({self.manifest['kind']}) has no column {name!r}; "
+                f"it has {self.columns}"
+            )
+        if name not in self._cache:
+            parts = [np.asarray(s[name]) for s in self._shards]
+            f = next(f for f in self.manifest["fields"] if f["name"] == name)
+            empty = np.empty((0, *f["shape"]), dtype=f["dtype"])
+            self._cache[name] = np.concatenate(parts) if parts else empty
+        return self._cache[name]
+
+    def __getattr__(self, name: str) -> np.ndarray:
+        if name.startswith("_") or name in ("path", "manifest", "joint_names", "columns"):
+            raise AttributeError(name)
+        cols = self.__dict__.get("columns", [])
+        if name in cols:
+            return self.column(name)
+        raise AttributeError(f"dataset has no attribute or column {name!r} (columns: {cols})")
+
+    @property
+    def link_names(self) -> list[str]:
+        return list(self.manifest.get("link_names", []))
+
+    def summary(self) -> dict[str, Any]:
+        return dict(self.manifest.get("counts", {}))
+
+
+def load_dataset(
+    path: str | Path,
+    *,
+    verify: bool = True,
+    robot: Any | None = None,
+    allow_incomplete: bool = False,
+) -> Dataset:
+    """Open a dataset directory.
+
+    Args:
+        path: dataset directory (contains ``manifest.json``).
+        verify: check every shard's SHA-256 against the manifest (reads the files once).
+        robot: a :class:`~boundary_learn.robot.RobotModel`; if given, the dataset must have been
+            made for it (same URDF hash and joint order), else :class:`RobotMismatchError`.
+        allow_incomplete: open a dataset whose generation has not finished.
+
+    Returns:
+        :class:`Dataset` with columns as attributes (``ds.q``, ``ds.collided``, ...).
+    """
+    p = Path(path)
+    m = read_manifest(p)
+    if not m.get("complete") and not allow_incomplete:
+        raise DatasetError(
+            f"dataset {p} is incomplete ({len(m['shards'])}/{m['n_shards']} shards); "
+            "re-run the command that made it to resume"
+        )
+    if robot is not None:
+        check_robot(m["robot"], robot.identity(), what=f"dataset {p}")
+    dtype = structured_dtype(m["fields"])
+    shards: list[np.ndarray] = []
+    for s in m["shards"]:
+        f = p / s["file"]
+        if not f.is_file():
+            raise DatasetCorruptedError(f"dataset {p}: shard {s['file']} is missing")
+        if verify and sha256_bytes(f.read_bytes()) != s["sha256"]:
+            raise DatasetCorruptedError(
+                f"dataset {p}: shard {s['file']} fails its checksum (corrupted or modified); "
+                "delete it and re-run the generating command to regenerate it"
+            )
+        try:
+            arr = np.load(f, mmap_mode="r", allow_pickle=False)
+        except ValueError as e:
+            raise DatasetCorruptedError(f"dataset {p}: shard {s['file']} unreadable: {e}") from None
+        if arr.dtype != dtype or len(arr) != s["rows"]:
+            raise DatasetCorruptedError(f"dataset {p}: shard {s['file']} has the wrong layout")
+        shards.append(arr)
+    return Dataset(p, m, shards)
+
+
+def check_robot(stored: dict[str, Any], current: dict[str, Any], *, what: str) -> None:
+    """Raise :class:`RobotMismatchError` unless URDF hash and joint order agree."""
+    if stored.get("urdf_sha256") != current.get("urdf_sha256"):
+        raise RobotMismatchError(
+            f"{what} was made for robot {stored.get('name')!r} (URDF sha256 "
+            f"{str(stored.get('urdf_sha256'))[:12]}…), not for {current.get('name')!r} "
+            f"({str(current.get('urdf_sha256'))[:12]}…)"
+        )
+    if list(stored.get("joint_names", [])) != list(current.get("joint_names", [])):
+        raise RobotMismatchError(
+            f"{what} has joint order {stored.get('joint_names')}, the robot has "
+            f"{current.get('joint_names')}"
+        )

@@ -1,0 +1,127 @@
+"""Torch-free forward kinematics of a URDF kinematic tree (numpy, float64, batched).
+
+A :class:`KinematicTree` is a plain-array description of the URDF's joints: for each link (in
+topological order, root first) its parent, the fixed joint-origin transform, the joint type and
+axis, and how the joint value is obtained (an actuated coordinate, a locked value, or a mimic of
+another joint). It is what the exported models store so that a controller machine can evaluate
+link poses without torch or a URDF parser.
+
+Conventions: metres and radians; transforms are 4×4 homogeneous matrices mapping link-frame
+coordinates to world (root-link) coordinates.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+FIXED, REVOLUTE, PRISMATIC = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class KinematicTree:
+    """Array form of a kinematic tree.
+
+    Attributes:
+        link_names: all links, topological order (``link_names[0]`` is the root).
+        parent: (L,) index of each link's parent link, -1 for the root.
+        joint_names: (L,) name of the joint whose child is that link ("" for the root).
+        joint_type: (L,) ``FIXED``/``REVOLUTE``/``PRISMATIC`` (continuous joints are revolute).
+        origin: (L, 4, 4) parent-link → joint-frame transform (URDF ``<origin>``).
+        axis: (L, 3) unit joint axis in the joint frame.
+        q_index: (L,) index into the actuated vector q, or -1 if the joint is not actuated.
+        offset: (L,) constant joint value added: locked value, or the mimic offset.
+        mimic_index: (L,) index into q of the mimicked actuated joint, or -1.
+        mimic_multiplier: (L,) mimic multiplier (joint = multiplier · q[mimic_index] + offset).
+    """
+
+    link_names: tuple[str, ...]
+    parent: np.ndarray
+    joint_names: tuple[str, ...]
+    joint_type: np.ndarray
+    origin: np.ndarray
+    axis: np.ndarray
+    q_index: np.ndarray
+    offset: np.ndarray
+    mimic_index: np.ndarray
+    mimic_multiplier: np.ndarray
+
+    @property
+    def n_links(self) -> int:
+        return len(self.link_names)
+
+    def link_index(self, name: str) -> int:
+        return self.link_names.index(name)
+
+    def joint_values(self, q: np.ndarray) -> np.ndarray:
+        """Per-link joint value (B, L) from actuated q (B, n)."""
+        b = q.shape[0]
+        vals = np.broadcast_to(self.offset, (b, self.n_links)).copy()
+        act = self.q_index >= 0
+        vals[:, act] += q[:, self.q_index[act]]
+        mim = self.mimic_index >= 0
+        vals[:, mim] += q[:, self.mimic_index[mim]] * self.mimic_multiplier[mim]
+        return vals
+
+    def forward(self, q: np.ndarray, links: list[int] | None = None) -> np.ndarray:
+        """World poses of links.
+
+        Args:
+            q: (B, n) or (n,) actuated joint values (rad / m).
+            links: link indices to return (default: all).
+
+        Returns:
+            (B, len(links), 4, 4) float64 (or (len(links), 4, 4) for a single q).
+        """
+        q = np.asarray(q, dtype=np.float64)
+        single = q.ndim == 1
+        qb = q[None] if single else q
+        b = qb.shape[0]
+        vals = self.joint_values(qb)
+        world = np.empty((b, self.n_links, 4, 4))
+        world[:, 0] = np.eye(4)
+        for i in range(1, self.n_links):
+            t = world[:, self.parent[i]] @ self.origin[i]
+            jt = self.joint_type[i]
+            if jt == REVOLUTE:
+                t = t @ _rotation_about(self.axis[i], vals[:, i])
+            elif jt == PRISMATIC:
+                m = np.broadcast_to(np.eye(4), (b, 4, 4)).copy()
+                m[:, :3, 3] = vals[:, i, None] * self.axis[i]
+                t = t @ m
+            world[:, i] = t
+        out = world if links is None else world[:, links]
+        return out[0] if single else out
+
+    def to_arrays(self, prefix: str = "kin_") -> dict[str, np.ndarray]:
+        """Plain arrays (for model files); names go into metadata separately."""
+        return {
+            f"{prefix}parent": self.parent,
+            f"{prefix}joint_type": self.joint_type,
+            f"{prefix}origin": self.origin,
+            f"{prefix}axis": self.axis,
+            f"{prefix}q_index": self.q_index,
+            f"{prefix}offset": self.offset,
+            f"{prefix}mimic_index": self.mimic_index,
+            f"{prefix}mimic_multiplier": self.mimic_multiplier,
+        }
+
+
+def _rotation_about(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
+    """Batched homogeneous rotation about a fixed unit axis (Rodrigues). theta (B,) → (B,4,4)."""
+    x, y, z = axis
+    c, s = np.cos(theta), np.sin(theta)
+    v = 1.0 - c
+    m = np.zeros((theta.shape[0], 4, 4))
+    m[:, 0, 0] = c + x * x * v
+    m[:, 0, 1] = x * y * v - z * s
+    m[:, 0, 2] = x * z * v + y * s
+    m[:, 1, 0] = y * x * v + z * s
+    m[:, 1, 1] = c + y * y * v
+    m[:, 1, 2] = y * z * v - x * s
+    m[:, 2, 0] = z * x * v - y * s
+    m[:, 2, 1] = z * y * v + x * s
+    m[:, 2, 2] = c + z * z * v
+    m[:, 3, 3] = 1.0
+    return m

@@ -1,0 +1,463 @@
+"""The robot model: joints, limits, link collision geometry, forward kinematics, allowed pairs.
+
+:class:`RobotModel` is read from a URDF (+ optional SRDF) and is the single description of the
+robot that every other stage uses. Units: metres, radians, N·m. Joint order is the URDF order of
+the actuated (non-fixed, non-mimic, non-locked) joints and is written into every artefact.
+
+Two FK implementations are provided and cross-checked in the tests:
+``fk`` (numpy, torch-free, used by the labelers and exported models) and ``fk_torch``
+(pytorch-kinematics, float32/float64, batched on CPU or GPU, used by the trainers).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import warnings
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import trimesh
+
+from boundary_learn.errors import RobotModelError
+from boundary_learn.robot.assets import preset_paths, require_file, resolve_uri, sha256_file
+from boundary_learn.robot.kinematics import FIXED, PRISMATIC, REVOLUTE, KinematicTree
+from boundary_learn.robot.srdf import DisabledPair, pair_key, read_srdf
+
+if TYPE_CHECKING:
+    import torch
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Everything needed to rebuild a :class:`RobotModel` (picklable; sent to worker processes).
+
+    Attributes:
+        urdf: URDF path.
+        srdf: SRDF path with ``disable_collisions``; ``None`` means every pair of collision links
+            is checked unless ``disabled_pairs`` is given.
+        name: robot name (default: the URDF's ``<robot name=>``).
+        locked_joints: joint name → fixed value (rad or m); those joints are not in q.
+        end_effector: task-space frame name (default: last link of the actuated chain).
+        package_dirs: extra ``package://NAME`` → folder mappings.
+    """
+
+    urdf: str
+    srdf: str | None = None
+    name: str | None = None
+    locked_joints: dict[str, float] = field(default_factory=dict)
+    end_effector: str | None = None
+    package_dirs: dict[str, str] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class LinkGeometry:
+    """Collision geometry of one link, in the link frame (metres).
+
+    Attributes:
+        name: link name.
+        pieces: one closed triangle mesh per URDF ``<collision>`` element (primitives meshed:
+            boxes exactly, spheres and cylinders as fine tessellations).
+        sources: where each piece came from (mesh path or primitive description).
+    """
+
+    name: str
+    pieces: list[trimesh.Trimesh]
+    sources: list[str]
+
+    @cached_property
+    def mesh(self) -> trimesh.Trimesh:
+        """All pieces concatenated into one mesh (link frame)."""
+        if len(self.pieces) == 1:
+            return self.pieces[0]
+        return trimesh.util.concatenate(self.pieces)
+
+    @cached_property
+    def convex_pieces(self) -> list[trimesh.Trimesh]:
+        """Convex hull of each piece (GJK/EPA geometry)."""
+        return [p.convex_hull for p in self.pieces]
+
+
+class RobotModel:
+    """A robot read from URDF (+ SRDF). See the module docstring.
+
+    Attributes:
+        name: robot name.
+        spec: the :class:`RobotSpec` it was built from.
+        urdf_sha256 / srdf_sha256: identity of the robot description files.
+        joint_names: actuated joints, in q order.
+        lower, upper: (n,) position limits (rad or m); effort (N·m or N), velocity (rad/s or m/s).
+        tree: the torch-free :class:`KinematicTree`.
+        geometry: collision link name → :class:`LinkGeometry`, in tree order.
+        disabled_pairs: SRDF ``disable_collisions`` entries (sorted pair → reason).
+        allowed_pairs: collision-link pairs that are checked (all pairs minus disabled), sorted.
+    """
+
+    def __init__(self, spec: RobotSpec) -> None:
+        self.spec = spec
+        urdf_path = Path(spec.urdf)
+        if not urdf_path.is_file():
+            raise RobotModelError(f"URDF file not found: {urdf_path}")
+        self.urdf_path = urdf_path.resolve()
+        self.urdf_sha256 = sha256_file(urdf_path)
+        self._urdf_text = urdf_path.read_text()
+        robot = _parse_urdf(urdf_path)
+        self.name: str = spec.name or robot.name
+        self._build_tree(robot)
+        self._load_geometry(robot)
+        self.srdf_path = Path(spec.srdf).resolve() if spec.srdf else None
+        self.srdf_sha256 = sha256_file(self.srdf_path) if self.srdf_path else None
+        self.disabled_pairs: dict[tuple[str, str], str] = {}
+        if self.srdf_path is not None:
+            for dp in read_srdf(self.srdf_path, known_links=self.tree.link_names):
+                self.disabled_pairs[dp.key] = dp.reason
+        self.end_effector = spec.end_effector or self._default_end_effector()
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_preset(cls, name: str) -> RobotModel:
+        """A bundled robot (``panda``, ``ur5``) from the example-robot-data package."""
+        preset, urdf, srdf = preset_paths(name)
+        return cls(
+            RobotSpec(
+                urdf=str(urdf),
+                srdf=str(srdf) if srdf else None,
+                name=preset.name,
+                locked_joints=dict(preset.locked_joints),
+                end_effector=preset.end_effector,
+            )
+        )
+
+    @classmethod
+    def from_urdf(
+        cls,
+        urdf: str | Path,
+        srdf: str | Path | None = None,
+        *,
+        locked_joints: dict[str, float] | None = None,
+        name: str | None = None,
+        end_effector: str | None = None,
+    ) -> RobotModel:
+        """Any URDF (+ optional SRDF)."""
+        return cls(
+            RobotSpec(
+                urdf=str(urdf),
+                srdf=str(srdf) if srdf else None,
+                name=name,
+                locked_joints=dict(locked_joints or {}),
+                end_effector=end_effector,
+            )
+        )
+
+    def _build_tree(self, robot: Any) -> None:
+        links = [lk.name for lk in robot.links]
+        joints_by_child = {j.child: j for j in robot.joints}
+        roots = [n for n in links if n not in joints_by_child]
+        if len(roots) != 1:
+            raise RobotModelError(f"URDF must have exactly one root link, found {roots}")
+        children: dict[str, list[str]] = {n: [] for n in links}
+        for j in robot.joints:
+            if j.parent not in children or j.child not in children:
+                raise RobotModelError(f"joint {j.name} connects unknown links")
+            children[j.parent].append(j.child)
+        order: list[str] = []
+        stack = [roots[0]]
+        while stack:
+            n = stack.pop(0)
+            order.append(n)
+            stack = children[n] + stack
+        locked = dict(self.spec.locked_joints)
+        known_joints = {j.name for j in robot.joints}
+        unknown = sorted(set(locked) - known_joints)
+        if unknown:
+            raise RobotModelError(f"locked joints not in the URDF: {', '.join(unknown)}")
+        actuated: list[Any] = []
+        for n in order[1:]:
+            j = joints_by_child[n]
+            if j.type in ("revolute", "continuous", "prismatic") and j.mimic is None:
+                if j.name not in locked:
+                    actuated.append(j)
+            elif j.type not in ("revolute", "continuous", "prismatic", "fixed"):
+                raise RobotModelError(f"joint {j.name}: type {j.type!r} is not supported")
+        self.joint_names: tuple[str, ...] = tuple(j.name for j in actuated)
+        qi = {name: i for i, name in enumerate(self.joint_names)}
+        lo, hi, eff, vel = [], [], [], []
+        for j in actuated:
+            lim = j.limit
+            if j.type == "continuous" or lim is None or lim.lower is None or lim.upper is None:
+                lo.append(-np.pi)
+                hi.append(np.pi)
+            else:
+                lo.append(float(lim.lower))
+                hi.append(float(lim.upper))
+            eff.append(float(lim.effort) if lim is not None and lim.effort is not None else np.inf)
+            vel.append(
+                float(lim.velocity) if lim is not None and lim.velocity is not None else np.inf
+            )
+        self.lower = np.array(lo)
+        self.upper = np.array(hi)
+        self.effort = np.array(eff)
+        self.velocity = np.array(vel)
+        n_l = len(order)
+        parent = np.full(n_l, -1, dtype=np.int64)
+        jtype = np.zeros(n_l, dtype=np.int64)
+        origin = np.tile(np.eye(4), (n_l, 1, 1))
+        axis = np.tile(np.array([0.0, 0.0, 1.0]), (n_l, 1))
+        q_index = np.full(n_l, -1, dtype=np.int64)
+        offset = np.zeros(n_l)
+        mimic_index = np.full(n_l, -1, dtype=np.int64)
+        mimic_mult = np.zeros(n_l)
+        jnames = [""]
+        for i, n in enumerate(order[1:], start=1):
+            j = joints_by_child[n]
+            jnames.append(j.name)
+            parent[i] = order.index(j.parent)
+            if j.origin is not None:
+                origin[i] = np.asarray(j.origin, dtype=np.float64)
+            if j.type == "fixed":
+                jtype[i] = FIXED
+                continue
+            jtype[i] = PRISMATIC if j.type == "prismatic" else REVOLUTE
+            ax = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=np.float64)
+            axis[i] = ax / np.linalg.norm(ax)
+            if j.name in qi:
+                q_index[i] = qi[j.name]
+            elif j.name in locked:
+                offset[i] = float(locked[j.name])
+            elif j.mimic is not None:
+                master = j.mimic.joint
+                mult = float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0)
+                off = float(j.mimic.offset if j.mimic.offset is not None else 0.0)
+                if master in qi:
+                    mimic_index[i] = qi[master]
+                    mimic_mult[i] = mult
+                    offset[i] = off
+                elif master in locked:
+                    offset[i] = mult * float(locked[master]) + off
+                else:
+                    raise RobotModelError(f"mimic joint {j.name} follows unsupported {master}")
+        self.tree = KinematicTree(
+            link_names=tuple(order),
+            parent=parent,
+            joint_names=tuple(jnames),
+            joint_type=jtype,
+            origin=origin,
+            axis=axis,
+            q_index=q_index,
+            offset=offset,
+            mimic_index=mimic_index,
+            mimic_multiplier=mimic_mult,
+        )
+
+    def _load_geometry(self, robot: Any) -> None:
+        base = self.urdf_path.parent
+        pkg = {k: Path(v) for k, v in self.spec.package_dirs.items()}
+        geom: dict[str, LinkGeometry] = {}
+        by_name = {lk.name: lk for lk in robot.links}
+        for name in self.tree.link_names:
+            link = by_name[name]
+            pieces: list[trimesh.Trimesh] = []
+            sources: list[str] = []
+            for col in link.collisions or []:
+                g = col.geometry
+                tf = np.eye(4) if col.origin is None else np.asarray(col.origin, dtype=np.float64)
+                if g.mesh is not None:
+                    path = resolve_uri(g.mesh.filename, base_dir=base, package_dirs=pkg)
+                    require_file(path, f"link {name}: collision mesh {g.mesh.filename!r}")
+                    m = _load_mesh(path)
+                    if g.mesh.scale is not None:
+                        m.apply_scale(np.asarray(g.mesh.scale, dtype=np.float64))
+                    src = str(path)
+                elif g.box is not None:
+                    m = trimesh.creation.box(extents=np.asarray(g.box.size, dtype=np.float64))
+                    src = f"box{tuple(float(s) for s in g.box.size)}"
+                elif g.sphere is not None:
+                    m = trimesh.creation.icosphere(subdivisions=3, radius=float(g.sphere.radius))
+                    src = f"sphere({g.sphere.radius})"
+                elif g.cylinder is not None:
+                    m = trimesh.creation.cylinder(
+                        radius=float(g.cylinder.radius), height=float(g.cylinder.length), sections=48
+                    )
+                    src = f"cylinder({g.cylinder.radius}, {g.cylinder.length})"
+                else:
+                    continue
+                m.apply_transform(tf)
+                pieces.append(m)
+                sources.append(src)
+            if pieces:
+                geom[name] = LinkGeometry(name, pieces, sources)
+        if len(geom) < 2:
+            raise RobotModelError("URDF has fewer than two links with collision geometry")
+        self.geometry: dict[str, LinkGeometry] = geom
+
+    def _default_end_effector(self) -> str:
+        # Deepest link whose pose depends on the last actuated joint.
+        last_q = len(self.joint_names) - 1
+        idx = [i for i in range(self.tree.n_links) if self.tree.q_index[i] == last_q]
+        return self.tree.link_names[idx[0]] if idx else self.tree.link_names[-1]
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def collision_links(self) -> list[str]:
+        """Links with collision geometry, in tree order."""
+        return list(self.geometry)
+
+    @property
+    def all_pairs(self) -> list[tuple[str, str]]:
+        links = self.collision_links
+        return sorted(pair_key(a, b) for i, a in enumerate(links) for b in links[i + 1 :])
+
+    @property
+    def allowed_pairs(self) -> list[tuple[str, str]]:
+        """Pairs that self-collision checking uses (SRDF-disabled pairs removed)."""
+        return [p for p in self.all_pairs if p not in self.disabled_pairs]
+
+    def with_disabled_pairs(self, pairs: list[DisabledPair]) -> RobotModel:
+        """Return this model with ``disabled_pairs`` replaced (e.g. computed by ``pairs``)."""
+        import copy
+
+        m = copy.copy(self)
+        m.disabled_pairs = {p.key: p.reason for p in pairs}
+        return m
+
+    def identity(self) -> dict[str, Any]:
+        """What every dataset manifest and model file records about the robot."""
+        return {
+            "name": self.name,
+            "urdf_sha256": self.urdf_sha256,
+            "srdf_sha256": self.srdf_sha256,
+            "joint_names": list(self.joint_names),
+            "lower": self.lower.tolist(),
+            "upper": self.upper.tolist(),
+            "locked_joints": dict(self.spec.locked_joints),
+            "units": {"position": "rad (revolute) / m (prismatic)", "distance": "m"},
+        }
+
+    # ------------------------------------------------------------------ kinematics
+    def check_q(self, q: np.ndarray) -> np.ndarray:
+        """Validate shape and finiteness of q; return float64 (B, n)."""
+        q = np.asarray(q, dtype=np.float64)
+        qb = q[None] if q.ndim == 1 else q
+        if qb.ndim != 2 or qb.shape[1] != self.n_joints:
+            raise ValueError(
+                f"q must have shape (n,) or (B, n) with n={self.n_joints}, got {q.shape}"
+            )
+        if not np.all(np.isfinite(qb)):
+            raise ValueError(f"q has {int((~np.isfinite(qb)).any(axis=1).sum())} non-finite rows")
+        return qb
+
+    def fk(self, q: np.ndarray, links: list[str] | None = None) -> np.ndarray:
+        """World poses (B, L, 4, 4) of ``links`` (default: collision links) — numpy, float64."""
+        names = self.collision_links if links is None else links
+        idx = [self.tree.link_index(n) for n in names]
+        single = np.asarray(q).ndim == 1
+        out = self.tree.forward(self.check_q(q), idx)
+        return out[0] if single else out
+
+    @cached_property
+    def _pk_chain(self) -> Any:
+        import pytorch_kinematics as pk
+
+        buf = io.StringIO()
+        logging.getLogger("pytorch_kinematics").setLevel(logging.ERROR)
+        with warnings.catch_warnings(), contextlib.redirect_stdout(buf):
+            warnings.simplefilter("ignore")
+            chain = pk.build_chain_from_urdf(self._urdf_text.encode())
+        return chain
+
+    def fk_torch(self, q: torch.Tensor, links: list[str] | None = None) -> torch.Tensor:
+        """World poses (B, L, 4, 4) with pytorch-kinematics, in q's dtype and device."""
+        import torch
+
+        chain = self._pk_chain.to(dtype=q.dtype, device=q.device)
+        names = self.collision_links if links is None else links
+        qb = q[None] if q.ndim == 1 else q
+        full_names = chain.get_joint_parameter_names()
+        cols = []
+        jidx = {n: i for i, n in enumerate(self.joint_names)}
+        tjn = list(self.tree.joint_names)
+        for jn in full_names:
+            if jn in jidx:
+                cols.append(qb[:, jidx[jn]])
+            else:
+                li = tjn.index(jn)
+                v = float(self.tree.offset[li])
+                col = torch.full_like(qb[:, 0], v)
+                if self.tree.mimic_index[li] >= 0:
+                    col = col + self.tree.mimic_multiplier[li] * qb[:, self.tree.mimic_index[li]]
+                cols.append(col)
+        th = torch.stack(cols, dim=1)
+        tfs = chain.forward_kinematics(th)
+        out = torch.stack([tfs[n].get_matrix() for n in names], dim=1)
+        return out[0] if q.ndim == 1 else out
+
+    def sample_uniform(self, rng: np.random.Generator, n: int, margin: float = 0.0) -> np.ndarray:
+        """(n, dof) configurations uniform in [lower, upper], widened by ``margin``·range."""
+        span = self.upper - self.lower
+        lo, hi = self.lower - margin * span, self.upper + margin * span
+        return lo + rng.random((n, self.n_joints)) * (hi - lo)
+
+
+def _parse_urdf(path: Path) -> Any:
+    import yourdfpy
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            urdf = yourdfpy.URDF.load(
+                str(path),
+                build_scene_graph=False,
+                build_collision_scene_graph=False,
+                load_meshes=False,
+                load_collision_meshes=False,
+            )
+    except Exception as e:  # yourdfpy raises a variety of parser errors
+        raise RobotModelError(f"could not parse URDF {path}: {e}") from None
+    return urdf.robot
+
+
+def _load_mesh(path: Path) -> trimesh.Trimesh:
+    try:
+        m = trimesh.load(str(path), force="mesh", process=True)
+    except Exception as e:
+        raise RobotModelError(f"could not read mesh {path}: {e}") from None
+    if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+        raise RobotModelError(f"mesh {path} has no triangles")
+    return m
+
+
+def load_robot(
+    robot: str | None = "panda",
+    *,
+    urdf: str | Path | None = None,
+    srdf: str | Path | None = None,
+    locked_joints: dict[str, float] | None = None,
+) -> RobotModel:
+    """The CLI's way to get a robot: a bundled preset, or ``--urdf`` (+ ``--srdf``)."""
+    if urdf is not None:
+        return RobotModel.from_urdf(urdf, srdf, locked_joints=locked_joints)
+    if robot is None:
+        raise RobotModelError("give a bundled robot name (--robot) or a URDF path (--urdf)")
+    model = RobotModel.from_preset(robot)
+    if srdf is not None:
+        return RobotModel(
+            RobotSpec(
+                urdf=model.spec.urdf,
+                srdf=str(srdf),
+                name=model.name,
+                locked_joints=model.spec.locked_joints,
+                end_effector=model.spec.end_effector,
+            )
+        )
+    return model
