@@ -371,7 +371,12 @@ class RobotModel:
 
         buf = io.StringIO()
         logging.getLogger("pytorch_kinematics").setLevel(logging.ERROR)
-        with warnings.catch_warnings(), contextlib.redirect_stdout(buf):
+        with (
+            warnings.catch_warnings(),
+            contextlib.redirect_stdout(buf),
+            contextlib.redirect_stderr(buf),
+            _quiet_fd(2),
+        ):
             warnings.simplefilter("ignore")
             chain = pk.build_chain_from_urdf(self._urdf_text.encode())
         return chain
@@ -407,6 +412,28 @@ class RobotModel:
         span = self.upper - self.lower
         lo, hi = self.lower - margin * span, self.upper + margin * span
         return lo + rng.random((n, self.n_joints)) * (hi - lo)
+
+
+@contextlib.contextmanager
+def _quiet_fd(fd: int) -> Any:
+    """Silence a C-level file descriptor (pytorch-kinematics' URDF parser prints to fd 2)."""
+    import os
+    import sys
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(fd)
+    except OSError:  # no real fd (e.g. captured by a notebook): nothing to silence
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
 
 
 def _parse_urdf(path: Path) -> Any:

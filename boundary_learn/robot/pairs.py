@@ -1,0 +1,110 @@
+"""Compute the link pairs to exclude from self-collision checking (MoveIt Setup Assistant style).
+
+For a URDF without an SRDF. A pair of collision links is disabled when it is
+
+1. ``Adjacent`` — connected by a joint (links without geometry are skipped: a link is adjacent
+   to its nearest ancestor that has geometry);
+2. ``Default`` — in contact in the default configuration (0, or the middle of the range when 0
+   is outside the limits);
+3. ``Always`` — in contact in more than ``always_fraction`` of ``n_samples`` random
+   configurations;
+4. ``Never`` — never in contact in ``n_samples`` random configurations.
+
+The result can be written as an SRDF (:func:`boundary_learn.robot.write_srdf`) to inspect and reuse.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from boundary_learn.robot.model import RobotModel
+from boundary_learn.robot.srdf import DisabledPair, pair_key
+
+
+@dataclass(frozen=True)
+class PairReport:
+    """Result of :func:`compute_disabled_pairs`.
+
+    Attributes:
+        disabled: pairs to exclude, with reasons.
+        contact_fraction: pair → fraction of random samples in contact.
+        n_samples: number of random configurations used.
+    """
+
+    disabled: list[DisabledPair]
+    contact_fraction: dict[tuple[str, str], float]
+    n_samples: int
+
+    def reasons(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for d in self.disabled:
+            out[d.reason] = out.get(d.reason, 0) + 1
+        return out
+
+
+def adjacent_pairs(robot: RobotModel) -> set[tuple[str, str]]:
+    """Pairs of collision links joined by a joint (through geometry-less links)."""
+    tree = robot.tree
+    has_geom = set(robot.collision_links)
+    out: set[tuple[str, str]] = set()
+    for i, name in enumerate(tree.link_names):
+        if name not in has_geom:
+            continue
+        p = int(tree.parent[i])
+        while p >= 0 and tree.link_names[p] not in has_geom:
+            p = int(tree.parent[p])
+        if p >= 0:
+            out.add(pair_key(name, tree.link_names[p]))
+    return out
+
+
+def default_configuration(robot: RobotModel) -> np.ndarray:
+    """0 per joint, or the middle of the range when 0 is outside the limits."""
+    zero = np.zeros(robot.n_joints)
+    mid = 0.5 * (robot.lower + robot.upper)
+    inside = (robot.lower <= 0.0) & (robot.upper >= 0.0)
+    return np.where(inside, zero, mid)
+
+
+def compute_disabled_pairs(
+    robot: RobotModel,
+    *,
+    n_samples: int = 10_000,
+    always_fraction: float = 0.95,
+    seed: int = 0,
+    geometry: str = "mesh",
+) -> PairReport:
+    """Disabled pairs of ``robot`` computed from its geometry (ignores any SRDF it has)."""
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    if n_samples < 1:
+        raise ValueError("n_samples must be >= 1")
+    pairs = robot.all_pairs
+    lab = SelfCollisionLabeler(robot, geometry, pairs=pairs)  # type: ignore[arg-type]
+    disabled: dict[tuple[str, str], str] = {}
+    for p in sorted(adjacent_pairs(robot)):
+        disabled[p] = "Adjacent"
+    default_hit = lab.collided_pairs(default_configuration(robot)[None])[0]
+    for p, hit in zip(pairs, default_hit, strict=True):
+        if hit and p not in disabled:
+            disabled[p] = "Default"
+    rng = np.random.default_rng(seed)
+    counts = np.zeros(len(pairs))
+    for start in range(0, n_samples, 2000):
+        q = robot.sample_uniform(rng, min(2000, n_samples - start))
+        counts += lab.collided_pairs(q).sum(axis=0)
+    frac = counts / n_samples
+    for p, f in zip(pairs, frac, strict=True):
+        if p in disabled:
+            continue
+        if f > always_fraction:
+            disabled[p] = "Always"
+        elif f == 0.0:
+            disabled[p] = "Never"
+    return PairReport(
+        disabled=[DisabledPair(a, b, r) for (a, b), r in sorted(disabled.items())],
+        contact_fraction={p: float(f) for p, f in zip(pairs, frac, strict=True)},
+        n_samples=n_samples,
+    )

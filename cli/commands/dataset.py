@@ -1,0 +1,42 @@
+"""``boundary-learn dataset info``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from boundary_learn.dataset import load_dataset
+from boundary_learn_cli._common import console, guard, print_json
+
+app = typer.Typer(no_args_is_help=True, help="Inspect and verify dataset directories.")
+
+
+@app.command("info")
+@guard
+def info(
+    path: Annotated[Path, typer.Argument(help="Dataset directory.")],
+    robot: Annotated[
+        str | None, typer.Option(help="Check the dataset was made for this bundled robot.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Verify checksums (and the robot), print the manifest summary."""
+    rm = None
+    if robot:
+        from boundary_learn.robot import load_robot
+
+        rm = load_robot(robot)
+    ds = load_dataset(path, robot=rm)
+    m = ds.manifest
+    if as_json:
+        print_json({k: v for k, v in m.items() if k != "shards"} | {"rows": len(ds)})
+        return
+    console.print(f"[bold]{path}[/]: {m['kind']}, {len(ds)} rows, {len(m['shards'])} shards, "
+                  "checksums OK")
+    console.print(f"robot {m['robot']['name']} (URDF sha256 {m['robot']['urdf_sha256'][:16]}…)")
+    console.print(f"joints {ds.joint_names}")
+    console.print(f"columns {ds.columns}")
+    console.print(f"config {m['config'].get('sampler', m['config'])}")
+    console.print(f"counts {m['counts']}")

@@ -1,0 +1,46 @@
+"""Shared fixtures. Everything seeded; robot models built once per session."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+# Pinned Panda configurations (rad), verified against exact geometry (see test_labeler.py).
+PANDA_HOME = [0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398]
+PANDA_COLLIDING = {
+    ("panda_link0", "panda_link5"): [0.07, -1.66, 2.9, -2.99, 0.53, 0.95, -1.84],
+    ("panda_link1", "panda_link5"): [-1.18, 1.66, 0.05, -3.0, -1.71, 1.27, 1.9],
+    ("panda_hand", "panda_link0"): [-2.02, 1.74, 0.72, -3.04, -1.37, 0.14, 2.86],
+    ("panda_hand", "panda_link2"): [-1.58, 0.14, 0.73, -2.94, -0.25, 0.46, 1.33],
+    ("panda_link2", "panda_link7"): [0.6, -1.2, 2.29, -3.04, -0.04, 0.04, -1.19],
+    ("panda_leftfinger", "panda_link0"): [-2.39, -1.72, -2.28, -2.45, -0.9, 0.85, -2.29],
+}
+PANDA_FREE = [
+    PANDA_HOME,
+    [1.77, 1.09, 0.09, -2.21, -2.58, 1.43, -0.53],
+    [-2.63, -1.59, 2.89, -1.11, -1.54, 1.62, 2.75],
+    [-1.32, 1.34, -2.53, -1.03, 2.14, 0.84, 2.29],
+]
+
+
+@pytest.fixture(scope="session")
+def panda():
+    from boundary_learn.robot import RobotModel
+
+    return RobotModel.from_preset("panda")
+
+
+@pytest.fixture(scope="session")
+def ur5():
+    from boundary_learn.robot import RobotModel
+
+    return RobotModel.from_preset("ur5")
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
