@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
+from boundary_learn_cli.commands import bench, dataset, demo, robot, sample
 
 from boundary_learn._version import __version__
-from boundary_learn_cli.commands import bench, dataset, demo, robot, sample
 
 app = typer.Typer(
     name="boundary-learn",

@@ -68,7 +68,7 @@ def test_known_colliding_configurations(pair, mesh_labeler, convex_labeler):
     assert mesh_labeler.collided(q)[0]
     hit = mesh_labeler.collided_pairs(q)[0]
     assert pair in {mesh_labeler.pairs[i] for i in np.flatnonzero(hit)}
-    d, arg = convex_labeler.min_distance(q, return_pair=True)
+    d, _pair = convex_labeler.min_distance(q, return_pair=True)
     assert d[0] < -0.005
 
 

@@ -101,7 +101,7 @@ def _copy_panda_urdf(panda, tmp_path: Path, replace: tuple[str, str] | None = No
 
 def test_mesh_path_that_does_not_resolve(panda, tmp_path):
     p = _copy_panda_urdf(panda, tmp_path, ("collision/link3.stl", "collision/link3_missing.stl"))
-    with pytest.raises(MeshNotFoundError, match="panda_link3.*link3_missing.stl"):
+    with pytest.raises(MeshNotFoundError, match=r"panda_link3.*link3_missing\.stl"):
         RobotModel.from_urdf(p)
 
 

@@ -124,7 +124,8 @@ class DatasetWriter:
             self.manifest = old
             self._drop_unverifiable()
         else:
-            if self.out.is_dir() and any(self.out.iterdir()):
+            # robot.srdf: allowed pairs computed for this dataset (written just before).
+            if self.out.is_dir() and any(p.name != "robot.srdf" for p in self.out.iterdir()):
                 raise DatasetError(
                     f"output directory {self.out} is not empty and has no {MANIFEST}; "
                     "refusing to write into it (choose an empty or new directory)"

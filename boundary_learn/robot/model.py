@@ -77,7 +77,9 @@ class LinkGeometry:
         """All pieces concatenated into one mesh (link frame)."""
         if len(self.pieces) == 1:
             return self.pieces[0]
-        return trimesh.util.concatenate(self.pieces)
+        merged = trimesh.util.concatenate(self.pieces)
+        assert isinstance(merged, trimesh.Trimesh)
+        return merged
 
     @cached_property
     def convex_pieces(self) -> list[trimesh.Trimesh]:
@@ -283,7 +285,9 @@ class RobotModel:
                     src = f"sphere({g.sphere.radius})"
                 elif g.cylinder is not None:
                     m = trimesh.creation.cylinder(
-                        radius=float(g.cylinder.radius), height=float(g.cylinder.length), sections=48
+                        radius=float(g.cylinder.radius),
+                        height=float(g.cylinder.length),
+                        sections=48,
                     )
                     src = f"cylinder({g.cylinder.radius}, {g.cylinder.length})"
                 else:

@@ -17,7 +17,7 @@ distance lower bound, for branch-and-bound over pairs) so FCL only sees pairs th
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Literal
+from typing import Any, Literal
 
 import fcl
 import numpy as np
@@ -164,7 +164,7 @@ class SelfCollisionLabeler:
         self.stats["configs"] += b
         return out
 
-    def min_distance(self, q: np.ndarray, *, return_pair: bool = False):  # type: ignore[no-untyped-def]
+    def min_distance(self, q: np.ndarray, *, return_pair: bool = False) -> Any:
         """(B,) signed minimum distance (m) over the allowed pairs; negative = penetration.
 
         Convex mode only (BVH meshes give no penetration depth). Branch and bound: pairs are

@@ -106,7 +106,7 @@ class SelfCollisionSamplerConfig:
         return d
 
 
-FIELDS_TEMPLATE = [
+FIELDS_TEMPLATE: list[dict[str, Any]] = [
     {"name": "q", "dtype": "<f8", "shape": None, "unit": "rad"},
     {"name": "collided", "dtype": "|b1", "shape": [], "unit": "bool"},
     {"name": "min_distance", "dtype": "<f8", "shape": [], "unit": "m"},

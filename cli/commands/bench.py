@@ -5,9 +5,8 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from rich.table import Table
-
 from boundary_learn_cli._common import RobotOpt, console, guard, print_json
+from rich.table import Table
 
 app = typer.Typer(no_args_is_help=True, help="Benchmarks (ratios against same-run baselines).")
 

@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-
 from boundary_learn_cli._common import console, guard
 
 
@@ -18,19 +17,21 @@ def demo(
     workers: Annotated[int, typer.Option(min=1)] = 2,
 ) -> None:
     """Sample uniform and boundary-focused Panda self-collision datasets, summarise, plot."""
+    from boundary_learn_cli.commands.sample import print_summary
+
     from boundary_learn.robot import RobotModel
     from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
-    from boundary_learn_cli.commands.sample import print_summary
+    from boundary_learn.sampling.self_collision import Strategy
 
     out.mkdir(parents=True, exist_ok=True)
     robot = RobotModel.from_preset("panda")
     console.rule(f"[bold]boundary-learn demo[/] — {robot.name}, {robot.n_joints} joints, "
                  f"{len(robot.allowed_pairs)} allowed pairs")
     report: dict[str, object] = {"robot": robot.identity()}
-    for strategy in ("uniform", "boundary"):
+    strategies: tuple[Strategy, ...] = ("uniform", "boundary")
+    for strategy in strategies:
         cfg = SelfCollisionSamplerConfig(
-            n=n, strategy=strategy, seed=0, shard_size=max(1000, n // 4),  # type: ignore[arg-type]
-            distances=True,
+            n=n, strategy=strategy, seed=0, shard_size=max(1000, n // 4), distances=True
         )
         console.print(f"\n[bold]{strategy}[/] self-collision dataset → {out / strategy}")
         s = sample_self_collision(robot, cfg, out / strategy, workers=workers)
