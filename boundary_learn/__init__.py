@@ -7,7 +7,7 @@ control. Heavy dependencies (torch) are imported lazily, only by the stages that
 from boundary_learn._version import __version__
 from boundary_learn.errors import BoundaryLearnError
 
-__all__ = ["BoundaryLearnError", "__version__", "load_dataset"]
+__all__ = ["BoundaryLearnError", "__version__", "load_dataset", "load_model"]
 
 
 def __getattr__(name: str):  # lazy public API (keeps `import boundary_learn` light)
@@ -15,4 +15,8 @@ def __getattr__(name: str):  # lazy public API (keeps `import boundary_learn` li
         from boundary_learn.dataset import load_dataset
 
         return load_dataset
+    if name == "load_model":
+        from boundary_learn.export import load_model
+
+        return load_model
     raise AttributeError(name)

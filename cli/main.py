@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from boundary_learn_cli.commands import bench, dataset, demo, robot, sample
+from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, train
 
 from boundary_learn._version import __version__
 
@@ -20,6 +20,8 @@ app = typer.Typer(
 app.add_typer(robot.app, name="robot")
 app.add_typer(sample.app, name="sample")
 app.add_typer(dataset.app, name="dataset")
+app.add_typer(train.app, name="train")
+app.command("evaluate")(train.evaluate)
 app.add_typer(bench.app, name="bench")
 app.command("demo")(demo.demo)
 

@@ -1,0 +1,163 @@
+"""Torch-free evaluators of exported boundary models (value, gradient, Hessian; float64).
+
+* :class:`SCAModel` — self-collision boundary Γ(q) (positive = free). ``form`` is
+  ``"classification"`` (the paper's Γ = γ₁ − γ₂, a logit difference) or ``"distance"``
+  (Γ ≈ signed minimum distance in metres, clipped).
+* :class:`JSDFModel` — joint-space signed distance Γᵢ(q, x) (m) from a point x to every link.
+  Implemented in :mod:`boundary_learn.export.jsdf`.
+
+Shapes: a single ``q`` of shape (n,) gives unbatched results; ``Q`` (B, n) gives batched ones.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn.errors import RobotMismatchError
+from boundary_learn.export.mlp import MLPWeights, mlp_evaluate, mlp_value
+from boundary_learn.export.modelfile import ModelFileError, read_model_file
+
+
+def mlp_from_arrays(arrays: dict[str, np.ndarray], prefix: str = "") -> MLPWeights:
+    ws, bs = [], []
+    k = 0
+    while f"{prefix}W{k}" in arrays:
+        ws.append(np.asarray(arrays[f"{prefix}W{k}"], dtype=np.float64))
+        bs.append(np.asarray(arrays[f"{prefix}b{k}"], dtype=np.float64))
+        k += 1
+    if not ws:
+        raise ModelFileError(f"model file has no layers under prefix {prefix!r}")
+    try:
+        return MLPWeights(tuple(ws), tuple(bs))
+    except ValueError as e:
+        raise ModelFileError(f"model file has an inconsistent network: {e}") from None
+
+
+def mlp_to_arrays(net: MLPWeights, prefix: str = "") -> dict[str, np.ndarray]:
+    out: dict[str, np.ndarray] = {}
+    for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+        out[f"{prefix}W{k}"] = np.asarray(w, dtype=np.float64)
+        out[f"{prefix}b{k}"] = np.asarray(b, dtype=np.float64)
+    return out
+
+
+class BoundaryModel:
+    """Common metadata handling (robot identity, joint order)."""
+
+    kind: str = ""
+
+    def __init__(self, meta: dict[str, Any], path: Path | None = None) -> None:
+        self.meta = meta
+        self.path = path
+        robot = meta["robot"]
+        self.robot_name: str = robot["name"]
+        self.urdf_sha256: str = robot["urdf_sha256"]
+        self.joint_names: list[str] = list(robot["joint_names"])
+        self.lower = np.asarray(robot["lower"], dtype=np.float64)
+        self.upper = np.asarray(robot["upper"], dtype=np.float64)
+        self.metrics: dict[str, Any] = meta.get("metrics", {})
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.joint_names)
+
+    def _q(self, q: np.ndarray) -> tuple[np.ndarray, bool]:
+        q = np.asarray(q, dtype=np.float64)
+        single = q.ndim == 1
+        qb = q[None] if single else q
+        if qb.ndim != 2 or qb.shape[1] != self.n_joints:
+            raise ValueError(
+                f"q must have shape ({self.n_joints},) or (B, {self.n_joints}), got {q.shape}"
+            )
+        if not np.all(np.isfinite(qb)):
+            raise ValueError("q contains NaN or inf")
+        return qb, single
+
+    def check_robot(self, robot: Any = None, joint_names: list[str] | None = None) -> None:
+        """Raise :class:`RobotMismatchError` if the model was made for another robot / order."""
+        if robot is not None and robot.urdf_sha256 != self.urdf_sha256:
+            raise RobotMismatchError(
+                f"model {self.path or ''} was trained for robot {self.robot_name!r} (URDF sha256 "
+                f"{self.urdf_sha256[:12]}…), not for {robot.name!r} ({robot.urdf_sha256[:12]}…)"
+            )
+        names = joint_names if joint_names is not None else (
+            list(robot.joint_names) if robot is not None else None
+        )
+        if names is not None and list(names) != self.joint_names:
+            raise RobotMismatchError(
+                f"model joint order {self.joint_names} differs from the requested {list(names)}"
+            )
+
+
+class SCAModel(BoundaryModel):
+    """Self-collision boundary Γ(q): positive = free. See module docstring for forms/units."""
+
+    kind = "sca"
+
+    def __init__(self, meta: dict[str, Any], net: MLPWeights, path: Path | None = None):
+        super().__init__(meta, path)
+        if net.n_in != self.n_joints or net.n_out != 1:
+            raise ModelFileError(
+                f"SCA network maps {net.n_in}→{net.n_out}, expected {self.n_joints}→1"
+            )
+        self.net = net
+        self.form: str = meta.get("form", "classification")
+        self.units: str = meta.get("units", {}).get("output", "")
+        self.margin: float = float(meta.get("metrics", {}).get("zero_fnr_margin", 0.0))
+
+    def value(self, q: np.ndarray) -> Any:
+        qb, single = self._q(q)
+        v = mlp_value(self.net, qb)[:, 0]
+        return float(v[0]) if single else v
+
+    def gradient(self, q: np.ndarray) -> np.ndarray:
+        qb, single = self._q(q)
+        _, g, _ = mlp_evaluate(self.net, qb, order=1)
+        assert g is not None
+        return g[0, 0] if single else g[:, 0]
+
+    def hessian(self, q: np.ndarray) -> np.ndarray:
+        return self.evaluate(q)[2]
+
+    def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray]:
+        """(Γ, ∇Γ, ∇²Γ) in one pass: (B,), (B, n), (B, n, n) — or unbatched for q (n,)."""
+        qb, single = self._q(q)
+        v, g, h = mlp_evaluate(self.net, qb, order=2)
+        assert g is not None and h is not None
+        if single:
+            return float(v[0, 0]), g[0, 0], h[0, 0]
+        return v[:, 0], g[:, 0], h[:, 0]
+
+    def predict_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
+        """Boolean 'free' prediction Γ(q) > margin (default: the model's zero-FNR margin)."""
+        m = self.margin if margin is None else margin
+        return np.asarray(self.value(q)) > m
+
+
+def load_model(
+    path: str | Path, *, robot: Any = None, joint_names: list[str] | None = None
+) -> Any:
+    """Load an exported model file (verified; no pickle) and return its evaluator.
+
+    Args:
+        path: ``.npz`` model file.
+        robot: optional :class:`~boundary_learn.robot.RobotModel`; the model must be for it.
+        joint_names: optional joint order the caller will use; must equal the model's.
+    """
+    p = Path(path)
+    meta, arrays = read_model_file(p)
+    kind = meta.get("kind")
+    model: BoundaryModel
+    if kind == "sca":
+        model = SCAModel(meta, mlp_from_arrays(arrays), p)
+    elif kind == "jsdf":
+        from boundary_learn.export.jsdf import jsdf_from_file
+
+        model = jsdf_from_file(meta, arrays, p)
+    else:
+        raise ModelFileError(f"{p}: unknown model kind {kind!r}")
+    model.check_robot(robot, joint_names)
+    return model

@@ -1,0 +1,105 @@
+"""Closed-form value, gradient and Hessian of a Tanh MLP in numpy (float64, batched, torch-free).
+
+Network: ``z_k = W_k a_{k-1} + b_k``, ``a_k = tanh(z_k)`` for the hidden layers k = 1..L,
+``y = W_o a_L + b_o`` (linear output, ``n_out`` outputs), ``a_0 = u`` the input.
+
+With ``s_k = tanh'(z_k) = 1 − a_k²``, ``t_k = tanh''(z_k) = −2 a_k s_k``, the input Jacobian of
+the pre-activations ``P_k = ∂z_k/∂u = W_k diag(s_{k-1}) P_{k-1}`` (``P_1 = W_1``), and the adjoints
+``g_k = ∂y/∂a_k`` (``g_L = W_o``, ``g_{k-1} = (g_k ⊙ s_k) W_k``):
+
+* gradient  ``∂y/∂u = g_0``
+* Hessian   ``∂²y/∂u² = Σ_k P_kᵀ diag(g_k ⊙ t_k) P_k``      (the adjoint form; no per-entry loops)
+
+The Hessian is exact because every ``z_k`` is affine in ``a_{k-1}``: second derivatives enter only
+through the activations. Tanh is C^∞, so the result is the C² boundary function the ECBF needs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class MLPWeights:
+    """Weights of a Tanh MLP: ``weights[k]`` is (out_k, in_k); the last layer is linear."""
+
+    weights: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.weights) != len(self.biases) or len(self.weights) < 1:
+            raise ValueError("MLP needs matching, non-empty weight and bias lists")
+        for k, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
+            if w.ndim != 2 or b.shape != (w.shape[0],):
+                raise ValueError(f"layer {k}: weight {w.shape} / bias {b.shape} mismatch")
+            if k and w.shape[1] != self.weights[k - 1].shape[0]:
+                raise ValueError(f"layer {k}: input width {w.shape[1]} != previous output")
+
+    @property
+    def n_in(self) -> int:
+        return int(self.weights[0].shape[1])
+
+    @property
+    def n_out(self) -> int:
+        return int(self.weights[-1].shape[0])
+
+    @property
+    def widths(self) -> list[int]:
+        return [self.n_in] + [int(w.shape[0]) for w in self.weights]
+
+
+def mlp_value(net: MLPWeights, u: np.ndarray) -> np.ndarray:
+    """(B, n_out) outputs for inputs u (B, n_in)."""
+    a = u
+    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
+        a = np.tanh(a @ w.T + b)
+    return a @ net.weights[-1].T + net.biases[-1]
+
+
+def mlp_evaluate(
+    net: MLPWeights, u: np.ndarray, order: int = 2
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Value (B, O), gradient (B, O, I) and Hessian (B, O, I, I) w.r.t. the input.
+
+    ``order`` 0, 1 or 2 selects how many derivatives are computed (None for the others).
+    """
+    hidden_w, hidden_b = net.weights[:-1], net.biases[:-1]
+    w_o, b_o = net.weights[-1], net.biases[-1]
+    a = u
+    acts: list[np.ndarray] = []
+    for w, b in zip(hidden_w, hidden_b, strict=True):
+        a = np.tanh(a @ w.T + b)
+        acts.append(a)
+    y = a @ w_o.T + b_o
+    if order == 0:
+        return y, None, None
+    bsz = u.shape[0]
+    slopes = [1.0 - a_k * a_k for a_k in acts]
+    # Adjoints g_k (B, O, m_k), from the output down.
+    adj: list[np.ndarray] = [None] * len(acts)  # type: ignore[list-item]
+    g = np.broadcast_to(w_o, (bsz, *w_o.shape))
+    for k in range(len(acts) - 1, -1, -1):
+        adj[k] = g
+        g = (g * slopes[k][:, None, :]) @ hidden_w[k]
+    grad = np.ascontiguousarray(g)
+    if order == 1:
+        return y, grad, None
+    n_in = u.shape[1]
+    hess = np.zeros((bsz, y.shape[1], n_in, n_in))
+    pt: np.ndarray | None = None  # P_kᵀ = (∂z_k/∂u)ᵀ: (I, m) for k = 1 (shared), then (B, I, m)
+    for k, (w, a_k) in enumerate(zip(hidden_w, acts, strict=True)):
+        if k == 0:
+            ptk = w.T
+        else:
+            assert pt is not None
+            m_prev = w.shape[1]
+            scaled = pt * slopes[k - 1][:, None, :]  # (B, I, m_prev)
+            ptk = (scaled.reshape(-1, m_prev) @ w.T).reshape(bsz, n_in, -1)  # one GEMM
+        coef = adj[k] * (-2.0 * a_k * slopes[k])[:, None, :]  # g_k ⊙ t_k: (B, O, m)
+        ptb = ptk if ptk.ndim == 3 else np.broadcast_to(ptk, (bsz, *ptk.shape))
+        # H_o += Σ_m Pᵀ[i, m] coef[o, m] Pᵀ[j, m]
+        hess += (ptb[:, None] * coef[:, :, None, :]) @ np.swapaxes(ptb, -1, -2)[:, None]
+        pt = ptb
+    return y, grad, hess

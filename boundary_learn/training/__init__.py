@@ -1,0 +1,1 @@
+"""Trainers (PyTorch): Tanh MLPs for the SCA boundary and the JSDF; export to numpy models."""

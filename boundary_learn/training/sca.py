@@ -1,0 +1,251 @@
+"""SCA trainer: the self-collision boundary Γ_SCA(q) as a Tanh MLP (PyTorch), exported to numpy.
+
+Two forms:
+
+``classification`` (the paper's)
+    Two logits (γ₁ = free, γ₂ = collided), cross-entropy on the exact labels; exported as the
+    single output Γ = γ₁ − γ₂ (positive = free, dimensionless).
+``distance`` (beyond the paper)
+    One output regressed to the signed minimum distance clipped to ±``distance_clip_m``
+    (Huber loss on d / clip); exported in metres, so a CBF margin ε is a distance.
+
+Inputs are normalised by the joint limits (folded into the first layer on export).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from boundary_learn._version import __version__
+from boundary_learn.dataset import load_dataset
+from boundary_learn.errors import ConfigError
+from boundary_learn.export.evaluators import SCAModel, mlp_to_arrays
+from boundary_learn.export.mlp import MLPWeights, mlp_value
+from boundary_learn.export.modelfile import write_model_file
+from boundary_learn.training.loop import LoopConfig, LoopState, pick_device, train_loop
+from boundary_learn.training.metrics import sca_classification_metrics, sca_report
+from boundary_learn.training.mlp import TanhMLP
+
+Form = Literal["classification", "distance"]
+
+
+@dataclass
+class SCATrainConfig:
+    """SCA training settings (copied into the model file).
+
+    Attributes:
+        form: ``"classification"`` or ``"distance"``.
+        hidden: hidden-layer widths (paper: 80, 50, 30, 10).
+        distance_clip_m: distance form — targets clipped to ±this (m).
+        val_fraction: share of the training rows held out for early stopping.
+        max_rows: use at most this many training rows (None = all).
+        loop: optimisation settings.
+    """
+
+    form: Form = "classification"
+    hidden: tuple[int, ...] = (80, 50, 30, 10)
+    distance_clip_m: float = 0.10
+    val_fraction: float = 0.02
+    max_rows: int | None = None
+    loop: LoopConfig = field(default_factory=LoopConfig)
+
+    def validate(self) -> None:
+        if self.form not in ("classification", "distance"):
+            raise ConfigError(f"unknown SCA form {self.form!r}: classification or distance")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ConfigError(f"invalid hidden widths {self.hidden}")
+        if not 0 < self.val_fraction < 0.5:
+            raise ConfigError("validation fraction must be in (0, 0.5)")
+        if self.distance_clip_m <= 0:
+            raise ConfigError("distance clip must be positive")
+        self.loop.validate()
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+def manifest_sha256(path: str | Path) -> str:
+    return hashlib.sha256((Path(path) / "manifest.json").read_bytes()).hexdigest()
+
+
+def export_sca(model: TanhMLP, form: str) -> MLPWeights:
+    return model.export(np.array([[1.0, -1.0]]) if form == "classification" else None)
+
+
+def train_sca(
+    data: str | Path,
+    out: str | Path,
+    cfg: SCATrainConfig,
+    *,
+    uniform_test: str | Path | None = None,
+    near_test: str | Path | None = None,
+    near_band_m: float = 0.02,
+    progress: Any = None,
+) -> dict[str, Any]:
+    """Train on the dataset ``data``, export to ``out`` (.npz), return metrics.
+
+    ``uniform_test`` / ``near_test``: independently generated self-collision datasets (other
+    seeds) used for the reported metrics; rows of ``near_test`` with |distance| ≤ ``near_band_m``
+    form the near-boundary test set. Without them, the metrics are on the validation split only.
+    A checkpoint ``<out>.ckpt.npz`` is written every epoch; re-running resumes from it.
+    """
+    cfg.validate()
+    out = Path(out)
+    ds = load_dataset(data)
+    if ds.manifest["kind"] != "self_collision":
+        raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset, SCA needs self_collision")
+    q = np.asarray(ds.q, dtype=np.float64)
+    col = np.asarray(ds.collided, dtype=bool)
+    dist = np.asarray(ds.min_distance, dtype=np.float64)
+    if cfg.form == "distance" and not np.all(np.isfinite(dist)):
+        raise ConfigError(
+            f"{data} has rows without distances; the distance form needs a dataset sampled with "
+            "--distances (or the boundary strategy)"
+        )
+    if cfg.max_rows is not None:
+        q, col, dist = q[: cfg.max_rows], col[: cfg.max_rows], dist[: cfg.max_rows]
+    robot = ds.manifest["robot"]
+    lower, upper = np.asarray(robot["lower"]), np.asarray(robot["upper"])
+    n_val = max(1, int(len(q) * cfg.val_fraction))
+    rng = np.random.default_rng(cfg.loop.seed)
+    perm = rng.permutation(len(q))
+    vi, ti = perm[:n_val], perm[n_val:]
+    dev = pick_device(cfg.loop.device)
+    n_out = 2 if cfg.form == "classification" else 1
+    torch.manual_seed(cfg.loop.seed)
+    model = TanhMLP(
+        (q.shape[1], *cfg.hidden, n_out),
+        in_center=0.5 * (lower + upper),
+        in_scale=0.5 * (upper - lower),
+        out_scale=cfg.distance_clip_m if cfg.form == "distance" else 1.0,
+    ).to(dev)
+    qt = torch.tensor(q[ti], dtype=torch.float32, device=dev)
+    qv = torch.tensor(q[vi], dtype=torch.float32, device=dev)
+    ct = torch.tensor(col[ti], dtype=torch.long, device=dev)
+    cv = col[vi]
+    clip = cfg.distance_clip_m
+    if cfg.form == "classification":
+        train = (qt, ct)
+        ce = torch.nn.CrossEntropyLoss()
+
+        def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+            return ce(model(x), batch[1])
+
+        def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+            o = m(x)
+            return o[:, 0] - o[:, 1]
+    else:
+        dt = torch.tensor(np.clip(dist[ti], -clip, clip) / clip, dtype=torch.float32, device=dev)
+        train = (qt, dt)
+        hub = torch.nn.HuberLoss(delta=0.1)
+
+        def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+            return hub(model(x)[:, 0] / clip, batch[1])
+
+        def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+            return m(x)[:, 0]
+
+    def val_metric(m: torch.nn.Module) -> dict[str, float]:
+        g = torch.cat([gamma_t(m, qv[s : s + 65536]) for s in range(0, len(qv), 65536)])
+        r = sca_classification_metrics(g.cpu().numpy().astype(np.float64), cv)
+        # Early stopping on the validation error rate (FN weighted double: safety first).
+        err = (r["false_negatives"] * 2 + r["false_positives"]) / max(len(cv), 1)
+        return {"val_accuracy": r["accuracy"], "val_fnr": r["fnr"], "val_fpr": r["fpr"],
+                "val_loss": err}
+
+    data_hash = manifest_sha256(data)
+    ckpt_cfg = {"train": cfg.to_dict() | {"loop": {**asdict(cfg.loop), "minutes": None}},
+                "data_manifest_sha256": data_hash}
+    t0 = time.perf_counter()
+    state: LoopState = train_loop(
+        model, loss_fn, train, val_metric, cfg.loop,
+        checkpoint=out.with_name(out.name + ".ckpt.npz"),
+        config_for_ckpt=ckpt_cfg,
+        on_epoch=progress,
+    )
+    seconds = time.perf_counter() - t0
+    net = export_sca(model.cpu(), cfg.form)
+    metrics: dict[str, Any] = {"validation": state.history[-1] if state.history else {}}
+    if uniform_test is not None and near_test is not None:
+        metrics.update(evaluate_sca_net(net, uniform_test, near_test, near_band_m))
+    meta = {
+        "kind": "sca",
+        "form": cfg.form,
+        "robot": robot,
+        "architecture": {"widths": net.widths, "activation": "tanh", "output": "linear",
+                         "input_normalisation": "folded into layer 0"},
+        "units": {"input": "rad", "output": "m (clipped signed min distance)"
+                  if cfg.form == "distance" else "logit difference γ_free − γ_collided"},
+        "sign": "positive = free",
+        "training": {
+            "config": cfg.to_dict(),
+            "data": str(data),
+            "data_manifest_sha256": data_hash,
+            "train_rows": len(ti),
+            "val_rows": len(vi),
+            "epochs_run": state.epoch,
+            "best_epoch": state.best_epoch,
+            "stopped": state.stopped,
+            "seconds_this_run": seconds,
+            "device": str(dev),
+            "torch_version": torch.__version__,
+        },
+        "metrics": metrics,
+        "toolkit_version": __version__,
+    }
+    write_model_file(out, mlp_to_arrays(net), meta)
+    return {"out": str(out), "metrics": metrics, "training": meta["training"]}
+
+
+def evaluate_sca_net(
+    net: MLPWeights | SCAModel, uniform_test: str | Path, near_test: str | Path,
+    near_band_m: float = 0.02,
+) -> dict[str, Any]:
+    """SCA metrics of an exported network on independent test datasets (exact labels)."""
+    w = net.net if isinstance(net, SCAModel) else net
+    u = load_dataset(uniform_test)
+    nb = load_dataset(near_test)
+    d = np.asarray(nb.min_distance)
+    if not np.all(np.isfinite(d)):
+        raise ConfigError(f"{near_test} needs distances to select near-boundary rows")
+    sel = np.abs(d) <= near_band_m
+    gu = _gamma(w, np.asarray(u.q))
+    gn = _gamma(w, np.asarray(nb.q)[sel])
+    rep = sca_report(gu, np.asarray(u.collided), gn, np.asarray(nb.collided)[sel])
+    rep["test_sets"] = {
+        "uniform": {"path": str(uniform_test), "manifest_sha256": manifest_sha256(uniform_test),
+                    "rows": len(gu)},
+        "near_boundary": {"path": str(near_test), "manifest_sha256": manifest_sha256(near_test),
+                          "rows": len(gn), "band_m": near_band_m},
+    }
+    return rep
+
+
+def _gamma(net: MLPWeights, q: np.ndarray) -> np.ndarray:
+    return np.concatenate(
+        [mlp_value(net, q[s : s + 100_000])[:, 0] for s in range(0, len(q), 100_000)]
+    ) if len(q) else np.empty(0)
+
+
+def describe(metrics: dict[str, Any]) -> str:
+    """One-paragraph summary of SCA metrics."""
+    if "uniform" not in metrics:
+        return json.dumps(metrics.get("validation", {}))
+    u, n = metrics["uniform"], metrics["near_boundary"]
+    um = metrics["uniform_at_margin"]
+    return (
+        f"uniform: acc {100 * u['accuracy']:.2f} %, FNR {100 * u['fnr']:.2f} %, "
+        f"FPR {100 * u['fpr']:.2f} % | near-boundary: acc {100 * n['accuracy']:.2f} %, "
+        f"FNR {100 * n['fnr']:.2f} %, FPR {100 * n['fpr']:.2f} % | zero-FNR margin "
+        f"ε = {metrics['zero_fnr_margin']:.4g}: uniform FPR {100 * um['fpr']:.2f} %"
+    )

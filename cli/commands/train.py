@@ -1,0 +1,127 @@
+"""``boundary-learn train sca | jsdf`` and ``boundary-learn evaluate``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from boundary_learn_cli._common import console, guard, print_json
+
+app = typer.Typer(no_args_is_help=True, help="Train Tanh MLP boundary models; export to numpy.")
+
+
+def parse_arch(arch: str) -> tuple[int, ...]:
+    from boundary_learn.errors import ConfigError
+
+    try:
+        widths = tuple(int(w) for w in arch.split(",") if w.strip())
+    except ValueError:
+        msg = f"--arch must be comma-separated widths like 80,50,30,10, got {arch!r}"
+        raise ConfigError(msg) from None
+    if not widths or min(widths) < 1:
+        raise ConfigError(f"--arch must list positive widths, got {arch!r}")
+    return widths
+
+
+def epoch_printer(every: int = 1):
+    def show(state: Any, m: dict[str, float]) -> None:
+        if state.epoch % every == 0:
+            parts = ", ".join(f"{k} {v:.4g}" for k, v in m.items() if k != "epoch")
+            console.print(f"epoch {state.epoch}: {parts}", highlight=False)
+
+    return show
+
+
+DataOpt = Annotated[Path, typer.Option("--data", help="Training dataset directory.")]
+OutOpt = Annotated[Path, typer.Option("--out", help="Model file to write (.npz).")]
+
+
+@app.command("sca")
+@guard
+def sca(
+    data: DataOpt,
+    out: OutOpt,
+    form: Annotated[str, typer.Option(help="classification (paper) | distance (metres)")] = (
+        "classification"
+    ),
+    arch: Annotated[str, typer.Option(help="Hidden widths.")] = "80,50,30,10",
+    epochs: Annotated[int, typer.Option(min=1)] = 200,
+    batch_size: Annotated[int, typer.Option(min=1)] = 4096,
+    lr: Annotated[float, typer.Option()] = 3e-3,
+    patience: Annotated[int, typer.Option(min=1)] = 20,
+    minutes: Annotated[float | None, typer.Option(help="Wall-clock budget (resumable).")] = None,
+    seed: Annotated[int, typer.Option()] = 0,
+    max_rows: Annotated[int | None, typer.Option(help="Use at most this many rows.")] = None,
+    distance_clip: Annotated[float, typer.Option(help="distance form: clip (m).")] = 0.10,
+    uniform_test: Annotated[
+        Path | None, typer.Option(help="Independent uniform test dataset (with distances).")
+    ] = None,
+    near_test: Annotated[
+        Path | None, typer.Option(help="Independent dataset for the near-boundary test set.")
+    ] = None,
+    device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+) -> None:
+    """Train the self-collision boundary Γ_SCA(q) and export it."""
+    from boundary_learn.training.loop import LoopConfig
+    from boundary_learn.training.sca import SCATrainConfig, describe, train_sca
+
+    cfg = SCATrainConfig(
+        form=form,  # type: ignore[arg-type]
+        hidden=parse_arch(arch),
+        distance_clip_m=distance_clip,
+        max_rows=max_rows,
+        loop=LoopConfig(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
+                        minutes=minutes, seed=seed, device=device),
+    )
+    r = train_sca(data, out, cfg, uniform_test=uniform_test, near_test=near_test,
+                  progress=epoch_printer())
+    console.print(f"wrote {r['out']} ({r['training']['epochs_run']} epochs, "
+                  f"stopped: {r['training']['stopped']})")
+    console.print(describe(r["metrics"]), highlight=False)
+
+
+def evaluate(
+    model: Annotated[Path, typer.Argument(help="Model file (.npz).")],
+    data: Annotated[Path, typer.Option("--data", help="Dataset with exact labels.")],
+    near_band: Annotated[float, typer.Option(help="SCA: near-boundary |d| (m).")] = 0.02,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Metrics of a model file on any dataset of its robot (exact-geometry labels)."""
+    import numpy as np
+
+    from boundary_learn.dataset import check_robot, load_dataset
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.export import load_model
+    from boundary_learn.training.metrics import jsdf_report, sca_classification_metrics
+
+    m = load_model(model)
+    ds = load_dataset(data)
+    check_robot(ds.manifest["robot"], m.meta["robot"], what=f"dataset {data}")
+    res: dict[str, Any] = {"model": str(model), "data": str(data), "rows": len(ds)}
+    if m.kind == "sca":
+        if ds.manifest["kind"] != "self_collision":
+            raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset; SCA models need "
+                              "self_collision data")
+        g = m.value(np.asarray(ds.q))
+        res["all"] = sca_classification_metrics(g, ds.collided)
+        res["at_margin"] = sca_classification_metrics(g, ds.collided, m.margin)
+        d = np.asarray(ds.min_distance)
+        if np.isfinite(d).all():
+            sel = np.abs(d) <= near_band
+            res["near_boundary"] = sca_classification_metrics(g[sel], ds.collided[sel])
+    else:
+        if ds.manifest["kind"] != "jsdf":
+            raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset; JSDF models need "
+                              "jsdf data")
+        idx = [ds.link_names.index(n) for n in m.link_names]
+        pred = m.value(np.asarray(ds.q), np.asarray(ds.points))
+        res.update(jsdf_report(pred, np.asarray(ds.distances)[:, idx], m.link_names))
+    if as_json:
+        print_json(res)
+        return
+    for k, v in res.items():
+        console.print(f"{k}: {v}", highlight=False)
+
+
+evaluate = guard(evaluate)
