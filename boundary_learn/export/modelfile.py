@@ -60,7 +60,8 @@ def write_model_file(path: str | Path, arrays: dict[str, np.ndarray], meta: dict
     meta["meta_sha256"] = _meta_digest(meta)
     blob = np.frombuffer(json.dumps(meta, indent=1).encode(), dtype=np.uint8)
     buf = io.BytesIO()
-    np.savez(buf, **{_META: blob}, **{k: np.asarray(v) for k, v in arrays.items()})
+    payload: dict[str, np.ndarray] = {_META: blob, **{k: np.asarray(v) for k, v in arrays.items()}}
+    np.savez(buf, **payload)  # type: ignore[arg-type]
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(p.name + ".tmp")
     with open(tmp, "wb") as f:

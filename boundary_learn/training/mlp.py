@@ -8,6 +8,7 @@ layers on export, so the exported network maps raw inputs (rad, m) to raw output
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import cast
 
 import numpy as np
 import torch
@@ -44,9 +45,13 @@ class TanhMLP(nn.Module):
         self.register_buffer("in_center", torch.tensor(c, dtype=torch.float32))
         self.register_buffer("in_scale", torch.tensor(s, dtype=torch.float32))
         self.register_buffer("out_scale", torch.tensor(float(out_scale), dtype=torch.float32))
-        for lin in self.layers:
+        for lin in self.linears:
             nn.init.xavier_uniform_(lin.weight, gain=5.0 / 3.0)
             nn.init.zeros_(lin.bias)
+
+    @property
+    def linears(self) -> list[nn.Linear]:
+        return [cast(nn.Linear, m) for m in self.layers]
 
     in_center: torch.Tensor
     in_scale: torch.Tensor
@@ -64,8 +69,8 @@ class TanhMLP(nn.Module):
         ``output_combination`` (k, n_out) replaces the outputs by linear combinations, e.g.
         ``[[1, -1]]`` for the classification boundary Γ = γ₁ − γ₂.
         """
-        ws = [lin.weight.detach().cpu().double().numpy().copy() for lin in self.layers]
-        bs = [lin.bias.detach().cpu().double().numpy().copy() for lin in self.layers]
+        ws = [lin.weight.detach().cpu().double().numpy().copy() for lin in self.linears]
+        bs = [lin.bias.detach().cpu().double().numpy().copy() for lin in self.linears]
         c = self.in_center.detach().cpu().double().numpy()
         s = self.in_scale.detach().cpu().double().numpy()
         ws[0] = ws[0] / s[None, :]
