@@ -292,3 +292,34 @@ def test_bad_inputs(sca_model, panda):
     j, _ = _structured(panda)
     with pytest.raises(ValueError, match="x must have shape"):
         j.value(np.zeros(7), np.zeros(2))
+
+
+def test_structured_with_far_field_base_vs_autograd(panda):
+    from boundary_learn.bench.evaluator import torch_structured
+
+    m0, _ = _structured(panda, seed=21)
+    rng = np.random.default_rng(8)
+    base = np.column_stack([rng.uniform(-0.05, 0.05, (9, 3)), np.full(9, 0.05),
+                            rng.uniform(0.03, 0.1, 9)])
+    m = StructuredJSDF(m0.meta, panda.tree, m0.nets, base=base)
+    f = torch_structured(m, torch.float64)
+    q = panda.sample_uniform(rng, 2)
+    x = rng.uniform(-0.5, 0.8, size=(2, 3))
+    v, g, h = m.evaluate(q, x)
+    gx = m.gradient_x(q, x)
+    for b in range(2):
+        qt, xt = torch.tensor(q[b]), torch.tensor(x[b])
+        np.testing.assert_allclose(f(qt, xt).numpy(), v[b], rtol=1e-11, atol=1e-12)
+        jac = torch.autograd.functional.jacobian(lambda z, xt=xt: f(z, xt), qt).numpy()
+        np.testing.assert_allclose(g[b], jac, rtol=1e-10, atol=1e-12)
+        hs = torch.autograd.functional.jacobian(
+            lambda z, xt=xt: torch.autograd.functional.jacobian(
+                lambda zz: f(zz, xt), z, create_graph=True), qt).numpy()
+        np.testing.assert_allclose(h[b], hs, rtol=1e-10, atol=1e-11)
+        jx = torch.autograd.functional.jacobian(lambda z, qt=qt: f(qt, z), xt).numpy()
+        np.testing.assert_allclose(gx[b], jx, rtol=1e-10, atol=1e-12)
+    # The stacked (vectorised) path equals the per-network loop.
+    loop = StructuredJSDF(m0.meta, panda.tree, m0.nets, base=base)
+    loop.stacked = None
+    for a, b_ in zip(loop.evaluate(q, x), (v, g, h), strict=True):
+        np.testing.assert_allclose(a, b_, rtol=1e-12, atol=1e-13)

@@ -3,7 +3,8 @@
 Two forms, both C² in q and x:
 
 ``structured``
-    Γᵢ(q, x) = sdfᵢ(pᵢ),  pᵢ = Tᵢ(q)⁻¹ x  — a Tanh MLP SDF per link in its own frame, composed
+    Γᵢ(q, x) = sdfᵢ(pᵢ),  pᵢ = Tᵢ(q)⁻¹ x  — per link, sdfᵢ(p) = b(p) + MLPᵢ(p) with an analytic
+    C^∞ far-field base b(p) = √(|p − c|² + δ²) − r and a Tanh MLP residual, composed
     with the analytic forward kinematics stored in the model file (a
     :class:`~boundary_learn.robot.KinematicTree`). With ξⱼ the world twist of joint j (revolute:
     axis ωⱼ through oⱼ; Uⱼ = ωⱼ × (x − oⱼ)) and ∇ₚ, ∇²ₚ the SDF derivatives, gw = Rᵢ∇ₚ:
@@ -27,7 +28,13 @@ from typing import Any
 import numpy as np
 
 from boundary_learn.export.evaluators import BoundaryModel, mlp_from_arrays, mlp_to_arrays
-from boundary_learn.export.mlp import MLPWeights, mlp_evaluate, mlp_value
+from boundary_learn.export.mlp import (
+    MLPWeights,
+    StackedMLP,
+    mlp_evaluate,
+    mlp_value,
+    stacked_evaluate,
+)
 from boundary_learn.export.modelfile import ModelFileError
 from boundary_learn.robot.kinematics import PRISMATIC, REVOLUTE, KinematicTree
 
@@ -118,10 +125,14 @@ class StructuredJSDF(JSDFModel):
     form = "structured"
 
     def __init__(self, meta: dict[str, Any], tree: KinematicTree, nets: list[MLPWeights],
-                 path: Path | None = None) -> None:
+                 path: Path | None = None, base: np.ndarray | None = None) -> None:
         super().__init__(meta, path)
         self.tree = tree
         self.nets = nets
+        # Analytic far-field base per link: b(p) = sqrt(|p − c|² + δ²) − r  (C^∞), row (c, δ, r).
+        self.base = np.zeros((len(nets), 5)) if base is None else np.asarray(base, np.float64)
+        if self.base.shape != (len(nets), 5):
+            raise ModelFileError("structured JSDF: base must be (links, 5) = (c, δ, r)")
         if len(nets) != self.n_links:
             raise ModelFileError("structured JSDF: one network per link expected")
         self.link_idx = [tree.link_index(n) for n in self.link_names]
@@ -147,42 +158,61 @@ class StructuredJSDF(JSDFModel):
         self.mask = mask
         o = self.joint_link
         self.later = o[:, None] >= o[None, :]  # joint j at or after joint k along the tree
+        self.mask2 = mask[:, :, None] * mask[:, None, :]
+        self._axes = tree.axis[self.joint_link]
+        self.base_on = (self.base[:, 3] > 0).astype(np.float64)
+        self.has_base = bool(self.base_on.any())
+        try:
+            self.stacked: StackedMLP | None = StackedMLP.stack(nets)
+        except ValueError:
+            self.stacked = None
 
     def _all(self, qb: np.ndarray, xb: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
         bsz, n = qb.shape
         tf = self.tree.forward(qb)  # (B, Lt, 4, 4)
-        L = self.n_links
-        val = np.empty((bsz, L))
-        grad = np.zeros((bsz, L, n)) if order >= 1 else None
-        gx = np.zeros((bsz, L, 3)) if order >= 1 else None
-        hess = np.zeros((bsz, L, n, n)) if order >= 2 else None
-        if order >= 1:
-            jt = tf[:, self.joint_link]  # (B, n, 4, 4) child-link poses of the joints
-            ax_local = self.tree.axis[self.joint_link]  # (n, 3)
-            w = np.einsum("bjik,jk->bji", jt[..., :3, :3], ax_local)  # world axes (B, n, 3)
-            r = xb[:, None, :] - jt[..., :3, 3]
-            u = np.where(self.revolute[None, :, None], np.cross(w, r), w)  # (B, n, 3)
-        for i, li in enumerate(self.link_idx):
-            rot = tf[:, li, :3, :3]
-            p = np.einsum("bki,bk->bi", rot, xb - tf[:, li, :3, 3])
-            y, gp, hp = mlp_evaluate(self.nets[i], p, order=order)
-            val[:, i] = y[:, 0]
-            if order == 0:
-                continue
-            assert gp is not None and grad is not None and gx is not None
-            gwv = np.einsum("bij,bj->bi", rot, gp[:, 0])  # world gradient (B, 3)
-            gx[:, i] = gwv
-            m = self.mask[i]
-            grad[:, i] = -np.einsum("bi,bji->bj", gwv, u) * m
-            if order >= 2:
-                assert hp is not None and hess is not None
-                jp = -np.einsum("bki,bjk->bij", rot, u) * m  # ∂p/∂q (B, 3, n)
-                h1 = np.swapaxes(jp, 1, 2) @ hp[:, 0] @ jp
-                a_vec = np.cross(gwv[:, None, :], w) * self.revolute[None, :, None]  # gw × ω_a
-                mx = np.einsum("bai,bci->bac", a_vec, u)  # A_a · U_b
-                s = np.where(self.later[None], mx, np.swapaxes(mx, 1, 2))
-                hess[:, i] = h1 + s * (m[:, None] * m[None, :])
-        return val, grad, hess, gx  # type: ignore[return-value]
+        tl = tf[:, self.link_idx]  # (B, L, 4, 4)
+        rot, tr = tl[..., :3, :3], tl[..., :3, 3]
+        p = np.einsum("blki,blk->lbi", rot, xb[:, None, :] - tr)  # link-frame points (L, B, 3)
+        if self.stacked is not None:
+            y, gp, hp = stacked_evaluate(self.stacked, p, order=order)
+        else:
+            outs = [mlp_evaluate(net, p[i], order=order) for i, net in enumerate(self.nets)]
+            y = np.stack([o[0][:, 0] for o in outs])
+            gp = np.stack([o[1][:, 0] for o in outs]) if order >= 1 else None  # type: ignore[index]
+            hp = np.stack([o[2][:, 0] for o in outs]) if order >= 2 else None  # type: ignore[index]
+        if self.has_base:
+            bc, bd, br = self.base[:, None, :3], self.base[:, 3, None], self.base[:, 4, None]
+            dp = p - bc
+            sb = np.sqrt(np.einsum("lbi,lbi->lb", dp, dp) + bd * bd)
+            y = y + (sb - br) * self.base_on[:, None]
+            if order >= 1:
+                ub = dp / sb[..., None] * self.base_on[:, None, None]
+                assert gp is not None
+                gp = gp + ub
+                if order >= 2:
+                    assert hp is not None
+                    eye = np.eye(3) * self.base_on[:, None, None, None]
+                    hp = hp + (eye - ub[..., :, None] * ub[..., None, :]) / sb[..., None, None]
+        val = y.T  # (B, L)
+        if order == 0:
+            return (val,)
+        assert gp is not None
+        jt = tf[:, self.joint_link]  # (B, n, 4, 4) child-link poses of the joints
+        w = np.einsum("bjik,jk->bji", jt[..., :3, :3], self._axes)  # world axes (B, n, 3)
+        r = xb[:, None, :] - jt[..., :3, 3]
+        u = np.where(self.revolute[None, :, None], np.cross(w, r), w)  # (B, n, 3)
+        gw = np.einsum("blij,lbj->bli", rot, gp)  # world gradient ∇ₓΓ (B, L, 3)
+        grad = -np.einsum("bli,bji->blj", gw, u) * self.mask
+        if order == 1:
+            return val, grad, None, gw
+        assert hp is not None
+        jp = -np.einsum("blki,bjk->blij", rot, u) * self.mask[None, :, None, :]  # (B, L, 3, n)
+        h1 = np.swapaxes(jp, -1, -2) @ np.swapaxes(hp, 0, 1) @ jp
+        a_vec = np.cross(gw[:, :, None, :], w[:, None, :, :]) * self.revolute[None, None, :, None]
+        mx = np.einsum("blai,bci->blac", a_vec, u)  # (gw × ω_a)·U_b
+        s = np.where(self.later, mx, np.swapaxes(mx, -1, -2))
+        hess = h1 + s * self.mask2
+        return val, grad, hess, gw
 
 
 class MonolithicJSDF(JSDFModel):
@@ -224,8 +254,11 @@ class MonolithicJSDF(JSDFModel):
         return y, grad, hess, gx  # type: ignore[return-value]
 
 
-def structured_arrays(tree: KinematicTree, nets: list[MLPWeights]) -> dict[str, np.ndarray]:
+def structured_arrays(tree: KinematicTree, nets: list[MLPWeights],
+                      base: np.ndarray | None = None) -> dict[str, np.ndarray]:
     arrays = dict(tree.to_arrays())
+    if base is not None:
+        arrays["base"] = np.asarray(base, dtype=np.float64)
     for i, net in enumerate(nets):
         arrays.update(mlp_to_arrays(net, prefix=f"link{i}/"))
     return arrays
@@ -237,7 +270,7 @@ def jsdf_from_file(meta: dict[str, Any], arrays: dict[str, np.ndarray],
     if form == "structured":
         tree = tree_from_arrays(arrays, meta)
         nets = [mlp_from_arrays(arrays, prefix=f"link{i}/") for i in range(len(meta["link_names"]))]
-        return StructuredJSDF(meta, tree, nets, path)
+        return StructuredJSDF(meta, tree, nets, path, base=arrays.get("base"))
     if form == "monolithic":
         return MonolithicJSDF(meta, mlp_from_arrays(arrays), path)
     raise ModelFileError(f"{path}: unknown JSDF form {form!r}")

@@ -58,13 +58,31 @@ def mlp_value(net: MLPWeights, u: np.ndarray) -> np.ndarray:
     return a @ net.weights[-1].T + net.biases[-1]
 
 
+_CHUNK = 2048  # rows per pass: keeps the (B, I, m) intermediates in cache
+
+
 def mlp_evaluate(
     net: MLPWeights, u: np.ndarray, order: int = 2
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Value (B, O), gradient (B, O, I) and Hessian (B, O, I, I) w.r.t. the input.
 
     ``order`` 0, 1 or 2 selects how many derivatives are computed (None for the others).
+    Large batches are processed in chunks of ``_CHUNK`` rows (same result, less memory traffic).
     """
+    if u.shape[0] > _CHUNK and order > 0:
+        parts = [_mlp_evaluate(net, u[s : s + _CHUNK], order)
+                 for s in range(0, u.shape[0], _CHUNK)]
+        return (
+            np.concatenate([p[0] for p in parts]),
+            np.concatenate([p[1] for p in parts]),  # type: ignore[misc]
+            np.concatenate([p[2] for p in parts]) if order >= 2 else None,  # type: ignore[misc]
+        )
+    return _mlp_evaluate(net, u, order)
+
+
+def _mlp_evaluate(
+    net: MLPWeights, u: np.ndarray, order: int
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     hidden_w, hidden_b = net.weights[:-1], net.biases[:-1]
     w_o, b_o = net.weights[-1], net.biases[-1]
     a = u
@@ -102,4 +120,64 @@ def mlp_evaluate(
         # H_o += Σ_m Pᵀ[i, m] coef[o, m] Pᵀ[j, m]
         hess += (ptb[:, None] * coef[:, :, None, :]) @ np.swapaxes(ptb, -1, -2)[:, None]
         pt = ptb
+    return y, grad, hess
+
+
+@dataclass(frozen=True)
+class StackedMLP:
+    """L single-output Tanh MLPs of identical widths, evaluated together (one numpy call per
+    layer instead of a Python loop over networks). ``weights[k]``: (L, out_k, in_k)."""
+
+    weights: tuple[np.ndarray, ...]
+    biases: tuple[np.ndarray, ...]
+
+    @classmethod
+    def stack(cls, nets: list[MLPWeights]) -> StackedMLP:
+        if len({tuple(n.widths) for n in nets}) != 1:
+            raise ValueError("stacked networks must share their widths")
+        if nets[0].n_out != 1:
+            raise ValueError("stacked networks must have one output")
+        nl = len(nets[0].weights)
+        return cls(
+            tuple(np.stack([n.weights[k] for n in nets]) for k in range(nl)),
+            tuple(np.stack([n.biases[k] for n in nets]) for k in range(nl)),
+        )
+
+
+def stacked_evaluate(
+    net: StackedMLP, u: np.ndarray, order: int = 2
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Networks l = 1..L on their own inputs u (L, B, I): value (L, B), gradient (L, B, I),
+    Hessian (L, B, I, I); same math as :func:`mlp_evaluate` (adjoint form)."""
+    hw, hb = net.weights[:-1], net.biases[:-1]
+    w_o, b_o = net.weights[-1], net.biases[-1]  # (L, 1, m), (L, 1)
+    a = u
+    acts = []
+    for w, b in zip(hw, hb, strict=True):
+        a = np.tanh(a @ np.swapaxes(w, 1, 2) + b[:, None, :])
+        acts.append(a)
+    y = (a @ np.swapaxes(w_o, 1, 2))[..., 0] + b_o
+    if order == 0:
+        return y, None, None
+    slopes = [1.0 - a_k * a_k for a_k in acts]
+    adj: list[np.ndarray] = [None] * len(acts)  # type: ignore[list-item]
+    g = np.broadcast_to(w_o, (w_o.shape[0], u.shape[1], w_o.shape[2]))  # (L, B, m_L)
+    for k in range(len(acts) - 1, -1, -1):
+        adj[k] = g
+        g = (g * slopes[k]) @ hw[k]
+    grad = g
+    if order == 1:
+        return y, grad, None
+    n_l, bsz, n_in = u.shape
+    hess = np.zeros((n_l, bsz, n_in, n_in))
+    pt: np.ndarray | None = None
+    for k, (w, a_k) in enumerate(zip(hw, acts, strict=True)):
+        if k == 0:
+            ptk = np.swapaxes(w, 1, 2)[:, None]  # (L, 1, I, m)
+        else:
+            assert pt is not None
+            ptk = (pt * slopes[k - 1][:, :, None, :]) @ np.swapaxes(w, 1, 2)[:, None]
+        coef = adj[k] * (-2.0 * a_k * slopes[k])  # (L, B, m)
+        hess += (ptk * coef[:, :, None, :]) @ np.swapaxes(ptk, -1, -2)
+        pt = ptk
     return y, grad, hess

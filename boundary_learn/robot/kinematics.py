@@ -13,10 +13,12 @@ coordinates to world (root-link) coordinates.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 FIXED, REVOLUTE, PRISMATIC = 0, 1, 2
+_EYE4 = np.eye(4)
 
 
 @dataclass(frozen=True)
@@ -46,6 +48,17 @@ class KinematicTree:
     offset: np.ndarray
     mimic_index: np.ndarray
     mimic_multiplier: np.ndarray
+
+    @cached_property
+    def _k_mats(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per link: 4×4 embeddings of the axis cross matrix K and K² (Rodrigues)."""
+        out = []
+        for ax in self.axis:
+            k = np.zeros((4, 4))
+            x, y, z = ax
+            k[:3, :3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+            out.append((k, k @ k))
+        return out
 
     @property
     def n_links(self) -> int:
@@ -85,7 +98,9 @@ class KinematicTree:
             t = world[:, self.parent[i]] @ self.origin[i]
             jt = self.joint_type[i]
             if jt == REVOLUTE:
-                t = t @ _rotation_about(self.axis[i], vals[:, i])
+                k1, k2 = self._k_mats[i]
+                th = vals[:, i, None, None]
+                t = t @ (_EYE4 + np.sin(th) * k1 + (1.0 - np.cos(th)) * k2)
             elif jt == PRISMATIC:
                 m = np.broadcast_to(np.eye(4), (b, 4, 4)).copy()
                 m[:, :3, 3] = vals[:, i, None] * self.axis[i]
@@ -106,22 +121,3 @@ class KinematicTree:
             f"{prefix}mimic_index": self.mimic_index,
             f"{prefix}mimic_multiplier": self.mimic_multiplier,
         }
-
-
-def _rotation_about(axis: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Batched homogeneous rotation about a fixed unit axis (Rodrigues). theta (B,) → (B,4,4)."""
-    x, y, z = axis
-    c, s = np.cos(theta), np.sin(theta)
-    v = 1.0 - c
-    m = np.zeros((theta.shape[0], 4, 4))
-    m[:, 0, 0] = c + x * x * v
-    m[:, 0, 1] = x * y * v - z * s
-    m[:, 0, 2] = x * z * v + y * s
-    m[:, 1, 0] = y * x * v + z * s
-    m[:, 1, 1] = c + y * y * v
-    m[:, 1, 2] = y * z * v - x * s
-    m[:, 2, 0] = z * x * v - y * s
-    m[:, 2, 1] = z * y * v + x * s
-    m[:, 2, 2] = c + z * z * v
-    m[:, 3, 3] = 1.0
-    return m

@@ -35,3 +35,71 @@ def sampling(
     for k, v in res["ratios"].items():
         console.print(f"{k}: [bold]{v:.2f}×[/]")
     console.print(f"agreement: {res['agreement']}")
+
+
+@app.command("evaluator")
+@guard
+def evaluator(
+    sca_model: Annotated[str, typer.Option("--sca", help="SCA model file.")] = "models/panda_sca.npz",
+    jsdf_model: Annotated[
+        str, typer.Option("--jsdf", help="JSDF model file.")
+    ] = "models/panda_jsdf.npz",
+    batch: Annotated[int, typer.Option(min=10, help="Batch size.")] = 10_000,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Value+gradient+Hessian: closed-form numpy vs torch autograd (single q and batch)."""
+    from boundary_learn.bench import evaluator as b
+    from boundary_learn.export import load_model
+
+    res = b.run(load_model(sca_model), load_model(jsdf_model), batch=batch)
+    if as_json:
+        print_json(res)
+        return
+    for k, v in res.items():
+        if k != "ratios":
+            console.print(f"{k}: {v:.1f}" if isinstance(v, float) else f"{k}: {v}")
+    for k, v in res["ratios"].items():
+        console.print(f"{k}: [bold]{v:.1f}×[/]")
+
+
+@app.command("controller")
+@guard
+def controller(
+    iterations: Annotated[int, typer.Option(min=10, help="Timed control steps (ours).")] = 3000,
+    cvxpy_iterations: Annotated[
+        int, typer.Option(min=1, help="Steps re-solved with the parametrised CVXPY problem.")
+    ] = 300,
+    cvxpy_rebuild_iterations: Annotated[
+        int, typer.Option(min=1, help="Steps with the CVXPY problem rebuilt each step.")
+    ] = 30,
+    cvxpy_solver: Annotated[str, typer.Option(help="CVXPY back-end.")] = "CLARABEL",
+    solver: Annotated[str, typer.Option(help="Our QP back-end (daqp, quadprog).")] = "daqp",
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY."""
+    from boundary_learn.bench import controller as b
+
+    res = b.run(
+        iterations=iterations,
+        cvxpy_iterations=cvxpy_iterations,
+        cvxpy_rebuild_iterations=cvxpy_rebuild_iterations,
+        cvxpy_solver=cvxpy_solver,
+        solver=solver,
+    )
+    if as_json:
+        print_json(res)
+        return
+    t = Table("path", "median µs", "p99 µs", title="R-CBF-QP control step (panda, C1–C4)")
+    t.add_row(f"ours ({res['solver']})", f"{res['step_median_us']:,.0f}",
+              f"{res['step_p99_us']:,.0f}")
+    for key, label in (("cvxpy", "CVXPY, parametrised"), ("cvxpy_rebuild", "CVXPY, rebuilt")):
+        r = res[key]
+        t.add_row(f"{label} ({r['solver']})", f"{r['step_median_us']:,.0f}",
+                  f"{r['step_p99_us']:,.0f}")
+    console.print(t)
+    for k, v in res["ratios"].items():
+        console.print(f"{k}: [bold]{v:.1f}×[/]")
+    console.print(f"evaluators: {res['evaluators']}")
+    console.print(f"max |τ_ours − τ_cvxpy|: {res['max_abs_tau_diff_Nm']:.2e} N·m; "
+                  f"fallback levels: {res['fallback_levels']}; meets targets: "
+                  f"{res['meets_targets']}")

@@ -117,3 +117,47 @@ def print_summary(s: dict) -> None:
         )
     else:
         console.print("dataset already complete: nothing to do")
+
+
+@app.command("jsdf")
+@guard
+def jsdf(
+    out: Annotated[Path, typer.Option("--out", help="Dataset directory (created or resumed).")],
+    configs: Annotated[int, typer.Option("--configs", help="Configurations.")] = 5000,
+    points_per_config: Annotated[
+        int, typer.Option("--points-per-config", help="Query points per configuration.")
+    ] = 1000,
+    seed: Annotated[int, typer.Option(help="Master seed.")] = 0,
+    workers: Annotated[int, typer.Option(min=1, help="Worker processes.")] = 2,
+    configs_per_shard: Annotated[int, typer.Option(help="Configurations per shard.")] = 100,
+    joint_margin: Annotated[float, typer.Option(help="Widen joint ranges by this fraction.")] = (
+        0.05
+    ),
+    robot: RobotOpt = "panda",
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
+) -> None:
+    """Exact signed distances from 3-D points to every link, as a function of q (JSDF data)."""
+    from boundary_learn.sampling.jsdf import JsdfSamplerConfig, sample_jsdf
+
+    cfg = JsdfSamplerConfig(configs=configs, points_per_config=points_per_config, seed=seed,
+                            configs_per_shard=configs_per_shard, joint_margin=joint_margin)
+    cfg.validate()
+    m = resolve_robot_for_sampling(robot, urdf, srdf, out)
+    total = configs * points_per_config
+    with progress_bar() as bar:
+        task = bar.add_task(f"{m.name} jsdf", total=total)
+        s = sample_jsdf(m, cfg, out, workers=workers,
+                        on_shard=lambda done, _t: bar.update(task, completed=done))
+    t = Table("link", *next(iter(s["distance_histogram_per_link"].values())).keys(),
+              title="signed distance histogram per link (rows)")
+    for link, h in s["distance_histogram_per_link"].items():
+        t.add_row(link, *(str(v) for v in h.values()))
+    console.print(t)
+    console.print(f"[bold]{s['out']}[/]: {s['rows']} rows = {s['configs']} configurations × "
+                  f"{points_per_config} points × {s['links']} links")
+    if s["new_rows"]:
+        console.print(f"generated {s['new_rows']} rows in {s['seconds']:.1f} s = "
+                      f"[bold]{s['distances_per_second']:,.0f} point-link distances/s[/]")
+    else:
+        console.print("dataset already complete: nothing to do")

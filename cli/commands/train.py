@@ -27,7 +27,10 @@ def parse_arch(arch: str) -> tuple[int, ...]:
 def epoch_printer(every: int = 1):
     def show(state: Any, m: dict[str, float]) -> None:
         if state.epoch % every == 0:
-            parts = ", ".join(f"{k} {v:.4g}" for k, v in m.items() if k != "epoch")
+            parts = ", ".join(
+                f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}"
+                for k, v in m.items() if k != "epoch"
+            )
             console.print(f"epoch {state.epoch}: {parts}", highlight=False)
 
     return show
@@ -79,6 +82,51 @@ def sca(
     console.print(f"wrote {r['out']} ({r['training']['epochs_run']} epochs, "
                   f"stopped: {r['training']['stopped']})")
     console.print(describe(r["metrics"]), highlight=False)
+
+
+@app.command("jsdf")
+@guard
+def jsdf(
+    data: DataOpt,
+    out: OutOpt,
+    form: Annotated[str, typer.Option(help="structured (per-link SDF ∘ FK) | monolithic")] = (
+        "structured"
+    ),
+    arch: Annotated[str | None, typer.Option(help="Hidden widths (default per form).")] = None,
+    epochs: Annotated[int, typer.Option(min=1)] = 100,
+    batch_size: Annotated[int, typer.Option(min=1)] = 8192,
+    lr: Annotated[float, typer.Option()] = 3e-3,
+    patience: Annotated[int, typer.Option(min=1)] = 15,
+    minutes: Annotated[float | None, typer.Option(help="Wall-clock budget (resumable).")] = None,
+    seed: Annotated[int, typer.Option()] = 0,
+    max_rows: Annotated[int | None, typer.Option(help="Use at most this many rows.")] = None,
+    test: Annotated[
+        Path | None, typer.Option(help="Independent JSDF test dataset (other configurations).")
+    ] = None,
+    device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+) -> None:
+    """Train the joint-space SDF Γᵢ(q, x) for every link and export it."""
+    from boundary_learn.training.jsdf import JsdfTrainConfig, train_jsdf
+    from boundary_learn.training.loop import LoopConfig
+
+    hidden = parse_arch(arch) if arch else ((64, 64, 64) if form == "structured"
+                                            else (256, 256, 256, 256))
+    cfg = JsdfTrainConfig(
+        form=form,  # type: ignore[arg-type]
+        hidden=hidden,
+        max_rows=max_rows,
+        loop=LoopConfig(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
+                        minutes=minutes, seed=seed, device=device),
+    )
+    r = train_jsdf(data, out, cfg, test=test, progress=epoch_printer())
+    mt = r["metrics"]
+    console.print(f"wrote {r['out']}")
+    for link, v in mt["per_link"].items():
+        console.print(f"  {link:>12}: MAE {v['mae_cm']:.3f} cm, near (≤10 cm) MAE "
+                      f"{v['near_mae_cm']:.3f} cm, RMSE {v['near_rmse_cm']:.3f} cm, max "
+                      f"{v['max_cm']:.2f} cm", highlight=False)
+    console.print(f"worst near-surface MAE {mt['worst_near_mae_cm']:.3f} cm, worst max "
+                  f"{mt['worst_max_cm']:.2f} cm", highlight=False)
 
 
 def evaluate(

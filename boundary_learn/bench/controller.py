@@ -1,0 +1,334 @@
+"""``bench controller``: one full R-CBF-QP control step, ours vs the same QP in CVXPY.
+
+Scenario (Panda, 1 kHz, Pinocchio ABA as the plant): from the home pose the DS
+f = −5(x − x*), x* = [0.4, −0.3, 0.4] m, drives the end effector past a sphere obstacle
+(c = [0.45, −0.15, 0.45] m, r = 5 cm), so constraints switch between active and inactive along the
+run. All of C1–C4 are in the QP at every step: joint limits; self-collision (SCA value, gradient
+and Hessian); external collision for the 9 JSDF links and the obstacle (value, gradient, Hessian
+per link); manipulability (closed-form gradient, exact curvature); torque limits.
+
+The SCA and JSDF evaluators are the trained model files when ``models/panda_sca.npz`` /
+``models/panda_jsdf.npz`` exist and ``boundary_learn.load_model`` can read them, otherwise the
+analytic stand-ins of :mod:`boundary_learn.control.analytic` (a 7-80-50-30-10-2 Tanh MLP of the
+paper's SCA size with closed-form Hessian; one sphere per link from Pinocchio FK). The result says
+which were used.
+
+Timed, per control step (``time.perf_counter_ns``, garbage collector paused during the loops):
+
+* ``ours`` — state in (q, q̇) → τ out: :meth:`PinocchioDynamics.compute` + :meth:`RCBFQP.step`
+  (DAQP back-end, warm-started), including diagnostics;
+* ``cvxpy`` — the same state and the same constraint evaluation (:meth:`RCBFQP.assemble`), then the
+  same QP written in CVXPY once with ``cp.Parameter`` s (DPP: compiled once) and re-solved every
+  step — the fastest way to use CVXPY, so the ratio is conservative;
+* ``cvxpy_rebuild`` — as above but the CVXPY problem is rebuilt each step, as a simulation script
+  typically does (fewer iterations).
+
+CVXPY runs as a shadow on the first ``cvxpy_iterations`` states of the same run; its τ is compared
+with ours (``max_abs_tau_diff_Nm``). Times drift 10–40 % on a loaded machine; ratios are from the
+same run.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn.control import (
+    ControllerConfig,
+    LinearDS,
+    PinocchioDynamics,
+    QPProblem,
+    SphereJSDF,
+    TanhMLPSCA,
+    panda_controller,
+)
+
+__all__ = ["run"]
+
+PANDA_HOME = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+X_STAR = np.array([0.4, -0.3, 0.4])
+OBSTACLE = (np.array([0.45, -0.15, 0.45]), 0.05)
+TARGET_MEDIAN_US = 300.0
+TARGET_RATIO = 20.0
+
+_MODELS = Path(__file__).resolve().parents[2] / "models"
+
+
+def _load_evaluators(
+    dyn: PinocchioDynamics, sca_path: Path | None, jsdf_path: Path | None
+) -> tuple[Any, Any, dict[str, str]]:
+    """Trained models when available, else analytic stand-ins; plus a description of each."""
+    desc: dict[str, str] = {}
+    loader = None
+    try:
+        import boundary_learn
+
+        loader = getattr(boundary_learn, "load_model", None)
+    except Exception:  # pragma: no cover
+        loader = None
+    sca: Any = None
+    jsdf: Any = None
+    for kind, path in (("sca", sca_path), ("jsdf", jsdf_path)):
+        p = path if path is not None else _MODELS / f"panda_{kind}.npz"
+        if loader is not None and p.exists():
+            try:
+                model = loader(str(p))
+                if kind == "sca":
+                    sca = model
+                else:
+                    jsdf = model
+                desc[kind] = f"model file {p.name}"
+            except Exception as e:  # fall back, but say why
+                desc[kind] = f"analytic stand-in ({p.name} did not load: {type(e).__name__})"
+    if sca is None:
+        sca = TanhMLPSCA.random(dyn.joint_names, seed=0, value_at=PANDA_HOME, value=1.0)
+        desc.setdefault("sca", "analytic stand-in: random Tanh MLP 7-80-50-30-10-2")
+    if jsdf is None:
+        jsdf = SphereJSDF(dyn.model, radii=0.08)
+        desc.setdefault("jsdf", "analytic stand-in: one sphere per link (9 links), Pinocchio FK")
+    return sca, jsdf, desc
+
+
+class _CvxpyQP:
+    """The level-0 R-CBF-QP in CVXPY with parameters (DPP), same objective and rows as ours."""
+
+    def __init__(self, prob: QPProblem, cfg: ControllerConfig, solver: str) -> None:
+        import cvxpy as cp
+
+        self.cp = cp
+        n, ms = prob.n, prob.n_soft
+        mh = prob.hard_rows.stop
+        d = prob.command.Jpinv_T.shape[0]
+        self.n, self.ms, self.mh = n, ms, mh
+        self.tau = cp.Variable(n)
+        self.delta = cp.Variable(ms)
+        self.Jw = cp.Parameter((d, n))
+        self.Jw_ref = cp.Parameter(d)
+        self.tau_ref = cp.Parameter(n)
+        self.Ah = cp.Parameter((mh, n))
+        self.bh = cp.Parameter(mh)
+        self.As = cp.Parameter((ms, n))
+        self.bs = cp.Parameter(ms)
+        sw = np.sqrt(np.diag(prob.P)[n:] / 2.0)
+        obj = (
+            cp.sum_squares(self.Jw @ self.tau - self.Jw_ref)
+            + cfg.w_joint * cp.sum_squares(self.tau - self.tau_ref)
+            + cp.sum_squares(cp.multiply(sw, self.delta))
+        )
+        cons = [
+            self.Ah @ self.tau <= self.bh,
+            self.As @ self.tau - self.delta <= self.bs,
+            self.delta >= 0,
+            self.tau >= prob.lb[:n],
+            self.tau <= prob.ub[:n],
+        ]
+        self.problem = cp.Problem(cp.Minimize(obj), cons)
+        if not self.problem.is_dcp(dpp=True):  # pragma: no cover
+            raise RuntimeError("CVXPY baseline is not DPP")
+        self.solver = solver
+        self.w_task = cfg.w_task
+        self.w_joint = cfg.w_joint
+        self.sw = sw
+
+    def solve(self, prob: QPProblem) -> np.ndarray:
+        n, mh = self.n, self.mh
+        jw = np.sqrt(self.w_task) * prob.command.Jpinv_T
+        self.Jw.value = jw
+        self.Jw_ref.value = jw @ prob.command.tau_ref
+        self.tau_ref.value = prob.command.tau_ref
+        self.Ah.value = prob.A[:mh, :n]
+        self.bh.value = prob.b[:mh]
+        self.As.value = prob.A[mh:, :n]
+        self.bs.value = prob.b[mh:]
+        self.problem.solve(solver=self.solver, warm_start=True)
+        if self.tau.value is None:
+            raise RuntimeError(f"CVXPY/{self.solver}: {self.problem.status}")
+        return np.asarray(self.tau.value)
+
+    def solve_rebuilt(self, prob: QPProblem) -> np.ndarray:
+        """Build a fresh, parameter-free CVXPY problem for this state and solve it."""
+        cp = self.cp
+        n, mh = self.n, self.mh
+        tau, delta = cp.Variable(n), cp.Variable(self.ms)
+        jw = np.sqrt(self.w_task) * prob.command.Jpinv_T
+        obj = (
+            cp.sum_squares(jw @ tau - jw @ prob.command.tau_ref)
+            + self.w_joint * cp.sum_squares(tau - prob.command.tau_ref)
+            + cp.sum_squares(cp.multiply(self.sw, delta))
+        )
+        cons = [
+            prob.A[:mh, :n] @ tau <= prob.b[:mh],
+            prob.A[mh:, :n] @ tau - delta <= prob.b[mh:],
+            delta >= 0,
+            tau >= prob.lb[:n],
+            tau <= prob.ub[:n],
+        ]
+        p = cp.Problem(cp.Minimize(obj), cons)
+        p.solve(solver=self.solver)
+        if tau.value is None:
+            raise RuntimeError(f"CVXPY/{self.solver}: {p.status}")
+        return np.asarray(tau.value)
+
+
+def _stats(ns: list[int]) -> dict[str, float]:
+    a = np.asarray(ns, dtype=np.float64) / 1e3
+    if a.size == 0:
+        return {"median_us": float("nan"), "p99_us": float("nan"), "n": 0}
+    return {
+        "median_us": float(np.median(a)),
+        "p99_us": float(np.percentile(a, 99)),
+        "mean_us": float(a.mean()),
+        "n": int(a.size),
+    }
+
+
+def run(
+    *,
+    iterations: int = 3000,
+    warmup: int = 100,
+    cvxpy_iterations: int = 300,
+    cvxpy_rebuild_iterations: int = 30,
+    cvxpy_solver: str = "CLARABEL",
+    solver: str = "daqp",
+    sca_path: Path | None = None,
+    jsdf_path: Path | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Run the benchmark (see the module docstring); return timings (µs), ratios, agreement.
+
+    Keys: ``step_median_us``, ``step_p99_us`` (ours, full step), ``cvxpy`` / ``cvxpy_rebuild``
+    (same, per step), ``breakdown_median_us``, ``ratios`` (``step_vs_cvxpy``,
+    ``step_vs_cvxpy_rebuild``, ``qp_solve_vs_cvxpy``), ``max_abs_tau_diff_Nm``, run statistics
+    (fallback levels, passive fraction, active constraints), ``evaluators`` and ``targets``.
+    """
+    rng = np.random.default_rng(seed)
+    dyn0 = PinocchioDynamics.panda()
+    sca, jsdf, desc = _load_evaluators(dyn0, sca_path, jsdf_path)
+    cfg = ControllerConfig()
+    ds = LinearDS(X_STAR, 5.0)
+    dyn, qp = panda_controller(
+        ds, config=cfg, sca=sca, jsdf=jsdf, obstacles=[OBSTACLE], solver=solver
+    )
+    dt = 1e-3
+    q = PANDA_HOME + 0.01 * rng.standard_normal(7)
+    dq = np.zeros(7)
+    ours: list[int] = []
+    t_dyn: list[int] = []
+    t_solve: list[float] = []
+    cvx: list[int] = []
+    cvx_solve: list[int] = []
+    rebuild: list[int] = []
+    diffs: list[float] = []
+    levels = np.zeros(3, dtype=int)
+    n_passive = 0
+    active_count: dict[str, int] = {}
+    cvx_qp: _CvxpyQP | None = None
+    total = warmup + iterations
+    gc_was = gc.isenabled()
+    gc.collect()
+    gc.disable()
+    try:
+        for k in range(total):
+            t0 = time.perf_counter_ns()
+            state = dyn.compute(q, dq)
+            t1 = time.perf_counter_ns()
+            tau, diag = qp.step(state)
+            t2 = time.perf_counter_ns()
+            if k >= warmup:
+                ours.append(t2 - t0)
+                t_dyn.append(t1 - t0)
+                t_solve.append(diag.solve_time_s)
+                levels[diag.fallback_level] += 1
+                n_passive += int(diag.passive)
+                for name in diag.active_constraints:
+                    active_count[name] = active_count.get(name, 0) + 1
+                j = k - warmup
+                if j < cvxpy_iterations or j < cvxpy_rebuild_iterations:
+                    t3 = time.perf_counter_ns()
+                    s2 = dyn.compute(q, dq)
+                    prob = qp.assemble(s2)
+                    if cvx_qp is None:
+                        cvx_qp = _CvxpyQP(prob, cfg, cvxpy_solver)
+                        cvx_qp.solve(prob)  # first solve compiles; not timed
+                        t3 = time.perf_counter_ns()
+                        s2 = dyn.compute(q, dq)
+                        prob = qp.assemble(s2)
+                    if j < cvxpy_iterations:
+                        t4 = time.perf_counter_ns()
+                        tau_c = cvx_qp.solve(prob)
+                        t5 = time.perf_counter_ns()
+                        cvx.append(t5 - t3)
+                        cvx_solve.append(t5 - t4)
+                        diffs.append(float(np.max(np.abs(tau_c - tau))))
+                    if j < cvxpy_rebuild_iterations:
+                        t6 = time.perf_counter_ns()
+                        s3 = dyn.compute(q, dq)
+                        prob = qp.assemble(s3)
+                        cvx_qp.solve_rebuilt(prob)
+                        rebuild.append(time.perf_counter_ns() - t6)
+            ddq = dyn.forward_dynamics(q, dq, tau)
+            dq = dq + dt * ddq
+            q = q + dt * dq
+    finally:
+        if gc_was:
+            gc.enable()
+    s_ours = _stats(ours)
+    s_cvx = _stats(cvx)
+    s_reb = _stats(rebuild)
+    solve_med = float(np.median(t_solve)) * 1e6 if t_solve else float("nan")
+    dyn_med = float(np.median(t_dyn)) / 1e3 if t_dyn else float("nan")
+    cvx_solve_med = _stats(cvx_solve)["median_us"]
+    med = s_ours["median_us"]
+    ratio = s_cvx["median_us"] / med
+    res: dict[str, Any] = {
+        "robot": "panda",
+        "iterations": iterations,
+        "control_rate_hz": 1.0 / dt,
+        "solver": qp.solver_name,
+        "evaluators": desc,
+        "constraints": [b.name for b in qp.barriers] + ["torque_limits"],
+        "qp_size": {
+            "variables": qp.n + (qp._layout.ms if qp._layout else 0),
+            "rows": qp._layout.m if qp._layout else 0,
+        },
+        "step_median_us": med,
+        "step_p99_us": s_ours["p99_us"],
+        "step_mean_us": s_ours["mean_us"],
+        "breakdown_median_us": {
+            "dynamics": dyn_med,
+            "qp_solve": solve_med,
+            "law_constraints_assembly_diagnostics": med - dyn_med - solve_med,
+        },
+        "cvxpy": {
+            "solver": cvxpy_solver,
+            "step_median_us": s_cvx["median_us"],
+            "step_p99_us": s_cvx["p99_us"],
+            "solve_median_us": cvx_solve_med,
+            "n": s_cvx["n"],
+        },
+        "cvxpy_rebuild": {
+            "solver": cvxpy_solver,
+            "step_median_us": s_reb["median_us"],
+            "step_p99_us": s_reb["p99_us"],
+            "n": s_reb["n"],
+        },
+        "ratios": {
+            "step_vs_cvxpy": ratio,
+            "step_vs_cvxpy_rebuild": s_reb["median_us"] / med,
+            "qp_solve_vs_cvxpy": cvx_solve_med / solve_med,
+        },
+        "max_abs_tau_diff_Nm": max(diffs) if diffs else float("nan"),
+        "fallback_levels": {str(i): int(v) for i, v in enumerate(levels)},
+        "passive_fraction": n_passive / max(iterations, 1),
+        "active_fraction": {k: v / max(iterations, 1) for k, v in sorted(active_count.items())},
+        "gc_disabled_while_timing": True,
+        "cpu_count": os.cpu_count(),
+        "targets": {"step_median_us_max": TARGET_MEDIAN_US, "step_vs_cvxpy_min": TARGET_RATIO},
+        "meets_targets": bool(med <= TARGET_MEDIAN_US and ratio >= TARGET_RATIO),
+    }
+    return res

@@ -1,0 +1,131 @@
+"""``bench evaluator``: value + gradient + Hessian, closed-form numpy vs torch autograd.
+
+Same network weights, same run. The baseline is what the reference implementation does:
+``torch.autograd.functional.hessian`` (plus a jacobian for the gradient) on the torch network on
+CPU, float32, one configuration at a time; for batches, ``torch.func.vmap`` over
+``torch.func.hessian`` (the fastest autograd path). SCA: Γ(q). JSDF: Γ(q, x) for every link,
+∂/∂q and ∂²/∂q² (structured model: per-link networks composed with FK in torch).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import torch
+
+from boundary_learn.export.jsdf import StructuredJSDF
+from boundary_learn.export.mlp import MLPWeights
+from boundary_learn.training.torch_fk import torch_forward
+
+
+def _torch_mlp(net: MLPWeights, dtype: torch.dtype) -> Callable[[torch.Tensor], torch.Tensor]:
+    ws = [torch.tensor(w, dtype=dtype) for w in net.weights]
+    bs = [torch.tensor(b, dtype=dtype) for b in net.biases]
+
+    def f(x: torch.Tensor) -> torch.Tensor:
+        for w, b in zip(ws[:-1], bs[:-1], strict=True):
+            x = torch.tanh(x @ w.T + b)
+        return x @ ws[-1].T + bs[-1]
+
+    return f
+
+
+def _median_us(fn: Callable[[], Any], repeats: int, min_time: float = 0.3) -> float:
+    fn()
+    times = []
+    t_end = time.perf_counter() + min_time
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+        if len(times) >= 5 and time.perf_counter() > t_end:
+            break
+    return float(np.median(times) * 1e6)
+
+
+def torch_structured(model: StructuredJSDF, dtype: torch.dtype
+                     ) -> Callable[[torch.Tensor, torch.Tensor], torch.Tensor]:
+    """Torch version of a structured JSDF model Γ(q, x) → (L,) for single q (n,), x (3,)."""
+    nets = [_torch_mlp(n, dtype) for n in model.nets]
+    base = torch.tensor(model.base, dtype=dtype)
+    idx = model.link_idx
+
+    def f(q: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        tf = torch_forward(model.tree, q[None], idx)[0]
+        out = []
+        for i, net in enumerate(nets):
+            p = tf[i, :3, :3].T @ (x - tf[i, :3, 3])
+            v = net(p)[0]
+            if base[i, 3] > 0:
+                v = v + torch.sqrt(((p - base[i, :3]) ** 2).sum() + base[i, 3] ** 2) - base[i, 4]
+            out.append(v)
+        return torch.stack(out)
+
+    return f
+
+
+def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
+        seed: int = 0) -> dict[str, Any]:
+    """Time ours vs autograd for the given loaded models (SCAModel, StructuredJSDF)."""
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(seed)
+    q1 = rng.uniform(sca.lower, sca.upper)
+    qb = rng.uniform(sca.lower, sca.upper, size=(batch, sca.n_joints))
+    res: dict[str, Any] = {"batch": batch, "torch_threads": 1, "torch_dtype": "float32"}
+    f = _torch_mlp(sca.net, torch.float32)
+
+    def sca_f(q: torch.Tensor) -> torch.Tensor:
+        return f(q[None])[0, 0]
+
+    qt = torch.tensor(q1, dtype=torch.float32)
+
+    def torch_single() -> None:
+        sca_f(qt)
+        torch.autograd.functional.jacobian(sca_f, qt)
+        torch.autograd.functional.hessian(sca_f, qt)
+
+    res["sca_single_ours_us"] = _median_us(lambda: sca.evaluate(q1), repeats)
+    res["sca_single_autograd_us"] = _median_us(torch_single, repeats)
+    qbt = torch.tensor(qb, dtype=torch.float32)
+    hess_v = torch.func.vmap(torch.func.hessian(sca_f))
+    grad_v = torch.func.vmap(torch.func.grad(sca_f))
+    res["sca_batch_ours_us_per_q"] = _median_us(lambda: sca.evaluate(qb), 5) / batch
+    res["sca_batch_autograd_us_per_q"] = _median_us(
+        lambda: (f(qbt), grad_v(qbt), hess_v(qbt)), 5) / batch
+    # JSDF: one (q, x), all links.
+    x1 = np.array([0.4, -0.2, 0.5])
+    jf = torch_structured(jsdf, torch.float32) if isinstance(jsdf, StructuredJSDF) else None
+    if jf is not None:
+        xt = torch.tensor(x1, dtype=torch.float32)
+
+        def jsdf_single() -> None:
+            jf(qt, xt)
+            torch.autograd.functional.jacobian(lambda z: jf(z, xt), qt)
+            torch.autograd.functional.hessian(lambda z: jf(z, xt).sum(), qt)  # one link's worth
+            for i in range(jsdf.n_links - 1):
+                torch.autograd.functional.hessian(lambda z, i=i: jf(z, xt)[i], qt)
+
+        res["jsdf_single_ours_us"] = _median_us(lambda: jsdf.evaluate(q1, x1), repeats)
+        res["jsdf_single_autograd_us"] = _median_us(jsdf_single, max(5, repeats // 20))
+        nb = min(batch, 2000)
+        xb = rng.uniform(-0.6, 0.8, size=(nb, 3))
+        res["jsdf_batch"] = nb
+        res["jsdf_batch_ours_us_per_q"] = _median_us(lambda: jsdf.evaluate(qb[:nb], xb), 3) / nb
+        jh = torch.func.vmap(torch.func.jacfwd(torch.func.jacrev(jf)), in_dims=(0, 0))
+        qbt2 = torch.tensor(qb[:nb], dtype=torch.float32)
+        xbt = torch.tensor(xb, dtype=torch.float32)
+        res["jsdf_batch_autograd_us_per_q"] = _median_us(lambda: jh(qbt2, xbt), 3) / nb
+    res["ratios"] = {
+        "sca_single_vs_autograd": res["sca_single_autograd_us"] / res["sca_single_ours_us"],
+        "sca_batch_vs_autograd": res["sca_batch_autograd_us_per_q"]
+        / res["sca_batch_ours_us_per_q"],
+    }
+    if jf is not None:
+        res["ratios"]["jsdf_single_vs_autograd"] = (
+            res["jsdf_single_autograd_us"] / res["jsdf_single_ours_us"])
+        res["ratios"]["jsdf_batch_vs_autograd"] = (
+            res["jsdf_batch_autograd_us_per_q"] / res["jsdf_batch_ours_us_per_q"])
+    return res

@@ -1,0 +1,321 @@
+"""JSDF data: exact signed distances from 3-D points to every link, as a function of q.
+
+Γᵢ(q, x) is the signed distance (m, negative inside) from the world point x to the surface of
+link body i with the robot at q. Each body is rigid, so Γᵢ(q, x) = sdfᵢ(Tᵢ(q)⁻¹ x) with sdfᵢ the
+exact signed distance to its static collision mesh (:class:`~boundary_learn.geometry.MeshSDF`).
+
+Bodies: every collision link, except that links attached by a *locked* joint (the Panda fingers,
+fixed closed) are merged into their parent body (the hand); the distance to a merged body is the
+minimum over its pieces (exact outside; inside, the depth in the deepest piece).
+
+Query points, per configuration and per body (fractions configurable, recorded):
+``inside`` the body; ``near`` the surface (|d| ≤ ``near_band_m``, denser close to it: offsets
+along the surface normal with |offset| = band · u², u uniform); ``box`` in the body's bounding box
+inflated by ``box_margin_m``; ``far`` uniform in the workspace box. Configurations are uniform in
+the joint range widened by ``joint_margin`` (a fraction of the range).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import trimesh
+
+from boundary_learn.dataset.store import DatasetWriter, load_dataset
+from boundary_learn.errors import ConfigError
+from boundary_learn.geometry import MeshSDF
+from boundary_learn.robot.model import RobotModel, RobotSpec
+from boundary_learn.sampling.parallel import run_shards
+
+WORKSPACE_BOX_M = ((-1.0, -1.0, -0.2), (1.0, 1.0, 1.3))
+
+
+@dataclass(frozen=True)
+class JsdfSamplerConfig:
+    """What determines a JSDF dataset (copied into its manifest).
+
+    Attributes:
+        configs: number of configurations.
+        points_per_config: query points per configuration (rows = configs × points).
+        seed: master seed; shard i uses ``SeedSequence([seed, i])``.
+        configs_per_shard: configurations per shard.
+        joint_margin: widen each joint range by this fraction on both sides.
+        frac_inside, frac_near, frac_box, frac_far: query-point mix (sums to 1).
+        near_band_m: half-width of the near-surface band (m).
+        box_margin_m: inflation of each body's bounding box (m).
+        workspace_box_m: (low, high) corners of the far-point box (m, world frame).
+    """
+
+    configs: int = 5000
+    points_per_config: int = 1000
+    seed: int = 0
+    configs_per_shard: int = 100
+    joint_margin: float = 0.05
+    frac_inside: float = 0.10
+    frac_near: float = 0.45
+    frac_box: float = 0.25
+    frac_far: float = 0.20
+    near_band_m: float = 0.03
+    box_margin_m: float = 0.10
+    workspace_box_m: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+        WORKSPACE_BOX_M
+    )
+
+    def validate(self) -> None:
+        if self.configs <= 0:
+            raise ConfigError(f"--configs must be positive, got {self.configs}")
+        if self.points_per_config <= 0:
+            raise ConfigError(
+                f"--points-per-config must be positive, got {self.points_per_config}"
+            )
+        if self.configs_per_shard <= 0:
+            raise ConfigError("configurations per shard must be positive")
+        fr = (self.frac_inside, self.frac_near, self.frac_box, self.frac_far)
+        if min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-9:
+            raise ConfigError(f"point-mix fractions must be >= 0 and sum to 1, got {fr}")
+        if self.near_band_m <= 0 or self.box_margin_m < 0 or self.joint_margin < 0:
+            raise ConfigError("near band must be > 0; box margin and joint margin >= 0")
+        lo, hi = np.asarray(self.workspace_box_m[0]), np.asarray(self.workspace_box_m[1])
+        if np.any(hi <= lo):
+            raise ConfigError("workspace box: high must exceed low on every axis")
+
+    @property
+    def n_shards(self) -> int:
+        return -(-self.configs // self.configs_per_shard)
+
+    def shard_configs(self, index: int) -> int:
+        return min(self.configs_per_shard, self.configs - index * self.configs_per_shard)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["workspace_box_m"] = [list(c) for c in self.workspace_box_m]
+        return d
+
+
+def jsdf_bodies(robot: RobotModel) -> dict[str, list[str]]:
+    """Body name → collision links merged into it (locked-joint children join their parent)."""
+    tree = robot.tree
+    locked = set(robot.spec.locked_joints)
+    bodies: dict[str, list[str]] = {}
+    for name in robot.collision_links:
+        i = tree.link_index(name)
+        owner = name
+        while tree.joint_names[i] in locked and tree.parent[i] >= 0:
+            i = int(tree.parent[i])
+            owner = tree.link_names[i]
+        bodies.setdefault(owner, []).append(name)
+    missing = [b for b in bodies if b not in robot.geometry]
+    if missing:
+        raise ConfigError(f"merged bodies without own geometry: {missing}")
+    return bodies
+
+
+@dataclass
+class BodyGeometry:
+    """One JSDF body in its own frame: SDF pieces, surface samples, bounding box."""
+
+    name: str
+    pieces: list[MeshSDF]
+    mesh: trimesh.Trimesh
+    surface: np.ndarray
+    normals: np.ndarray
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+    piece_boxes: list[tuple[np.ndarray, np.ndarray]]
+
+    def sdf(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance (m) of body-frame points: min over pieces, each evaluated only where
+        it can lower the result (outside a piece's box, its distance is ≥ the box distance)."""
+        d = np.asarray(self.pieces[0](p), dtype=np.float64)
+        for s, (lo, hi) in zip(self.pieces[1:], self.piece_boxes[1:], strict=True):
+            gap = np.maximum(np.maximum(lo - p, p - hi), 0.0)
+            lb = np.where(np.all((p >= lo) & (p <= hi), axis=1), -np.inf,
+                          np.linalg.norm(gap, axis=1))
+            sel = lb < d
+            if sel.any():
+                d[sel] = np.minimum(d[sel], s(p[sel]))
+        return d
+
+
+def body_geometry(robot: RobotModel, n_threads: int = 1,
+                  n_surface: int = 20_000) -> list[BodyGeometry]:
+    """Geometry of every JSDF body, in the body frame (pieces of merged links re-expressed)."""
+    out = []
+    bodies = jsdf_bodies(robot)
+    zero = np.zeros(robot.n_joints)
+    for owner, members in bodies.items():
+        t_owner = robot.fk(zero, [owner])[0]
+        meshes = []
+        for mname in members:
+            rel = np.linalg.inv(t_owner) @ robot.fk(zero, [mname])[0]
+            for piece in robot.geometry[mname].pieces:
+                meshes.append(piece.copy().apply_transform(rel))
+        merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+        rng = np.random.default_rng(0)
+        pts, fidx = trimesh.sample.sample_surface(merged, n_surface, seed=rng)
+        out.append(BodyGeometry(
+            name=owner,
+            pieces=[MeshSDF.from_trimesh(m, n_threads=n_threads) for m in meshes],
+            mesh=merged,
+            surface=np.asarray(pts),
+            normals=np.asarray(merged.face_normals[fidx]),
+            box_lo=merged.bounds[0].copy(),
+            box_hi=merged.bounds[1].copy(),
+            piece_boxes=[(m.bounds[0].copy(), m.bounds[1].copy()) for m in meshes],
+        ))
+    return out
+
+
+@dataclass
+class _Ctx:
+    robot: RobotModel
+    cfg: JsdfSamplerConfig
+    bodies: list[BodyGeometry]
+    body_idx: list[int]
+
+
+def _init(spec: RobotSpec, cfg: JsdfSamplerConfig) -> _Ctx:
+    robot = RobotModel(spec)
+    bodies = body_geometry(robot)
+    return _Ctx(robot, cfg, bodies, [robot.tree.link_index(b.name) for b in bodies])
+
+
+def _split(n: int, fracs: tuple[float, ...]) -> list[int]:
+    counts = [int(np.floor(n * f)) for f in fracs]
+    counts[1] += n - sum(counts)  # remainder to the near band
+    return counts
+
+
+def _local_points(cfg: JsdfSamplerConfig, b: BodyGeometry, n_in: int, n_near: int, n_box: int,
+                  rng: np.random.Generator) -> np.ndarray:
+    """(n_in + n_near + n_box, 3) points in the body frame: inside, near-surface, box."""
+    parts = []
+    if n_in:
+        got: list[np.ndarray] = []
+        have = 0
+        while have < n_in:
+            cand = rng.uniform(b.box_lo, b.box_hi, size=(max(256, 3 * (n_in - have)), 3))
+            inside = cand[b.sdf(cand) < 0]
+            got.append(inside)
+            have += len(inside)
+        parts.append(np.concatenate(got)[:n_in])
+    if n_near:
+        k = rng.integers(0, len(b.surface), size=n_near)
+        mag = cfg.near_band_m * rng.random(n_near) ** 2
+        sign = np.where(rng.random(n_near) < 0.5, -1.0, 1.0)
+        parts.append(b.surface[k] + (sign * mag)[:, None] * b.normals[k])
+    if n_box:
+        m = cfg.box_margin_m
+        parts.append(rng.uniform(b.box_lo - m, b.box_hi + m, size=(n_box, 3)))
+    return np.concatenate(parts) if parts else np.empty((0, 3))
+
+
+def generate_jsdf_shard(ctx: _Ctx, index: int) -> dict[str, np.ndarray]:
+    """Rows of shard ``index``: every configuration's points and their distances to all bodies."""
+    cfg, robot = ctx.cfg, ctx.robot
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+    n_c = cfg.shard_configs(index)
+    q = robot.sample_uniform(rng, n_c, margin=cfg.joint_margin)
+    tfs = robot.tree.forward(q, ctx.body_idx)  # (C, L, 4, 4)
+    n_b = len(ctx.bodies)
+    ppc = cfg.points_per_config
+    per_body = [ppc // n_b + (1 if i < ppc % n_b else 0) for i in range(n_b)]
+    pts = np.empty((n_c, ppc, 3))
+    lo, hi = cfg.workspace_box_m
+    start = 0
+    for i, b in enumerate(ctx.bodies):
+        n_in, n_near, n_box, n_far = _split(
+            per_body[i], (cfg.frac_inside, cfg.frac_near, cfg.frac_box, cfg.frac_far)
+        )
+        k_loc = n_in + n_near + n_box
+        loc = _local_points(cfg, b, n_c * n_in, n_c * n_near, n_c * n_box, rng)
+        # Regroup so each configuration gets its share of every kind, then pose in the world.
+        groups = np.split(loc, [n_c * n_in, n_c * (n_in + n_near)])
+        loc_c = np.concatenate(
+            [g.reshape(n_c, -1, 3) for g, k in zip(groups, (n_in, n_near, n_box), strict=True)
+             if k], axis=1
+        ) if k_loc else np.empty((n_c, 0, 3))
+        r, t = tfs[:, i, :3, :3], tfs[:, i, :3, 3]
+        pts[:, start : start + k_loc] = np.einsum("cij,cpj->cpi", r, loc_c) + t[:, None, :]
+        pts[:, start + k_loc : start + per_body[i]] = rng.uniform(lo, hi, size=(n_c, n_far, 3))
+        start += per_body[i]
+    dist = np.empty((n_c, ppc, n_b))
+    for i, b in enumerate(ctx.bodies):
+        r, t = tfs[:, i, :3, :3], tfs[:, i, :3, 3]
+        local = np.einsum("cki,cpk->cpi", r, pts - t[:, None, :])
+        dist[:, :, i] = b.sdf(local.reshape(-1, 3)).reshape(n_c, -1)
+    rows = n_c * ppc
+    return {
+        "q": np.repeat(q, ppc, axis=0),
+        "points": pts.reshape(rows, 3),
+        "distances": dist.reshape(rows, n_b),
+    }
+
+
+def jsdf_fields(robot: RobotModel, n_bodies: int) -> list[dict[str, Any]]:
+    return [
+        {"name": "q", "dtype": "<f8", "shape": [robot.n_joints], "unit": "rad"},
+        {"name": "points", "dtype": "<f8", "shape": [3], "unit": "m (world frame)"},
+        {"name": "distances", "dtype": "<f8", "shape": [n_bodies],
+         "unit": "m (signed, negative inside)"},
+    ]
+
+
+HIST_EDGES_M = (-np.inf, 0.0, 0.01, 0.03, 0.10, 0.30, np.inf)
+HIST_LABELS = ("<0 (inside)", "0–1 cm", "1–3 cm", "3–10 cm", "10–30 cm", "≥30 cm")
+
+
+def sample_jsdf(
+    robot: RobotModel,
+    cfg: JsdfSamplerConfig,
+    out: str | Path,
+    *,
+    workers: int = 1,
+    on_shard: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Generate (or resume) a JSDF dataset in ``out``; return the summary."""
+    cfg.validate()
+    bodies = list(jsdf_bodies(robot))
+    writer = DatasetWriter(
+        Path(out),
+        kind="jsdf",
+        robot=robot.identity(),
+        config={"sampler": cfg.to_dict(), "bodies": jsdf_bodies(robot)},
+        fields=jsdf_fields(robot, len(bodies)),
+        n_shards=cfg.n_shards,
+    )
+    writer.manifest["link_names"] = bodies
+    total = cfg.configs * cfg.points_per_config
+    done = sum(s["rows"] for s in writer.manifest["shards"])
+    if on_shard:
+        on_shard(done, total)
+    t0 = time.perf_counter()
+    new = 0
+    for index, cols in run_shards(generate_jsdf_shard, writer.pending(), init=_init,
+                                  init_args=(robot.spec, cfg), workers=workers):
+        writer.write_shard(index, cols)
+        new += len(cols["q"])
+        done += len(cols["q"])
+        if on_shard:
+            on_shard(done, total)
+    elapsed = time.perf_counter() - t0
+    ds = load_dataset(out, allow_incomplete=True, verify=False)
+    d = np.asarray(ds.distances)
+    hist = {
+        name: {lab: int(c) for lab, c in zip(
+            HIST_LABELS, np.histogram(d[:, i], bins=HIST_EDGES_M)[0], strict=True)}
+        for i, name in enumerate(bodies)
+    }
+    counts = {"rows": int(len(ds)), "configs": cfg.configs, "links": len(bodies),
+              "distance_histogram_per_link": hist}
+    writer.finish(counts)
+    return {
+        **counts, "out": str(out), "new_rows": new, "seconds": elapsed,
+        "rows_per_second": new / elapsed if new and elapsed > 0 else None,
+        "distances_per_second": new * len(bodies) / elapsed if new and elapsed > 0 else None,
+    }
