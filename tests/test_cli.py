@@ -134,3 +134,34 @@ def test_bench_sampling_json():
         assert res["ratios"][k] > 0
     assert res["agreement"]["labels_ours_vs_coal"] == 1.0
     assert res["agreement"]["labels_ours_vs_naive"] == 1.0
+
+
+@pytest.mark.slow
+def test_bench_jsdf_json():
+    r = run("bench", "jsdf", "--n-points", "3000", "--n-baseline", "200", "--json")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.output)
+    assert set(res["ratios"]) >= {"ours_vs_trimesh", "ours_vs_fcl"}
+    assert res["ratios"]["ours_vs_trimesh"] > 1.0
+    for v in res["per_link"].values():
+        assert v["max_abs_diff_m"]["trimesh_bruteforce_unsigned"] < 1e-9
+
+
+def test_train_and_evaluate_cli(tmp_path):
+    data = tmp_path / "d"
+    assert run("sample", "self-collision", "--n", "2000", "--strategy", "boundary", "--out",
+               str(data), "--workers", "1", "--shard-size", "1000").exit_code == 0
+    model = tmp_path / "m.npz"
+    r = run("train", "sca", "--data", str(data), "--out", str(model), "--arch", "16,16",
+            "--epochs", "2", "--device", "cpu")
+    assert r.exit_code == 0, r.output
+    r = run("evaluate", str(model), "--data", str(data), "--json")
+    assert r.exit_code == 0, r.output
+    assert "near_boundary" in json.loads(r.output)
+    _assert_user_error(run("train", "sca", "--data", str(data), "--out", str(model),
+                           "--arch", "16,x"), "--arch")
+    _assert_user_error(run("evaluate", str(tmp_path / "none.npz"), "--data", str(data)),
+                       "model file not found")
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    _assert_user_error(run("evaluate", str(bad), "--data", str(data)), "not a readable")

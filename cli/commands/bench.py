@@ -103,3 +103,32 @@ def controller(
     console.print(f"max |τ_ours − τ_cvxpy|: {res['max_abs_tau_diff_Nm']:.2e} N·m; "
                   f"fallback levels: {res['fallback_levels']}; meets targets: "
                   f"{res['meets_targets']}")
+
+
+@app.command("jsdf")
+@guard
+def jsdf(
+    n_points: Annotated[int, typer.Option(min=1000, help="Points per link (ours).")] = 50_000,
+    n_baseline: Annotated[int, typer.Option(min=100, help="Points per link (baselines).")] = 2000,
+    workers: Annotated[int, typer.Option(min=1, help="Processes for the dataset timing.")] = 2,
+    robot: RobotOpt = "panda",
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Signed point-link distances/s: ours vs trimesh vs python-fcl, plus dataset throughput."""
+    from boundary_learn.bench import jsdf as b
+    from boundary_learn.robot import load_robot
+
+    res = b.run(load_robot(robot), n_points=n_points, n_baseline=n_baseline, workers=workers)
+    if as_json:
+        print_json(res)
+        return
+    t = Table("method", "point-link distances / s", title=f"signed distances ({robot})")
+    for k, v in res["point_link_distances_per_second"].items():
+        t.add_row(k, f"{v:,.0f}")
+    console.print(t)
+    for k, v in res["ratios"].items():
+        console.print(f"{k}: [bold]{v:.1f}×[/]")
+    d = res["dataset"]
+    console.print(f"dataset generation ({d['workers']} workers): "
+                  f"{d['point_link_distances_per_second']:,.0f} distances/s → 5000 × 1000 × "
+                  f"{d['links']} in ~{d['projected_5000x1000_seconds']:.0f} s")
