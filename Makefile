@@ -21,7 +21,7 @@ demo: $(STAMP)
 	$(VENV)/bin/boundary-learn demo --out $(DEMO_OUT)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check boundary_learn cli tests
+	$(VENV)/bin/ruff check boundary_learn cli tests tools
 	$(VENV)/bin/mypy
 
 typecheck: lint
