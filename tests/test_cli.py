@@ -7,8 +7,9 @@ import subprocess
 import sys
 
 import pytest
-from boundary_learn_cli.main import app
 from typer.testing import CliRunner
+
+from boundary_learn_cli.main import app
 
 runner = CliRunner()
 

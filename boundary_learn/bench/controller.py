@@ -23,9 +23,11 @@ Timed, per control step (``time.perf_counter_ns``, garbage collector paused duri
 * ``cvxpy_rebuild`` — as above but the CVXPY problem is rebuilt each step, as a simulation script
   typically does (fewer iterations).
 
-CVXPY runs as a shadow on the first ``cvxpy_iterations`` states of the same run; its τ is compared
-with ours (``max_abs_tau_diff_Nm``). Times drift 10–40 % on a loaded machine; ratios are from the
-same run.
+Ours runs first, in closed loop (the plant step is outside the timed region); the first
+``cvxpy_iterations`` states of that run are then replayed through the CVXPY paths, and CVXPY's τ is
+compared with ours (``max_abs_tau_diff_Nm``). ``step_median_cpu_us`` is the same step in thread CPU
+time (excludes time the process was descheduled by other jobs). Times drift 10–40 % on a loaded
+machine; ratios are from the same run.
 """
 
 from __future__ import annotations
@@ -128,7 +130,7 @@ class _CvxpyQP:
             self.tau <= prob.ub[:n],
         ]
         self.problem = cp.Problem(cp.Minimize(obj), cons)
-        if not self.problem.is_dcp(dpp=True):  # pragma: no cover
+        if not self.problem.is_dpp():  # pragma: no cover
             raise RuntimeError("CVXPY baseline is not DPP")
         self.solver = solver
         self.w_task = cfg.w_task
@@ -217,63 +219,68 @@ def run(
     dt = 1e-3
     q = PANDA_HOME + 0.01 * rng.standard_normal(7)
     dq = np.zeros(7)
+    if iterations < 1 or cvxpy_iterations < 1:
+        raise ValueError("iterations and cvxpy_iterations must be >= 1")
     ours: list[int] = []
+    ours_cpu: list[int] = []
     t_dyn: list[int] = []
     t_solve: list[float] = []
-    cvx: list[int] = []
-    cvx_solve: list[int] = []
-    rebuild: list[int] = []
-    diffs: list[float] = []
     levels = np.zeros(3, dtype=int)
     n_passive = 0
     active_count: dict[str, int] = {}
-    cvx_qp: _CvxpyQP | None = None
+    n_shadow = max(cvxpy_iterations, cvxpy_rebuild_iterations)
+    recorded: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     total = warmup + iterations
     gc_was = gc.isenabled()
     gc.collect()
     gc.disable()
     try:
+        # 1) ours, closed loop; the plant step is outside the timed region
         for k in range(total):
+            c0 = time.thread_time_ns()
             t0 = time.perf_counter_ns()
             state = dyn.compute(q, dq)
             t1 = time.perf_counter_ns()
             tau, diag = qp.step(state)
             t2 = time.perf_counter_ns()
+            c1 = time.thread_time_ns()
             if k >= warmup:
                 ours.append(t2 - t0)
+                ours_cpu.append(c1 - c0)
                 t_dyn.append(t1 - t0)
                 t_solve.append(diag.solve_time_s)
                 levels[diag.fallback_level] += 1
                 n_passive += int(diag.passive)
                 for name in diag.active_constraints:
                     active_count[name] = active_count.get(name, 0) + 1
-                j = k - warmup
-                if j < cvxpy_iterations or j < cvxpy_rebuild_iterations:
-                    t3 = time.perf_counter_ns()
-                    s2 = dyn.compute(q, dq)
-                    prob = qp.assemble(s2)
-                    if cvx_qp is None:
-                        cvx_qp = _CvxpyQP(prob, cfg, cvxpy_solver)
-                        cvx_qp.solve(prob)  # first solve compiles; not timed
-                        t3 = time.perf_counter_ns()
-                        s2 = dyn.compute(q, dq)
-                        prob = qp.assemble(s2)
-                    if j < cvxpy_iterations:
-                        t4 = time.perf_counter_ns()
-                        tau_c = cvx_qp.solve(prob)
-                        t5 = time.perf_counter_ns()
-                        cvx.append(t5 - t3)
-                        cvx_solve.append(t5 - t4)
-                        diffs.append(float(np.max(np.abs(tau_c - tau))))
-                    if j < cvxpy_rebuild_iterations:
-                        t6 = time.perf_counter_ns()
-                        s3 = dyn.compute(q, dq)
-                        prob = qp.assemble(s3)
-                        cvx_qp.solve_rebuilt(prob)
-                        rebuild.append(time.perf_counter_ns() - t6)
+                if len(recorded) < n_shadow:
+                    recorded.append((q.copy(), dq.copy(), tau.copy()))
             ddq = dyn.forward_dynamics(q, dq, tau)
             dq = dq + dt * ddq
             q = q + dt * dq
+        # 2) CVXPY on the same states (same dynamics + constraint evaluation, then CVXPY)
+        cvx: list[int] = []
+        cvx_solve: list[int] = []
+        rebuild: list[int] = []
+        diffs: list[float] = []
+        qp.reset()
+        prob = qp.assemble(dyn.compute(*recorded[0][:2]))
+        cvx_qp = _CvxpyQP(prob, cfg, cvxpy_solver)
+        cvx_qp.solve(prob)  # compiles the parametrised problem once (not timed)
+        for j, (qj, dqj, tau_j) in enumerate(recorded):
+            if j < cvxpy_iterations:
+                t3 = time.perf_counter_ns()
+                prob = qp.assemble(dyn.compute(qj, dqj))
+                t4 = time.perf_counter_ns()
+                tau_c = cvx_qp.solve(prob)
+                t5 = time.perf_counter_ns()
+                cvx.append(t5 - t3)
+                cvx_solve.append(t5 - t4)
+                diffs.append(float(np.max(np.abs(tau_c - tau_j))))
+            if j < cvxpy_rebuild_iterations:
+                t6 = time.perf_counter_ns()
+                cvx_qp.solve_rebuilt(qp.assemble(dyn.compute(qj, dqj)))
+                rebuild.append(time.perf_counter_ns() - t6)
     finally:
         if gc_was:
             gc.enable()
@@ -299,6 +306,7 @@ def run(
         "step_median_us": med,
         "step_p99_us": s_ours["p99_us"],
         "step_mean_us": s_ours["mean_us"],
+        "step_median_cpu_us": float(np.median(ours_cpu)) / 1e3,
         "breakdown_median_us": {
             "dynamics": dyn_med,
             "qp_solve": solve_med,

@@ -168,7 +168,6 @@ class StructuredJSDF(JSDFModel):
             self.stacked = None
 
     def _all(self, qb: np.ndarray, xb: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
-        bsz, n = qb.shape
         tf = self.tree.forward(qb)  # (B, Lt, 4, 4)
         tl = tf[:, self.link_idx]  # (B, L, 4, 4)
         rot, tr = tl[..., :3, :3], tl[..., :3, 3]
@@ -204,7 +203,7 @@ class StructuredJSDF(JSDFModel):
         gw = np.einsum("blij,lbj->bli", rot, gp)  # world gradient ∇ₓΓ (B, L, 3)
         grad = -np.einsum("bli,bji->blj", gw, u) * self.mask
         if order == 1:
-            return val, grad, None, gw
+            return val, grad, None, gw  # type: ignore[return-value]
         assert hp is not None
         jp = -np.einsum("blki,bjk->blij", rot, u) * self.mask[None, :, None, :]  # (B, L, 3, n)
         h1 = np.swapaxes(jp, -1, -2) @ np.swapaxes(hp, 0, 1) @ jp

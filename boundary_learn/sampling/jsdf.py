@@ -156,6 +156,7 @@ def body_geometry(robot: RobotModel, n_threads: int = 1,
             for piece in robot.geometry[mname].pieces:
                 meshes.append(piece.copy().apply_transform(rel))
         merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
+        assert isinstance(merged, trimesh.Trimesh)
         rng = np.random.default_rng(0)
         pts, fidx = trimesh.sample.sample_surface(merged, n_surface, seed=rng)
         out.append(BodyGeometry(
@@ -311,7 +312,7 @@ def sample_jsdf(
             HIST_LABELS, np.histogram(d[:, i], bins=HIST_EDGES_M)[0], strict=True)}
         for i, name in enumerate(bodies)
     }
-    counts = {"rows": int(len(ds)), "configs": cfg.configs, "links": len(bodies),
+    counts = {"rows": len(ds), "configs": cfg.configs, "links": len(bodies),
               "distance_histogram_per_link": hist}
     writer.finish(counts)
     return {

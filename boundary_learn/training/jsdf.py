@@ -205,6 +205,17 @@ def _write(model: StructuredJSDF | MonolithicJSDF, out: Path) -> None:
     write_model_file(out, arrays, model.meta)
 
 
+def _tagged(progress: Any, name: str) -> Any:
+    """Epoch callback that adds the link name to the metrics (None if no progress callback)."""
+    if progress is None:
+        return None
+
+    def cb(state: Any, metrics: dict[str, Any]) -> None:
+        progress(state, {"link": name, **metrics})
+
+    return cb
+
+
 def _weighted_mse(pred: torch.Tensor, target: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return (w * (pred - target) ** 2).mean()
 
@@ -264,8 +275,7 @@ def _train_structured(robot: RobotModel, links: list[str], ds: Any, q: np.ndarra
             net, loss_fn, (pt, yt, wt), val_metric, loop,
             checkpoint=out.with_name(f"{out.name}.{name}.ckpt.npz"),
             config_for_ckpt=ck_cfg,
-            on_epoch=(lambda s, m, name=name: progress(s, {"link": name, **m}))
-            if progress else None,
+            on_epoch=_tagged(progress, name),
         )
         hist[name] = {"epochs": st.epoch, "best_epoch": st.best_epoch, "stopped": st.stopped,
                       "best_val_near_mae_m": st.best_metric, "train_rows": int(tr.sum())}

@@ -5,8 +5,9 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from boundary_learn_cli._common import RobotOpt, console, guard, print_json
 from rich.table import Table
+
+from boundary_learn_cli._common import RobotOpt, console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Benchmarks (ratios against same-run baselines).")
 
@@ -40,7 +41,9 @@ def sampling(
 @app.command("evaluator")
 @guard
 def evaluator(
-    sca_model: Annotated[str, typer.Option("--sca", help="SCA model file.")] = "models/panda_sca.npz",
+    sca_model: Annotated[
+        str, typer.Option("--sca", help="SCA model file.")
+    ] = "models/panda_sca.npz",
     jsdf_model: Annotated[
         str, typer.Option("--jsdf", help="JSDF model file.")
     ] = "models/panda_jsdf.npz",

@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from boundary_learn_cli._common import console, guard, print_json
 
 from boundary_learn.dataset import load_dataset
+from boundary_learn_cli._common import console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Inspect and verify dataset directories.")
 

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+
 from boundary_learn_cli._common import console, guard
 
 
@@ -17,11 +18,10 @@ def demo(
     workers: Annotated[int, typer.Option(min=1)] = 2,
 ) -> None:
     """Sample uniform and boundary-focused Panda self-collision datasets, summarise, plot."""
-    from boundary_learn_cli.commands.sample import print_summary
-
     from boundary_learn.robot import RobotModel
     from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
     from boundary_learn.sampling.self_collision import Strategy
+    from boundary_learn_cli.commands.sample import print_summary
 
     out.mkdir(parents=True, exist_ok=True)
     robot = RobotModel.from_preset("panda")

@@ -6,10 +6,10 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from boundary_learn_cli._common import RobotOpt, SrdfOpt, UrdfOpt, console, guard, print_json
 from rich.table import Table
 
 from boundary_learn.robot import load_robot, write_srdf
+from boundary_learn_cli._common import RobotOpt, SrdfOpt, UrdfOpt, console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Inspect a robot model and its allowed link pairs.")
 

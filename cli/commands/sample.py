@@ -6,11 +6,11 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from boundary_learn_cli._common import RobotOpt, SrdfOpt, UrdfOpt, console, guard
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
 
 from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
+from boundary_learn_cli._common import RobotOpt, SrdfOpt, UrdfOpt, console, guard
 
 app = typer.Typer(no_args_is_help=True, help="Generate labelled datasets (resumable).")
 

@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+
 from boundary_learn_cli._common import console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Train Tanh MLP boundary models; export to numpy.")

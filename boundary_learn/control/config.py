@@ -1,0 +1,116 @@
+"""Every gain, margin and weight of the controller, in one documented dataclass.
+
+Units: SI throughout (m, rad, s, N, N·m). The exponential CBF of a constraint h(q) with relative
+degree 2 is
+
+    ḧ ≥ −k₁·h − k₂·ḣ,
+
+i.e. the closed-loop "error" η = [h, ḣ] is kept above the trajectory of ÿ + k₂ẏ + k₁y = 0. Pick
+k₁ = p₁p₂, k₂ = p₁ + p₂ with real poles −p₁, −p₂ < 0 (Nguyen & Sreenath 2016); the default
+p₁ = p₂ = 10 s⁻¹ (critically damped, k₁ = 100 s⁻², k₂ = 20 s⁻¹). The condition is homogeneous in h,
+so k₁, k₂ do not depend on the units of h; the margins ε do (they are in h's units).
+A state is inside the ECBF's invariant set when h ≥ 0 and ḣ + p₁h ≥ 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+__all__ = ["ControllerConfig"]
+
+
+@dataclass
+class ControllerConfig:
+    """Configuration of the passive DS law and the R-CBF-QP.
+
+    Exponential-CBF gains (k₁ in s⁻², k₂ in s⁻¹) and margins, per constraint:
+
+    Attributes:
+        k1_jl, k2_jl, eps_jl: C1 joint limits, h± = ±(q± − q) − ε_jl; ε_jl in rad (m). Hard.
+        k1_sca, k2_sca, eps_sca: C2 self-collision, h = Γ_SCA(q) − ε_sca (ε in Γ's units). Hard.
+        k1_eca, k2_eca, eps_eca: C3 external collision, h = Γ_JSDF,i(q, c) − r − ε_eca (m). Soft.
+        k1_sa, k2_sa, eps_sa: C4 singularity, h = MI(q) − ε_sa, MI = √det(JJᵀ) in m³ for the
+            3×n position Jacobian (Panda: ≈ 0.08 m³ at the home pose, → 0 at singularities). Soft.
+
+    Slack weights (the R-CBF-QP objective adds δᵀΠδ + π·δ_SA²):
+        eca_weight: Π, per slack of C3 (scalar, or one value per link), in N² / (m/s²)² — one
+            m/s² of violated ECBF acceleration costs as much as √Π N of task-force error.
+        sa_weight: π for the C4 slack, N² / (m³/s²)².
+        hard_relax_weight: penalty on the slacks of *hard* rows, used only by fallback level 1
+            (hard rows are normalised to unit norm first, so this is per N·m of violation, squared).
+
+    Passive DS law (Kronander–Billard):
+        damping: (λ₁, λ₂, …, λ_d) eigenvalues of D = VΛVᵀ, N·s/m; λ₁ along f(x).
+        null_damping: d_N, joint damping applied in the task's nullspace, N·m·s/rad.
+        basis_min_speed: below this ‖f(x)‖ (m/s) the damping basis is frozen (last one kept).
+
+    QP objective, over τ (N·m) and slacks δ:
+        J(τ, δ) = w_task‖J⁺ᵀ(τ − τ_ref)‖² + w_joint‖τ − τ_ref‖² + δᵀΠδ + π·δ_SA².
+        w_task: weight of the task-space force error (paper eq. 24); J⁺ᵀτ is the task force τ
+            produces, and J⁺ᵀτ_ref = F + G_x, so this is the paper's ‖J⁺ᵀτ − F_c‖².
+        w_joint: small joint-space term, in m⁻²·w_task units; makes the QP strictly convex (the
+            task term has rank d < n) and steers the nullspace towards τ_ref (gravity + nullspace
+            damping).
+        pinv_damping: μ (m) in J⁺ᵀ = (JJᵀ + μ²I)⁻¹J, keeps it finite at singularities.
+
+    Other:
+        sa_curvature: how C4 gets q̇ᵀ∇²MI q̇ — ``"exact"`` from the closed-form second-order
+            kinematics in :class:`~boundary_learn.control.state.RobotState` (``Jddot``), or
+            ``"time_difference"`` (paper): (∇MI_t − ∇MI_{t−1})/Δt · q̇ with Δt = ``dt``.
+        dt: control period (s); used by the time-difference curvature only.
+        brake_gain: k_b (s⁻¹) of the last-resort braking torque τ = C q̇ + G − H·k_b·q̇, clipped to
+            the torque limits (fallback level 2).
+        passive_tol: |τ − τ_ref|∞ (N·m) below which a step counts as "passive" (τ = τ_ref).
+        active_tol: a row counts as active when its residual is within this (normalised units).
+        solver_primal_tol: primal feasibility tolerance handed to the QP back-end.
+    """
+
+    k1_jl: float = 100.0
+    k2_jl: float = 20.0
+    eps_jl: float = 0.05
+    k1_sca: float = 100.0
+    k2_sca: float = 20.0
+    eps_sca: float = 0.0
+    k1_eca: float = 100.0
+    k2_eca: float = 20.0
+    eps_eca: float = 0.02
+    k1_sa: float = 100.0
+    k2_sa: float = 20.0
+    eps_sa: float = 0.03
+    eca_weight: float | tuple[float, ...] = 1e4
+    sa_weight: float = 1e4
+    hard_relax_weight: float = 1e8
+    damping: tuple[float, ...] = (80.0, 80.0, 80.0)
+    null_damping: float = 2.0
+    basis_min_speed: float = 1e-6
+    w_task: float = 1.0
+    w_joint: float = 1e-2
+    pinv_damping: float = 1e-3
+    sa_curvature: Literal["exact", "time_difference"] = "exact"
+    dt: float = 1e-3
+    brake_gain: float = 10.0
+    passive_tol: float = 1e-6
+    active_tol: float = 1e-6
+    solver_primal_tol: float = 1e-9
+
+    def __post_init__(self) -> None:
+        for name in ("k1_jl", "k2_jl", "k1_sca", "k2_sca", "k1_eca", "k2_eca", "k1_sa", "k2_sa"):
+            if not float(getattr(self, name)) > 0.0:
+                raise ValueError(f"ControllerConfig.{name} must be > 0, got {getattr(self, name)}")
+        if np.any(np.asarray(self.eca_weight, dtype=float) <= 0) or self.sa_weight <= 0:
+            raise ValueError("slack weights (eca_weight, sa_weight) must be > 0")
+        if self.hard_relax_weight <= 0 or self.w_task < 0 or self.w_joint <= 0:
+            raise ValueError("need hard_relax_weight > 0, w_task >= 0, w_joint > 0")
+        if any(lam < 0 for lam in self.damping) or self.null_damping < 0:
+            raise ValueError("damping eigenvalues and null_damping must be >= 0")
+        if self.sa_curvature not in ("exact", "time_difference"):
+            raise ValueError(f"sa_curvature must be 'exact' or 'time_difference', got "
+                             f"{self.sa_curvature!r}")
+        if self.dt <= 0:
+            raise ValueError("dt must be > 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)

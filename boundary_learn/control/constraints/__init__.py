@@ -1,0 +1,26 @@
+"""The controller's constraints C1–C4 (exponential CBFs) and the torque limits, one per module."""
+
+from boundary_learn.control.constraints.base import Barrier, BarrierValue, Constraint, ecbf_rows
+from boundary_learn.control.constraints.external_collision import (
+    ExternalCollisionBarrier,
+    SphereObstacle,
+)
+from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
+from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
+from boundary_learn.control.constraints.singularity import SingularityBarrier, manipulability
+from boundary_learn.control.constraints.torque_limits import PANDA_TORQUE_LIMITS, TorqueLimits
+
+__all__ = [
+    "PANDA_TORQUE_LIMITS",
+    "Barrier",
+    "BarrierValue",
+    "Constraint",
+    "ExternalCollisionBarrier",
+    "JointLimitBarrier",
+    "SelfCollisionBarrier",
+    "SingularityBarrier",
+    "SphereObstacle",
+    "TorqueLimits",
+    "ecbf_rows",
+    "manipulability",
+]

@@ -1,0 +1,150 @@
+"""Exponential control barrier functions of relative degree 2, as linear rows in τ.
+
+For a barrier h(q) (safe set h ≥ 0) of a plant H(q)q̈ + nle = τ + τ_ext, the exponential CBF
+condition (paper eq. 13; Nguyen & Sreenath 2016)
+
+    ḧ ≥ −k₁h − k₂ḣ,    ḣ = ∇h·q̇,    ḧ = ∇h·q̈ + q̇ᵀ∇²h q̇,    q̈ = H⁻¹(τ − nle + τ_ext)
+
+is affine in τ. With a = ∇h (one row per barrier component) and M = aH⁻¹ it reads
+
+    M τ ≥ β + M(nle − τ_ext),       β = −k₁h − k₂ a q̇ − q̇ᵀ∇²h q̇,
+
+which :meth:`Barrier.compute_qp_inequalities` returns in the QP form ``G τ ≤ h`` with
+G = −M and h = −β − M(nle − τ_ext) (h here is the QP's right-hand side, not the barrier value,
+which is in ``Constraint.barrier``). A *soft* barrier's rows get one slack each in the R-CBF-QP:
+G τ − δ ≤ h, δ ≥ 0, with penalty weight ``slack_weight``·δ². A subclass only implements
+:meth:`Barrier.evaluate`: the values h, the gradients ∇h and the curvature q̇ᵀ∇²h q̇.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+from boundary_learn.control.state import RobotState
+
+__all__ = ["Barrier", "BarrierValue", "Constraint", "ecbf_rows"]
+
+
+@dataclass(slots=True)
+class BarrierValue:
+    """h (m,), ∇h (m, n) and q̇ᵀ∇²h q̇ (m,) of m barrier components at one state (h's units)."""
+
+    h: np.ndarray
+    grad: np.ndarray
+    curvature: np.ndarray
+
+
+@dataclass(slots=True)
+class Constraint:
+    """QP rows ``G τ ≤ h`` (soft: ``G τ − δ ≤ h``, δ ≥ 0) produced by one barrier.
+
+    Attributes:
+        name: the barrier's name (unique within a controller).
+        G: (m, n) rows in τ (units of h·s²/(kg·m²)·…, i.e. of ḧ per N·m).
+        h: (m,) right-hand sides (units of ḧ).
+        soft: True if each row has its own slack.
+        barrier: (m,) barrier values h(q) (≥ 0 inside the safe set).
+        hdot: (m,) ḣ = ∇h·q̇.
+        slack_weight: (m,) penalty of each slack (soft only), else None.
+        row_names: (m,) a label per row.
+    """
+
+    name: str
+    G: np.ndarray
+    h: np.ndarray
+    soft: bool
+    barrier: np.ndarray
+    hdot: np.ndarray
+    slack_weight: np.ndarray | None
+    row_names: tuple[str, ...]
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.h.shape[0])
+
+
+def ecbf_rows(
+    grad: np.ndarray,
+    h: np.ndarray,
+    curvature: np.ndarray,
+    k1: float | np.ndarray,
+    k2: float | np.ndarray,
+    state: RobotState,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ECBF rows for m barrier components: returns (G (m, n), h_qp (m,), ḣ (m,)) with
+    G = −∇h H⁻¹ and h_qp = k₁h + k₂ḣ + q̇ᵀ∇²h q̇ − ∇h H⁻¹(nle − τ_ext), so that
+    G τ ≤ h_qp  ⇔  ḧ ≥ −k₁h − k₂ḣ. k₁, k₂ may be scalars or per-row arrays."""
+    hdot = grad @ state.dq
+    M = grad @ state.mass_inverse
+    rhs = k1 * h + k2 * hdot + curvature - M @ state.bias
+    return -M, rhs, hdot
+
+
+class Barrier(ABC):
+    """A (vector of) relative-degree-2 barrier(s) h(q) with ECBF gains k₁ (s⁻²), k₂ (s⁻¹).
+
+    Args:
+        name: unique name (diagnostics key).
+        k1, k2: exponential-CBF gains; k₁ = p₁p₂, k₂ = p₁ + p₂ for poles −p₁, −p₂.
+        soft: whether the R-CBF-QP may relax these rows (with slacks) or must keep them (hard).
+        slack_weight: penalty of each slack (soft only): a scalar or one value per row.
+    """
+
+    def __init__(
+        self,
+        name: str,
+        k1: float,
+        k2: float,
+        *,
+        soft: bool = False,
+        slack_weight: float | np.ndarray | None = None,
+    ) -> None:
+        if not (k1 > 0 and k2 > 0):
+            raise ValueError(f"{name}: ECBF gains must be positive, got k1={k1}, k2={k2}")
+        self.name = name
+        self.k1 = float(k1)
+        self.k2 = float(k2)
+        self.soft = bool(soft)
+        if soft and slack_weight is None:
+            raise ValueError(f"{name}: a soft barrier needs a slack weight")
+        self._slack_weight = None if slack_weight is None else np.asarray(slack_weight, float)
+
+    @property
+    @abstractmethod
+    def row_names(self) -> tuple[str, ...]:
+        """One label per barrier component (the number of QP rows)."""
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.row_names)
+
+    def slack_weights(self) -> np.ndarray | None:
+        """(m,) slack penalties (soft barriers), else None."""
+        if not self.soft or self._slack_weight is None:
+            return None
+        w = self._slack_weight
+        if w.shape != (self.n_rows,):
+            w = self._slack_weight = np.broadcast_to(w, (self.n_rows,)).astype(float)
+        return w
+
+    @abstractmethod
+    def evaluate(self, state: RobotState) -> BarrierValue:
+        """h(q), ∇h(q) and q̇ᵀ∇²h(q)q̇ at ``state``."""
+
+    def compute_qp_inequalities(self, state: RobotState) -> Constraint:
+        """The ECBF rows ``G τ ≤ h`` at ``state`` (see the module docstring)."""
+        bv = self.evaluate(state)
+        G, rhs, hdot = ecbf_rows(bv.grad, bv.h, bv.curvature, self.k1, self.k2, state)
+        return Constraint(
+            name=self.name,
+            G=G,
+            h=rhs,
+            soft=self.soft,
+            barrier=bv.h,
+            hdot=hdot,
+            slack_weight=self.slack_weights(),
+            row_names=self.row_names,
+        )

@@ -1,0 +1,119 @@
+"""C4 — singularity avoidance via the manipulability index (soft; paper section IV-E).
+
+    MI(q) = √det(A),  A = JJᵀ  (J the d×n position Jacobian; MI in m³ for d = 3),
+    h(q) = MI(q) − ε,
+    ∂MI/∂q_i = MI·tr(A⁻¹(∂J/∂q_i)Jᵀ) = MI·⟨B, ∂J/∂q_i⟩_F,   B = A⁻¹J,
+
+with ∂J/∂q_i from the closed-form kinematic Hessian in ``RobotState.dJ``.
+
+The curvature term q̇ᵀ∇²MI q̇ is the second derivative of φ(t) = MI(q + tq̇) at t = 0. Two ways:
+
+* ``"exact"`` (default): along that line J̇ = Σ q̇_i ∂J/∂q_i, J̈ = Σ q̇_i q̇_k ∂²J/∂q_i∂q_k
+  (``RobotState.Jdot``, ``RobotState.Jddot``), and with r = φ'/φ = ⟨B, J̇⟩,
+  Ḃ = A⁻¹(J̇ − ȦB), Ȧ = J̇Jᵀ + JJ̇ᵀ:
+
+      q̇ᵀ∇²MI q̇ = MI·(r² + ⟨Ḃ, J̇⟩ + ⟨B, J̈⟩).
+
+* ``"time_difference"`` (paper): (∇MI(q_t) − ∇MI(q_{t−1}))/Δt · q̇_t, which equals q̇ᵀ∇²MI q̇ up to
+  O(Δt) and the acceleration; 0 on the first call. Stateful: call :meth:`reset` between runs.
+
+Where det(A) ≤ ``det_floor`` (m⁶), MI is reported as √det_floor and A⁻¹ is replaced by
+(A + det_floor^{1/d}·I)⁻¹, so the gradient stays finite at a singularity. One row,
+one slack (weight π).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal
+
+import numpy as np
+
+from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.linalg import inv_det
+from boundary_learn.control.state import InvalidStateError, RobotState
+
+__all__ = ["SingularityBarrier", "manipulability"]
+
+
+def manipulability(J: np.ndarray) -> float:
+    """MI = √det(JJᵀ) of a (d, n) Jacobian."""
+    return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+
+class SingularityBarrier(Barrier):
+    """Keep MI(q) ≥ ε (soft).
+
+    Args:
+        eps: MI floor ε (m³ for the 3×n position Jacobian).
+        k1, k2: ECBF gains.
+        slack_weight: π.
+        curvature: ``"exact"`` or ``"time_difference"`` (see the module docstring).
+        dt: control period (s) for the time difference.
+        det_floor: lower bound on det(JJᵀ) (m⁶) used in the gradient.
+    """
+
+    def __init__(
+        self,
+        *,
+        eps: float = 0.03,
+        k1: float = 100.0,
+        k2: float = 20.0,
+        slack_weight: float = 1e4,
+        curvature: Literal["exact", "time_difference"] = "exact",
+        dt: float = 1e-3,
+        det_floor: float = 1e-12,
+        name: str = "singularity",
+    ) -> None:
+        super().__init__(name, k1, k2, soft=True, slack_weight=float(slack_weight))
+        if curvature not in ("exact", "time_difference"):
+            raise ValueError(f"curvature must be 'exact' or 'time_difference', got {curvature!r}")
+        self.eps = float(eps)
+        self.curvature = curvature
+        self.dt = float(dt)
+        self.det_floor = float(det_floor)
+        self._prev_grad: np.ndarray | None = None
+
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        return (self.name,)
+
+    def reset(self) -> None:
+        """Forget the previous gradient (time-difference curvature)."""
+        self._prev_grad = None
+
+    def evaluate(self, state: RobotState) -> BarrierValue:
+        J, dJ, dq = state.J, state.dJ, state.dq
+        if dJ is None:
+            raise InvalidStateError(
+                "the singularity barrier needs RobotState.dJ (∂J/∂q); PinocchioDynamics "
+                "computes it with second_order=True"
+            )
+        n = J.shape[1]
+        A = J @ J.T
+        Ainv, det = inv_det(A)
+        if not det > self.det_floor:  # (near-)singular: regularised inverse, MI ≥ √det_floor
+            Ainv = inv_det(A + self.det_floor ** (1.0 / A.shape[0]) * np.eye(A.shape[0]))[0]
+            det = self.det_floor
+        mi = math.sqrt(det)
+        B = Ainv @ J
+        grad = mi * (dJ.reshape(n, -1) @ B.reshape(-1))
+        if self.curvature == "exact":
+            jdot, jddot = state.Jdot, state.Jddot
+            if jddot is None:
+                raise InvalidStateError(
+                    "exact singularity curvature needs RobotState.Jddot; use "
+                    "curvature='time_difference' or PinocchioDynamics(second_order=True)"
+                )
+            if jdot is None:
+                jdot = (dq @ dJ.reshape(n, -1)).reshape(J.shape)
+            r = float(np.vdot(B, jdot))
+            adot = jdot @ J.T
+            adot += adot.T
+            bdot = Ainv @ (jdot - adot @ B)
+            curv = mi * (r * r + float(np.vdot(bdot, jdot)) + float(np.vdot(B, jddot)))
+        else:
+            prev = self._prev_grad
+            curv = 0.0 if prev is None else float((grad - prev) @ dq) / self.dt
+            self._prev_grad = grad
+        return BarrierValue(np.array([mi - self.eps]), grad.reshape(1, n), np.array([curv]))

@@ -1,0 +1,227 @@
+"""Kronander–Billard passive DS tracking law and the nominal torque τ_ref (paper eq. 3).
+
+Task-space force (N), d = 3 for the end-effector position:
+
+    F = −D(x)(ẋ − f(x)),        D = V Λ Vᵀ,   V = [v₁ … v_d] orthonormal,  v₁ = f/‖f‖,
+
+so f is an eigenvector of D with eigenvalue λ₁ (Df = λ₁f), which is what the passivity proof
+needs. Gravity is compensated in joint space (not through G_x = J⁺ᵀG, which misses the nullspace of
+a redundant arm), and the nullspace — 4-D for 7 joints and a 3-D task — gets damping:
+
+    τ_ref = G(q) + JᵀF − (I − JᵀJ⁺ᵀ) d_N q̇,          J⁺ᵀ = (JJᵀ + μ²I)⁻¹J.
+
+With f = −∇P the storage S = ½q̇ᵀHq̇ + λ₁P(x) satisfies Ṡ = −ẋᵀDẋ − d_N q̇ᵀ(I − J⁺J)q̇ + q̇ᵀτ_ext
+≤ q̇ᵀτ_ext (exactly for μ = 0): the closed loop is passive w.r.t. (τ_ext, q̇).
+
+Basis construction (:class:`DampingBasis`): the first basis is a Householder reflection (never NaN:
+its vector u + sign(u₀)e₁ has norm ≥ 1 for every unit u, including f along any axis). Afterwards
+the previous basis is carried along by the minimal rotation taking the old v₁ to the new one, so
+v₂…v_d vary continuously with f (no jump when f crosses an axis or a coordinate plane); a
+Householder restart is used only when f turns by more than ~170° in one step. When ‖f‖ drops below
+``min_speed`` (at the attractor) the last basis is kept. If the perpendicular eigenvalues are all
+equal (the default), D = λ₁v₁v₁ᵀ + λ₂(I − v₁v₁ᵀ) does not depend on v₂…v_d at all.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from boundary_learn.control.ds import ConservativeDS
+from boundary_learn.control.linalg import inv_det
+from boundary_learn.control.state import RobotState
+
+__all__ = [
+    "DampingBasis",
+    "PassiveCommand",
+    "PassiveDSLaw",
+    "damping_matrix",
+    "householder_basis",
+]
+
+
+def householder_basis(u: np.ndarray) -> np.ndarray:
+    """Orthonormal (d, d) V with V[:, 0] = u/‖u‖, from one Householder reflection.
+
+    H = I − 2wwᵀ/(wᵀw) with w = û + s·e₁, s = sign(û₀) (s = 1 for û₀ = 0), maps e₁ to −s·û;
+    ‖w‖² = 2(1 + |û₀|) ≥ 2, so there is no division by ~0 for any direction. ``u`` must be non-zero.
+    """
+    u = np.asarray(u, dtype=np.float64)
+    m = float(np.max(np.abs(u)))  # pre-scale: no under/overflow in the norm
+    if not m > 0.0 or not np.isfinite(m):
+        raise ValueError(f"householder_basis needs a finite non-zero vector, got {u}")
+    uh = u / m
+    uh /= np.linalg.norm(uh)
+    s = 1.0 if uh[0] >= 0.0 else -1.0
+    w = uh.copy()
+    w[0] += s
+    V = np.eye(u.shape[0]) - (2.0 / float(w @ w)) * np.outer(w, w)
+    V[:, 0] *= -s
+    return V
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Minimal rotation R (3×3) with R a = b for unit a, b; None when nearly antiparallel.
+
+    Rodrigues: R = I + [k]× + [k]×²/(1 + c), k = a × b, c = a·b.
+    """
+    c = float(a @ b)
+    if c < -0.985:
+        return None
+    k0, k1, k2 = _cross3(a, b).tolist()
+    K = np.array(((0.0, -k2, k1), (k2, 0.0, -k0), (-k1, k0, 0.0)))
+    return np.eye(3) + K + (K @ K) * (1.0 / (1.0 + c))
+
+
+class DampingBasis:
+    """Stateful, continuous orthonormal basis with v₁ along f (see the module docstring).
+
+    Args:
+        d: task dimension.
+        min_speed: ‖f‖ (m/s) below which the last basis is kept.
+    """
+
+    def __init__(self, d: int = 3, min_speed: float = 1e-6) -> None:
+        self.d = d
+        self.min_speed = float(min_speed)
+        self.V: np.ndarray = np.eye(d)
+        self._initialised = False
+
+    def reset(self) -> None:
+        self.V = np.eye(self.d)
+        self._initialised = False
+
+    def update(self, f: np.ndarray) -> np.ndarray:
+        """Basis for the desired velocity f (d,); returns V (d, d), V[:, 0] = f/‖f‖."""
+        nf = float(np.linalg.norm(f))
+        if not np.isfinite(nf):
+            raise ValueError(f"f(x) is not finite: {f}")
+        if nf < self.min_speed:
+            return self.V  # keep the last basis at (or very near) the attractor
+        u = f / nf
+        R = _rotation_between(self.V[:, 0], u) if (self._initialised and self.d == 3) else None
+        if R is None:
+            V = householder_basis(u)
+        else:
+            V = R @ self.V
+            # Remove round-off drift: exact v₁, Gram–Schmidt v₂, v₃ = v₁ × v₂.
+            V[:, 0] = u
+            v2 = V[:, 1] - (V[:, 1] @ u) * u
+            V[:, 1] = v2 / np.linalg.norm(v2)
+            V[:, 2] = _cross3(u, V[:, 1])
+        self.V = V
+        self._initialised = True
+        return V
+
+
+def damping_matrix(V: np.ndarray, lambdas: np.ndarray) -> np.ndarray:
+    """D = V diag(λ) Vᵀ (N·s/m), symmetric by construction, PSD for λ ≥ 0."""
+    D = (V * lambdas) @ V.T
+    return 0.5 * (D + D.T)
+
+
+@dataclass
+class PassiveCommand:
+    """Output of :meth:`PassiveDSLaw.compute`.
+
+    Attributes:
+        f: (d,) desired velocity f(x) (m/s). xdot: (d,) ẋ = Jq̇ (m/s).
+        F: (d,) task force −D(ẋ − f) (N). D: (d, d) damping (N·s/m).
+        Jpinv_T: (d, n) J⁺ᵀ = (JJᵀ + μ²I)⁻¹J (1/m): task force produced by a torque.
+        tau_task: (n,) JᵀF. tau_null: (n,) nullspace damping. tau_ref: (n,) G + JᵀF + tau_null.
+    """
+
+    f: np.ndarray
+    xdot: np.ndarray
+    F: np.ndarray
+    D: np.ndarray
+    Jpinv_T: np.ndarray
+    tau_task: np.ndarray
+    tau_null: np.ndarray
+    tau_ref: np.ndarray
+
+
+class PassiveDSLaw:
+    """Nominal passive controller τ_ref for a conservative DS (see the module docstring).
+
+    Args:
+        ds: the motion plan, f(x) = −∇P(x).
+        damping: (λ₁, …, λ_d) N·s/m, λ₁ along f.
+        null_damping: d_N (N·m·s/rad) in the nullspace of J.
+        pinv_damping: μ (m) of the damped pseudo-inverse.
+        min_speed: ‖f‖ below which the damping basis is frozen (m/s).
+    """
+
+    def __init__(
+        self,
+        ds: ConservativeDS,
+        damping: tuple[float, ...] | np.ndarray = (80.0, 80.0, 80.0),
+        null_damping: float = 2.0,
+        pinv_damping: float = 1e-3,
+        min_speed: float = 1e-6,
+    ) -> None:
+        self.ds = ds
+        self.lambdas = np.asarray(damping, dtype=np.float64)
+        if np.any(self.lambdas < 0):
+            raise ValueError("damping eigenvalues must be >= 0")
+        self.null_damping = float(null_damping)
+        self.mu2 = float(pinv_damping) ** 2
+        self.basis = DampingBasis(self.lambdas.shape[0], min_speed)
+        # λ₂ = … = λ_d: D = λ₂I + (λ₁ − λ₂)v₁v₁ᵀ exactly, no need for v₂ … v_d.
+        self._isotropic = bool(np.all(self.lambdas[1:] == self.lambdas[1])) if len(
+            self.lambdas
+        ) > 1 else True
+        self._u = np.eye(self.lambdas.shape[0])[0]
+        d = self.lambdas.shape[0]
+        self._lperp = float(self.lambdas[1]) if d > 1 else 0.0
+        self._lperp_eye = self._lperp * np.eye(d)
+        self._mu2_eye = self.mu2 * np.eye(d)
+
+    def reset(self) -> None:
+        """Forget the damping basis / direction (start of a new run)."""
+        self.basis.reset()
+        self._u = np.eye(self.lambdas.shape[0])[0]
+
+    @property
+    def lambda1(self) -> float:
+        return float(self.lambdas[0])
+
+    def storage(self, state: RobotState) -> float:
+        """S = ½q̇ᵀHq̇ + λ₁P(x) (J): non-increasing without τ_ext under τ_ref (continuous time)."""
+        return 0.5 * float(state.dq @ state.H @ state.dq) + self.lambda1 * self.ds.potential(
+            state.x
+        )
+
+    def compute(self, state: RobotState) -> PassiveCommand:
+        """F, D and τ_ref at ``state``."""
+        J = state.J
+        d = J.shape[0]
+        if d != self.lambdas.shape[0]:
+            raise ValueError(f"task dimension {d} != number of damping eigenvalues "
+                             f"{self.lambdas.shape[0]}")
+        f = self.ds.f(state.x)
+        xdot = J @ state.dq
+        if self._isotropic:
+            nf = math.sqrt(float(f @ f))
+            if nf >= self.basis.min_speed:
+                self._u = f / nf  # else keep the last direction (at the attractor)
+            u = self._u
+            D = self._lperp_eye + ((float(self.lambdas[0]) - self._lperp) * u)[:, None] * u
+        else:
+            D = damping_matrix(self.basis.update(f), self.lambdas)
+        F = -D @ (xdot - f)
+        A = J @ J.T + self._mu2_eye
+        jpt = inv_det(A)[0] @ J  # J⁺ᵀ (d, n)
+        tau_task = J.T @ F
+        # −(I − Jᵀ J⁺ᵀ) d_N q̇  (J⁺ᵀJᵀ = I, so J⁺ᵀ tau_null = 0: no task force)
+        tau_null = -self.null_damping * (state.dq - J.T @ (jpt @ state.dq))
+        tau_ref = state.G + tau_task + tau_null
+        return PassiveCommand(f, xdot, F, D, jpt, tau_task, tau_null, tau_ref)

@@ -1,0 +1,425 @@
+"""The relaxed CBF-QP (R-CBF-QP, paper eq. 24), assembled in one place from the constraints.
+
+Decision variables z = [τ (n, N·m); δ (m_s, one slack per soft row)]. Objective (strictly convex):
+
+    J(τ, δ) = w_task‖J⁺ᵀ(τ − τ_ref)‖² + w_joint‖τ − τ_ref‖² + Σ_s Π_s δ_s²,
+
+τ_ref = G + JᵀF + τ_null from :class:`~boundary_learn.control.passive.PassiveDSLaw`. Because
+J⁺ᵀJᵀ = I and J⁺ᵀτ_null = 0, J⁺ᵀτ_ref = F + J⁺ᵀG = F_c (the paper's F with G_x = J⁺ᵀG), so the
+first term *is* the paper's ‖J⁺ᵀτ − F_c‖². It has rank d = 3 < n = 7; the small w_joint term makes
+the Hessian positive definite and decides the nullspace (towards τ_ref: gravity + nullspace
+damping). When no constraint binds, the unique minimiser is τ = τ_ref, δ = 0 — the controller is
+exactly the passive law ("passive when feasible").
+
+Constraints: every barrier's ECBF rows (``G τ ≤ h``; soft rows ``G τ − δ ≤ h``, δ ≥ 0) and the
+torque limits as box bounds. Hard rows are scaled to unit norm (same feasible set, better
+conditioning, a meaningful solver tolerance).
+
+Fallback order when level 0 has no solution (each step reports its level):
+
+0. the R-CBF-QP above (hard rows hard, soft rows with slacks);
+1. the same with a slack on every hard row too, penalised by ``hard_relax_weight`` (≫ Π, π):
+   always feasible, so hard rows are violated only as little as the torque limits force, and
+   before any soft row's slack is traded for them;
+2. if no back-end returns a finite solution: the braking torque τ = C q̇ + G − H·k_b·q̇
+   (q̈ = −k_b q̇ when unsaturated), clipped to the torque limits.
+
+The returned τ is always finite and inside the torque limits; NaN/inf or wrongly shaped state
+input raises :class:`~boundary_learn.control.state.InvalidStateError` (a ``ValueError``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from boundary_learn.control.config import ControllerConfig
+from boundary_learn.control.constraints.base import Barrier, Constraint, ecbf_rows
+from boundary_learn.control.constraints.external_collision import (
+    ExternalCollisionBarrier,
+    SphereObstacle,
+)
+from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
+from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
+from boundary_learn.control.constraints.singularity import SingularityBarrier
+from boundary_learn.control.constraints.torque_limits import TorqueLimits
+from boundary_learn.control.diagnostics import StepDiagnostics
+from boundary_learn.control.ds import ConservativeDS
+from boundary_learn.control.interfaces import JSDFEvaluator, SCAEvaluator
+from boundary_learn.control.passive import PassiveCommand, PassiveDSLaw
+from boundary_learn.control.qp_solvers import INF, QPResult, QPSolver, make_solver
+from boundary_learn.control.state import InvalidStateError, RobotState
+
+__all__ = ["RCBFQP", "QPProblem", "build_controller"]
+
+
+@dataclass
+class QPProblem:
+    """The level-0 QP of one step, min ½zᵀPz + cᵀz s.t. A z ≤ b, lb ≤ z ≤ ub.
+
+    ``P, c, A, b, lb, ub`` are views into the controller's preallocated buffers (valid until the
+    next :meth:`RCBFQP.assemble`); ``constraints`` (built on first access) and ``command`` are this
+    step's own arrays.
+
+    Attributes:
+        P, c, A, b, lb, ub: the QP data; z = [τ; δ].
+        n: number of torques; n_soft: number of slacks.
+        hard_rows, soft_rows: row index ranges of the hard and soft blocks of A.
+        constraints: the constraint objects (hard first, then soft), in row order.
+        slices: row slice of each constraint in A.
+        command: the passive law's output (τ_ref, F, J⁺ᵀ, …).
+        Q_tau: (n, n) w_task J⁺J⁺ᵀ + w_joint I, the torque block of P/2.
+    """
+
+    P: np.ndarray
+    c: np.ndarray
+    A: np.ndarray
+    b: np.ndarray
+    lb: np.ndarray
+    ub: np.ndarray
+    n: int
+    n_soft: int
+    hard_rows: slice
+    soft_rows: slice
+    slices: list[slice]
+    command: PassiveCommand
+    Q_tau: np.ndarray
+    barriers: list[Barrier] = field(default_factory=list, repr=False)
+    rows: tuple[np.ndarray, ...] = field(default=(), repr=False)  # G, h_qp, h, ḣ (stacked)
+
+    @cached_property
+    def constraints(self) -> list[Constraint]:
+        """Each barrier's rows as a :class:`Constraint` (hard first, then soft; row order)."""
+        G, rhs, h, hdot = self.rows
+        return [
+            Constraint(b.name, G[sl], rhs[sl], b.soft, h[sl], hdot[sl], b.slack_weights(),
+                       b.row_names)
+            for b, sl in zip(self.barriers, self.slices, strict=True)
+        ]
+
+
+class _Layout:
+    """Preallocated buffers for one set of barrier row counts."""
+
+    def __init__(self, n: int, barriers: list[Barrier], counts: tuple[int, ...],
+                 tl: TorqueLimits, hard_w: float) -> None:
+        self.counts = counts
+        hard = [c for b, c in zip(barriers, counts, strict=True) if not b.soft]
+        mh = sum(hard)
+        m = sum(counts)
+        ms = m - mh
+        self.n, self.mh, self.ms, self.m = n, mh, ms, m
+        self.slices = []
+        r = 0
+        for c in counts:
+            self.slices.append(slice(r, r + c))
+            r += c
+        self.k1 = np.concatenate([np.full(c, b.k1) for b, c in zip(barriers, counts, strict=True)])
+        self.k2 = np.concatenate([np.full(c, b.k2) for b, c in zip(barriers, counts, strict=True)])
+        sw = [b.slack_weights() for b in barriers if b.soft]
+        soft_w = np.concatenate([w for w in sw if w is not None]) if ms else np.zeros(0)
+        nz0, nz1 = n + ms, n + ms + mh
+        # level 0: z = [τ, δ_soft]
+        self.P0 = np.zeros((nz0, nz0))
+        self.P0[n:, n:] = np.diag(2.0 * soft_w)
+        self.c0 = np.zeros(nz0)
+        self.A0 = np.zeros((m, nz0))
+        self.A0[mh:, n:] = -np.eye(ms)
+        self.b0 = np.zeros(m)
+        self.lb0 = np.concatenate((tl.lower, np.zeros(ms)))
+        self.ub0 = np.concatenate((tl.upper, np.full(ms, INF)))
+        # level 1: z = [τ, δ_soft, δ_hard]
+        self.P1 = np.zeros((nz1, nz1))
+        self.P1[n:nz0, n:nz0] = self.P0[n:, n:]
+        self.P1[nz0:, nz0:] = np.diag(np.full(mh, 2.0 * hard_w))
+        self.c1 = np.zeros(nz1)
+        self.A1 = np.zeros((m, nz1))
+        self.A1[:mh, nz0:] = -np.eye(mh)
+        self.lb1 = np.concatenate((self.lb0, np.zeros(mh)))
+        self.ub1 = np.concatenate((self.ub0, np.full(mh, INF)))
+        self.row_scale = np.ones(m)
+
+
+class RCBFQP:
+    """Passive DS control with exponential-CBF constraints, one QP per control step.
+
+    Args:
+        law: the nominal passive law (gives τ_ref, F, J⁺ᵀ).
+        barriers: C1–C4 constraint objects (any number, unique names); hard ones are kept,
+            soft ones relaxed with slacks.
+        torque_limits: actuator box (N·m).
+        config: weights and tolerances (gains and margins live in the barriers; see
+            :func:`build_controller` to make both from one :class:`ControllerConfig`).
+        solver: back-end name (``"auto"``, ``"daqp"``, ``"quadprog"``) or a factory returning a
+            new :class:`~boundary_learn.control.qp_solvers.QPSolver`; two instances are made
+            (level 0 and level 1 problems have different sizes, each keeps its warm start).
+
+    The rows are those of every barrier's :meth:`~Barrier.compute_qp_inequalities`; for speed
+    the ECBF transform (:func:`~boundary_learn.control.constraints.base.ecbf_rows`) is applied
+    once to all barriers' stacked values instead of once per barrier (same numbers).
+    """
+
+    def __init__(
+        self,
+        law: PassiveDSLaw,
+        barriers: Sequence[Barrier],
+        torque_limits: TorqueLimits,
+        config: ControllerConfig | None = None,
+        solver: str | Callable[[], QPSolver] = "auto",
+    ) -> None:
+        self.law = law
+        self.config = config or ControllerConfig()
+        names = [b.name for b in barriers]
+        if len(set(names)) != len(names):
+            raise ValueError(f"barrier names must be unique, got {names}")
+        self.hard = [b for b in barriers if not b.soft]
+        self.soft = [b for b in barriers if b.soft]
+        self.barriers = self.hard + self.soft
+        self._torque_limits = torque_limits
+        self.n = torque_limits.n
+        tol = self.config.solver_primal_tol
+        if isinstance(solver, str):
+            name = solver
+            self._solvers = [make_solver(name, primal_tol=tol), make_solver(name, primal_tol=tol)]
+        else:
+            self._solvers = [solver(), solver()]
+        self.solver_name = self._solvers[0].name
+        self._layout: _Layout | None = None
+        self._eye = np.eye(self.n)
+
+    @property
+    def torque_limits(self) -> TorqueLimits:
+        return self._torque_limits
+
+    @torque_limits.setter
+    def torque_limits(self, tl: TorqueLimits) -> None:
+        if tl.n != self.n:
+            raise ValueError(f"torque limits for {tl.n} joints, controller has {self.n}")
+        self._torque_limits = tl
+        self._layout = None  # rebuilt (bounds) at the next step
+
+    # ------------------------------------------------------------------ assembly
+    def _layout_for(self, counts: tuple[int, ...]) -> _Layout:
+        lay = self._layout
+        if lay is None or lay.counts != counts:
+            lay = _Layout(self.n, self.barriers, counts, self._torque_limits,
+                          self.config.hard_relax_weight)
+            self._layout = lay
+            for s in self._solvers:
+                s.reset()
+        return lay
+
+    def assemble(self, state: RobotState) -> QPProblem:
+        """Validate ``state`` and build the level-0 QP (into preallocated buffers)."""
+        if not state.trusted:
+            state.validate()
+        if state.n != self.n:
+            raise InvalidStateError(f"state has {state.n} joints, controller {self.n}")
+        cfg = self.config
+        n = self.n
+        cmd = self.law.compute(state)
+        vals = [b.evaluate(state) for b in self.barriers]
+        lay = self._layout_for(tuple(v.h.shape[0] for v in vals))
+        mh = lay.mh
+        h = np.concatenate([v.h for v in vals])
+        grad = np.concatenate([v.grad for v in vals])
+        curv = np.concatenate([v.curvature for v in vals])
+        G, rhs, hdot = ecbf_rows(grad, h, curv, lay.k1, lay.k2, state)
+        # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ,  Q = w_task J⁺J⁺ᵀ + w_joint I
+        jpt = cmd.Jpinv_T
+        Q = jpt.T @ jpt
+        if cfg.w_task != 1.0:
+            Q *= cfg.w_task
+        Q += cfg.w_joint * self._eye
+        lay.P0[:n, :n] = 2.0 * Q
+        lay.c0[:n] = -2.0 * (Q @ cmd.tau_ref)
+        # rows: hard block scaled to unit row norm, soft block as is
+        Gh = G[:mh]
+        nrm = np.sqrt(np.einsum("ij,ij->i", Gh, Gh))
+        scale = 1.0 / np.where(nrm > 1e-9, nrm, 1.0)  # rows without authority: unscaled
+        lay.row_scale[:mh] = scale
+        lay.A0[:mh, :n] = Gh * scale[:, None]
+        lay.A0[mh:, :n] = G[mh:]
+        lay.b0[:mh] = rhs[:mh] * scale
+        lay.b0[mh:] = rhs[mh:]
+        if not math.isfinite(float(lay.A0.sum()) + float(lay.b0.sum()) + float(lay.c0.sum())
+                             + float(Q.sum())):
+            bad = [b.name for b, sl in zip(self.barriers, lay.slices, strict=True)
+                   if not (np.isfinite(G[sl]).all() and np.isfinite(rhs[sl]).all())]
+            if bad:
+                raise InvalidStateError(
+                    f"constraint(s) {bad} produced non-finite QP rows (check the evaluator "
+                    "outputs for this state)"
+                )
+            raise InvalidStateError("the QP objective is not finite (check J and τ_ref)")
+        return QPProblem(
+            P=lay.P0,
+            c=lay.c0,
+            A=lay.A0,
+            b=lay.b0,
+            lb=lay.lb0,
+            ub=lay.ub0,
+            n=n,
+            n_soft=lay.ms,
+            hard_rows=slice(0, mh),
+            soft_rows=slice(mh, lay.m),
+            slices=lay.slices,
+            command=cmd,
+            Q_tau=Q,
+            barriers=self.barriers,
+            rows=(G, rhs, h, hdot),
+        )
+
+    # ------------------------------------------------------------------ solve
+    def _solve(self, level: int, lay: _Layout) -> tuple[QPResult, float]:
+        t0 = time.perf_counter()
+        if level == 0:
+            res = self._solvers[0].solve(lay.P0, lay.c0, lay.A0, lay.b0, lay.lb0, lay.ub0)
+        else:
+            res = self._solvers[1].solve(lay.P1, lay.c1, lay.A1, lay.b0, lay.lb1, lay.ub1)
+        dt = time.perf_counter() - t0
+        if res.x is not None and not np.isfinite(res.x).all():
+            res = QPResult(None, "failed", res.iterations, "non-finite solution")
+        return res, dt
+
+    def _brake(self, state: RobotState) -> np.ndarray:
+        tau = state.bias - state.H @ (self.config.brake_gain * state.dq)
+        return self._torque_limits.clip(tau)
+
+    def step(self, state: RobotState) -> tuple[np.ndarray, StepDiagnostics]:
+        """One control step: τ (n,) and its :class:`StepDiagnostics`."""
+        t_start = time.perf_counter()
+        prob = self.assemble(state)
+        lay = self._layout
+        assert lay is not None
+        cfg = self.config
+        n, ms = self.n, lay.ms
+        level, reason = 0, ""
+        res, solve_t = self._solve(0, lay)
+        z: np.ndarray | None = res.x
+        if z is None:
+            level = 1
+            reason = f"level 0 {res.status} ({res.message})"
+            lay.P1[: n + ms, : n + ms] = lay.P0
+            lay.c1[: n + ms] = lay.c0
+            lay.A1[:, : n + ms] = lay.A0
+            res, dt = self._solve(1, lay)
+            solve_t += dt
+            z = res.x
+            if z is None:
+                level = 2
+                reason += f"; level 1 {res.status} ({res.message}): braking"
+        tl = self._torque_limits
+        if z is None:
+            tau = self._brake(state)
+            delta = np.zeros(ms)
+            dhard = None
+        else:
+            tau = tl.clip(z[:n])
+            delta = np.maximum(z[n : n + ms], 0.0)
+            dhard = np.maximum(z[n + ms :], 0.0) if level == 1 else None
+        cmd = prob.command
+        passive = level == 0 and float(np.max(np.abs(tau - cmd.tau_ref))) <= cfg.passive_tol
+        diag = StepDiagnostics(
+            tau=tau,
+            tau_ref=cmd.tau_ref,
+            F=cmd.F,
+            passive=passive,
+            fallback_level=level,
+            fallback_reason=reason,
+            solver=self.solver_name,
+            solver_status=res.status,
+            iterations=res.iterations,
+            solve_time_s=solve_t,
+            _problem=prob,
+            _slices=lay.slices,
+            _resid=lay.A0[:, :n] @ tau - lay.b0,
+            _b=lay.b0.copy(),
+            _delta=delta,
+            _dhard=dhard,
+            _row_scale=lay.row_scale.copy() if dhard is not None else None,
+            _n_hard=lay.mh,
+            _active_tol=cfg.active_tol,
+            _tau_bounds=(tl.lower, tl.upper),
+        )
+        diag.step_time_s = time.perf_counter() - t_start
+        return tau, diag
+
+    def reset(self) -> None:
+        """Forget warm starts and stateful pieces (damping basis, time-difference curvature)."""
+        for s in self._solvers:
+            s.reset()
+        self.law.reset()
+        for b in self.barriers:
+            if isinstance(b, SingularityBarrier):
+                b.reset()
+
+
+def build_controller(
+    ds: ConservativeDS,
+    *,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    torque_limits: TorqueLimits,
+    config: ControllerConfig | None = None,
+    joint_names: Sequence[str] | None = None,
+    sca: SCAEvaluator | None = None,
+    jsdf: JSDFEvaluator | None = None,
+    obstacles: Sequence[SphereObstacle] = (),
+    eca_links: Sequence[str] | None = None,
+    singularity: bool = True,
+    joint_limits: bool = True,
+    solver: str | Callable[[], QPSolver] = "auto",
+) -> RCBFQP:
+    """An :class:`RCBFQP` with C1 (joint limits), C2 (if ``sca``), C3 (if ``jsdf``), C4 (if
+    ``singularity``), every gain/margin/weight taken from one :class:`ControllerConfig`."""
+    cfg = config or ControllerConfig()
+    law = PassiveDSLaw(
+        ds,
+        damping=cfg.damping,
+        null_damping=cfg.null_damping,
+        pinv_damping=cfg.pinv_damping,
+        min_speed=cfg.basis_min_speed,
+    )
+    barriers: list[Barrier] = []
+    if joint_limits:
+        barriers.append(
+            JointLimitBarrier(
+                lower, upper, eps=cfg.eps_jl, k1=cfg.k1_jl, k2=cfg.k2_jl, joint_names=joint_names
+            )
+        )
+    if sca is not None:
+        barriers.append(
+            SelfCollisionBarrier(
+                sca, eps=cfg.eps_sca, k1=cfg.k1_sca, k2=cfg.k2_sca, joint_names=joint_names
+            )
+        )
+    if jsdf is not None:
+        barriers.append(
+            ExternalCollisionBarrier(
+                jsdf,
+                obstacles,
+                links=eca_links,
+                eps=cfg.eps_eca,
+                k1=cfg.k1_eca,
+                k2=cfg.k2_eca,
+                slack_weight=cfg.eca_weight,
+            )
+        )
+    if singularity:
+        barriers.append(
+            SingularityBarrier(
+                eps=cfg.eps_sa,
+                k1=cfg.k1_sa,
+                k2=cfg.k2_sa,
+                slack_weight=cfg.sa_weight,
+                curvature=cfg.sa_curvature,
+                dt=cfg.dt,
+            )
+        )
+    return RCBFQP(law, barriers, torque_limits, cfg, solver)

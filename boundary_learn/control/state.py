@@ -1,0 +1,273 @@
+"""The robot state the controller consumes, and a Pinocchio filler for it.
+
+:class:`RobotState` is plain numpy data: a user with a real robot fills it from their own model
+(e.g. libfranka's mass matrix, Coriolis and gravity vectors, and Jacobian) instead of Pinocchio.
+Rigid-body model (paper eq. 1):
+
+    H(q)q̈ + C(q, q̇)q̇ + G(q) = τ + τ_ext,          nle = C(q, q̇)q̇ + G(q),
+
+task space x = end-effector position (d = 3, m), J = ∂x/∂q (d×n), ẋ = Jq̇.
+
+:class:`PinocchioDynamics` builds everything from the reduced 7-DoF Panda model (fingers locked,
+q in ``RobotModel.joint_names`` order), including the closed-form second-order kinematics of the
+end-effector Jacobian (:mod:`boundary_learn.control.kinematics`) that the singularity constraint
+uses. Pinocchio is imported only when a :class:`PinocchioDynamics` is built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from boundary_learn.control.kinematics import point_jacobian_derivatives
+from boundary_learn.errors import BoundaryLearnError
+
+if TYPE_CHECKING:
+    from boundary_learn.robot.model import RobotModel
+
+__all__ = ["InvalidStateError", "PinocchioDynamics", "RobotState"]
+
+
+class InvalidStateError(BoundaryLearnError, ValueError):
+    """A state array has the wrong shape or contains NaN/inf."""
+
+
+def _check(name: str, a: np.ndarray, shape: tuple[int, ...]) -> None:
+    if not isinstance(a, np.ndarray):
+        raise InvalidStateError(
+            f"RobotState.{name} must be a numpy array, got {type(a).__name__}"
+        )
+    if a.shape != shape:
+        raise InvalidStateError(f"RobotState.{name} has shape {a.shape}, expected {shape}")
+    if not np.isfinite(a).all():
+        raise InvalidStateError(f"RobotState.{name} contains NaN or inf: {a}")
+
+
+def as_vector(name: str, a: Any, n: int) -> np.ndarray:
+    """A finite float64 copy of ``a`` of shape (n,), or :class:`InvalidStateError`."""
+    try:
+        v = np.array(a, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise InvalidStateError(f"{name} is not a numeric vector: {e}") from None
+    _check(name, v, (n,))
+    return v
+
+
+@dataclass
+class RobotState:
+    """One sample of the robot's state and dynamics (SI units).
+
+    Attributes:
+        q: (n,) joint positions (rad). dq: (n,) joint velocities (rad/s).
+        H: (n, n) joint-space mass matrix (kg·m²), symmetric positive definite.
+        nle: (n,) C(q, q̇)q̇ + G(q) (N·m).
+        G: (n,) gravity torque G(q) (N·m).
+        x: (d,) task position, the end-effector origin (m).
+        J: (d, n) task Jacobian ∂x/∂q (m/rad).
+        Minv: (n, n) H⁻¹; computed from H on first use when not given.
+        dJ: (n, d, n) kinematic Hessian, dJ[i] = ∂J/∂q_i (needed by the singularity constraint).
+        Jdot: (d, n) J̇ = Σ_i q̇_i ∂J/∂q_i.
+        Jddot: (d, n) Σ_ik q̇_i q̇_k ∂²J/∂q_i∂q_k (J̈ at zero acceleration); needed by the exact
+            curvature of the singularity constraint.
+        tau_ext: (n,) estimate of τ_ext used in q̈ = H⁻¹(τ − nle + τ_ext); None means 0.
+        t: time stamp (s), informational.
+        trusted: set by a filler that validated its inputs and derived everything else itself
+            (:class:`PinocchioDynamics`); the controller then skips :meth:`validate`. Leave False
+            for states assembled by hand.
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    H: np.ndarray
+    nle: np.ndarray
+    G: np.ndarray
+    x: np.ndarray
+    J: np.ndarray
+    Minv: np.ndarray | None = None
+    dJ: np.ndarray | None = None
+    Jdot: np.ndarray | None = None
+    Jddot: np.ndarray | None = None
+    tau_ext: np.ndarray | None = None
+    t: float | None = None
+    trusted: bool = False
+
+    @property
+    def n(self) -> int:
+        return int(self.q.shape[0])
+
+    @property
+    def d(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def mass_inverse(self) -> np.ndarray:
+        """H⁻¹ (computed once and cached in ``Minv``)."""
+        if self.Minv is None:
+            self.Minv = np.linalg.inv(self.H)
+        return self.Minv
+
+    @property
+    def xdot(self) -> np.ndarray:
+        """ẋ = J q̇ (m/s)."""
+        return self.J @ self.dq
+
+    @property
+    def bias(self) -> np.ndarray:
+        """The drift torque in q̈ = H⁻¹(τ − bias): nle − τ_ext (N·m)."""
+        return self.nle if self.tau_ext is None else self.nle - self.tau_ext
+
+    def validate(self) -> RobotState:
+        """Check shapes and finiteness of every array; raise :class:`InvalidStateError`."""
+        if not isinstance(self.q, np.ndarray) or self.q.ndim != 1:
+            raise InvalidStateError(
+                f"RobotState.q must be a 1-D numpy array, got {type(self.q).__name__} "
+                f"with shape {np.shape(self.q)}"
+            )
+        n = self.q.shape[0]
+        d = np.shape(self.x)[0] if np.ndim(self.x) == 1 else -1
+        if d < 1:
+            raise InvalidStateError(f"RobotState.x must be 1-D, got shape {np.shape(self.x)}")
+        _check("q", self.q, (n,))
+        _check("dq", self.dq, (n,))
+        _check("H", self.H, (n, n))
+        _check("nle", self.nle, (n,))
+        _check("G", self.G, (n,))
+        _check("x", self.x, (d,))
+        _check("J", self.J, (d, n))
+        for name, shape in (
+            ("Minv", (n, n)),
+            ("dJ", (n, d, n)),
+            ("Jdot", (d, n)),
+            ("Jddot", (d, n)),
+            ("tau_ext", (n,)),
+        ):
+            a = getattr(self, name)
+            if a is not None:
+                _check(name, a, shape)
+        return self
+
+
+_TRIL: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _sym_upper(a: np.ndarray) -> np.ndarray:
+    """Symmetric copy of a square matrix from its upper triangle (Pinocchio fills only that)."""
+    n = a.shape[0]
+    il = _TRIL.get(n)
+    if il is None:
+        il = _TRIL[n] = np.tril_indices(n, -1)
+    out = np.array(a)
+    out[il] = out.T[il]
+    return out
+
+
+class PinocchioDynamics:
+    """Fill :class:`RobotState` from a Pinocchio model (one ``data`` per instance; not threadsafe).
+
+    Per call: ``computeAllTerms`` (H, nle, G, joint Jacobians), ``computeMinverse``, the
+    end-effector frame Jacobian (world-aligned), and — with ``second_order=True`` — the
+    closed-form ∂J/∂q, J̇ and J̈|_{q̈=0} of :func:`point_jacobian_derivatives` (the kinematic
+    Hessian written for a frame origin; checked against finite differences of Pinocchio's
+    Jacobian in the tests).
+
+    Args:
+        model: a ``pinocchio.Model`` with nq == nv (revolute/prismatic joints).
+        ee_frame: name of the task frame (its origin is x).
+        second_order: also compute dJ, Jdot, Jddot (needed by the singularity constraint).
+    """
+
+    def __init__(self, model: Any, ee_frame: str, *, second_order: bool = True) -> None:
+        import pinocchio as pin
+
+        self._pin = pin
+        if model.nq != model.nv:
+            raise ValueError("PinocchioDynamics needs nq == nv (no free-flyer/spherical joints)")
+        if not model.existFrame(ee_frame):
+            raise ValueError(f"frame {ee_frame!r} not in the Pinocchio model")
+        self.model = model
+        self.data = model.createData()
+        self.ee_frame = ee_frame
+        self.frame_id = model.getFrameId(ee_frame)
+        self.second_order = second_order
+        self.n = int(model.nv)
+        self.joint_names = tuple(model.names[i] for i in range(1, model.njoints))
+        self.lower = np.array(model.lowerPositionLimit, dtype=float)
+        self.upper = np.array(model.upperPositionLimit, dtype=float)
+        self.effort = np.array(model.effortLimit, dtype=float)
+        self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    @classmethod
+    def from_robot(cls, robot: RobotModel, *, second_order: bool = True) -> PinocchioDynamics:
+        """Reduced model of a :class:`~boundary_learn.robot.RobotModel` (same joint order)."""
+        from boundary_learn.robot.pinocchio_model import build_pinocchio
+
+        pr = build_pinocchio(robot)
+        ee = robot.end_effector
+        return cls(pr.model, ee, second_order=second_order)
+
+    @classmethod
+    def panda(cls, *, second_order: bool = True) -> PinocchioDynamics:
+        """The bundled Franka Panda (fingers locked), task frame ``panda_hand_tcp``."""
+        from boundary_learn.robot import RobotModel
+
+        return cls.from_robot(RobotModel.from_preset("panda"), second_order=second_order)
+
+    def compute(
+        self,
+        q: Any,
+        dq: Any,
+        *,
+        tau_ext: np.ndarray | None = None,
+        t: float | None = None,
+    ) -> RobotState:
+        """State at (q, q̇); ``tau_ext`` is an optional external-torque estimate (N·m)."""
+        pin = self._pin
+        m, d = self.model, self.data
+        q = as_vector("q", q, self.n)
+        dq = as_vector("dq", dq, self.n)
+        pin.computeAllTerms(m, d, q, dq)
+        pin.updateFramePlacement(m, d, self.frame_id)
+        H = _sym_upper(d.M)
+        minv = _sym_upper(pin.computeMinverse(m, d, q))
+        J6 = pin.getFrameJacobian(m, d, self.frame_id, self._lwa)
+        x = d.oMf[self.frame_id].translation.copy()
+        dJ = jdot = jddot = None
+        if self.second_order:
+            dJ, jdot, jddot = point_jacobian_derivatives(J6, dq)
+        return RobotState(
+            q=q,
+            dq=dq,
+            H=H,
+            nle=d.nle.copy(),
+            G=d.g.copy(),
+            x=x,
+            J=J6[:3].copy(),
+            Minv=minv,
+            dJ=dJ,
+            Jdot=jdot,
+            Jddot=jddot,
+            tau_ext=None if tau_ext is None else as_vector("tau_ext", tau_ext, self.n),
+            t=t,
+            trusted=True,  # q, dq (and tau_ext) checked above; the rest comes from Pinocchio
+        )
+
+    def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
+        """q̈ = H⁻¹(τ − C q̇ − G) by the articulated-body algorithm (for simulating a plant)."""
+        return np.array(self._pin.aba(self.model, self.data, q, dq, tau))
+
+    def frame_jacobian(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
+        """(6, n) world-aligned Jacobian of ``frame`` (default: the task frame) at q."""
+        pin = self._pin
+        fid = self.frame_id if frame is None else self.model.getFrameId(frame)
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+        return np.array(pin.getFrameJacobian(self.model, self.data, fid, self._lwa))
+
+    def frame_position(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
+        """(3,) world position of ``frame``'s origin (m) at q."""
+        pin = self._pin
+        fid = self.frame_id if frame is None else self.model.getFrameId(frame)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return np.array(self.data.oMf[fid].translation)

@@ -1,0 +1,82 @@
+"""Model cards: a Markdown README generated from a model file's own metadata."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from boundary_learn.export.modelfile import read_model_file
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.2f} %"
+
+
+def model_card(path: str | Path, *, commands: list[str] | None = None,
+               notes: str = "") -> str:
+    """Markdown description of the model file at ``path`` (architecture, data, metrics)."""
+    meta, arrays = read_model_file(path)
+    p = Path(path)
+    tr = meta.get("training", {})
+    lines = [f"# `{p.name}` — {meta['kind'].upper()} ({meta.get('form', '')})", ""]
+    lines += [f"- robot: `{meta['robot']['name']}`, URDF sha256 `{meta['robot']['urdf_sha256']}`",
+              f"- joints: {', '.join(meta['robot']['joint_names'])}",
+              f"- units: {json.dumps(meta.get('units', {}), ensure_ascii=False)}",
+              f"- architecture: {json.dumps(meta.get('architecture', {}))}",
+              f"- parameters: {sum(int(a.size) for a in arrays.values())}",
+              f"- toolkit version: {meta.get('toolkit_version')}, file format "
+              f"v{meta.get('format_version')}"]
+    if tr:
+        lines += [f"- training data: `{tr.get('data')}` (manifest sha256 "
+                  f"`{tr.get('data_manifest_sha256', '')[:16]}…`)"]
+        cfg = tr.get("config", {})
+        lines += [f"- training config: `{json.dumps(cfg)}`"]
+        for k in ("train_rows", "epochs_run", "best_epoch", "stopped", "seconds_this_run",
+                  "device"):
+            if k in tr:
+                lines.append(f"- {k.replace('_', ' ')}: {tr[k]}")
+    if commands:
+        lines += ["", "## How it was made", "", "```bash", *commands, "```"]
+    m = meta.get("metrics", {})
+    lines += ["", "## Metrics (exact-geometry labels, held-out data never used in training)", ""]
+    lines += _sca_metrics(m) if meta["kind"] == "sca" else _jsdf_metrics(m)
+    if notes:
+        lines += ["", "## Notes", "", notes]
+    return "\n".join(lines) + "\n"
+
+
+def _sca_metrics(m: dict[str, Any]) -> list[str]:
+    if "uniform" not in m:
+        return ["(no test-set metrics recorded)"]
+    out = ["| test set | rows | accuracy | FNR (collided → free) | FPR (free → collided) |",
+           "|---|---|---|---|---|"]
+    for key, label in (("uniform", "uniform"), ("near_boundary", "near boundary |d| ≤ 2 cm"),
+                       ("uniform_at_margin", "uniform, at the zero-FNR margin ε"),
+                       ("near_boundary_at_margin", "near boundary, at ε")):
+        r = m[key]
+        out.append(f"| {label} | {r['rows']} | {_pct(r['accuracy'])} | {_pct(r['fnr'])} | "
+                   f"{_pct(r['fpr'])} |")
+    out += ["", f"Zero-FNR margin ε (uniform test): **{m['zero_fnr_margin']:.4g}** — predict "
+            "free only where Γ(q) > ε."]
+    ts = m.get("test_sets", {})
+    for k, v in ts.items():
+        out.append(f"- {k} test set: `{v['path']}` ({v['rows']} rows, manifest sha256 "
+                   f"`{v['manifest_sha256'][:16]}…`)")
+    return out
+
+
+def _jsdf_metrics(m: dict[str, Any]) -> list[str]:
+    if "per_link" not in m:
+        return ["(no test-set metrics recorded)"]
+    out = ["| link | MAE cm | RMSE cm | max cm | near (≤10 cm) MAE cm | near RMSE cm | "
+           "near max cm |", "|---|---|---|---|---|---|---|"]
+    for k, v in m["per_link"].items():
+        out.append(f"| {k} | {v['mae_cm']:.3f} | {v['rmse_cm']:.3f} | {v['max_cm']:.2f} | "
+                   f"{v['near_mae_cm']:.3f} | {v['near_rmse_cm']:.3f} | {v['near_max_cm']:.2f} |")
+    out += ["", f"Worst per-link near-surface MAE: **{m['worst_near_mae_cm']:.3f} cm**; worst "
+            f"max error: **{m['worst_max_cm']:.2f} cm**."]
+    ts = m.get("test_set", {})
+    if ts:
+        out.append(f"- test set: `{ts.get('path')}` ({ts.get('rows')} rows)")
+    return out

@@ -1,0 +1,212 @@
+"""Every barrier: sign convention, h ≥ 0 inside the safe set, gradient by finite differences, and
+the ECBF row G τ ≤ h equal to ḧ + k₁h + k₂ḣ ≥ 0 with ḧ from finite differences of the true h
+along q(t) = q + q̇t + ½q̈t², q̈ = H⁻¹(τ − nle). Also the analytic evaluators' derivatives."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pytest
+
+from boundary_learn.control import (
+    Barrier,
+    ExternalCollisionBarrier,
+    JointLimitBarrier,
+    PinocchioDynamics,
+    SelfCollisionBarrier,
+    SingularityBarrier,
+    SphereJSDF,
+    TanhMLPSCA,
+    manipulability,
+)
+
+HOME = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+
+
+class BallSCA:
+    """Γ(q) = ‖q − c‖ − r in joint space (positive outside the ball)."""
+
+    def __init__(self, c: np.ndarray, r: float, names: tuple[str, ...]) -> None:
+        self.c, self.r, self.joint_names, self.n_joints = c, r, names, len(names)
+
+    def evaluate(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+        e = q - self.c
+        d = float(np.linalg.norm(e))
+        u = e / d
+        return d - self.r, u, (np.eye(len(q)) - np.outer(u, u)) / d
+
+
+@pytest.fixture(scope="module")
+def dyn() -> PinocchioDynamics:
+    return PinocchioDynamics.panda()
+
+
+@pytest.fixture(scope="module")
+def sca(dyn: PinocchioDynamics) -> TanhMLPSCA:
+    return TanhMLPSCA.random(dyn.joint_names, seed=3, value_at=HOME, value=0.5)
+
+
+@pytest.fixture(scope="module")
+def jsdf(dyn: PinocchioDynamics) -> SphereJSDF:
+    off = np.random.default_rng(7).uniform(-0.04, 0.04, (9, 3))
+    return SphereJSDF(dyn.model, radii=0.06, offsets=off)
+
+
+def _fd_grad(fun: Callable[[np.ndarray], np.ndarray], q: np.ndarray, e: float = 1e-6) -> np.ndarray:
+    return np.stack([(fun(q + e * u) - fun(q - e * u)) / (2 * e) for u in np.eye(len(q))], -1)
+
+
+def test_tanh_mlp_sca_derivatives(sca: TanhMLPSCA, rng: np.random.Generator) -> None:
+    for _ in range(5):
+        q = rng.uniform(-2.5, 2.5, 7)
+        v, g, H = sca.evaluate(q)
+        np.testing.assert_allclose(g, _fd_grad(lambda x: np.array(sca.evaluate(x)[0]), q),
+                                   atol=1e-8)
+        np.testing.assert_allclose(H, _fd_grad(lambda x: sca.evaluate(x)[1], q), atol=1e-7)
+        np.testing.assert_allclose(H, H.T, atol=1e-14)
+    np.testing.assert_allclose(sca.evaluate(HOME)[0], 0.5)
+    Q = rng.uniform(-2, 2, (4, 7))
+    V, G, HH = sca.evaluate(Q)
+    assert V.shape == (4,) and G.shape == (4, 7) and HH.shape == (4, 7, 7)
+    for i in range(4):
+        v, g, H = sca.evaluate(Q[i])
+        np.testing.assert_allclose([V[i]], [v], atol=1e-14)
+        np.testing.assert_allclose(HH[i], H, atol=1e-14)
+
+
+def test_sphere_jsdf_values_and_derivatives(jsdf: SphereJSDF, rng: np.random.Generator) -> None:
+    assert len(jsdf.link_names) == 9
+    for _ in range(4):
+        q = rng.uniform(-2.0, 2.0, 7)
+        x = rng.uniform([-0.5, -0.5, 0.0], [0.7, 0.5, 1.0])
+        v, g, H = jsdf.evaluate(q, x)
+        np.testing.assert_allclose(v, np.linalg.norm(jsdf.centres(q) - x, axis=1) - 0.06,
+                                   atol=1e-12)
+        np.testing.assert_allclose(g, _fd_grad(lambda y, x=x: jsdf.evaluate(y, x)[0], q),
+                                   atol=1e-8)
+        np.testing.assert_allclose(H, _fd_grad(lambda y, x=x: jsdf.evaluate(y, x)[1], q),
+                                   atol=1e-7)
+        assert np.all(g[0] == 0)  # link0 does not move
+    Q, X = rng.uniform(-2, 2, (3, 7)), rng.uniform(-0.5, 0.5, (3, 3))
+    V, G, HH = jsdf.evaluate(Q, X)
+    assert V.shape == (3, 9) and G.shape == (3, 9, 7) and HH.shape == (3, 9, 7, 7)
+    np.testing.assert_allclose(HH[1], jsdf.evaluate(Q[1], X[1])[2])
+
+
+def _barriers(dyn: PinocchioDynamics, sca: TanhMLPSCA, jsdf: SphereJSDF) -> dict[str, tuple[
+        Barrier, Callable[[np.ndarray], np.ndarray]]]:
+    jl = JointLimitBarrier(dyn.lower, dyn.upper, eps=0.05, k1=80.0, k2=18.0)
+    sc = SelfCollisionBarrier(sca, eps=0.1, k1=50.0, k2=15.0, joint_names=dyn.joint_names)
+    obst = [([0.4, -0.2, 0.5], 0.05), ([0.1, 0.3, 0.6], 0.1)]
+    links = ["panda_link3", "panda_link5", "panda_hand"]
+    ec = ExternalCollisionBarrier(jsdf, obst, links=links, eps=0.02, k1=120.0, k2=25.0,
+                                  slack_weight=[1.0, 2.0, 3.0])
+    idx = [jsdf.link_names.index(n) for n in links]
+
+    def ec_true(q: np.ndarray) -> np.ndarray:
+        return np.concatenate([jsdf.evaluate(q, np.array(c))[0][idx] - r - 0.02 for c, r in obst])
+
+    sa = SingularityBarrier(eps=0.03, k1=100.0, k2=20.0)
+    return {
+        "joint_limits": (jl, jl.values),
+        "self_collision": (sc, lambda q: np.array([sca.evaluate(q)[0] - 0.1])),
+        "external_collision": (ec, ec_true),
+        "singularity": (sa, lambda q: np.array([manipulability(dyn.frame_jacobian(q)[:3])
+                                                - 0.03])),
+    }
+
+
+@pytest.mark.parametrize("which", ["joint_limits", "self_collision", "external_collision",
+                                   "singularity"])
+def test_ecbf_rows_match_finite_differences(which: str, dyn: PinocchioDynamics, sca: TanhMLPSCA,
+                                            jsdf: SphereJSDF, rng: np.random.Generator) -> None:
+    barrier, truth = _barriers(dyn, sca, jsdf)[which]
+    for _ in range(4):
+        q = rng.uniform(dyn.lower + 0.2, dyn.upper - 0.2)
+        dq = rng.uniform(-1.0, 1.0, 7)
+        s = dyn.compute(q, dq)
+        bv = barrier.evaluate(s)
+        np.testing.assert_allclose(bv.h, truth(q), atol=1e-12)
+        np.testing.assert_allclose(bv.grad, _fd_grad(truth, q), atol=1e-7)
+        con = barrier.compute_qp_inequalities(s)
+        assert con.G.shape == (barrier.n_rows, 7) and con.h.shape == (barrier.n_rows,)
+        assert con.soft == (which in ("external_collision", "singularity"))
+        tau = rng.uniform(-20, 20, 7)
+        ddq = s.Minv @ (tau - s.nle)
+        e = 1e-4
+
+        def h_t(t: float, q: np.ndarray = q, dq: np.ndarray = dq, ddq: np.ndarray = ddq
+                ) -> np.ndarray:
+            return truth(q + dq * t + 0.5 * ddq * t * t)
+
+        hdot = (h_t(1e-6) - h_t(-1e-6)) / 2e-6
+        hddot = (h_t(e) - 2 * h_t(0.0) + h_t(-e)) / e**2
+        margin = hddot + barrier.k1 * bv.h + barrier.k2 * hdot  # ECBF: ≥ 0
+        np.testing.assert_allclose(con.hdot, hdot, atol=1e-6)
+        np.testing.assert_allclose(con.G @ tau - con.h, -margin,
+                                   atol=1e-4 * (1 + np.abs(margin).max()))
+
+
+def test_joint_limits_sign_convention(dyn: PinocchioDynamics, rng: np.random.Generator) -> None:
+    jl = JointLimitBarrier(dyn.lower, dyn.upper, eps=0.05, joint_names=dyn.joint_names)
+    assert jl.row_names[0] == "panda_joint1:upper" and jl.row_names[7] == "panda_joint1:lower"
+    for _ in range(50):
+        q = rng.uniform(dyn.lower + 0.05, dyn.upper - 0.05)
+        assert np.all(jl.values(q) >= 0)
+    q = HOME.copy()
+    q[3] = dyn.upper[3] + 0.01  # beyond the upper limit of joint 4
+    h = jl.values(q)
+    assert h[3] < 0 and np.all(np.delete(h, 3) > 0)
+    q = HOME.copy()
+    q[5] = dyn.lower[5] + 0.02  # inside the limit but within the margin
+    assert jl.values(q)[7 + 5] < 0
+
+
+def test_self_collision_sign_convention(dyn: PinocchioDynamics) -> None:
+    ball = BallSCA(HOME, 0.3, dyn.joint_names)
+    b = SelfCollisionBarrier(ball, eps=0.05)
+    out = dyn.compute(HOME + np.array([0.5, 0, 0, 0, 0, 0, 0]), np.zeros(7))
+    inside = dyn.compute(HOME + np.array([0.1, 0, 0, 0, 0, 0, 0]), np.zeros(7))
+    assert b.evaluate(out).h[0] == pytest.approx(0.5 - 0.3 - 0.05)
+    assert b.evaluate(inside).h[0] < 0
+    with pytest.raises(ValueError, match="joint order"):
+        SelfCollisionBarrier(ball, joint_names=tuple(reversed(dyn.joint_names)))
+
+
+def test_external_collision_sign_convention(dyn: PinocchioDynamics, jsdf: SphereJSDF) -> None:
+    s = dyn.compute(HOME, np.zeros(7))
+    far = ExternalCollisionBarrier(jsdf, [([3.0, 3.0, 3.0], 0.2)], eps=0.02)
+    assert np.all(far.evaluate(s).h > 0)
+    c = jsdf.centres(HOME)[6]  # obstacle centred on link6's sphere
+    near = ExternalCollisionBarrier(jsdf, [(c, 0.05)], eps=0.02)
+    h = near.evaluate(s).h
+    assert h[6] == pytest.approx(-0.06 - 0.05 - 0.02)
+    assert near.row_names[6] == "obstacle0:panda_link6"
+    # obstacle count change resizes the rows; no obstacles → no rows
+    near.set_obstacles([(c, 0.05), ([1.0, 0.0, 0.0], 0.1), ([0.0, 1.0, 0.0], 0.1)])
+    assert near.compute_qp_inequalities(s).n_rows == 27
+    near.set_obstacles([])
+    assert near.compute_qp_inequalities(s).n_rows == 0
+    with pytest.raises(ValueError):
+        ExternalCollisionBarrier(jsdf, [], links=["no_such_link"])
+
+
+def test_singularity_sign_convention_and_time_difference(dyn: PinocchioDynamics) -> None:
+    b = SingularityBarrier(eps=0.03)
+    s = dyn.compute(HOME, np.zeros(7))
+    J = s.J
+    assert b.evaluate(s).h[0] == pytest.approx(np.prod(np.linalg.svd(J)[1]) - 0.03)
+    assert b.evaluate(s).h[0] > 0
+    straight = np.array([0.0, 0.0, 0.0, -0.0698, 0.0, 0.1, 0.0])  # arm stretched upwards
+    assert b.evaluate(dyn.compute(straight, np.zeros(7))).h[0] < 0
+    # the paper's time difference of ∇MI approaches the exact curvature
+    td = SingularityBarrier(eps=0.03, curvature="time_difference", dt=1e-4)
+    q0 = np.array([0.3, -0.4, 0.2, -1.9, 0.3, 1.6, 0.1])
+    dq = np.array([0.5, -0.4, 0.3, 0.6, -0.5, 0.4, 0.8])
+    assert td.evaluate(dyn.compute(q0 - 1e-4 * dq, dq)).curvature[0] == 0.0  # no history yet
+    approx = td.evaluate(dyn.compute(q0, dq)).curvature[0]
+    exact = b.evaluate(dyn.compute(q0, dq)).curvature[0]
+    assert approx == pytest.approx(exact, rel=1e-3, abs=1e-6)
+    td.reset()
+    assert td.evaluate(dyn.compute(q0, dq)).curvature[0] == 0.0

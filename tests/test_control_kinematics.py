@@ -1,0 +1,118 @@
+"""State, Pinocchio dynamics and the closed-form Jacobian derivatives (checked by finite
+differences of Pinocchio's own Jacobian)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from boundary_learn.control import InvalidStateError, PinocchioDynamics, RobotState
+from boundary_learn.control.kinematics import kinematic_hessian, point_jacobian_derivatives
+
+
+@pytest.fixture(scope="module")
+def dyn() -> PinocchioDynamics:
+    return PinocchioDynamics.panda()
+
+
+def _rand_state(dyn: PinocchioDynamics, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    q = rng.uniform(dyn.lower + 0.1, dyn.upper - 0.1)
+    return q, rng.uniform(-1.5, 1.5, dyn.n)
+
+
+def test_panda_model_matches_robot_description(dyn: PinocchioDynamics) -> None:
+    assert dyn.n == 7
+    assert dyn.joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))
+    assert dyn.ee_frame == "panda_hand_tcp"
+    np.testing.assert_allclose(dyn.effort, [87, 87, 87, 87, 12, 12, 12])
+
+
+def test_state_dynamics_consistent(dyn: PinocchioDynamics, rng: np.random.Generator) -> None:
+    for _ in range(5):
+        q, dq = _rand_state(dyn, rng)
+        s = dyn.compute(q, dq)
+        np.testing.assert_allclose(s.H, s.H.T, atol=1e-14)
+        np.testing.assert_allclose(s.Minv @ s.H, np.eye(7), atol=1e-10)
+        assert np.linalg.eigvalsh(s.H).min() > 0
+        tau = rng.normal(size=7)
+        ddq = dyn.forward_dynamics(q, dq, tau)
+        np.testing.assert_allclose(s.Minv @ (tau - s.nle), ddq, atol=1e-9)
+        np.testing.assert_allclose(dyn.compute(q, np.zeros(7)).nle, s.G, atol=1e-10)
+        np.testing.assert_allclose(s.x, dyn.frame_position(q), atol=1e-12)
+
+
+def test_jacobian_derivatives_by_finite_differences(
+    dyn: PinocchioDynamics, rng: np.random.Generator
+) -> None:
+    def jac(q: np.ndarray) -> np.ndarray:
+        return dyn.frame_jacobian(q)[:3]
+
+    for _ in range(4):
+        q, dq = _rand_state(dyn, rng)
+        s = dyn.compute(q, dq)
+        assert s.dJ is not None and s.Jdot is not None and s.Jddot is not None
+        e = 1e-6
+        dj_fd = np.stack([(jac(q + e * ei) - jac(q - e * ei)) / (2 * e) for ei in np.eye(7)])
+        np.testing.assert_allclose(s.dJ, dj_fd, atol=1e-8)
+        # symmetric second derivative of the position: ∂J[:, j]/∂q_i = ∂J[:, i]/∂q_j
+        np.testing.assert_allclose(s.dJ, np.swapaxes(s.dJ, 0, 2), atol=1e-12)
+        np.testing.assert_allclose(s.Jdot, (jac(q + e * dq) - jac(q - e * dq)) / (2 * e), atol=1e-8)
+        h = 1e-4
+        jdd_fd = (jac(q + h * dq) - 2 * jac(q) + jac(q - h * dq)) / h**2
+        np.testing.assert_allclose(s.Jddot, jdd_fd, atol=2e-6)
+
+
+def test_batched_kinematic_hessian_matches_single(dyn: PinocchioDynamics) -> None:
+    q = np.array([0.3, -0.5, 0.2, -2.0, 0.4, 1.8, -0.3])
+    J6 = dyn.frame_jacobian(q)
+    single = point_jacobian_derivatives(J6)[0]
+    batched = kinematic_hessian(np.stack([J6, 2 * J6]))
+    np.testing.assert_allclose(batched[0], single)
+    assert batched.shape == (2, 7, 3, 7)
+
+
+def _toy_state(**over: object) -> RobotState:
+    kw: dict[str, object] = dict(
+        q=np.zeros(3), dq=np.zeros(3), H=np.eye(3), nle=np.zeros(3), G=np.zeros(3),
+        x=np.zeros(3), J=np.eye(3),
+    )
+    kw.update(over)
+    return RobotState(**kw)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("q", np.array([0.0, np.nan, 0.0])),
+        ("dq", np.array([0.0, np.inf, 0.0])),
+        ("H", np.full((3, 3), np.nan)),
+        ("dq", np.zeros(4)),
+        ("J", np.zeros((3, 4))),
+        ("H", np.zeros((2, 2))),
+        ("q", np.zeros((3, 1))),
+    ],
+)
+def test_state_validation_raises_value_error(field: str, value: np.ndarray) -> None:
+    with pytest.raises(ValueError, match=field if field != "q" else "q"):
+        _toy_state(**{field: value}).validate()
+    assert issubclass(InvalidStateError, ValueError)
+
+
+def test_pinocchio_compute_rejects_bad_input(dyn: PinocchioDynamics) -> None:
+    with pytest.raises(ValueError, match="NaN"):
+        dyn.compute(np.full(7, np.nan), np.zeros(7))
+    with pytest.raises(ValueError, match="shape"):
+        dyn.compute(np.zeros(6), np.zeros(7))
+    with pytest.raises(ValueError, match="shape"):
+        dyn.compute(np.zeros(7), np.zeros((7, 1)))
+
+
+def test_state_rejects_non_arrays_and_copies_inputs(dyn: PinocchioDynamics) -> None:
+    with pytest.raises(ValueError, match="numpy array"):
+        _toy_state(H=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]).validate()
+    with pytest.raises(ValueError, match="numeric"):
+        dyn.compute(["a"] * 7, np.zeros(7))
+    q = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+    s = dyn.compute(q, np.zeros(7))
+    q += 1.0  # the caller's buffer may be reused in place
+    assert s.q[0] == 0.0
