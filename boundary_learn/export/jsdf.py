@@ -39,6 +39,13 @@ from boundary_learn.export.modelfile import ModelFileError
 from boundary_learn.robot.kinematics import PRISMATIC, REVOLUTE, KinematicTree
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting); cheaper than np.cross for small arrays."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def tree_from_arrays(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> KinematicTree:
     k = meta["kinematics"]
     return KinematicTree(
@@ -199,7 +206,7 @@ class StructuredJSDF(JSDFModel):
         jt = tf[:, self.joint_link]  # (B, n, 4, 4) child-link poses of the joints
         w = np.einsum("bjik,jk->bji", jt[..., :3, :3], self._axes)  # world axes (B, n, 3)
         r = xb[:, None, :] - jt[..., :3, 3]
-        u = np.where(self.revolute[None, :, None], np.cross(w, r), w)  # (B, n, 3)
+        u = np.where(self.revolute[None, :, None], _cross(w, r), w)  # (B, n, 3)
         gw = np.einsum("blij,lbj->bli", rot, gp)  # world gradient ∇ₓΓ (B, L, 3)
         grad = -np.einsum("bli,bji->blj", gw, u) * self.mask
         if order == 1:
@@ -207,7 +214,7 @@ class StructuredJSDF(JSDFModel):
         assert hp is not None
         jp = -np.einsum("blki,bjk->blij", rot, u) * self.mask[None, :, None, :]  # (B, L, 3, n)
         h1 = np.swapaxes(jp, -1, -2) @ np.swapaxes(hp, 0, 1) @ jp
-        a_vec = np.cross(gw[:, :, None, :], w[:, None, :, :]) * self.revolute[None, None, :, None]
+        a_vec = _cross(gw[:, :, None, :], w[:, None, :, :]) * self.revolute[None, None, :, None]
         mx = np.einsum("blai,bci->blac", a_vec, u)  # (gw × ω_a)·U_b
         s = np.where(self.later, mx, np.swapaxes(mx, -1, -2))
         hess = h1 + s * self.mask2
