@@ -97,22 +97,36 @@ class JSDFModel(BoundaryModel):
     def _all(self, qb: np.ndarray, xb: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
         raise NotImplementedError
 
+    _CHUNK = 4096  # rows per pass (bounds the FK and Hessian intermediates)
+
+    def _chunked(self, qb: np.ndarray, xb: np.ndarray, order: int) -> tuple[Any, ...]:
+        if qb.shape[0] <= self._CHUNK:
+            out = self._all(qb, xb, order)
+            return tuple(out) + (None,) * (4 - len(out))
+        parts = [self._all(qb[s : s + self._CHUNK], xb[s : s + self._CHUNK], order)
+                 for s in range(0, qb.shape[0], self._CHUNK)]
+        res: list[Any] = []
+        for k in range(4):
+            vals = [p[k] if k < len(p) else None for p in parts]
+            res.append(None if vals[0] is None else np.concatenate(vals))
+        return tuple(res)
+
     def value(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(B, L) signed distances (m) — (L,) for a single q and x."""
         qb, xb, single = self._qx(q, x)
-        v = self._all(qb, xb, 0)[0]
+        v = self._chunked(qb, xb, 0)[0]
         return v[0] if single else v
 
     def gradient(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(B, L, n) ∂Γ/∂q."""
         qb, xb, single = self._qx(q, x)
-        g = self._all(qb, xb, 1)[1]
+        g = self._chunked(qb, xb, 1)[1]
         return g[0] if single else g
 
     def gradient_x(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
         """(B, L, 3) ∂Γ/∂x."""
         qb, xb, single = self._qx(q, x)
-        gx = self._all(qb, xb, 1)[3]
+        gx = self._chunked(qb, xb, 1)[3]
         return gx[0] if single else gx
 
     def hessian(self, q: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -122,7 +136,7 @@ class JSDFModel(BoundaryModel):
     def evaluate(self, q: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Γ, ∂Γ/∂q, ∂²Γ/∂q²): (B, L), (B, L, n), (B, L, n, n) — unbatched for q (n,), x (3,)."""
         qb, xb, single = self._qx(q, x)
-        v, g, h, _ = self._all(qb, xb, 2)
+        v, g, h, _ = self._chunked(qb, xb, 2)
         return (v[0], g[0], h[0]) if single else (v, g, h)
 
 

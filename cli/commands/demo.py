@@ -1,10 +1,18 @@
-"""``boundary-learn demo``: the quick end-to-end job on the bundled Franka (``make demo``)."""
+"""``boundary-learn demo``: the quick end-to-end job on the bundled Franka (``make demo``).
+
+1. the whole path on a small scale: sample Panda self-collision data (uniform and
+   boundary-focused, exact FCL labels) → train a small SCA network → export → evaluate the
+   exported numpy model on independent test data;
+2. the paper's simulated experiments with the shipped models (``models/``), each with and
+   without its constraints, summarised in ``report.md`` with plots.
+"""
 
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -14,35 +22,59 @@ from boundary_learn_cli._common import console, guard
 @guard
 def demo(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
-    n: Annotated[int, typer.Option(help="Configurations per dataset.")] = 20_000,
+    n: Annotated[int, typer.Option(help="Configurations per small dataset.")] = 20_000,
     workers: Annotated[int, typer.Option(min=1)] = 2,
+    model_dir: Annotated[Path, typer.Option(help="Shipped models for the simulations.")] = Path(
+        "models"
+    ),
+    skip_simulation: Annotated[bool, typer.Option(help="Only the data/training part.")] = False,
 ) -> None:
-    """Sample uniform and boundary-focused Panda self-collision datasets, summarise, plot."""
+    """Small sample → train → export run, then the paper's experiments and a report."""
     from boundary_learn.robot import RobotModel
     from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
     from boundary_learn.sampling.self_collision import Strategy
+    from boundary_learn.training.loop import LoopConfig
+    from boundary_learn.training.sca import SCATrainConfig, describe, train_sca
     from boundary_learn_cli.commands.sample import print_summary
 
+    t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     robot = RobotModel.from_preset("panda")
     console.rule(f"[bold]boundary-learn demo[/] — {robot.name}, {robot.n_joints} joints, "
                  f"{len(robot.allowed_pairs)} allowed pairs")
-    report: dict[str, object] = {"robot": robot.identity()}
-    strategies: tuple[Strategy, ...] = ("uniform", "boundary")
-    for strategy in strategies:
+    report: dict[str, Any] = {"robot": robot.identity()}
+    data = out / "data"
+    seeds = {"uniform": 1, "boundary": 0, "boundary_test": 2}
+    for name, seed in seeds.items():
+        strategy: Strategy = "uniform" if name == "uniform" else "boundary"
         cfg = SelfCollisionSamplerConfig(
-            n=n, strategy=strategy, seed=0, shard_size=max(1000, n // 4), distances=True
+            n=n if name != "boundary_test" else n // 2, strategy=strategy, seed=seed,
+            shard_size=max(1000, n // 4), distances=True,
         )
-        console.print(f"\n[bold]{strategy}[/] self-collision dataset → {out / strategy}")
-        s = sample_self_collision(robot, cfg, out / strategy, workers=workers)
+        console.print(f"\n[bold]{name}[/] self-collision dataset → {data / name}")
+        s = sample_self_collision(robot, cfg, data / name, workers=workers)
         print_summary(s)
-        report[strategy] = s
+        report[name] = s
+    _plot(data, out)
+    console.print("\n[bold]train[/] a small SCA network (paper architecture, ~1 min) → export")
+    tcfg = SCATrainConfig(loop=LoopConfig(epochs=40, batch_size=512, lr=3e-3, minutes=1.0,
+                                          device="cpu"))
+    r = train_sca(data / "boundary", out / "demo_sca.npz", tcfg,
+                  uniform_test=data / "uniform", near_test=data / "boundary_test")
+    console.print(f"exported {out / 'demo_sca.npz'}: {describe(r['metrics'])}", highlight=False)
+    report["demo_training"] = r
+    if not skip_simulation:
+        from boundary_learn.simulation.report import write_report
+
+        console.print(f"\n[bold]simulations[/] of the paper's experiments with {model_dir}/")
+        report["simulation"] = write_report(out / "simulation", model_dir, quick=True)
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
-    _plot(out)
-    console.print(f"\nwrote {out / 'report.json'} and {out / 'distance_histogram.png'}")
+    console.print(f"\ndone in {time.perf_counter() - t0:.0f} s: {out / 'report.json'}, "
+                  f"{out / 'distance_histogram.png'}"
+                  + ("" if skip_simulation else f", {out / 'simulation' / 'report.md'}"))
 
 
-def _plot(out: Path) -> None:
+def _plot(data: Path, out: Path) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -53,7 +85,7 @@ def _plot(out: Path) -> None:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for strategy in ("uniform", "boundary"):
-        ds = load_dataset(out / strategy)
+        ds = load_dataset(data / strategy)
         d = np.clip(ds.min_distance * 100, -5, 20)
         ax.hist(d, bins=100, alpha=0.6, label=f"{strategy} ({100 * ds.collided.mean():.1f} % "
                 "collided)")
