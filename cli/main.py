@@ -5,9 +5,9 @@ from __future__ import annotations
 from typing import Annotated
 
 import typer
-from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, train
 
 from boundary_learn._version import __version__
+from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, simulate, train
 
 app = typer.Typer(
     name="boundary-learn",
@@ -22,6 +22,8 @@ app.add_typer(sample.app, name="sample")
 app.add_typer(dataset.app, name="dataset")
 app.add_typer(train.app, name="train")
 app.command("evaluate")(train.evaluate)
+app.command("simulate")(simulate.simulate)
+app.command("report")(simulate.report)
 app.add_typer(bench.app, name="bench")
 app.command("demo")(demo.demo)
 
