@@ -112,6 +112,30 @@ if path.exists():
     plt.contour(xs, zs, v, levels=[0], colors="w"); plt.xlabel("x [m]"); plt.ylabel("z [m]")
     plt.title("learned JSDF, y = 0 slice");"""),
     ],
+    "04_controller.ipynb": [
+        new_markdown_cell("# 4 · The passive ECBF-QP controller in one scenario\n\n"
+                          "The paper's SCA + joint-limit experiment: the attractor x* = [0, 0, 0.3] m "
+                          "lies inside the robot, so without the self-collision constraint the links "
+                          "collide. MuJoCo plant, 1 kHz R-CBF-QP on the Pinocchio model, ground truth "
+                          "from exact geometry."),
+        new_code_cell(SETUP),
+        new_code_cell("""from boundary_learn.simulation import get_scenario, simulate
+sc = get_scenario("sca-jl")
+from dataclasses import replace
+sc = replace(sc, duration_s=0.8 if SMALL else sc.duration_s)
+on = simulate(sc, model_dir=MODELS)
+off = simulate(sc.without_constraints(), model_dir=MODELS)
+for name, r in (("with C2", on), ("without C2", off)):
+    m = r.metrics
+    print(f"{name:>11}: true min self distance {100 * m['true_min_self_distance_m']:.2f} cm, "
+          f"min joint-limit margin {m['min_joint_limit_margin_rad']:.3f} rad, "
+          f"control step median {m['control_step_median_us']:.0f} µs")"""),
+        new_code_cell("""fig, ax = plt.subplots(figsize=(7, 3.5))
+for name, r in (("with C2", on), ("without C2", off)):
+    ax.plot(r.log["t"], 100 * r.log["self_distance"], label=name)
+ax.axhline(0, color="k", lw=0.8); ax.set_xlabel("t [s]"); ax.set_ylabel("true min self distance [cm]")
+ax.legend(); ax.set_title("sca-jl: exact-geometry self distance");"""),
+    ],
 }
 
 
