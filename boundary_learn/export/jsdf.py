@@ -107,7 +107,7 @@ class JSDFModel(BoundaryModel):
                  for s in range(0, qb.shape[0], self._CHUNK)]
         res: list[Any] = []
         for k in range(4):
-            vals = [p[k] if k < len(p) else None for p in parts]
+            vals: list[Any] = [p[k] if k < len(p) else None for p in parts]
             res.append(None if vals[0] is None else np.concatenate(vals))
         return tuple(res)
 

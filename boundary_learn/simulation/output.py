@@ -1,0 +1,43 @@
+"""Write one run's outputs: ``metrics.json``, ``log.npz`` and the PNG figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn.simulation.runner import SimulationResult
+
+__all__ = ["write_run"]
+
+
+def _jsonable(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {str(k): _jsonable(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_jsonable(v) for v in o]
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, float) and not np.isfinite(o):
+        return None
+    return o
+
+
+def write_run(result: SimulationResult, out_dir: str | Path, *, plots: bool = True
+              ) -> dict[str, Any]:
+    """Write ``metrics.json``, ``log.npz`` (and PNGs) into ``out_dir``; return the metrics with
+    the written file names under ``"files"``."""
+    from boundary_learn.simulation.plots import plot_runs
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(out / "log.npz", **result.log)  # type: ignore[arg-type]
+    metrics = dict(result.metrics)
+    files = {"log": "log.npz"}
+    if plots:
+        files.update(plot_runs([result], out))
+    metrics["files"] = files
+    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+    return metrics

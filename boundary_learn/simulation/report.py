@@ -1,0 +1,237 @@
+"""``report``: every scenario with and without its constraints, one Markdown page with the
+paper's claims, our numbers and pass/fail, and the figures (relative PNG links)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from boundary_learn.simulation.models import DEFAULT_MODEL_DIR
+from boundary_learn.simulation.output import _jsonable, write_run
+from boundary_learn.simulation.runner import SimulationResult, simulate
+from boundary_learn.simulation.scenarios import SCENARIOS
+
+__all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "write_report"]
+
+#: Tolerances used by the claims (units in the names).
+CLAIM_TOLERANCES = {
+    "eca_clearance_m": 0.01,  # "≥ 10 cm minus a small tolerance"
+    "mi_floor_m3": 0.005,
+    "convergence_m": 0.02,
+    "passivity_J": 1e-3,
+}
+
+
+@dataclass
+class Claim:
+    """One row of the report: what the paper claims, what we measured, pass/fail."""
+
+    scenario: str
+    claim: str
+    ours: str
+    passed: bool
+
+    def row(self) -> str:
+        return (f"| `{self.scenario}` | {self.claim} | {self.ours} | "
+                f"{'✅ pass' if self.passed else '❌ fail'} |")
+
+
+def _cm(v: float | None) -> str:
+    return "n/a" if v is None else f"{100 * v:.2f} cm"
+
+
+def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[Claim]:
+    """The paper's claims for scenario ``name`` against the with (``on``) / without (``off``)
+    constraint metrics."""
+    tol = CLAIM_TOLERANCES
+    out: list[Claim] = []
+
+    def add(claim: str, ours: str, ok: bool) -> None:
+        out.append(Claim(name, claim, ours, bool(ok)))
+
+    if name == "sca-jl":
+        add("without C2 the true self distance reaches 0 (links collide)",
+            f"min {_cm(off['true_min_self_distance_m'])}", off["true_min_self_distance_m"] <= 0)
+        add("with C2 the true self distance stays > 0",
+            f"min {_cm(on['true_min_self_distance_m'])}", on["true_min_self_distance_m"] > 0)
+    elif name in ("eca-jl", "eca-perturbed"):
+        c_on, c_off = (on["true_min_obstacle_centre_distance_m"],
+                       off["true_min_obstacle_centre_distance_m"])
+        add(f"with C3 every link keeps ≥ 10 cm from the ball centre (tol "
+            f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
+            c_on >= 0.10 - tol["eca_clearance_m"])
+        add("the unconstrained run comes closer", f"min {_cm(c_off)} (vs {_cm(c_on)})",
+            c_off < c_on)
+    elif name == "sa-jl":
+        add(f"with C4 MI stays ≥ 0.1 (paper ≈ 0.11; tol {tol['mi_floor_m3']})",
+            f"min {on['min_manipulability']:.4f}",
+            on["min_manipulability"] >= 0.1 - tol["mi_floor_m3"])
+        add("without C4 MI falls below 0.1", f"min {off['min_manipulability']:.4f}",
+            off["min_manipulability"] < 0.1)
+    elif name == "all":
+        add(f"converges near x* (≤ {100 * tol['convergence_m']:.0f} cm)",
+            _cm(on["final_position_error_m"]),
+            on["final_position_error_m"] <= tol["convergence_m"])
+        clr = on["true_min_obstacle_clearance_m"]
+        ok = (on["true_min_self_distance_m"] > 0 and clr is not None and clr >= 0
+              and on["min_manipulability"] >= on["eps"]["singularity"] - tol["mi_floor_m3"])
+        add("all constraints satisfied (exact self distance > 0, sphere clearance ≥ 0, "
+            "MI ≥ floor)",
+            f"self {_cm(on['true_min_self_distance_m'])}, sphere {_cm(clr)}, "
+            f"MI {on['min_manipulability']:.4f}", ok)
+    elif name == "perturb":
+        ok = on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
+        add("zero hard-constraint violations under pushes (exact geometry)",
+            f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
+            f"{on['min_joint_limit_margin_rad']:.3f} rad", ok)
+        bal = on["passivity_min_balance_J"]
+        add(f"passive when no constraint is active: balance ≥ −{tol['passivity_J']} J",
+            "no passive interval" if bal is None else f"min {bal:.2e} J "
+            f"({100 * on['passive_fraction']:.0f} % of steps passive)",
+            bal is None or bal >= -tol["passivity_J"])
+    add("joint limits never violated (with constraints)",
+        f"min margin {on['min_joint_limit_margin_rad']:.3f} rad",
+        on["joint_limit_violations"] == 0)
+    return out
+
+
+_METRIC_ROWS = (
+    ("final_position_error_m", "final ‖x − x*‖ (m)"),
+    ("true_min_self_distance_m", "min true self distance (m)"),
+    ("true_min_obstacle_clearance_m", "min true sphere clearance (m)"),
+    ("true_min_obstacle_centre_distance_m", "min distance to sphere centre (m)"),
+    ("min_joint_limit_margin_rad", "min joint-limit margin (rad)"),
+    ("min_manipulability", "min MI (m³)"),
+    ("qp_fallback_steps", "QP fallback steps"),
+    ("passive_fraction", "fraction of passive steps"),
+    ("passivity_min_balance_J", "min passivity balance (J)"),
+    ("control_step_median_us", "median control step (µs)"),
+)
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
+                 quick: bool = False, *, plant: str = "mujoco",
+                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every scenario with and without constraints, write ``out/report.md`` (+ per-run
+    ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
+
+    Args:
+        out: output folder. model_dir: folder of the trained models.
+        quick: use each scenario's ``quick_duration_s`` (the whole report in about a minute).
+        plant: ``"mujoco"`` or ``"pinocchio"``.
+        progress: called with one line per finished run.
+
+    Returns:
+        {"report": path, "claims": [...], "passed": n, "failed": n, "runtime_s": s,
+        "runs": {scenario: {"with": metrics, "without": metrics}}}.
+    """
+    from boundary_learn.robot import RobotModel
+    from boundary_learn.simulation.ground_truth import GroundTruth
+    from boundary_learn.simulation.plots import plot_runs
+
+    t0 = time.perf_counter()
+    outp = Path(out)
+    outp.mkdir(parents=True, exist_ok=True)
+    robot = RobotModel.from_preset("panda")
+    gt = GroundTruth(robot)
+    claims: list[Claim] = []
+    runs: dict[str, dict[str, Any]] = {}
+    sections: list[str] = []
+    for name, base in SCENARIOS.items():
+        sc = base.with_duration(base.quick_duration_s) if quick else base
+        res: dict[str, SimulationResult] = {}
+        for key, s in (("with", sc), ("without", sc.without_constraints())):
+            r = simulate(s, model_dir=model_dir, plant=plant, robot=robot, ground_truth=gt)
+            r.metrics = write_run(r, outp / name / key, plots=False)
+            res[key] = r
+            if progress:
+                progress(f"{s.label()}: {s.duration_s:g} s simulated")
+        figs = plot_runs([res["with"], res["without"]], outp / name)
+        on, off = res["with"].metrics, res["without"].metrics
+        runs[name] = {"with": on, "without": off}
+        cl = evaluate_claims(name, on, off)
+        claims += cl
+        lines = [f"## `{name}` — {sc.description}", "",
+                 f"Duration {sc.duration_s:g} s, x* = {list(sc.x_star)} m, "
+                 f"constraints: {', '.join(sorted(sc.constraints))}; without: joint limits "
+                 f"only. Obstacles: {[(list(c), r) for c, r in sc.obstacles] or 'none'}.", "",
+                 "| metric | with constraints | without |", "|---|---|---|"]
+        for k, label in _METRIC_ROWS:
+            lines.append(f"| {label} | {_fmt(on.get(k))} | {_fmt(off.get(k))} |")
+        lines.append(f"| min h per constraint (controller's view) | "
+                     f"{', '.join(f'{k} {_fmt(v)}' for k, v in on['min_h'].items())} | "
+                     f"{', '.join(f'{k} {_fmt(v)}' for k, v in off['min_h'].items())} |")
+        lines.append("")
+        for kind in ("h", "distances", "manipulability", "energy", "force"):
+            if kind in figs:
+                lines.append(f"![{name} {kind}]({name}/{figs[kind]})")
+        lines.append("")
+        sections.append("\n".join(lines))
+    runtime = time.perf_counter() - t0
+    n_pass = sum(c.passed for c in claims)
+    head = [
+        "# Constrained passive interaction control — simulated experiments",
+        "",
+        f"Plant: {plant}; controller: R-CBF-QP at 1 kHz on the Pinocchio model; models from "
+        f"`{model_dir}`; {'quick' if quick else 'full'} durations; "
+        f"{n_pass}/{len(claims)} claims pass; wall time {runtime:.0f} s.",
+        "",
+        "Ground truth is exact geometry (convex collision meshes, mesh SDFs), never the learned "
+        "models. The DS is the paper's f = −50(x − x*) capped at "
+        f"{next(iter(SCENARIOS.values())).max_speed} m/s (see `boundary_learn/simulation/ds.py`); "
+        "the controller gets the external torque estimate JᵀF_ext.",
+        "",
+        "| scenario | paper's claim | ours | result |",
+        "|---|---|---|---|",
+        *[c.row() for c in claims],
+        "",
+    ]
+    notes = [
+        "## Notes: where this differs from the paper's setup",
+        "",
+        "- **DS speed cap.** The paper's f = −50(x − x*) asks for 20 m/s at 0.4 m from x*; with "
+        "the Panda's torque limits every step then saturates and hard ECBF rows become "
+        "infeasible (joint limits were violated in that setting). The cap keeps f conservative "
+        "(Huber potential), so the passivity argument holds. `--max-speed inf` runs the "
+        "paper's DS.",
+        "- **Damping.** λ = 80 N·s/m (D = λI) except `eca-perturbed` (10) and `perturb` (20): "
+        "with λK = 4000 N/m a 10 N push moves the EE by 2.5 mm, so the paper's perturbation "
+        "would not reach the ball.",
+        "- **Obstacles** are spheres of radius 10 cm; C3 constrains every JSDF link (the paper: "
+        "link7 only in `all`). \"≥ 10 cm\" is measured from the ball centre to the exact link "
+        "meshes.",
+        "- **Initial poses** are not given in the paper: the Panda ready pose (MI ≈ 0.080 m³), "
+        "except `eca-perturbed` (IK to x* = [0.7, 0, 0.5]) and `sa-jl` (IK to [0.5, 0, 0.4], "
+        "MI > 0.1). `all`/`perturb` start at the ready pose and use an MI floor of 0.05.",
+        "- **SCA margin.** C2 uses h = Γ − m with m the model's zero-false-negative margin.",
+        "- **External torque.** The controller's ECBF rows use τ_ext = JᵀF_ext (a Panda's "
+        "external-torque estimate); the passive law does not.",
+        "- **MuJoCo contacts are off**: links may interpenetrate; penetration is measured from "
+        "exact geometry.",
+        "",
+    ]
+    text = "\n".join(head + sections + notes)
+    (outp / "report.md").write_text(text)
+    summary = {
+        "report": str(outp / "report.md"),
+        "claims": [c.__dict__ for c in claims],
+        "passed": n_pass,
+        "failed": len(claims) - n_pass,
+        "runtime_s": runtime,
+        "quick": quick,
+        "runs": runs,
+    }
+    (outp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    return summary

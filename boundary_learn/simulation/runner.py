@@ -1,0 +1,284 @@
+"""Run one scenario: MuJoCo (or Pinocchio) plant, the R-CBF-QP at 1 kHz on the Pinocchio model,
+external forces from the schedule, exact-geometry ground truth, metrics.
+
+Passivity balance (paper remark 1, DESIGN.md): with storage S = ½q̇ᵀHq̇ + λ₁P(x) (J; λ₁ the damping
+eigenvalue along f, P the DS potential), the nominal law gives Ṡ ≤ Fₑₓₜᵀẋ. Over each maximal run
+of consecutive steps whose torque equals the passive law's (no constraint active, no fallback,
+no saturation) we accumulate  Σ Fₑₓₜ,ₖᵀ(xₖ₊₁ − xₖ) − (S(end) − S(start))  (exact work of the
+piecewise-constant force) and report its minimum over all runs and times.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn.simulation.ds import SaturatedLinearDS
+from boundary_learn.simulation.ground_truth import GroundTruth
+from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, load_models
+from boundary_learn.simulation.plant import make_plant
+from boundary_learn.simulation.scenarios import CONSTRAINTS, Scenario
+
+__all__ = ["SimulationResult", "initial_configuration", "simulate"]
+
+DT = 1e-3  #: control period (s): 1 kHz
+
+
+@dataclass
+class SimulationResult:
+    """Everything one run produced.
+
+    Attributes:
+        scenario: the scenario that was run (with its final duration and constraints).
+        metrics: the ``metrics.json`` content (see :func:`simulate`).
+        log: arrays at every logged step: ``t`` (s), ``q``, ``dq``, ``x`` (m), ``tau`` (N·m),
+            ``f_ext`` (N), ``h_<constraint>`` (min over rows), ``mi`` (m³), ``storage`` (J),
+            ``balance`` (J, running passivity balance, NaN where not passive), ``passive`` (bool),
+            ``fallback`` (level), ``self_distance`` (m), ``obstacle_clearance`` (m, min over
+            bodies, per obstacle), ``joint_margin`` (rad, min over joints).
+    """
+
+    scenario: Scenario
+    metrics: dict[str, Any]
+    log: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def initial_configuration(scenario: Scenario, dyn: Any, lower: np.ndarray,
+                          upper: np.ndarray) -> np.ndarray:
+    """``scenario.q0``, or — if ``x0`` is set — damped-least-squares IK from q0 to x0 (m),
+    kept 0.1 rad inside the joint limits."""
+    q = np.array(scenario.q0, dtype=float)
+    if scenario.x0 is None:
+        return q
+    target = np.asarray(scenario.x0, dtype=float)
+    lo, hi = lower + 0.1, upper - 0.1
+    zero = np.zeros_like(q)
+    for _ in range(200):
+        st = dyn.compute(q, zero)
+        e = target - st.x
+        if np.linalg.norm(e) < 1e-6:
+            break
+        J = st.J
+        dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e)
+        q = np.clip(q + dq, lo, hi)
+    return q
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    model_dir: str | Path = DEFAULT_MODEL_DIR,
+    plant: str = "mujoco",
+    log_every: int = 10,
+    config: Any = None,
+    robot: Any = None,
+    external_torque_estimate: bool = True,
+    sca_form: str = "classification",
+    ground_truth: GroundTruth | None = None,
+) -> SimulationResult:
+    """Simulate ``scenario`` and measure it.
+
+    Args:
+        scenario: what to run (use ``scenario.without_constraints()`` for the comparison run).
+        model_dir: folder with ``panda_sca.npz`` / ``panda_jsdf.npz`` (only the needed ones).
+        plant: ``"mujoco"`` or ``"pinocchio"``.
+        log_every: log (and check ground truth) every this many control steps (10 → 10 ms).
+        config: a :class:`~boundary_learn.control.ControllerConfig` (default: the package's,
+            with ε_SA = ``scenario.sa_floor``).
+        external_torque_estimate: give the controller τ_ext = JᵀF_ext (what a Panda's external
+            torque estimate provides) for its ECBF rows; False: the controller assumes τ_ext = 0.
+        sca_form: ``"classification"`` (paper) or ``"distance"`` SCA model file.
+        robot, ground_truth: reuse already built objects (speed).
+
+    Metrics (units in the key names): steps, duration_s, final_position_error_m,
+    true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
+    and obstacles; None without obstacles), true_min_obstacle_centre_distance_m, per_link
+    clearance, min_joint_limit_margin_rad, min_manipulability, min_h (per constraint, over all
+    control steps), qp_fallback_steps, passivity_min_balance_J, passive_fraction,
+    control_step_median_us (Pinocchio state + QP step), qp_step_median_us.
+    """
+    import dataclasses
+
+    from boundary_learn.control import (
+        ControllerConfig,
+        PinocchioDynamics,
+        TorqueLimits,
+        build_controller,
+        manipulability,
+    )
+    from boundary_learn.robot import RobotModel
+
+    robot = robot or RobotModel.from_preset("panda")
+    gt = ground_truth or GroundTruth(robot)
+    cons = scenario.constraints
+    unknown = set(cons) - set(CONSTRAINTS)
+    if unknown:
+        from boundary_learn.errors import ConfigError
+
+        raise ConfigError(f"unknown constraints {sorted(unknown)}")
+    sca, jsdf = load_models(model_dir, robot, sca="self_collision" in cons,
+                            jsdf="external_collision" in cons, sca_form=sca_form)
+    cfg = config or ControllerConfig()
+    cfg = dataclasses.replace(cfg, eps_sa=scenario.sa_floor, dt=DT)
+    if config is None:
+        cfg = dataclasses.replace(cfg, damping=(scenario.damping,) * 3)
+    if sca is not None and config is None:
+        # the model's zero-false-negative margin: Γ > margin ⇒ free on its test set
+        # (for the distance form, in metres)
+        cfg = dataclasses.replace(cfg, eps_sca=max(float(getattr(sca, "margin", 0.0)), 0.0))
+    dyn = PinocchioDynamics.from_robot(robot)
+    lower = np.asarray(robot.lower, dtype=float)
+    upper = np.asarray(robot.upper, dtype=float)
+    ds = SaturatedLinearDS(list(scenario.x_star), scenario.ds_gain, scenario.max_speed)
+    obstacles = [(np.asarray(c, dtype=float), float(r)) for c, r in scenario.obstacles]
+    ctrl = build_controller(
+        ds,
+        lower=lower,
+        upper=upper,
+        torque_limits=TorqueLimits(-np.asarray(robot.effort, dtype=float),
+                                   np.asarray(robot.effort, dtype=float)),
+        config=cfg,
+        joint_names=list(robot.joint_names),
+        sca=sca,
+        jsdf=jsdf,
+        obstacles=obstacles if jsdf is not None else (),
+        eca_links=scenario.eca_links,
+        singularity="singularity" in cons,
+        joint_limits="joint_limits" in cons,
+    )
+    sim = make_plant(plant, robot, scenario.obstacles, dt=DT)
+    q0 = initial_configuration(scenario, dyn, lower, upper)
+    sim.reset(q0)
+    lam1 = float(cfg.damping[0])
+
+    steps = round(scenario.duration_s / DT)
+    names = [b.name for b in ctrl.barriers]
+    min_h = {n: np.inf for n in names}
+    logs: dict[str, list[Any]] = {k: [] for k in (
+        "t", "q", "dq", "x", "tau", "f_ext", "mi", "storage", "balance", "passive", "fallback")}
+    hlogs: dict[str, list[float]] = {n: [] for n in names}
+    fallback_steps = 0
+    step_us: list[float] = []
+    qp_us: list[float] = []
+    min_mi = np.inf
+    balance = 0.0
+    min_balance = np.inf
+    prev: tuple[float, np.ndarray, np.ndarray, bool] | None = None  # S, x, F, passive
+    n_passive = 0
+    x = np.zeros(3)
+    for k in range(steps + 1):
+        t = k * DT
+        t0 = time.perf_counter()
+        f = scenario.forces.at(t)
+        q_now, dq_now = sim.q, sim.dq
+        tau_ext = None
+        if external_torque_estimate and np.any(f):
+            tau_ext = dyn.frame_jacobian(q_now)[:3].T @ f
+        st = dyn.compute(q_now, dq_now, tau_ext=tau_ext, t=t)
+        final = k == steps
+        if not final:
+            tau, diag = ctrl.step(st)
+        t1 = time.perf_counter()
+        x = st.x
+        S = 0.5 * float(st.dq @ st.H @ st.dq) + lam1 * ds.potential(x)
+        was_passive = False
+        if prev is not None:
+            S0, x0_, F0, was_passive = prev
+            if was_passive:
+                balance += float(F0 @ (x - x0_)) - (S - S0)
+                min_balance = min(min_balance, balance)
+            else:
+                balance = 0.0
+        mi = manipulability(st.J)
+        min_mi = min(min_mi, mi)
+        if final:
+            passive = False
+        else:
+            step_us.append((t1 - t0) * 1e6)
+            qp_us.append(diag.step_time_s * 1e6)
+            passive = bool(diag.passive)
+            n_passive += passive
+            if diag.fallback_level > 0:
+                fallback_steps += 1
+            for n_, hv in diag.h.items():
+                if hv.size:
+                    min_h[n_] = min(min_h[n_], float(np.min(hv)))
+        prev = (S, x.copy(), f, passive)
+        if k % log_every == 0 or final:
+            logs["t"].append(t)
+            logs["q"].append(st.q.copy())
+            logs["dq"].append(st.dq.copy())
+            logs["x"].append(x.copy())
+            logs["tau"].append(tau.copy() if not final else np.full(st.n, np.nan))
+            logs["f_ext"].append(f)
+            logs["mi"].append(mi)
+            logs["storage"].append(S)
+            logs["balance"].append(balance if was_passive else np.nan)
+            logs["passive"].append(passive)
+            logs["fallback"].append(diag.fallback_level if not final else 0)
+            for n_ in names:
+                hl = diag.h.get(n_) if not final else None
+                hlogs[n_].append(float(np.min(hl)) if hl is not None and hl.size else np.nan)
+        if not final:
+            sim.step(tau, f)
+
+    log = {k: np.asarray(v) for k, v in logs.items()}
+    for n_, v in hlogs.items():
+        log[f"h_{n_}"] = np.asarray(v)
+    Q = log["q"]
+    sd = gt.self_distance(Q)
+    clear = gt.obstacle_clearance(Q, scenario.obstacles)  # (B, K, L)
+    jm = gt.joint_margins(Q)
+    log["self_distance"] = sd
+    log["joint_margin"] = jm.min(axis=1)
+    metrics: dict[str, Any] = {
+        "scenario": scenario.name,
+        "constrained": scenario.constrained,
+        "constraints": sorted(cons),
+        "plant": sim.name,
+        "model_dir": str(model_dir),
+        "sca_form": sca_form if sca is not None else None,
+        "steps": steps,
+        "duration_s": scenario.duration_s,
+        "control_rate_hz": 1.0 / DT,
+        "log_period_s": log_every * DT,
+        "x_star_m": list(scenario.x_star),
+        "final_position_m": x.tolist(),
+        "final_position_error_m": float(np.linalg.norm(x - np.asarray(scenario.x_star))),
+        "true_min_self_distance_m": float(sd.min()),
+        "true_self_collision_steps": int((sd < 0).sum()),
+        "true_min_obstacle_clearance_m": None,
+        "true_min_obstacle_centre_distance_m": None,
+        "true_min_obstacle_clearance_per_link_m": {},
+        "min_joint_limit_margin_rad": float(jm.min()),
+        "joint_limit_violations": int((jm < 0).sum()),
+        "min_manipulability": float(min_mi),
+        "final_manipulability": float(log["mi"][-1]),
+        "min_h": {n_: (float(v) if np.isfinite(v) else None) for n_, v in min_h.items()},
+        "qp_fallback_steps": fallback_steps,
+        "passive_fraction": n_passive / max(steps, 1),
+        "passivity_min_balance_J": float(min_balance) if np.isfinite(min_balance) else None,
+        "max_external_force_N": float(max((np.linalg.norm(v) for v in log["f_ext"]),
+                                          default=0.0)),
+        "control_step_median_us": float(np.median(step_us)) if step_us else None,
+        "qp_step_median_us": float(np.median(qp_us)) if qp_us else None,
+        "solver": ctrl.solver_name,
+        "external_torque_estimate": external_torque_estimate,
+        "damping_Ns_per_m": list(cfg.damping),
+        "max_speed_m_s": scenario.max_speed,
+        "eps": {"joint_limits": cfg.eps_jl, "self_collision": cfg.eps_sca,
+                "external_collision": cfg.eps_eca, "singularity": cfg.eps_sa},
+    }
+    if scenario.obstacles:
+        log["obstacle_clearance"] = clear.min(axis=2)  # (B, K)
+        metrics["true_min_obstacle_clearance_m"] = float(clear.min())
+        radius = np.array([r for _, r in scenario.obstacles])
+        metrics["true_min_obstacle_centre_distance_m"] = float(
+            (clear + radius[None, :, None]).min())
+        metrics["true_min_obstacle_clearance_per_link_m"] = {
+            b: float(clear[:, :, i].min()) for i, b in enumerate(gt.body_names)}
+    return SimulationResult(scenario, metrics, log)

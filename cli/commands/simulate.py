@@ -1,0 +1,110 @@
+"""``boundary-learn simulate`` (one scenario) and ``boundary-learn report`` (all of them)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from boundary_learn_cli._common import console, guard
+
+ModelDirOpt = Annotated[
+    Path, typer.Option("--model-dir", help="Folder with panda_sca.npz / panda_jsdf.npz.")
+]
+PlantOpt = Annotated[str, typer.Option("--plant", help="mujoco (default) | pinocchio (ABA).")]
+
+
+@guard
+def simulate(
+    scenario: Annotated[
+        str, typer.Option("--scenario", help="sca-jl | eca-jl | eca-perturbed | sa-jl | all | "
+                                             "perturb")
+    ],
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    no_constraints: Annotated[
+        bool, typer.Option("--no-constraints", help="Drop the scenario's C2/C3/C4 (keep JL).")
+    ] = False,
+    model_dir: ModelDirOpt = Path("models"),
+    duration: Annotated[
+        float | None, typer.Option("--duration", help="Override the duration (s).")
+    ] = None,
+    plant: PlantOpt = "mujoco",
+    max_speed: Annotated[
+        float | None,
+        typer.Option("--max-speed", help="Cap on ‖f(x)‖ in m/s (inf: the paper's uncapped DS)."),
+    ] = None,
+    sca_form: Annotated[
+        str, typer.Option("--sca-form", help="classification (paper) | distance model file.")
+    ] = "classification",
+    no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG figures.")] = False,
+    gif: Annotated[
+        bool, typer.Option("--gif", help="Also render run.gif offscreen (MUJOCO_GL=egl).")
+    ] = False,
+) -> None:
+    """Simulate one of the paper's experiments; write metrics.json, log.npz and figures."""
+    if gif:
+        import os
+
+        os.environ.setdefault("MUJOCO_GL", "egl")  # before MuJoCo is imported
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.simulation.output import write_run
+    from boundary_learn.simulation.runner import simulate as run_scenario
+    from boundary_learn.simulation.scenarios import get_scenario
+
+    sc = get_scenario(scenario)
+    if duration is not None:
+        if not duration > 0:
+            raise ConfigError(f"--duration must be > 0 s, got {duration}")
+        sc = sc.with_duration(duration)
+    if max_speed is not None:
+        if not max_speed > 0:
+            raise ConfigError(f"--max-speed must be > 0 m/s, got {max_speed}")
+        import dataclasses
+
+        sc = dataclasses.replace(sc, max_speed=float(max_speed))
+    if no_constraints:
+        sc = sc.without_constraints()
+    r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form)
+    m = write_run(r, out, plots=not no_plots)
+    clr = m["true_min_obstacle_clearance_m"]
+    bal = m["passivity_min_balance_J"]
+    console.print(
+        f"{sc.label()}: {m['steps']} steps, final error {m['final_position_error_m']:.4f} m, "
+        f"min self distance {m['true_min_self_distance_m']:.4f} m, "
+        + (f"min obstacle clearance {clr:.4f} m, " if clr is not None else "")
+        + f"min JL margin {m['min_joint_limit_margin_rad']:.3f} rad, "
+        f"min MI {m['min_manipulability']:.4f}, fallbacks {m['qp_fallback_steps']}, "
+        + (f"min passivity balance {bal:.2e} J" if bal is not None else "no passive interval"),
+        highlight=False,
+    )
+    if gif:
+        from boundary_learn.robot import RobotModel
+        from boundary_learn.simulation.render import render_gif
+
+        render_gif(r, RobotModel.from_preset("panda"), out / "run.gif")
+        console.print(f"wrote {out / 'run.gif'}", highlight=False)
+    console.print(f"wrote {out / 'metrics.json'}", highlight=False)
+
+
+@guard
+def report(
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("report_out"),
+    model_dir: ModelDirOpt = Path("models"),
+    quick: Annotated[bool, typer.Option("--quick", help="Short durations (about a minute).")] = (
+        False
+    ),
+    plant: PlantOpt = "mujoco",
+) -> None:
+    """Run every scenario with and without constraints; write report.md (claims vs ours)."""
+    from boundary_learn.simulation.report import write_report
+
+    s = write_report(out, model_dir, quick, plant=plant,
+                     progress=lambda line: console.print(line, highlight=False))
+    console.print(f"{s['passed']}/{s['passed'] + s['failed']} claims pass "
+                  f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
+    if s["failed"]:
+        for c in s["claims"]:
+            if not c["passed"]:
+                console.print(f"  fail: {c['scenario']}: {c['claim']} — ours {c['ours']}",
+                              highlight=False)

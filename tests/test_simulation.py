@@ -1,0 +1,319 @@
+"""Simulation of the paper's experiments: MJCF generator, plants, scenarios vs the paper's claims,
+outputs and CLI errors. Short runs only (each scenario a second or two of simulated time); the
+full-length runs are in ``boundary-learn report`` and the ``slow`` tests."""
+
+from __future__ import annotations
+
+import json
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from boundary_learn_cli.commands.simulate import report as report_cmd
+from boundary_learn_cli.commands.simulate import simulate as simulate_cmd
+
+pytest.importorskip("mujoco")
+
+REPO = Path(__file__).resolve().parents[1]
+INTERIM_MODEL_DIR = Path("/work/data/interim")
+MODEL_NAMES = ("panda_sca.npz", "panda_jsdf.npz")
+
+
+def find_model_dir() -> Path | None:
+    """The folder the simulation tests take the learned models from: the shipped ``models/`` if
+    it holds both final models, else the interim models of the training machine, else None
+    (the tests that need models are then skipped)."""
+    for d in (REPO / "models", INTERIM_MODEL_DIR):
+        if all((d / n).is_file() for n in MODEL_NAMES):
+            return d
+    return None
+
+
+MODEL_DIR = find_model_dir()
+needs_models = pytest.mark.skipif(MODEL_DIR is None, reason="no trained Panda models found")
+
+
+@pytest.fixture(scope="module")
+def gt(panda):
+    from boundary_learn.simulation.ground_truth import GroundTruth
+
+    return GroundTruth(panda)
+
+
+def _run(name, panda, gt, *, duration, constrained=True, **kw):
+    from boundary_learn.simulation import get_scenario, simulate
+
+    s = get_scenario(name).with_duration(duration)
+    if not constrained:
+        s = s.without_constraints()
+    return simulate(s, model_dir=MODEL_DIR or "models", robot=panda, ground_truth=gt, **kw).metrics
+
+
+# ---------------------------------------------------------------- MJCF generator and plants
+def test_mjcf_excludes_joints_limits(panda):
+    from boundary_learn.simulation.mjcf import build_mjcf
+
+    root = ET.fromstring(build_mjcf(panda, [([0.3, 0.0, 0.5], 0.1)]))
+    excl = {tuple(sorted((e.get("body1"), e.get("body2")))) for e in root.iter("exclude")}
+    assert excl == {tuple(sorted(p)) for p in panda.disabled_pairs}
+    joints = [j for j in root.iter("joint") if j.get("type", "hinge") in ("hinge", "slide")]
+    assert tuple(j.get("name") for j in joints) == tuple(panda.joint_names)
+    rng = np.array([[float(v) for v in j.get("range").split()] for j in joints])
+    np.testing.assert_allclose(rng[:, 0], panda.lower, atol=1e-12)
+    np.testing.assert_allclose(rng[:, 1], panda.upper, atol=1e-12)
+    files = [m.get("file") for m in root.iter("mesh") if m.get("file")]
+    assert files
+    for f in files:  # collision STLs only, absolute paths
+        assert Path(f).is_absolute() and Path(f).is_file() and f.endswith(".stl")
+        assert "/collision/" in f
+    assert [g.get("name") for g in root.iter("geom") if g.get("name")] == ["obstacle0"]
+    assert root.find("option/flag").get("contact") == "disable"
+
+
+def test_mujoco_fk_equals_robot_fk(panda, rng):
+    import mujoco
+
+    from boundary_learn.simulation.mjcf import load_mujoco_model
+
+    m = load_mujoco_model(panda)
+    d = mujoco.MjData(m)
+    assert m.nq == 7
+    links = [*panda.collision_links, panda.end_effector]
+    ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in links]
+    assert min(ids) >= 0
+    for q in panda.sample_uniform(rng, 10):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        T = panda.fk(q, links)
+        np.testing.assert_allclose(d.xpos[ids], T[:, :3, 3], atol=1e-6)
+        np.testing.assert_allclose(d.xmat[ids].reshape(-1, 3, 3), T[:, :3, :3], atol=1e-6)
+
+
+def test_mujoco_dynamics_match_pinocchio(panda, rng):
+    from boundary_learn.control import PinocchioDynamics
+    from boundary_learn.simulation.plant import MuJoCoPlant
+
+    plant = MuJoCoPlant(panda)
+    dyn = PinocchioDynamics.from_robot(panda, second_order=False)
+    for q in panda.sample_uniform(rng, 3):
+        plant.reset(q)
+        st = dyn.compute(q, np.zeros(7))
+        np.testing.assert_allclose(plant.mass_matrix(), st.H, atol=2e-4, rtol=1e-3)
+        np.testing.assert_allclose(plant.data.qfrc_bias, st.G, atol=2e-3, rtol=1e-3)
+
+
+def test_plants_agree_on_ee_push(panda):
+    """Gravity-compensated arm pushed at the EE: MuJoCo (xfrc_applied) vs Pinocchio ABA (JᵀF)."""
+    from boundary_learn.control import PinocchioDynamics
+    from boundary_learn.simulation.plant import make_plant
+    from boundary_learn.simulation.scenarios import PANDA_HOME
+
+    dyn = PinocchioDynamics.from_robot(panda, second_order=False)
+    qs = []
+    for kind in ("mujoco", "pinocchio"):
+        p = make_plant(kind, panda)
+        p.reset(np.array(PANDA_HOME))
+        for _ in range(100):
+            p.step(dyn.compute(p.q, p.dq).G, np.array([0.0, -10.0, 0.0]))
+        qs.append(p.q)
+    assert np.abs(qs[0] - np.array(PANDA_HOME)).max() > 1e-3  # the push moved it
+    np.testing.assert_allclose(qs[0], qs[1], atol=2e-4)
+
+
+def test_saturated_ds_is_conservative():
+    from boundary_learn.simulation.ds import SaturatedLinearDS
+
+    ds = SaturatedLinearDS([0.1, 0.2, 0.3], 50.0, 0.5)
+    for x in ([0.1, 0.2, 0.305], [0.5, -0.2, 0.1]):
+        x = np.array(x)
+        g = np.array([(ds.potential(x + e) - ds.potential(x - e)) / 2e-7
+                      for e in np.eye(3) * 1e-7])
+        np.testing.assert_allclose(-g, ds.f(x), rtol=1e-5, atol=1e-6)
+        assert np.linalg.norm(ds.f(x)) <= 0.5 + 1e-12
+
+
+def test_force_schedule_and_random_pushes():
+    from boundary_learn.simulation.scenarios import SCENARIOS, random_pushes
+
+    f = SCENARIOS["eca-perturbed"].forces
+    np.testing.assert_array_equal(f.at(0.5), [0, -10, 0])
+    np.testing.assert_array_equal(f.at(0.8), [0, 0, 0])
+    pushes = random_pushes(10.0, max_force=30.0, seed=3)
+    assert len(pushes.pulses) >= 9
+    for p in pushes.pulses:
+        assert np.linalg.norm(p.force) <= 30.0 + 1e-9 and p.end > p.start
+
+
+# ---------------------------------------------------------------- scenarios vs the paper
+@needs_models
+def test_sca_jl_collides_without_c2_not_with(panda, gt):
+    on = _run("sca-jl", panda, gt, duration=2.0)
+    off = _run("sca-jl", panda, gt, duration=2.0, constrained=False)
+    assert off["true_min_self_distance_m"] <= 0.0
+    assert on["true_min_self_distance_m"] > 0.0
+    assert on["joint_limit_violations"] == 0 and off["joint_limit_violations"] == 0
+    assert on["min_h"]["self_collision"] is not None
+    assert set(off["min_h"]) == {"joint_limits"}
+
+
+@needs_models
+def test_eca_jl_keeps_10cm(panda, gt):
+    on = _run("eca-jl", panda, gt, duration=1.5)
+    off = _run("eca-jl", panda, gt, duration=1.5, constrained=False)
+    assert on["true_min_obstacle_centre_distance_m"] >= 0.10 - 0.01
+    assert off["true_min_obstacle_centre_distance_m"] < on["true_min_obstacle_centre_distance_m"]
+    assert on["joint_limit_violations"] == 0
+    assert on["final_position_error_m"] < 0.05
+
+
+def test_sa_jl_keeps_manipulability(panda, gt):
+    on = _run("sa-jl", panda, gt, duration=2.0)
+    assert on["min_manipulability"] >= 0.1 - 0.005
+    assert on["joint_limit_violations"] == 0 and on["qp_fallback_steps"] == 0
+
+
+@needs_models
+def test_perturb_short_no_hard_violation_and_passive(panda, gt):
+    m = _run("perturb", panda, gt, duration=2.0)
+    assert m["max_external_force_N"] > 5.0
+    assert m["true_min_self_distance_m"] > 0.0 and m["joint_limit_violations"] == 0
+    assert m["passivity_min_balance_J"] is not None and m["passivity_min_balance_J"] >= -1e-3
+
+
+@pytest.mark.slow
+@needs_models
+def test_eca_perturbed_and_all(panda, gt):
+    on = _run("eca-perturbed", panda, gt, duration=1.2)
+    off = _run("eca-perturbed", panda, gt, duration=1.2, constrained=False)
+    assert on["true_min_obstacle_centre_distance_m"] >= 0.10 - 0.01
+    assert off["true_min_obstacle_centre_distance_m"] < on["true_min_obstacle_centre_distance_m"]
+    a = _run("all", panda, gt, duration=2.0)
+    assert a["final_position_error_m"] < 0.02
+    assert a["true_min_self_distance_m"] > 0 and a["true_min_obstacle_clearance_m"] >= 0
+    assert a["joint_limit_violations"] == 0
+
+
+@pytest.mark.slow
+@needs_models
+def test_quick_report(tmp_path):
+    from boundary_learn.simulation.report import write_report
+
+    s = write_report(tmp_path, MODEL_DIR, quick=True)
+    text = (tmp_path / "report.md").read_text()
+    assert "| scenario | paper's claim | ours | result |" in text
+    for name in ("sca-jl", "eca-jl", "eca-perturbed", "sa-jl", "all", "perturb"):
+        assert (tmp_path / name / "distances.png").is_file()
+        assert f"({name}/distances.png)" in text
+    assert s["failed"] == 0, [c for c in s["claims"] if not c["passed"]]
+
+
+def test_pinocchio_plant_runs(panda, gt):
+    m = _run("sa-jl", panda, gt, duration=0.3, plant="pinocchio")
+    assert m["plant"] == "pinocchio" and m["steps"] == 300
+
+
+# ---------------------------------------------------------------- CLI: outputs and errors
+@pytest.fixture(scope="module")
+def app():
+    a = typer.Typer()
+    a.command("simulate")(simulate_cmd)
+    a.command("report")(report_cmd)
+    return a
+
+
+def _cli(app, *args):
+    return CliRunner().invoke(app, list(args), env={"COLUMNS": "150"})
+
+
+REQUIRED = ("steps", "duration_s", "final_position_error_m", "true_min_self_distance_m",
+            "true_min_obstacle_clearance_m", "min_joint_limit_margin_rad", "min_manipulability",
+            "min_h", "qp_fallback_steps", "passivity_min_balance_J", "control_step_median_us")
+
+
+def test_cli_simulate_writes_outputs(app, tmp_path):
+    r = _cli(app, "simulate", "--scenario", "sa-jl", "--duration", "0.2", "--out", str(tmp_path))
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    for k in REQUIRED:
+        assert k in m
+    assert m["steps"] == 200 and m["duration_s"] == pytest.approx(0.2)
+    log = np.load(tmp_path / "log.npz")
+    assert log["q"].shape == (21, 7) and "h_singularity" in log
+    for kind in ("h", "distances", "manipulability", "energy", "force"):
+        assert (tmp_path / f"{kind}.png").stat().st_size > 1000
+
+
+def test_cli_gif_in_subprocess(tmp_path):
+    """Offscreen GIF (needs MUJOCO_GL set before MuJoCo is imported: a fresh process)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import typer, sys\n"
+        "from boundary_learn_cli.commands.simulate import simulate\n"
+        "a = typer.Typer(); a.command('simulate')(simulate); a.command('x')(lambda: None)\n"
+        "a(sys.argv[1:])\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", code, "simulate", "--scenario", "sa-jl", "--duration", "0.2",
+         "--no-plots", "--gif", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=120,
+    )
+    if r.returncode != 0 and "offscreen rendering unavailable" in r.stderr + r.stdout:
+        pytest.skip("no offscreen GL on this machine")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "run.gif").stat().st_size > 1000
+
+
+def _assert_user_error(r, needle):
+    assert r.exit_code != 0
+    assert needle in r.output, r.output
+    assert "Traceback" not in r.output
+
+
+def test_cli_unknown_scenario(app, tmp_path):
+    r = _cli(app, "simulate", "--scenario", "nope", "--out", str(tmp_path))
+    _assert_user_error(r, "unknown scenario 'nope'")
+
+
+def test_cli_bad_duration(app, tmp_path):
+    r = _cli(app, "simulate", "--scenario", "sa-jl", "--duration", "-1", "--out", str(tmp_path))
+    _assert_user_error(r, "--duration must be > 0")
+    r = _cli(app, "simulate", "--scenario", "sa-jl", "--max-speed", "0", "--out", str(tmp_path))
+    _assert_user_error(r, "--max-speed must be > 0")
+    r = _cli(app, "simulate", "--scenario", "sca-jl", "--sca-form", "x", "--out", str(tmp_path))
+    _assert_user_error(r, "unknown SCA form 'x'")
+    r = _cli(app, "simulate", "--scenario", "sa-jl", "--plant", "x", "--out", str(tmp_path))
+    _assert_user_error(r, "unknown plant 'x'")
+
+
+def test_cli_missing_model_file(app, tmp_path):
+    r = _cli(app, "simulate", "--scenario", "sca-jl", "--model-dir", str(tmp_path / "empty"),
+             "--out", str(tmp_path / "o"))
+    _assert_user_error(r, "panda_sca.npz not found")
+    r = _cli(app, "report", "--quick", "--model-dir", str(tmp_path / "empty"),
+             "--out", str(tmp_path / "o2"))
+    _assert_user_error(r, "not found")
+
+
+@needs_models
+def test_cli_model_for_other_robot(app, tmp_path, panda, ur5):
+    """A 7-DoF model made from another URDF (hash differs) and a UR5 model: one-line errors."""
+    from boundary_learn.export.modelfile import read_model_file, write_model_file
+
+    meta, arrays = read_model_file(MODEL_DIR / "panda_sca.npz")
+    for robot_id, needle in (
+        (dict(panda.identity(), name="fr3", urdf_sha256="0" * 64), "trained for robot 'fr3'"),
+        (ur5.identity(), "error:"),
+    ):
+        d = tmp_path / robot_id["name"]
+        d.mkdir()
+        write_model_file(d / "panda_sca.npz", arrays, dict(meta, robot=robot_id))
+        r = _cli(app, "simulate", "--scenario", "sca-jl", "--model-dir", str(d),
+                 "--out", str(tmp_path / "o"))
+        _assert_user_error(r, needle)
+        assert r.output.count("error:") == 1  # one message (rich may wrap it)
