@@ -50,15 +50,18 @@ class KinematicTree:
     mimic_multiplier: np.ndarray
 
     @cached_property
-    def _k_mats(self) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per link: 4×4 embeddings of the axis cross matrix K and K² (Rodrigues)."""
-        out = []
-        for ax in self.axis:
-            k = np.zeros((4, 4))
+    def _motion_basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(L,4,4) K₁, (L,4,4) K₂ and (L,) revolute / prismatic masks for :meth:`forward`."""
+        n = self.n_links
+        k1, k2 = np.zeros((n, 4, 4)), np.zeros((n, 4, 4))
+        for i, (ax, jt) in enumerate(zip(self.axis, self.joint_type, strict=True)):
             x, y, z = ax
-            k[:3, :3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
-            out.append((k, k @ k))
-        return out
+            if jt == REVOLUTE:
+                k1[i, :3, :3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+                k2[i] = k1[i] @ k1[i]
+            elif jt == PRISMATIC:
+                k1[i, :3, 3] = ax
+        return k1, k2, self.joint_type == REVOLUTE, self.joint_type == PRISMATIC
 
     @property
     def n_links(self) -> int:
@@ -92,20 +95,19 @@ class KinematicTree:
         qb = q[None] if single else q
         b = qb.shape[0]
         vals = self.joint_values(qb)
+        # Joint motion of every link at once: M = I + a·K₁ + b·K₂ — revolute (Rodrigues):
+        # a = sin θ, b = 1 − cos θ, K₁ = [axis]×, K₂ = K₁²; prismatic: a = d, K₁ = axis
+        # translation; fixed: M = I. Then A = origin · M, and FK is one product per link.
+        k1, k2, rev, pri = self._motion_basis
+        a = np.where(rev, np.sin(vals), np.where(pri, vals, 0.0))
+        bb = np.where(rev, 1.0 - np.cos(vals), 0.0)
+        motion = _EYE4 + a[:, :, None, None] * k1 + bb[:, :, None, None] * k2
+        local = self.origin @ motion  # (B, L, 4, 4)
         world = np.empty((b, self.n_links, 4, 4))
-        world[:, 0] = np.eye(4)
+        world[:, 0] = local[:, 0]
+        parent = self.parent
         for i in range(1, self.n_links):
-            t = world[:, self.parent[i]] @ self.origin[i]
-            jt = self.joint_type[i]
-            if jt == REVOLUTE:
-                k1, k2 = self._k_mats[i]
-                th = vals[:, i, None, None]
-                t = t @ (_EYE4 + np.sin(th) * k1 + (1.0 - np.cos(th)) * k2)
-            elif jt == PRISMATIC:
-                m = np.broadcast_to(np.eye(4), (b, 4, 4)).copy()
-                m[:, :3, 3] = vals[:, i, None] * self.axis[i]
-                t = t @ m
-            world[:, i] = t
+            np.matmul(world[:, parent[i]], local[:, i], out=world[:, i])
         out = world if links is None else world[:, links]
         return out[0] if single else out
 
