@@ -229,7 +229,9 @@ def run(
     n_passive = 0
     active_count: dict[str, int] = {}
     n_shadow = max(cvxpy_iterations, cvxpy_rebuild_iterations)
+    # (q, q̇, τ) of steps ours solved at fallback level 0 — the problem CVXPY is given too.
     recorded: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    n_not_level0 = 0
     total = warmup + iterations
     gc_was = gc.isenabled()
     gc.collect()
@@ -253,7 +255,9 @@ def run(
                 n_passive += int(diag.passive)
                 for name in diag.active_constraints:
                     active_count[name] = active_count.get(name, 0) + 1
-                if len(recorded) < n_shadow:
+                if diag.fallback_level != 0:
+                    n_not_level0 += 1
+                elif len(recorded) < n_shadow:
                     recorded.append((q.copy(), dq.copy(), tau.copy()))
             ddq = dyn.forward_dynamics(q, dq, tau)
             dq = dq + dt * ddq
@@ -295,6 +299,8 @@ def run(
     res: dict[str, Any] = {
         "robot": "panda",
         "iterations": iterations,
+        "cvxpy_compared_on": "steps ours solved at fallback level 0 (same QP); "
+        f"{n_not_level0} steps with a fallback were not given to CVXPY",
         "control_rate_hz": 1.0 / dt,
         "solver": qp.solver_name,
         "evaluators": desc,
