@@ -180,7 +180,7 @@ class StructuredJSDF(JSDFModel):
         o = self.joint_link
         self.later = o[:, None] >= o[None, :]  # joint j at or after joint k along the tree
         self.mask2 = mask[:, :, None] * mask[:, None, :]
-        self._axes = tree.axis[self.joint_link]
+        self._axes = np.ascontiguousarray(tree.axis[self.joint_link])
         self.base_on = (self.base[:, 3] > 0).astype(np.float64)
         self.has_base = bool(self.base_on.any())
         try:
@@ -192,7 +192,9 @@ class StructuredJSDF(JSDFModel):
         tf = self.tree.forward(qb)  # (B, Lt, 4, 4)
         tl = tf[:, self.link_idx]  # (B, L, 4, 4)
         rot, tr = tl[..., :3, :3], tl[..., :3, 3]
-        p = np.einsum("blki,blk->lbi", rot, xb[:, None, :] - tr)  # link-frame points (L, B, 3)
+        rot_t = np.swapaxes(rot, -1, -2)
+        # link-frame points pᵢ = Rᵢᵀ(x − tᵢ), laid out (L, B, 3)
+        p = np.swapaxes((rot_t @ (xb[:, None, :] - tr)[..., None])[..., 0], 0, 1)
         if self.stacked is not None:
             y, gp, hp = stacked_evaluate(self.stacked, p, order=order)
         else:
@@ -218,18 +220,19 @@ class StructuredJSDF(JSDFModel):
             return (val,)
         assert gp is not None
         jt = tf[:, self.joint_link]  # (B, n, 4, 4) child-link poses of the joints
-        w = np.einsum("bjik,jk->bji", jt[..., :3, :3], self._axes)  # world axes (B, n, 3)
+        w = (jt[..., :3, :3] @ self._axes[None, :, :, None])[..., 0]  # world axes (B, n, 3)
         r = xb[:, None, :] - jt[..., :3, 3]
         u = np.where(self.revolute[None, :, None], _cross(w, r), w)  # (B, n, 3)
-        gw = np.einsum("blij,lbj->bli", rot, gp)  # world gradient ∇ₓΓ (B, L, 3)
-        grad = -np.einsum("bli,bji->blj", gw, u) * self.mask
+        gw = (rot @ np.swapaxes(gp, 0, 1)[..., None])[..., 0]  # world gradient ∇ₓΓ (B, L, 3)
+        u_t = np.swapaxes(u, 1, 2)[:, None]  # (B, 1, 3, n)
+        grad = -(gw[:, :, None, :] @ u_t)[:, :, 0, :] * self.mask
         if order == 1:
             return val, grad, None, gw  # type: ignore[return-value]
         assert hp is not None
-        jp = -np.einsum("blki,bjk->blij", rot, u) * self.mask[None, :, None, :]  # (B, L, 3, n)
+        jp = -(rot_t @ u_t) * self.mask[None, :, None, :]  # ∂p/∂q (B, L, 3, n)
         h1 = np.swapaxes(jp, -1, -2) @ np.swapaxes(hp, 0, 1) @ jp
         a_vec = _cross(gw[:, :, None, :], w[:, None, :, :]) * self.revolute[None, None, :, None]
-        mx = np.einsum("blai,bci->blac", a_vec, u)  # (gw × ω_a)·U_b
+        mx = a_vec @ u_t  # (gw × ω_a)·U_b  (B, L, n, n)
         s = np.where(self.later, mx, np.swapaxes(mx, -1, -2))
         hess = h1 + s * self.mask2
         return val, grad, hess, gw

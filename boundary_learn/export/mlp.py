@@ -131,6 +131,13 @@ class StackedMLP:
     weights: tuple[np.ndarray, ...]
     biases: tuple[np.ndarray, ...]
 
+    def __post_init__(self) -> None:
+        # Contiguous transposes (L, in, out) and broadcast-ready biases, computed once.
+        object.__setattr__(self, "wt", tuple(np.ascontiguousarray(np.swapaxes(w, 1, 2))
+                                            for w in self.weights))
+        object.__setattr__(self, "wt4", tuple(t[:, None] for t in self.wt))
+        object.__setattr__(self, "b3", tuple(b[:, None, :] for b in self.biases))
+
     @classmethod
     def stack(cls, nets: list[MLPWeights]) -> StackedMLP:
         if len({tuple(n.widths) for n in nets}) != 1:
@@ -149,14 +156,15 @@ def stacked_evaluate(
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Networks l = 1..L on their own inputs u (L, B, I): value (L, B), gradient (L, B, I),
     Hessian (L, B, I, I); same math as :func:`mlp_evaluate` (adjoint form)."""
-    hw, hb = net.weights[:-1], net.biases[:-1]
+    hw = net.weights[:-1]
+    wt, wt4, b3 = net.wt, net.wt4, net.b3  # type: ignore[attr-defined]
     w_o, b_o = net.weights[-1], net.biases[-1]  # (L, 1, m), (L, 1)
     a = u
     acts = []
-    for w, b in zip(hw, hb, strict=True):
-        a = np.tanh(a @ np.swapaxes(w, 1, 2) + b[:, None, :])
+    for k in range(len(hw)):
+        a = np.tanh(a @ wt[k] + b3[k])
         acts.append(a)
-    y = (a @ np.swapaxes(w_o, 1, 2))[..., 0] + b_o
+    y = (a @ wt[-1])[..., 0] + b_o
     if order == 0:
         return y, None, None
     slopes = [1.0 - a_k * a_k for a_k in acts]
@@ -171,12 +179,12 @@ def stacked_evaluate(
     n_l, bsz, n_in = u.shape
     hess = np.zeros((n_l, bsz, n_in, n_in))
     pt: np.ndarray | None = None
-    for k, (w, a_k) in enumerate(zip(hw, acts, strict=True)):
+    for k, a_k in enumerate(acts):
         if k == 0:
-            ptk = np.swapaxes(w, 1, 2)[:, None]  # (L, 1, I, m)
+            ptk = wt4[0]  # (L, 1, I, m)
         else:
             assert pt is not None
-            ptk = (pt * slopes[k - 1][:, :, None, :]) @ np.swapaxes(w, 1, 2)[:, None]
+            ptk = (pt * slopes[k - 1][:, :, None, :]) @ wt4[k]
         coef = adj[k] * (-2.0 * a_k * slopes[k])  # (L, B, m)
         hess += (ptk * coef[:, :, None, :]) @ np.swapaxes(ptk, -1, -2)
         pt = ptk
