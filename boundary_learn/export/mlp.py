@@ -16,7 +16,7 @@ through the activations. Tanh is C^∞, so the result is the C² boundary functi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -27,6 +27,9 @@ class MLPWeights:
 
     weights: tuple[np.ndarray, ...]
     biases: tuple[np.ndarray, ...]
+    wt: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    wt4: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    b3: tuple[np.ndarray, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or len(self.weights) < 1:
@@ -130,6 +133,9 @@ class StackedMLP:
 
     weights: tuple[np.ndarray, ...]
     biases: tuple[np.ndarray, ...]
+    wt: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    wt4: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    b3: tuple[np.ndarray, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # Contiguous transposes (L, in, out) and broadcast-ready biases, computed once.
@@ -157,7 +163,7 @@ def stacked_evaluate(
     """Networks l = 1..L on their own inputs u (L, B, I): value (L, B), gradient (L, B, I),
     Hessian (L, B, I, I); same math as :func:`mlp_evaluate` (adjoint form)."""
     hw = net.weights[:-1]
-    wt, wt4, b3 = net.wt, net.wt4, net.b3  # type: ignore[attr-defined]
+    wt, wt4, b3 = net.wt, net.wt4, net.b3
     w_o, b_o = net.weights[-1], net.biases[-1]  # (L, 1, m), (L, 1)
     a = u
     acts = []
