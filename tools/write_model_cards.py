@@ -19,8 +19,13 @@ COMMANDS = {
     ],
     "panda_sca_distance.npz": [
         f"boundary-learn train sca --data {D}/panda_sca_boundary --out models/panda_sca_distance.npz "
-        "--form distance --arch 256,256,128,64 --epochs 36 --batch-size 8192 --lr 4e-3 "
-        f"--patience 60 --minutes 52 --seed 0 {TEST} --device cpu",
+        "--form distance --arch 128,128,64,32 --epochs 60 --batch-size 8192 --lr 5e-3 "
+        f"--patience 60 --minutes 55 --seed 0 {TEST} --device cpu",
+    ],
+    "panda_sca_wide.npz": [
+        f"boundary-learn train sca --data {D}/panda_sca_boundary --out models/panda_sca_wide.npz "
+        "--form classification --arch 128,128,64,32 --epochs 60 --batch-size 8192 --lr 5e-3 "
+        f"--patience 60 --minutes 55 --seed 0 {TEST} --device cpu",
     ],
     "panda_sca_paper_arch.npz": [
         f"boundary-learn train sca --data {D}/panda_sca_boundary --out models/panda_sca_paper_arch.npz "
@@ -68,4 +73,5 @@ def main(notes: str = "") -> None:
 if __name__ == "__main__":
     import sys
 
-    main(Path(sys.argv[1]).read_text() if len(sys.argv) > 1 else "")
+    notes = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(__file__).with_name("model_notes.md")
+    main(notes.read_text())
