@@ -29,13 +29,19 @@ def sampling(
     if as_json:
         print_json(res)
         return
-    t = Table("method", "configurations / s", title=f"self-collision labelling ({robot})")
-    for k, v in res["configs_per_second"].items():
+    _print_rates(res, "configs_per_second", "configurations / s",
+                 f"self-collision labelling ({robot})")
+    console.print(f"agreement: {res['agreement']}")
+
+
+def _print_rates(res: dict, key: str, unit: str, title: str) -> None:
+    """Table of throughputs ``res[key]`` and the ``res['ratios']`` lines."""
+    t = Table("method", unit, title=title)
+    for k, v in res[key].items():
         t.add_row(k, f"{v:,.0f}")
     console.print(t)
     for k, v in res["ratios"].items():
         console.print(f"{k}: [bold]{v:.2f}×[/]")
-    console.print(f"agreement: {res['agreement']}")
 
 
 @app.command("evaluator")
@@ -125,12 +131,8 @@ def jsdf(
     if as_json:
         print_json(res)
         return
-    t = Table("method", "point-link distances / s", title=f"signed distances ({robot})")
-    for k, v in res["point_link_distances_per_second"].items():
-        t.add_row(k, f"{v:,.0f}")
-    console.print(t)
-    for k, v in res["ratios"].items():
-        console.print(f"{k}: [bold]{v:.1f}×[/]")
+    _print_rates(res, "point_link_distances_per_second", "point-link distances / s",
+                 f"signed distances ({robot})")
     d = res["dataset"]
     console.print(f"dataset generation ({d['workers']} workers): "
                   f"{d['point_link_distances_per_second']:,.0f} distances/s → 5000 × 1000 × "
