@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import nbformat
@@ -28,5 +27,4 @@ def test_notebook_executes(path, monkeypatch):
 
 
 def test_there_are_notebooks():
-    assert len(NOTEBOOKS) >= 3
-    assert os.path.isdir(ROOT / "notebooks")
+    assert len(NOTEBOOKS) >= 4

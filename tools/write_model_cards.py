@@ -31,7 +31,7 @@ COMMANDS = {
         f"boundary-learn train sca --data {D}/panda_sca_boundary --out models/panda_sca_paper_arch.npz "
         "--form classification --arch 80,50,30,10 --epochs 300 --batch-size 4096 --lr 3e-3 "
         f"--patience 30 --minutes 40 --seed 0 {TEST} --device cpu",
-        "# (stopped by the time budget after 103 epochs; resumed for one epoch with --minutes 0.01)",
+        "# (killed after 103 epochs to free the CPU for other runs; re-run with --minutes 0.01: resumed for one epoch, then wrote the model file)",
     ],
     "panda_jsdf.npz": [
         f"boundary-learn train jsdf --data {D}/panda_jsdf_train --out models/panda_jsdf.npz "

@@ -25,8 +25,9 @@ from typing import Any
 import fcl
 import numpy as np
 
+from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
 from boundary_learn.robot.model import RobotModel, RobotSpec
-from boundary_learn.sampling.labeler import SelfCollisionLabeler, fcl_bvh, fcl_convex
+from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
 _LAB: dict[str, SelfCollisionLabeler] = {}
 

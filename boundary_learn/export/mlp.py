@@ -27,9 +27,6 @@ class MLPWeights:
 
     weights: tuple[np.ndarray, ...]
     biases: tuple[np.ndarray, ...]
-    wt: tuple[np.ndarray, ...] = field(init=False, repr=False)
-    wt4: tuple[np.ndarray, ...] = field(init=False, repr=False)
-    b3: tuple[np.ndarray, ...] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.weights) != len(self.biases) or len(self.weights) < 1:

@@ -112,6 +112,8 @@ def benchmark_mesh_sdf(
     import fcl
     import trimesh
 
+    from boundary_learn.geometry.fcl_shapes import fcl_bvh
+
     path = Path(mesh_path) if mesh_path is not None else panda_link_mesh_path("link1")
     mesh: Any
     if path is not None:
@@ -137,11 +139,7 @@ def benchmark_mesh_sdf(
     t_tm = time.perf_counter() - t0
 
     radius = 1e-6
-    bvh = fcl.BVHModel()
-    bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-    bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces))
-    bvh.endModel()
-    mesh_obj = fcl.CollisionObject(bvh, fcl.Transform())
+    mesh_obj = fcl.CollisionObject(fcl_bvh(mesh), fcl.Transform())
     probe = fcl.CollisionObject(fcl.Sphere(radius), fcl.Transform())
     request = fcl.DistanceRequest()
     fcl_d = np.empty(len(sub))

@@ -142,19 +142,25 @@ class BodyGeometry:
         return d
 
 
+def body_pieces(robot: RobotModel) -> dict[str, list[trimesh.Trimesh]]:
+    """Body name → its collision pieces in the body frame (merged links re-expressed)."""
+    out: dict[str, list[trimesh.Trimesh]] = {}
+    zero = np.zeros(robot.n_joints)
+    for owner, members in jsdf_bodies(robot).items():
+        t_owner_inv = np.linalg.inv(robot.fk(zero, [owner])[0])
+        out[owner] = [
+            piece.copy().apply_transform(t_owner_inv @ robot.fk(zero, [mname])[0])
+            for mname in members
+            for piece in robot.geometry[mname].pieces
+        ]
+    return out
+
+
 def body_geometry(robot: RobotModel, n_threads: int = 1,
                   n_surface: int = 20_000) -> list[BodyGeometry]:
     """Geometry of every JSDF body, in the body frame (pieces of merged links re-expressed)."""
     out = []
-    bodies = jsdf_bodies(robot)
-    zero = np.zeros(robot.n_joints)
-    for owner, members in bodies.items():
-        t_owner = robot.fk(zero, [owner])[0]
-        meshes = []
-        for mname in members:
-            rel = np.linalg.inv(t_owner) @ robot.fk(zero, [mname])[0]
-            for piece in robot.geometry[mname].pieces:
-                meshes.append(piece.copy().apply_transform(rel))
+    for owner, meshes in body_pieces(robot).items():
         merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
         assert isinstance(merged, trimesh.Trimesh)
         rng = np.random.default_rng(0)

@@ -21,28 +21,12 @@ from typing import Any, Literal
 
 import fcl
 import numpy as np
-import trimesh
 
+from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
 from boundary_learn.robot.model import RobotModel
 from boundary_learn.sampling.bounding import LinkBounds, obb_distance_lower_bound, obb_overlap
 
 Geometry = Literal["mesh", "convex"]
-
-
-def fcl_bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
-    """FCL BVH model of a triangle mesh (link frame)."""
-    m = fcl.BVHModel()
-    m.beginModel(len(mesh.vertices), len(mesh.faces))
-    m.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces))
-    m.endModel()
-    return m
-
-
-def fcl_convex(mesh: trimesh.Trimesh) -> fcl.Convex:
-    """FCL convex polytope of a mesh's convex hull (link frame)."""
-    hull = mesh.convex_hull
-    faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel()
-    return fcl.Convex(np.asarray(hull.vertices, dtype=np.float64), len(hull.faces), faces)
 
 
 class SelfCollisionLabeler:

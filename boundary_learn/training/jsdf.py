@@ -95,18 +95,17 @@ def _robot_from_manifest(ds: Any) -> RobotModel:
     )
 
 
-def body_centres(robot: RobotModel, bodies: list[str], members: dict[str, list[str]]
-                 ) -> np.ndarray:
-    """(L, 5) far-field base rows (c, δ placeholder, r) from each body's bounding box."""
-    from boundary_learn.sampling.jsdf import body_geometry
+def body_centres(robot: RobotModel, bodies: list[str]) -> np.ndarray:
+    """(L, 5) far-field base rows (c, δ placeholder, r) from each body's bounding box, in the
+    order of ``bodies``."""
+    from boundary_learn.sampling.jsdf import body_pieces
 
+    pieces = body_pieces(robot)
     rows = []
-    for g in body_geometry(robot):
-        if g.name not in bodies:
-            continue
-        c = 0.5 * (g.box_lo + g.box_hi)
-        r = float(np.cbrt(np.prod(g.box_hi - g.box_lo)) / 2)
-        rows.append(np.array([*c, 0.0, r]))
+    for name in bodies:
+        lo = np.min([m.bounds[0] for m in pieces[name]], axis=0)
+        hi = np.max([m.bounds[1] for m in pieces[name]], axis=0)
+        rows.append(np.array([*(0.5 * (lo + hi)), 0.0, float(np.cbrt(np.prod(hi - lo)) / 2)]))
     return np.array(rows)
 
 
@@ -226,7 +225,7 @@ def _train_structured(robot: RobotModel, links: list[str], ds: Any, q: np.ndarra
                       ) -> tuple[StructuredJSDF, dict[str, Any]]:
     tree: KinematicTree = robot.tree
     members = ds.manifest["config"]["bodies"]
-    base = body_centres(robot, links, members)
+    base = body_centres(robot, links)
     base[:, 3] = cfg.base_delta_m
     nets: list[MLPWeights] = []
     hist: dict[str, Any] = {}
