@@ -7,7 +7,11 @@ import numpy as np
 import pytest
 
 from boundary_learn.control import InvalidStateError, PinocchioDynamics, RobotState
-from boundary_learn.control.kinematics import kinematic_hessian, point_jacobian_derivatives
+from boundary_learn.control.kinematics import (
+    kinematic_hessian,
+    kinematic_hessian_contract,
+    point_jacobian_derivatives,
+)
 
 
 @pytest.fixture(scope="module")
@@ -50,12 +54,23 @@ def test_jacobian_derivatives_by_finite_differences(
     for _ in range(4):
         q, dq = _rand_state(dyn, rng)
         s = dyn.compute(q, dq)
-        assert s.dJ is not None and s.Jdot is not None and s.Jddot is not None
+        assert s.Jw is not None and s.Jdot is not None and s.Jddot is not None
+        assert s.dJ is None  # not formed per step; built on request
+        dJ = s.kinematic_hessian()
+        assert dJ is not None and s.dJ is dJ
         e = 1e-6
         dj_fd = np.stack([(jac(q + e * ei) - jac(q - e * ei)) / (2 * e) for ei in np.eye(7)])
-        np.testing.assert_allclose(s.dJ, dj_fd, atol=1e-8)
+        np.testing.assert_allclose(dJ, dj_fd, atol=1e-8)
         # symmetric second derivative of the position: ∂J[:, j]/∂q_i = ∂J[:, i]/∂q_j
-        np.testing.assert_allclose(s.dJ, np.swapaxes(s.dJ, 0, 2), atol=1e-12)
+        np.testing.assert_allclose(dJ, np.swapaxes(dJ, 0, 2), atol=1e-12)
+        # the O(n) forms agree with the tensor ones
+        B = rng.standard_normal((3, 7))
+        np.testing.assert_allclose(kinematic_hessian_contract(s.J, s.Jw, B),
+                                   dJ.reshape(7, -1) @ B.reshape(-1), atol=1e-12)
+        full = point_jacobian_derivatives(np.concatenate((s.J, s.Jw)), dq)
+        assert full[1] is not None and full[2] is not None
+        np.testing.assert_allclose(s.Jdot, full[1], atol=1e-12)
+        np.testing.assert_allclose(s.Jddot, full[2], atol=1e-12)
         np.testing.assert_allclose(s.Jdot, (jac(q + e * dq) - jac(q - e * dq)) / (2 * e), atol=1e-8)
         h = 1e-4
         jdd_fd = (jac(q + h * dq) - 2 * jac(q) + jac(q - h * dq)) / h**2

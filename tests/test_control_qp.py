@@ -183,7 +183,7 @@ def test_bad_input_raises_clear_value_error(dyn: PinocchioDynamics, sca: TanhMLP
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.3, 0.0, 0.5]), obstacles=[])
     s = dyn.compute(HOME, np.zeros(7))
     hand = RobotState(q=s.q.copy(), dq=s.dq.copy(), H=s.H, nle=s.nle.copy(), G=s.G, x=s.x,
-                      J=s.J, dJ=s.dJ, Jdot=s.Jdot, Jddot=s.Jddot)
+                      J=s.J, dJ=s.kinematic_hessian(), Jdot=s.Jdot, Jddot=s.Jddot)
     qp.step(hand)  # a hand-made (untrusted) state is validated and works
     hand.nle[2] = np.nan
     with pytest.raises(ValueError, match="nle"):

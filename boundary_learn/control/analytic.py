@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from boundary_learn.control.kinematics import skew
+from boundary_learn.export.mlp import DirectionalMLP, MLPWeights
 
 __all__ = ["SphereJSDF", "TanhMLPSCA"]
 
@@ -54,6 +55,7 @@ class TanhMLPSCA:
         self._joint_names = tuple(joint_names)
         if self.W[0].shape[1] != len(self._joint_names):
             raise ValueError("first layer width does not match the number of joints")
+        self._directional: DirectionalMLP | None = None
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -82,6 +84,7 @@ class TanhMLPSCA:
         if value_at is not None:
             v0 = float(m.evaluate(np.asarray(value_at, dtype=float))[0])
             m.b_out += value - v0
+            m._directional = None
         return m
 
     def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray]:
@@ -90,6 +93,16 @@ class TanhMLPSCA:
         if q.ndim == 1:
             return self._single(q)
         return self._batch(q)
+
+    def evaluate_directional(
+        self, q: np.ndarray, dq: np.ndarray
+    ) -> tuple[float, np.ndarray, float]:
+        """(Γ, ∇Γ (n,), q̇ᵀ∇²Γq̇) at q (n,) along q̇ (n,), without forming the Hessian."""
+        if self._directional is None:  # built here: b_out may be shifted after construction
+            net = MLPWeights((*tuple(self.W), self.w_out[None]),
+                             (*tuple(self.b), np.array([self.b_out])))
+            self._directional = DirectionalMLP(net)
+        return self._directional(np.asarray(q, dtype=np.float64), np.asarray(dq, dtype=np.float64))
 
     def _single(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
         # forward: z_k, σ'_k and the pre-activation Jacobians A_k = ∂a_k/∂q

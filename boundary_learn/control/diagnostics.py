@@ -63,8 +63,6 @@ class StepDiagnostics:
     # raw material of the lazy views (this step's arrays)
     _problem: Any = field(default=None, repr=False)
     _slices: list[slice] = field(default_factory=list, repr=False)
-    _resid: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
-    _b: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     _delta: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     _dhard: np.ndarray | None = field(default=None, repr=False)
     _row_scale: np.ndarray | None = field(default=None, repr=False)
@@ -106,12 +104,18 @@ class StepDiagnostics:
 
     @cached_property
     def active(self) -> dict[str, np.ndarray]:
-        r = self._resid.copy()
+        # residual of the scaled QP rows at τ: s ⊙ (G τ − h_qp) with this step's own arrays
+        if self._problem is None or self._row_scale is None:
+            return {}
+        G, rhs = self._problem.rows[0], self._problem.rows[1]
+        scale = self._row_scale
+        b = rhs * scale
+        r = (G @ self.tau - rhs) * scale
         mh = self._n_hard
         r[mh:] -= self._delta
         if self._dhard is not None:
             r[:mh] -= self._dhard
-        rows = r > -self._active_tol * np.maximum(1.0, np.abs(self._b))
+        rows = r > -self._active_tol * np.maximum(1.0, np.abs(b))
         out = {c.name: rows[sl] for c, sl in zip(self.constraints, self._slices, strict=True)}
         if self._tau_bounds is not None:
             lo, hi = self._tau_bounds

@@ -41,6 +41,9 @@ class LinearDS:
             raise ValueError(f"K must be a scalar or a symmetric ({d}, {d}) matrix")
         if np.linalg.eigvalsh(self.K).min() <= 0:
             raise ValueError("K must be positive definite (the DS must converge to x*)")
+        # scalar gain: f = k(x* − x) in one subtraction and one scaling
+        self._k = float(self.K[0, 0]) if np.array_equal(self.K, self.K[0, 0] * np.eye(d)) else None
+        self._neg_k = -self.K
 
     @classmethod
     def paper(cls, x_star: np.ndarray | list[float], P: float = -25.0) -> LinearDS:
@@ -49,7 +52,9 @@ class LinearDS:
 
     def f(self, x: np.ndarray) -> np.ndarray:
         """Desired velocity f(x) = −K(x − x*) (m/s)."""
-        return -self.K @ (x - self.x_star)
+        if self._k is not None:
+            return self._k * (self.x_star - x)
+        return self._neg_k @ (x - self.x_star)
 
     def potential(self, x: np.ndarray) -> float:
         """P(x) = ½(x − x*)ᵀK(x − x*), with f = −∇P."""

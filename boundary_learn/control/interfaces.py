@@ -7,6 +7,12 @@ model file, an analytic stand-in (:mod:`boundary_learn.control.analytic`), or a 
 Units: q in rad (or m for prismatic joints), points x in metres, JSDF distances in metres. The SCA
 value Γ(q) is unit-free (a classifier margin; positive = collision-free); the exponential CBF is
 homogeneous in h, so the gains k₁, k₂ do not depend on the scale of Γ, only the margin ε does.
+
+Optional fast path: an exponential CBF needs only q̇ᵀ∇²Γ q̇, not the whole Hessian. An evaluator
+that also has ``evaluate_directional`` — ``(q, dq) -> (Γ, ∇Γ, q̇ᵀ∇²Γq̇)`` for SCA,
+``(q, dq, x) -> (Γ, ∂Γ/∂q, q̇ᵀ∂²Γ/∂q²q̇)`` per link for JSDF — is called through it by the
+barriers (the exported models have it: second-order forward mode, the same numbers without the
+n×n Hessians); otherwise ``evaluate`` is used and the curvature is formed from its Hessian.
 """
 
 from __future__ import annotations

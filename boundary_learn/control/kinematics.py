@@ -26,7 +26,14 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["cross_columns", "point_jacobian_derivatives", "skew"]
+__all__ = [
+    "cross_columns",
+    "kinematic_hessian_contract",
+    "point_jacobian_derivatives",
+    "point_jacobian_rates",
+    "point_jacobian_second_rate",
+    "skew",
+]
 
 # Levi-Civita symbol ε_abc; [w]×[a, c] = Σ_b ε_abc w_b
 _EPS = np.zeros((3, 3, 3))
@@ -65,6 +72,81 @@ def kinematic_hessian(J6: np.ndarray) -> np.ndarray:
     sk = np.swapaxes(_SKEW @ w, -1, -2).reshape(*w.shape[:-2], n, 3, 3)
     c = sk @ v[..., None, :, :]
     return np.where(_upper(n), c, np.swapaxes(c, -1, -3))
+
+
+def point_jacobian_rates(
+    Jv: np.ndarray, Jw: np.ndarray, dq: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """J̇ and J̈|_{q̈=0} of the position Jacobian in O(n), without the (n, 3, n) kinematic Hessian.
+
+    Same numbers as :func:`point_jacobian_derivatives` (see its docstring for the column sums):
+    v̇_j = Ω_j × v_j + w_j × R_j, ẇ_j = Ω_j × w_j, then :func:`point_jacobian_second_rate`.
+
+    Args:
+        Jv, Jw: (3, n) linear and angular rows of the world-aligned frame Jacobian.
+        dq: (n,) joint velocity (rad/s).
+
+    Returns:
+        Jdot (3, n) (m/(rad·s)) and Jddot (3, n) (m/(rad·s²)).
+    """
+    n = Jv.shape[-1]
+    a = dq[:, None] * _prefix_tail(n)
+    omega = Jw @ a[:, :n]  # Ω_j = Σ_{k≤j} q̇_k w_k
+    tail = Jv @ a[:, n:]  # R_j = Σ_{i>j} q̇_i v_i
+    c = cross_columns(np.concatenate((omega, Jw, omega), axis=1),
+                      np.concatenate((Jv, tail, Jw), axis=1))
+    jdot = c[:, :n] + c[:, n : 2 * n]
+    wdot = c[:, 2 * n :]
+    return jdot, point_jacobian_second_rate(np.concatenate((Jv, Jw, jdot, wdot)), dq)
+
+
+def point_jacobian_second_rate(JJdot: np.ndarray, dq: np.ndarray) -> np.ndarray:
+    """J̈|_{q̈=0} (3, n) of the position Jacobian from the frame Jacobian and its time derivative.
+
+    ``JJdot`` is (12, n): [Jv; Jw; J̇v; J̇w] (world-aligned, e.g. Pinocchio's
+    ``getFrameJacobian`` and ``getFrameJacobianTimeVariation`` with ``LOCAL_WORLD_ALIGNED``).
+    With Ω_j = Σ_{k≤j} q̇_k w_k, R_j = Σ_{i>j} q̇_i v_i, Ṙ_j = Σ_{i>j} q̇_i v̇_i,
+    P_j = Σ_{k≤j} q̇_k ẇ_k (all four from one matmul),
+
+        J̈_j = d/dt(Ω_j × v_j + w_j × R_j) = P_j × v_j + Ω_j × v̇_j + ẇ_j × R_j + w_j × Ṙ_j.
+    """
+    n = JJdot.shape[-1]
+    st = JJdot @ (dq[:, None] * _prefix_tail(n))
+    c = cross_columns(
+        np.concatenate((st[9:, :n], st[3:6, :n], JJdot[9:], JJdot[3:6]), axis=1),
+        np.concatenate((JJdot[:3], JJdot[6:9], st[:3, n:], st[6:9, n:]), axis=1),
+    )
+    return c.reshape(3, 4, n).sum(axis=1)
+
+
+def kinematic_hessian_contract(Jv: np.ndarray, Jw: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """(n,) g_i = ⟨B, ∂J/∂q_i⟩_F = Σ_aj B[a, j] ∂J[a, j]/∂q_i in O(n), for a (3, n) matrix B.
+
+    With ∂v_j/∂q_i = w_min(i,j) × v_max(i,j) (see the module docstring) and the triple product,
+    g_i = w_i · Σ_{j≥i} (v_j × B_j) + v_i · Σ_{j<i} (B_j × w_j). This is the gradient of
+    functions of J such as the manipulability (∂MI/∂q_i = MI·⟨(JJᵀ)⁻¹J, ∂J/∂q_i⟩).
+    ``Jv``, ``Jw``: (3, n) linear and angular rows of the world-aligned frame Jacobian.
+    """
+    n = Jv.shape[-1]
+    c = cross_columns(np.concatenate((Jv, B), axis=1), np.concatenate((B, Jw), axis=1))
+    # suffix sums Σ_{j≥i} c_j and strict prefix sums Σ_{j<i} d_j, one matmul
+    s = c @ _suffix_prefix(n)
+    return np.einsum("ai,ai->i", Jw, s[:, :n]) + np.einsum("ai,ai->i", Jv, s[:, n:])
+
+
+_SP: dict[int, np.ndarray] = {}
+
+
+def _suffix_prefix(n: int) -> np.ndarray:
+    """(2n, 2n) block-diagonal: [c | d] @ it = [Σ_{j≥i} c_j | Σ_{j<i} d_j]."""
+    m = _SP.get(n)
+    if m is None:
+        idx = np.arange(n)
+        m = np.zeros((2 * n, 2 * n))
+        m[:n, :n] = idx[:, None] >= idx[None, :]
+        m[n:, n:] = idx[:, None] < idx[None, :]
+        m = _SP[n] = m
+    return m
 
 
 def point_jacobian_derivatives(

@@ -25,7 +25,6 @@ equal (the default), D = λ₁v₁v₁ᵀ + λ₂(I − v₁v₁ᵀ) does not de
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -128,25 +127,46 @@ def damping_matrix(V: np.ndarray, lambdas: np.ndarray) -> np.ndarray:
     return 0.5 * (D + D.T)
 
 
-@dataclass
 class PassiveCommand:
     """Output of :meth:`PassiveDSLaw.compute`.
 
     Attributes:
         f: (d,) desired velocity f(x) (m/s). xdot: (d,) ẋ = Jq̇ (m/s).
-        F: (d,) task force −D(ẋ − f) (N). D: (d, d) damping (N·s/m).
+        F: (d,) task force −D(ẋ − f) (N). D: (d, d) damping (N·s/m; built on first access).
         Jpinv_T: (d, n) J⁺ᵀ = (JJᵀ + μ²I)⁻¹J (1/m): task force produced by a torque.
         tau_task: (n,) JᵀF. tau_null: (n,) nullspace damping. tau_ref: (n,) G + JᵀF + tau_null.
     """
 
-    f: np.ndarray
-    xdot: np.ndarray
-    F: np.ndarray
-    D: np.ndarray
-    Jpinv_T: np.ndarray
-    tau_task: np.ndarray
-    tau_null: np.ndarray
-    tau_ref: np.ndarray
+    __slots__ = ("F", "Jpinv_T", "_D", "_dfac", "f", "tau_null", "tau_ref", "tau_task", "xdot")
+
+    def __init__(
+        self,
+        f: np.ndarray,
+        xdot: np.ndarray,
+        F: np.ndarray,
+        D: np.ndarray | None,
+        Jpinv_T: np.ndarray,
+        tau_task: np.ndarray,
+        tau_null: np.ndarray,
+        tau_ref: np.ndarray,
+        *,
+        damping_factors: tuple[float, float, np.ndarray] | None = None,
+    ) -> None:
+        if D is None and damping_factors is None:
+            raise ValueError("PassiveCommand needs D or its isotropic factors (λ⊥, λ₁ − λ⊥, u)")
+        self.f, self.xdot, self.F, self.Jpinv_T = f, xdot, F, Jpinv_T
+        self.tau_task, self.tau_null, self.tau_ref = tau_task, tau_null, tau_ref
+        self._D = D
+        self._dfac = damping_factors
+
+    @property
+    def D(self) -> np.ndarray:
+        """(d, d) damping matrix V Λ Vᵀ (N·s/m)."""
+        if self._D is None:
+            assert self._dfac is not None
+            lperp, dl, u = self._dfac
+            self._D = lperp * np.eye(u.shape[0]) + (dl * u)[:, None] * u
+        return self._D
 
 
 class PassiveDSLaw:
@@ -182,7 +202,7 @@ class PassiveDSLaw:
         self._u = np.eye(self.lambdas.shape[0])[0]
         d = self.lambdas.shape[0]
         self._lperp = float(self.lambdas[1]) if d > 1 else 0.0
-        self._lperp_eye = self._lperp * np.eye(d)
+        self._l1 = float(self.lambdas[0])
         self._mu2_eye = self.mu2 * np.eye(d)
 
     def reset(self) -> None:
@@ -208,20 +228,26 @@ class PassiveDSLaw:
             raise ValueError(f"task dimension {d} != number of damping eigenvalues "
                              f"{self.lambdas.shape[0]}")
         f = self.ds.f(state.x)
-        xdot = J @ state.dq
+        dq = state.dq
+        xdot = J @ dq
+        e = xdot - f
+        D: np.ndarray | None = None
         if self._isotropic:
+            # D = λ⊥I + (λ₁ − λ⊥)uuᵀ, so F = −λ⊥e − (λ₁ − λ⊥)(u·e)u without forming D
             nf = math.sqrt(float(f @ f))
             if nf >= self.basis.min_speed:
                 self._u = f / nf  # else keep the last direction (at the attractor)
             u = self._u
-            D = self._lperp_eye + ((float(self.lambdas[0]) - self._lperp) * u)[:, None] * u
+            dl = self._l1 - self._lperp
+            F = (-self._lperp) * e - (dl * float(u @ e)) * u
         else:
             D = damping_matrix(self.basis.update(f), self.lambdas)
-        F = -D @ (xdot - f)
-        A = J @ J.T + self._mu2_eye
-        jpt = inv_det(A)[0] @ J  # J⁺ᵀ (d, n)
-        tau_task = J.T @ F
+            F = -D @ e
+        jpt = inv_det(J @ J.T + self._mu2_eye)[0] @ J  # J⁺ᵀ (d, n)
+        jt = J.T
+        tau_task = jt @ F
         # −(I − Jᵀ J⁺ᵀ) d_N q̇  (J⁺ᵀJᵀ = I, so J⁺ᵀ tau_null = 0: no task force)
-        tau_null = -self.null_damping * (state.dq - J.T @ (jpt @ state.dq))
+        tau_null = jt @ (self.null_damping * (jpt @ dq)) - self.null_damping * dq
         tau_ref = state.G + tau_task + tau_null
-        return PassiveCommand(f, xdot, F, D, jpt, tau_task, tau_null, tau_ref)
+        return PassiveCommand(f, xdot, F, D, jpt, tau_task, tau_null, tau_ref,
+                              damping_factors=None if D is not None else (self._lperp, dl, u))

@@ -39,7 +39,7 @@ from functools import cached_property
 import numpy as np
 
 from boundary_learn.control.config import ControllerConfig
-from boundary_learn.control.constraints.base import Barrier, Constraint, ecbf_rows
+from boundary_learn.control.constraints.base import Barrier, Constraint
 from boundary_learn.control.constraints.external_collision import (
     ExternalCollisionBarrier,
     SphereObstacle,
@@ -143,6 +143,8 @@ class _Layout:
         self.lb1 = np.concatenate((self.lb0, np.zeros(mh)))
         self.ub1 = np.concatenate((self.ub0, np.full(mh, INF)))
         self.row_scale = np.ones(m)
+        self.hard = np.zeros(m, dtype=bool)
+        self.hard[:mh] = True
 
 
 class RCBFQP:
@@ -191,6 +193,7 @@ class RCBFQP:
         self.solver_name = self._solvers[0].name
         self._layout: _Layout | None = None
         self._eye = np.eye(self.n)
+        self._wj_eye = self.config.w_joint * self._eye
 
     @property
     def torque_limits(self) -> TorqueLimits:
@@ -229,26 +232,28 @@ class RCBFQP:
         h = np.concatenate([v.h for v in vals])
         grad = np.concatenate([v.grad for v in vals])
         curv = np.concatenate([v.curvature for v in vals])
-        G, rhs, hdot = ecbf_rows(grad, h, curv, lay.k1, lay.k2, state)
+        # ECBF rows of all barriers at once (same numbers as ecbf_rows per barrier):
+        # G = −∇h H⁻¹,  h_qp = k₁h + k₂ḣ + q̇ᵀ∇²h q̇ − ∇h H⁻¹ bias
+        hdot = grad @ state.dq
+        M = grad @ state.mass_inverse
+        rhs = lay.k1 * h + lay.k2 * hdot + curv - M @ state.bias
+        G = -M
         # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ,  Q = w_task J⁺J⁺ᵀ + w_joint I
         jpt = cmd.Jpinv_T
         Q = jpt.T @ jpt
         if cfg.w_task != 1.0:
             Q *= cfg.w_task
-        Q += cfg.w_joint * self._eye
-        lay.P0[:n, :n] = 2.0 * Q
-        lay.c0[:n] = -2.0 * (Q @ cmd.tau_ref)
-        # rows: hard block scaled to unit row norm, soft block as is
-        Gh = G[:mh]
-        nrm = np.sqrt(np.einsum("ij,ij->i", Gh, Gh))
-        scale = 1.0 / np.where(nrm > 1e-9, nrm, 1.0)  # rows without authority: unscaled
-        lay.row_scale[:mh] = scale
-        lay.A0[:mh, :n] = Gh * scale[:, None]
-        lay.A0[mh:, :n] = G[mh:]
-        lay.b0[:mh] = rhs[:mh] * scale
-        lay.b0[mh:] = rhs[mh:]
-        if not math.isfinite(float(lay.A0.sum()) + float(lay.b0.sum()) + float(lay.c0.sum())
-                             + float(Q.sum())):
+        Q += self._wj_eye
+        np.multiply(Q, 2.0, out=lay.P0[:n, :n])
+        np.matmul(Q, cmd.tau_ref * -2.0, out=lay.c0[:n])
+        # rows: hard ones scaled to unit row norm (rows without authority unscaled), soft as is
+        nrm = np.sqrt(np.einsum("ij,ij->i", M, M))
+        scale = lay.row_scale
+        scale.fill(1.0)
+        np.divide(1.0, nrm, out=scale, where=lay.hard & (nrm > 1e-9))
+        np.multiply(G, scale[:, None], out=lay.A0[:, :n])
+        np.multiply(rhs, scale, out=lay.b0)
+        if not math.isfinite(float(M.sum()) + float(rhs.sum()) + float(lay.c0.sum())):
             bad = [b.name for b, sl in zip(self.barriers, lay.slices, strict=True)
                    if not (np.isfinite(G[sl]).all() and np.isfinite(rhs[sl]).all())]
             if bad:
@@ -320,11 +325,11 @@ class RCBFQP:
             delta = np.zeros(ms)
             dhard = None
         else:
-            tau = tl.clip(z[:n])
+            tau = np.minimum(np.maximum(z[:n], tl.lower), tl.upper)
             delta = np.maximum(z[n : n + ms], 0.0)
             dhard = np.maximum(z[n + ms :], 0.0) if level == 1 else None
         cmd = prob.command
-        passive = level == 0 and float(np.max(np.abs(tau - cmd.tau_ref))) <= cfg.passive_tol
+        passive = level == 0 and float(np.abs(tau - cmd.tau_ref).max()) <= cfg.passive_tol
         diag = StepDiagnostics(
             tau=tau,
             tau_ref=cmd.tau_ref,
@@ -338,11 +343,9 @@ class RCBFQP:
             solve_time_s=solve_t,
             _problem=prob,
             _slices=lay.slices,
-            _resid=lay.A0[:, :n] @ tau - lay.b0,
-            _b=lay.b0.copy(),
             _delta=delta,
             _dhard=dhard,
-            _row_scale=lay.row_scale.copy() if dhard is not None else None,
+            _row_scale=lay.row_scale.copy(),
             _n_hard=lay.mh,
             _active_tol=cfg.active_tol,
             _tau_bounds=(tl.lower, tl.upper),

@@ -16,12 +16,13 @@ uses. Pinocchio is imported only when a :class:`PinocchioDynamics` is built.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from boundary_learn.control.kinematics import point_jacobian_derivatives
+from boundary_learn.control.kinematics import kinematic_hessian, point_jacobian_second_rate
 from boundary_learn.errors import BoundaryLearnError
 
 if TYPE_CHECKING:
@@ -51,7 +52,11 @@ def as_vector(name: str, a: Any, n: int) -> np.ndarray:
         v = np.array(a, dtype=np.float64)
     except (TypeError, ValueError) as e:
         raise InvalidStateError(f"{name} is not a numeric vector: {e}") from None
-    _check(name, v, (n,))
+    if v.shape != (n,):
+        raise InvalidStateError(f"{name} has shape {v.shape}, expected ({n},)")
+    # one reduction: a finite sum means finite entries (an overflowing sum is re-checked)
+    if not math.isfinite(float(v.sum())) and not np.isfinite(v).all():
+        raise InvalidStateError(f"{name} contains NaN or inf: {v}")
     return v
 
 
@@ -67,7 +72,11 @@ class RobotState:
         x: (d,) task position, the end-effector origin (m).
         J: (d, n) task Jacobian ∂x/∂q (m/rad).
         Minv: (n, n) H⁻¹; computed from H on first use when not given.
-        dJ: (n, d, n) kinematic Hessian, dJ[i] = ∂J/∂q_i (needed by the singularity constraint).
+        Jw: (3, n) angular rows of the task frame's world-aligned Jacobian (rad/s per rad/s).
+            With it the singularity constraint gets ∂J/∂q_i in O(n) (serial-chain formula of
+            :mod:`boundary_learn.control.kinematics`); :meth:`kinematic_hessian` builds dJ from it.
+        dJ: (n, d, n) kinematic Hessian, dJ[i] = ∂J/∂q_i; give it (or ``Jw``) for the singularity
+            constraint.
         Jdot: (d, n) J̇ = Σ_i q̇_i ∂J/∂q_i.
         Jddot: (d, n) Σ_ik q̇_i q̇_k ∂²J/∂q_i∂q_k (J̈ at zero acceleration); needed by the exact
             curvature of the singularity constraint.
@@ -86,6 +95,7 @@ class RobotState:
     x: np.ndarray
     J: np.ndarray
     Minv: np.ndarray | None = None
+    Jw: np.ndarray | None = None
     dJ: np.ndarray | None = None
     Jdot: np.ndarray | None = None
     Jddot: np.ndarray | None = None
@@ -107,6 +117,12 @@ class RobotState:
         if self.Minv is None:
             self.Minv = np.linalg.inv(self.H)
         return self.Minv
+
+    def kinematic_hessian(self) -> np.ndarray | None:
+        """(n, d, n) ∂J/∂q_i: ``dJ`` if given, else from ``J`` and ``Jw`` (None if neither)."""
+        if self.dJ is None and self.Jw is not None:
+            self.dJ = kinematic_hessian(np.concatenate((self.J, self.Jw)))
+        return self.dJ
 
     @property
     def xdot(self) -> np.ndarray:
@@ -138,6 +154,7 @@ class RobotState:
         _check("J", self.J, (d, n))
         for name, shape in (
             ("Minv", (n, n)),
+            ("Jw", (3, n)),
             ("dJ", (n, d, n)),
             ("Jdot", (d, n)),
             ("Jddot", (d, n)),
@@ -149,28 +166,30 @@ class RobotState:
         return self
 
 
-_TRIL: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+_SYM: dict[int, np.ndarray] = {}
 
 
 def _sym_upper(a: np.ndarray) -> np.ndarray:
-    """Symmetric copy of a square matrix from its upper triangle (Pinocchio fills only that)."""
+    """Symmetric copy of a square matrix from its upper triangle (Pinocchio fills only that;
+    the strict lower triangle holds stale values). One gather with a cached index."""
     n = a.shape[0]
-    il = _TRIL.get(n)
-    if il is None:
-        il = _TRIL[n] = np.tril_indices(n, -1)
-    out = np.array(a)
-    out[il] = out.T[il]
-    return out
+    idx = _SYM.get(n)
+    if idx is None:
+        i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+        idx = _SYM[n] = (np.minimum(i, j) * n + np.maximum(i, j)).ravel()
+    return np.take(a, idx).reshape(n, n)  # take reads a in C order, whatever its layout
 
 
 class PinocchioDynamics:
     """Fill :class:`RobotState` from a Pinocchio model (one ``data`` per instance; not threadsafe).
 
     Per call: ``computeAllTerms`` (H, nle, G, joint Jacobians), ``computeMinverse``, the
-    end-effector frame Jacobian (world-aligned), and — with ``second_order=True`` — the
-    closed-form ∂J/∂q, J̇ and J̈|_{q̈=0} of :func:`point_jacobian_derivatives` (the kinematic
-    Hessian written for a frame origin; checked against finite differences of Pinocchio's
-    Jacobian in the tests).
+    end-effector frame Jacobian (world-aligned; its angular rows go to ``Jw``), and — with
+    ``second_order=True`` — J̇ (Pinocchio's ``getFrameJacobianTimeVariation``, the time
+    derivative of the world-aligned Jacobian) and J̈|_{q̈=0} by the O(n) column sums of
+    :func:`~boundary_learn.control.kinematics.point_jacobian_second_rate` (both checked against
+    finite differences of Pinocchio's Jacobian in the tests). The (n, 3, n) kinematic Hessian is not
+    formed; :meth:`RobotState.kinematic_hessian` builds it on request.
 
     Args:
         model: a ``pinocchio.Model`` with nq == nv (revolute/prismatic joints).
@@ -228,24 +247,29 @@ class PinocchioDynamics:
         q = as_vector("q", q, self.n)
         dq = as_vector("dq", dq, self.n)
         pin.computeAllTerms(m, d, q, dq)
-        pin.updateFramePlacement(m, d, self.frame_id)
+        fid = self.frame_id
+        if self.second_order:
+            pin.computeJointJacobiansTimeVariation(m, d, q, dq)
+        pin.updateFramePlacement(m, d, fid)
         H = _sym_upper(d.M)
         minv = _sym_upper(pin.computeMinverse(m, d, q))
-        J6 = pin.getFrameJacobian(m, d, self.frame_id, self._lwa)
-        x = d.oMf[self.frame_id].translation.copy()
-        dJ = jdot = jddot = None
+        J6 = pin.getFrameJacobian(m, d, fid, self._lwa)
+        Jv, Jw = J6[:3], J6[3:]
+        jdot = jddot = None
         if self.second_order:
-            dJ, jdot, jddot = point_jacobian_derivatives(J6, dq)
+            jj = np.concatenate((J6, pin.getFrameJacobianTimeVariation(m, d, fid, self._lwa)))
+            jdot = jj[6:9]
+            jddot = point_jacobian_second_rate(jj, dq)
         return RobotState(
             q=q,
             dq=dq,
             H=H,
             nle=d.nle.copy(),
             G=d.g.copy(),
-            x=x,
-            J=J6[:3].copy(),
+            x=d.oMf[fid].translation.copy(),
+            J=Jv,
             Minv=minv,
-            dJ=dJ,
+            Jw=Jw,
             Jdot=jdot,
             Jddot=jddot,
             tau_ext=None if tau_ext is None else as_vector("tau_ext", tau_ext, self.n),

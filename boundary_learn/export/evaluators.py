@@ -11,13 +11,14 @@ Shapes: a single ``q`` of shape (n,) gives unbatched results; ``Q`` (B, n) gives
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from boundary_learn.errors import RobotMismatchError
-from boundary_learn.export.mlp import MLPWeights, mlp_evaluate, mlp_value
+from boundary_learn.export.mlp import DirectionalMLP, MLPWeights, mlp_evaluate, mlp_value
 from boundary_learn.export.modelfile import ModelFileError, read_model_file
 
 
@@ -64,6 +65,21 @@ class BoundaryModel:
     def n_joints(self) -> int:
         return len(self.joint_names)
 
+    def _q_dq(self, q: Any, dq: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Validated float64 (n,) q and q̇ for the single-configuration control-loop methods."""
+        n = self.n_joints
+        q = np.asarray(q, dtype=np.float64)
+        dq = np.asarray(dq, dtype=np.float64)
+        if q.shape != (n,) or dq.shape != (n,):
+            raise ValueError(
+                f"q and dq must both have shape ({n},), got {q.shape} and {dq.shape}"
+            )
+        if not math.isfinite(float(q @ q) + float(dq @ dq)) and not (
+            np.isfinite(q).all() and np.isfinite(dq).all()
+        ):
+            raise ValueError("q or dq contains NaN or inf")
+        return q, dq
+
     def _q(self, q: np.ndarray) -> tuple[np.ndarray, bool]:
         q = np.asarray(q, dtype=np.float64)
         single = q.ndim == 1
@@ -107,6 +123,7 @@ class SCAModel(BoundaryModel):
         self.form: str = meta.get("form", "classification")
         self.units: str = meta.get("units", {}).get("output", "")
         self.margin: float = float(meta.get("metrics", {}).get("zero_fnr_margin", 0.0))
+        self._directional: DirectionalMLP | None = None
 
     def value(self, q: np.ndarray) -> Any:
         qb, single = self._q(q)
@@ -130,6 +147,21 @@ class SCAModel(BoundaryModel):
         if single:
             return float(v[0, 0]), g[0, 0], h[0, 0]
         return v[:, 0], g[:, 0], h[:, 0]
+
+    def evaluate_directional(
+        self, q: np.ndarray, dq: np.ndarray
+    ) -> tuple[float, np.ndarray, float]:
+        """(Γ, ∇Γ (n,), q̇ᵀ∇²Γ q̇) at one configuration q (n,) along q̇ (n,).
+
+        Exactly the quadratic form of :meth:`evaluate`'s Hessian, without forming it (second-order
+        forward mode, :class:`~boundary_learn.export.mlp.DirectionalMLP`): what an exponential CBF
+        needs per control step, at about half the cost of the Hessian.
+        """
+        q, dq = self._q_dq(q, dq)
+        kern = self._directional
+        if kern is None:
+            kern = self._directional = DirectionalMLP(self.net)
+        return kern(q, dq)
 
     def predict_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
         """Boolean 'free' prediction Γ(q) > margin (default: the model's zero-FNR margin)."""

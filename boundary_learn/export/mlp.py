@@ -9,6 +9,11 @@ the pre-activations ``P_k = ∂z_k/∂u = W_k diag(s_{k-1}) P_{k-1}`` (``P_1 = W
 
 * gradient  ``∂y/∂u = g_0``
 * Hessian   ``∂²y/∂u² = Σ_k P_kᵀ diag(g_k ⊙ t_k) P_k``      (the adjoint form; no per-entry loops)
+* curvature ``u̇ᵀ(∂²y/∂u²)u̇`` along a direction u̇ without forming the Hessian
+  (:class:`DirectionalMLP`): second-order forward mode carries ``ȧ_k = ∂a_k/∂u·u̇`` and
+  ``ä_k = u̇ᵀ(∂²a_k/∂u²)u̇`` with the values, ``ż_k = W_k ȧ_{k-1}``, ``z̈_k = W_k ä_{k-1}``,
+  ``ȧ_k = s_k ⊙ ż_k``, ``ä_k = s_k ⊙ z̈_k + t_k ⊙ ż_k²`` (``ȧ_0 = u̇``, ``ä_0 = 0``); the output's
+  ``ÿ = W_o ä_L`` is the curvature, exactly (one pass; the gradient by one reverse pass).
 
 The Hessian is exact because every ``z_k`` is affine in ``a_{k-1}``: second derivatives enter only
 through the activations. Tanh is C^∞, so the result is the C² boundary function the ECBF needs.
@@ -192,3 +197,70 @@ def stacked_evaluate(
         hess += (ptk * coef[:, :, None, :]) @ np.swapaxes(ptk, -1, -2)
         pt = ptk
     return y, grad, hess
+
+
+class DirectionalMLP:
+    """Single-input value, gradient and curvature u̇ᵀ∇²y u̇ of a one-output Tanh MLP.
+
+    This is what an exponential CBF needs from a boundary network (h, ∇h and q̇ᵀ∇²h q̇) in a
+    control loop, without the n×n Hessian: one second-order forward pass (see the module
+    docstring). The gradient comes either from the same pass, carrying the input Jacobian
+    ``∂a_k/∂u`` as I more rows (narrow networks: no reverse pass, fewer numpy calls), or from one
+    reverse pass (wide networks: the forward pass then carries only 3 rows). The result equals
+    ``du @ hess @ du`` of :func:`mlp_evaluate` to round-off. Weights are stored transposed and
+    contiguous once, at construction.
+
+    Args:
+        net: a one-output network.
+        forward_gradient: carry the Jacobian forward (default: when every layer is ≤ 128 wide).
+    """
+
+    __slots__ = ("_b", "_b_out", "_fwd", "_rows", "_w_out", "_wt", "n_in")
+
+    def __init__(self, net: MLPWeights, forward_gradient: bool | None = None) -> None:
+        if net.n_out != 1:
+            raise ValueError(f"DirectionalMLP needs a one-output network, got {net.n_out}")
+        self._wt = tuple(np.ascontiguousarray(w.T) for w in net.weights[:-1])
+        self._b = tuple(np.ascontiguousarray(b) for b in net.biases[:-1])
+        self._w_out = np.ascontiguousarray(net.weights[-1][0])
+        self._b_out = float(net.biases[-1][0])
+        n = self.n_in = net.n_in
+        self._fwd = (max(net.widths[1:-1]) <= 128) if forward_gradient is None else forward_gradient
+        # input rows of the forward pass: [u; ∂u/∂u = I; u̇; ü = 0] or [u; u̇; 0]
+        self._rows = np.zeros((n + 3, n)) if self._fwd else np.zeros((3, n))
+        if self._fwd:
+            self._rows[1 : n + 1] = np.eye(n)
+
+    def __call__(self, u: np.ndarray, du: np.ndarray) -> tuple[float, np.ndarray, float]:
+        """(y, ∂y/∂u (I,), u̇ᵀ(∂²y/∂u²)u̇) at the input ``u`` (I,) along ``du`` (I,)."""
+        x = self._rows.copy()
+        last = x.shape[0] - 1  # row of ä; row last − 1 is ȧ
+        x[0] = u
+        x[last - 1] = du
+        if self._fwd:
+            for wt, b in zip(self._wt, self._b, strict=True):
+                z = x @ wt  # rows: z, ∂z/∂u (I rows), ż, z̈
+                a = np.tanh(z[0] + b)
+                zd = z[last - 1]
+                z[last] -= (2.0 * a) * (zd * zd)  # z̈ + (t/s)ż²,  t = −2as
+                z[1:] *= 1.0 - a * a
+                z[0] = a
+                x = z
+            y = x @ self._w_out
+            return float(y[0]) + self._b_out, y[1:last - 1], float(y[last])
+        slopes = []
+        for wt, b in zip(self._wt, self._b, strict=True):
+            z = x @ wt  # rows: z, ż, z̈
+            a = np.tanh(z[0] + b)
+            s = 1.0 - a * a
+            zd = z[1]
+            z[2] -= (2.0 * a) * (zd * zd)
+            z[1:] *= s
+            z[0] = a
+            slopes.append(s)
+            x = z
+        y = x @ self._w_out
+        g = self._w_out
+        for k in range(len(self._wt) - 1, -1, -1):
+            g = self._wt[k] @ (g * slopes[k])
+        return float(y[0]) + self._b_out, g, float(y[2])

@@ -3,7 +3,9 @@
     h(q) = Γ_SCA(q) − ε,   ∇h = ∇Γ,   q̇ᵀ∇²h q̇ = q̇ᵀ∇²Γ q̇,
 
 with value, gradient and Hessian from an :class:`~boundary_learn.control.interfaces.SCAEvaluator`
-(the exported, torch-free SCA model, positive = collision-free). One row.
+(the exported, torch-free SCA model, positive = collision-free). One row. When the evaluator also
+has ``evaluate_directional(q, dq) -> (Γ, ∇Γ, q̇ᵀ∇²Γq̇)`` (the exported models do), the curvature is
+taken from it: the same number without forming the n×n Hessian.
 """
 
 from __future__ import annotations
@@ -48,14 +50,22 @@ class SelfCollisionBarrier(Barrier):
             )
         self.sca = sca
         self.eps = float(eps)
+        self._directional = getattr(sca, "evaluate_directional", None)
 
     @property
     def row_names(self) -> tuple[str, ...]:
         return (self.name,)
 
     def evaluate(self, state: RobotState) -> BarrierValue:
-        v, g, H = self.sca.evaluate(state.q)
         dq = state.dq
+        if self._directional is not None:
+            v, g, c = self._directional(state.q, dq)
+            return BarrierValue(
+                np.array((float(v) - self.eps,)),
+                np.asarray(g, dtype=np.float64).reshape(1, -1),
+                np.array((float(c),)),
+            )
+        v, g, H = self.sca.evaluate(state.q)
         return BarrierValue(
             np.array([float(v) - self.eps]),
             np.asarray(g, dtype=np.float64).reshape(1, -1),

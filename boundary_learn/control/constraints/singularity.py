@@ -4,7 +4,9 @@
     h(q) = MI(q) − ε,
     ∂MI/∂q_i = MI·tr(A⁻¹(∂J/∂q_i)Jᵀ) = MI·⟨B, ∂J/∂q_i⟩_F,   B = A⁻¹J,
 
-with ∂J/∂q_i from the closed-form kinematic Hessian in ``RobotState.dJ``.
+with ⟨B, ∂J/∂q_i⟩ in O(n) from the angular Jacobian ``RobotState.Jw``
+(:func:`~boundary_learn.control.kinematics.kinematic_hessian_contract`), or from a given kinematic
+Hessian ``RobotState.dJ``.
 
 The curvature term q̇ᵀ∇²MI q̇ is the second derivative of φ(t) = MI(q + tq̇) at t = 0. Two ways:
 
@@ -30,6 +32,7 @@ from typing import Literal
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.kinematics import kinematic_hessian_contract
 from boundary_learn.control.linalg import inv_det
 from boundary_learn.control.state import InvalidStateError, RobotState
 
@@ -83,11 +86,12 @@ class SingularityBarrier(Barrier):
         self._prev_grad = None
 
     def evaluate(self, state: RobotState) -> BarrierValue:
-        J, dJ, dq = state.J, state.dJ, state.dq
-        if dJ is None:
+        J, dq = state.J, state.dq
+        Jw, dJ = state.Jw, state.dJ
+        if Jw is None and dJ is None:
             raise InvalidStateError(
-                "the singularity barrier needs RobotState.dJ (∂J/∂q); PinocchioDynamics "
-                "computes it with second_order=True"
+                "the singularity barrier needs RobotState.Jw (angular Jacobian) or RobotState.dJ "
+                "(∂J/∂q); PinocchioDynamics fills Jw"
             )
         n = J.shape[1]
         A = J @ J.T
@@ -97,7 +101,11 @@ class SingularityBarrier(Barrier):
             det = self.det_floor
         mi = math.sqrt(det)
         B = Ainv @ J
-        grad = mi * (dJ.reshape(n, -1) @ B.reshape(-1))
+        if dJ is not None:
+            grad = mi * (dJ.reshape(n, -1) @ B.reshape(-1))
+        else:
+            assert Jw is not None
+            grad = mi * kinematic_hessian_contract(J, Jw, B)
         if self.curvature == "exact":
             jdot, jddot = state.Jdot, state.Jddot
             if jddot is None:
@@ -106,6 +114,8 @@ class SingularityBarrier(Barrier):
                     "curvature='time_difference' or PinocchioDynamics(second_order=True)"
                 )
             if jdot is None:
+                dJ = state.kinematic_hessian()
+                assert dJ is not None
                 jdot = (dq @ dJ.reshape(n, -1)).reshape(J.shape)
             r = float(np.vdot(B, jdot))
             adot = jdot @ J.T
