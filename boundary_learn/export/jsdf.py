@@ -18,11 +18,31 @@ Two forms, both C² in q and x:
 ``monolithic``
     One Tanh MLP on e = [sin q, cos q, x] → all links (Neural-JSDF's form, made smooth). The chain
     rule through the C^∞ encoding gives ∇_q and ∇²_q in closed form.
+
+Directional curvature (:meth:`JSDFModel.evaluate_directional`): for one q, a joint velocity q̇ and
+one or a few points x, the controller needs only cᵢ = q̇ᵀ (∂²Γᵢ/∂q²) q̇ = d²/dt² Γᵢ(q + t q̇, x)|₀,
+not the n×n Hessian. For the structured form, with Vⱼ = q̇ⱼUⱼ and the world velocity of x in
+link i's frame ṗʷᵢ = Rᵢṗᵢ = −Σⱼ Mᵢⱼ Vⱼ (M the chain mask), the double sum over joint pairs
+collapses by prefix sums over ancestors:
+
+    cᵢ = ṗʷᵢᵀ ∇²ₓsdfᵢ ṗʷᵢ + gwᵢ · Σ_a Mᵢₐ q̇ₐ ωₐ × (Vₐ + 2 Σ_{b strict ancestor of a} V_b)
+
+(prismatic a contribute no second-order term; for prismatic b, U_b = ω_b). Per network, with the
+link pose folded into the first layer (z₁ = W₁Rᵢᵀ(x − tᵢ) + b₁, so the pass runs in world
+coordinates), the value y, gw = ∇ₓy and ṗʷᵀ∇²ₓy ṗʷ come from a forward pass carrying [a, ȧ]
+(z = Wa + b, ż = Wȧ, a = tanh z, s = 1 − a², ȧ = s ż) and one adjoint pass (g_H = w_o,
+gₖ₋₁ = (gₖ ⊙ sₖ) Wₖ, gw = (g₁ ⊙ s₁) W₁Rᵢᵀ), using the adjoint form of the Hessian
+(:mod:`~boundary_learn.export.mlp`): ṗʷᵀ∇²ₓy ṗʷ = Σₖ (gₖ ⊙ tanh''(zₖ)) · żₖ², tanh'' = −2as.
+The far-field base adds ∇ₓb = u = (x − cʷ)/s_b and ṗʷᵀ(I − uuᵀ)ṗʷ/s_b (cʷ = tᵢ + Rᵢc).
+Cost O(L·n + network) per point instead of O(L·n²).
 """
 
 from __future__ import annotations
 
+import math
+import threading
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -139,6 +159,63 @@ class JSDFModel(BoundaryModel):
         v, g, h, _ = self._chunked(qb, xb, 2)
         return (v[0], g[0], h[0]) if single else (v, g, h)
 
+    def _qdx(self, q: np.ndarray, dq: np.ndarray,
+             x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+        """Validated float64 q (n,), dq (n,), x (K, 3) and whether x was a single point (3,)."""
+        n = self.n_joints
+        qa = np.asarray(q, dtype=np.float64)
+        da = np.asarray(dq, dtype=np.float64)
+        xa = np.asarray(x, dtype=np.float64)
+        if qa.shape != (n,):
+            raise ValueError(f"q must have shape ({n},) (one configuration), got {qa.shape}")
+        if da.shape != (n,):
+            raise ValueError(f"dq must have shape ({n},) (one joint velocity), got {da.shape}")
+        single = xa.ndim == 1
+        if xa.shape == (3,):
+            xa = xa[None]
+        elif xa.ndim != 2 or xa.shape[1] != 3:
+            raise ValueError(f"x must have shape (3,) or (K, 3), got {xa.shape}")
+        # One cheap test: q·dq + Σx is non-finite iff an entry is NaN/inf (or on overflow).
+        if not math.isfinite(qa @ da + xa.sum()):
+            for name, arr in (("q", qa), ("dq", da), ("x", xa)):
+                if not np.isfinite(arr).all():
+                    raise ValueError(f"{name} contains NaN or inf")
+        return qa, da, xa, single
+
+    def evaluate_directional(
+        self, q: np.ndarray, dq: np.ndarray, x: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(Γ, ∂Γ/∂q, c) at one configuration, with c = q̇ᵀ (∂²Γ/∂q²) q̇ the curvature along dq.
+
+        c = d²/dt² Γ(q + t·dq, x) at t = 0, computed without forming the n×n Hessians (the same
+        numbers as ``einsum("lij,i,j->l", evaluate(q, x)[2], dq, dq)`` up to rounding).
+
+        Args:
+            q: (n,) joint configuration (rad; m for prismatic joints).
+            dq: (n,) joint velocity (rad/s; m/s), or any direction in joint space.
+            x: (3,) point or (K, 3) points in the world (root-link) frame (m).
+
+        Returns:
+            For x (3,): Γ (L,) in m, ∂Γ/∂q (L, n) in m/rad, c (L,) in m/s² (for dq in rad/s).
+            For x (K, 3): (K, L), (K, L, n), (K, L).
+
+        Raises:
+            ValueError: on a wrong shape or a NaN/inf entry.
+        """
+        qa, da, xa, single = self._qdx(q, dq, x)
+        n_l, n = self.n_links, self.n_joints
+        if xa.shape[0] == 0:
+            return np.zeros((0, n_l)), np.zeros((0, n_l, n)), np.zeros((0, n_l))
+        v, g, c = self._directional(qa, da, xa)
+        if single:
+            return v[0], g[0], c[0]
+        return v, g, c
+
+    def _directional(self, q: np.ndarray, dq: np.ndarray,
+                     x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K, L), (K, L, n), (K, L) for validated q (n,), dq (n,), x (K, 3), K ≥ 1."""
+        raise NotImplementedError
+
 
 class StructuredJSDF(JSDFModel):
     """Per-link SDF networks composed with analytic FK (see module docstring)."""
@@ -187,6 +264,11 @@ class StructuredJSDF(JSDFModel):
             self.stacked: StackedMLP | None = StackedMLP.stack(nets)
         except ValueError:
             self.stacked = None
+        self._dk = _DirectionalKernel(self)
+
+    def _directional(self, q: np.ndarray, dq: np.ndarray,
+                     x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return self._dk.run(q, dq, x)
 
     def _all(self, qb: np.ndarray, xb: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
         tf = self.tree.forward(qb)  # (B, Lt, 4, 4)
@@ -275,6 +357,427 @@ class MonolithicJSDF(JSDFModel):
             idx = np.arange(n)
             hess[..., idx, idx] += diag
         return y, grad, hess, gx  # type: ignore[return-value]
+
+    def _directional(self, q: np.ndarray, dq: np.ndarray,
+                     x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        # Forward mode through e(q) = [sin q, cos q, x]: rows [e, ∂e/∂qⱼ (n rows), ė, ë] with
+        # ė = [cos q ⊙ q̇, −sin q ⊙ q̇, 0], ë = [−sin q ⊙ q̇², −cos q ⊙ q̇², 0]; then
+        # d²Γ/dt² = ėᵀ∇²ₑf ė + ∇ₑf·ë is the last output row.
+        n, k = self.n_joints, x.shape[0]
+        s, c = np.sin(q), np.cos(q)
+        rows = np.zeros((k, n + 3, 2 * n + 3))
+        rows[:, 0, :n], rows[:, 0, n : 2 * n], rows[:, 0, 2 * n :] = s, c, x
+        idx = np.arange(n)
+        rows[:, 1 + idx, idx] = c
+        rows[:, 1 + idx, n + idx] = -s
+        rows[:, n + 1, :n], rows[:, n + 1, n : 2 * n] = c * dq, -s * dq
+        rows[:, n + 2, :n], rows[:, n + 2, n : 2 * n] = -s * dq * dq, -c * dq * dq
+        out = _forward_directional(self.net, rows, n + 1)  # (K, n + 3, L)
+        return out[:, 0], np.ascontiguousarray(np.swapaxes(out[:, 1 : n + 1], 1, 2)), out[:, -1]
+
+
+def _forward_directional(net: MLPWeights, rows: np.ndarray, idot: int) -> np.ndarray:
+    """Forward-mode pass of a Tanh MLP over stacked input rows (..., R, n_in) → (..., R, n_out).
+
+    Row 0 is the input u, rows 1 … R−2 first-order tangents u̇ (row ``idot`` the direction of
+    the second derivative), row R−1 the second-order tangent ü: per hidden layer z = Wa + b,
+    ż = Wȧ, z̈ = Wä; a = tanh z, ȧ = s ż, ä = s z̈ − 2 a s ż² (s = 1 − a²); the output is linear.
+    """
+    a = rows
+    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
+        z = a @ w.T
+        z[..., 0, :] += b
+        av = np.tanh(z[..., 0, :])
+        s = 1.0 - av * av
+        a = np.empty_like(z)
+        a[..., 0, :] = av
+        a[..., 1:-1, :] = z[..., 1:-1, :] * s[..., None, :]
+        zd = z[..., idot, :]
+        a[..., -1, :] = s * (z[..., -1, :] - 2.0 * av * zd * zd)
+    y = a @ net.weights[-1].T
+    y[..., 0, :] += net.biases[-1]
+    return y
+
+
+def _motion_basis(tree: KinematicTree) -> tuple[np.ndarray, np.ndarray]:
+    """(Lt, 4, 4) K₁, K₂ with joint motion M(θ) = I + a(θ) K₁ + b(θ) K₂ (a = sin θ, b = 1 − cos θ
+    for revolute; a = θ for prismatic, K₂ = 0; fixed: K₁ = K₂ = 0), as in ``KinematicTree``."""
+    n = tree.n_links
+    k1, k2 = np.zeros((n, 4, 4)), np.zeros((n, 4, 4))
+    for i, (ax, jt) in enumerate(zip(tree.axis, tree.joint_type, strict=True)):
+        x, y, z = ax
+        if jt == REVOLUTE:
+            k1[i, :3, :3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+            k2[i] = k1[i] @ k1[i]
+        elif jt == PRISMATIC:
+            k1[i, :3, 3] = ax
+    return k1, k2
+
+
+_SQRT2 = math.sqrt(2.0)
+# [ω]×ᵀ (flattened, row-major) = ω @ _SKEW_T: row m of [ω]×ᵀ is ω × e_m, so r @ [ω]×ᵀ = ω × r.
+_SKEW_T = np.zeros((3, 9))
+for _m in range(3):
+    for _c in range(3):
+        if _m != _c:
+            _SKEW_T[3 - _m - _c, 3 * _m + _c] = 1.0 if (_c - _m) % 3 == 1 else -1.0
+
+
+class _NetGroup:
+    """Links whose networks share their widths, stacked (Lg, …) for batched matmuls."""
+
+    def __init__(self, links: np.ndarray, nets: list[MLPWeights]) -> None:
+        self.links = links
+        self.n = len(links)
+        self.widths = nets[0].widths[1:-1]  # hidden widths m₁ … m_H (may be empty)
+        nk = len(nets[0].weights)
+        ws = [np.stack([nt.weights[k] for nt in nets]) for k in range(nk)]
+        bs = [np.stack([nt.biases[k] for nt in nets]) for k in range(nk)]
+        # First layer as Wᵀ (Lg, 3, m₁), rotated into the world per call; for a linear network
+        # it is the output layer (output 0, the SDF).
+        w1t = np.swapaxes(ws[0], 1, 2)
+        self.w1t = np.ascontiguousarray(w1t if self.widths else w1t[:, :, :1])
+        self.b1 = bs[0]
+        self.wt = [np.ascontiguousarray(np.swapaxes(w, 1, 2)) for w in ws[1:-1]]  # (Lg, m, m')
+        self.bh = bs[1:-1]
+        self.w = [np.ascontiguousarray(w) for w in ws[1:-1]]  # (Lg, m', m) for the adjoints
+        self.wo = np.ascontiguousarray(ws[-1][:, 0, :])  # (Lg, m_H): output 0 (the SDF)
+        self.bo = bs[-1][:, 0]  # (Lg,)
+
+    def scratch(self, k: int, yq: np.ndarray | None = None) -> SimpleNamespace:
+        """Buffers for K points and the views the layer loops of ``_mlp`` use."""
+        b = SimpleNamespace()
+        ln = self.n
+        # Layer-1 input rows [x − tᵢ, 1] and [ζ, 0] (ζ = √2 ṗʷᵢ): the bias rides in the matmul.
+        x0 = np.zeros((2, k, ln, 4))
+        x0[0, ..., 3] = 1.0
+        b.xt, b.zeta = x0[0, ..., :3], x0[1, ..., :3]
+        b.x0_t = x0.reshape(2 * k, ln, 4).transpose(1, 0, 2)  # (Lg, 2K, 4) view for matmul
+        w1 = np.empty((4, ln, self.w1t.shape[2]))  # rows Rᵢ W₁ᵀ (∂z₁/∂x) and b₁
+        w1[3] = self.b1 if self.widths else 0.0
+        b.w1 = w1[:3]
+        b.w1_t = b.w1.transpose(1, 0, 2)  # (Lg, 3, m₁) view for the rotation matmul
+        b.w1a_t = w1.transpose(1, 0, 2)  # (Lg, 4, m₁)
+        # Σₘ (∂y/∂z)ₘ aₘ ż′ₘ² per hidden layer (H, K, Lg); may be rows of the caller's buffer.
+        b.yq = np.empty((len(self.widths), k, ln)) if yq is None else yq
+        if not self.widths:
+            return b
+        hw = self.widths
+        n_h = len(hw)
+        z = [np.empty((2, k, ln, m)) for m in hw]  # pre-activations [z, ż′]
+        act = [np.empty((2, k, ln, m)) for m in hw]  # [a, ȧ′]
+        sl = [np.empty((k, ln, m)) for m in hw]  # s = 1 − a²
+        qa = [np.empty((k, ln, m)) for m in hw]  # a ż′²
+        wk = [np.empty((k, ln, m)) for m in hw]  # adjoint ⊙ slope: (∂y/∂a) ⊙ s = ∂y/∂z
+        gk = [np.empty((k, ln, m)) for m in hw[:-1]]  # adjoints ∂y/∂a of the lower layers
+        b.z1_t = z[0].reshape(2 * k, ln, -1).transpose(1, 0, 2)
+        b.fwd = []
+        for li in range(n_h):
+            inp = (None if li == 0 else act[li - 1].reshape(2 * k, ln, -1).transpose(1, 0, 2))
+            zf, af = z[li].reshape(2, -1), act[li].reshape(2, -1)  # flat: cheaper ufunc calls
+            bias = None if li == 0 else np.tile(self.bh[li - 1].reshape(-1), k)
+            b.fwd.append((
+                inp, None if li == 0 else self.wt[li - 1],
+                None if li == 0 else z[li].reshape(2 * k, ln, -1).transpose(1, 0, 2),
+                zf[0], bias, af[0], zf[1], af[1] if li < n_h - 1 else None,
+                sl[li].reshape(-1), qa[li].reshape(-1)))
+        b.a_last = act[-1][0]
+        b.bwd = []
+        for li in range(n_h - 1, -1, -1):
+            g_in = np.tile(self.wo, (k, 1, 1)) if li == n_h - 1 else gk[li]  # ∂y/∂a_H = w_o
+            b.bwd.append((
+                g_in.reshape(-1), sl[li].reshape(-1), wk[li].reshape(-1), wk[li], qa[li],
+                b.yq[li],
+                wk[li].transpose(1, 0, 2) if li else None, self.w[li - 1] if li else None,
+                gk[li - 1].transpose(1, 0, 2) if li else None))
+        b.w_first = wk[0][:, None]  # (K, 1, Lg, m₁) against the (3, Lg, m₁) rows of Rᵢ W₁ᵀ
+        return b
+
+
+class _DirectionalKernel:
+    """Single-q value, q-gradient and directional curvature of a :class:`StructuredJSDF`.
+
+    Everything that does not depend on (q, q̇, x) is precomputed: the forward kinematics with
+    fixed (and locked) joints collapsed into constant transforms, the topological order of the
+    actuated joints, the chain and ancestor masks, and the stacked network weights. Scratch arrays
+    (and the views into them) are made once per thread and number of points K, so a call is a
+    short, fixed sequence of small numpy calls on contiguous blocks. Joint quantities are kept in
+    *FK order* (actuated joints sorted along the tree); per-point arrays are laid out (K, n, 3)
+    and (K, L, 3), network activations as (K, L, width). The kernel is a snapshot of the model
+    at construction (tree, networks, base); the model's arrays are not re-read per call.
+    """
+
+    def __init__(self, model: StructuredJSDF) -> None:
+        tree = model.tree
+        n, n_l = model.n_joints, model.n_links
+        self.n, self.n_l = n, n_l
+        jl = model.joint_link
+        order = np.argsort(jl, kind="stable")  # FK position → joint index
+        self.order = order
+        self.pos = np.argsort(order)  # joint index → FK position
+        self.identity = bool(np.array_equal(order, np.arange(n)))
+        link_pos = {int(jl[j]): int(self.pos[j]) for j in range(n)}
+        k1, k2 = _motion_basis(tree)
+        eye = np.eye(4)
+        n_t = tree.n_links
+        anchor = np.full(n_t, -1, dtype=np.int64)  # nearest actuated ancestor-or-self (FK pos)
+        const = np.empty((n_t, 4, 4))  # anchor's moved frame → link frame
+        pre = np.empty((n, 4, 4))  # parent anchor's frame → joint frame (before the motion)
+        par = np.full(n, -1, dtype=np.int64)  # FK position of the parent anchor (−1: world)
+        for li in range(n_t):
+            pl = int(tree.parent[li])
+            if pl >= li:
+                raise ModelFileError("kinematic tree links are not in topological order")
+            ba, bt = (-1, eye) if pl < 0 else (int(anchor[pl]), const[pl])
+            a = bt @ tree.origin[li]
+            if li in link_pos:
+                p = link_pos[li]
+                pre[p], par[p], anchor[li], const[li] = a, ba, p, eye
+            else:  # fixed or locked joint: its motion at the constant offset
+                th = float(tree.offset[li])
+                kind = int(tree.joint_type[li])
+                sa = math.sin(th) if kind == REVOLUTE else (th if kind == PRISMATIC else 0.0)
+                sb = 1.0 - math.cos(th) if kind == REVOLUTE else 0.0
+                anchor[li], const[li] = ba, a @ (eye + sa * k1[li] + sb * k2[li])
+        jlo = jl[order]
+        # local_p = pre_p · M(θ_p) = [1, a, b] · [pre, pre K₁, pre K₂]  (one batched product)
+        self.basis = np.stack([pre, pre @ k1[jlo], pre @ k2[jlo]], axis=1).reshape(n, 3, 16)
+        self.par = par
+        self.offset = tree.offset[jlo].astype(np.float64)
+        self.has_offset = bool(np.any(self.offset != 0.0))
+        jt = tree.joint_type[jlo]
+        self.pri = np.flatnonzero(jt == PRISMATIC)
+        self.has_pri = bool(self.pri.size > 0)
+        rev = (jt == REVOLUTE).astype(np.float64)
+        axis = np.ascontiguousarray(tree.axis[jlo])[:, :, None]  # (n, 3, 1)
+        # [ωⱼ]×ᵀ (flattened) = vec(pose_j) · G_j with ωⱼ = Rⱼaⱼ: G_j[(c, d), e] = aⱼ[d] E[c, e]
+        # (E = _SKEW_T; rows of the 4×4 pose outside R are 0; prismatic joints: G = 0, no ω × r).
+        skew = np.zeros((n, 4, 4, 9))
+        skew[:, :3, :3, :] = (axis[:, None, :, :] * _SKEW_T[None, :, None, :]
+                              * rev[:, None, None, None])
+        self.skew = skew.reshape(n, 16, 9)
+        self.axis_pri = axis[self.pri]
+        lidx = np.asarray(model.link_idx, dtype=np.int64)
+        self.link_anchor = (anchor[lidx] + 1).astype(np.intp)  # row in the pose buffer
+        # Link pose and far-field base centre in one product: pose_anchor · [F | F (c, 1)].
+        base = model.base
+        chom = np.concatenate([base[:, :3], np.ones((n_l, 1))], axis=1)[:, :, None]
+        self.link_const = np.concatenate([const[lidx], const[lidx] @ chom], axis=2)  # (L, 4, 5)
+        mask = model.mask[:, order]
+        self.mask = mask
+        self.neg_mask = -mask
+        self.neg_sqrt2_mask = -_SQRT2 * mask
+        anc2 = np.eye(n)
+        for p in range(n):
+            a = int(par[p])
+            while a >= 0:
+                anc2[p, a] = 2.0
+                a = int(par[a])
+        self.anc2 = anc2
+        # Far-field base b(p) = √(|p − c|² + δ²) − r on the links with δ > 0.
+        self.has_base = model.has_base
+        self.base_all = bool(np.all(model.base_on > 0))
+        self.base_on = model.base_on
+        self.base_d2 = np.where(model.base_on > 0, base[:, 3] ** 2, 1.0)  # 1: no 1/0 when off
+        self.base_r = base[:, 4] * model.base_on
+        # Networks grouped by widths (one group for the shipped models).
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for i, net in enumerate(model.nets):
+            if net.n_in != 3:
+                raise ModelFileError(f"structured JSDF: link {i} network must take 3 inputs")
+            groups.setdefault(tuple(net.widths), []).append(i)
+        self.groups = [_NetGroup(np.asarray(ix), [model.nets[i] for i in ix])
+                       for ix in groups.values()]
+        self.one_group = len(self.groups) == 1
+        bo = np.empty(n_l)
+        for g in self.groups:
+            bo[g.links] = g.bo
+        self.bo_r = bo - self.base_r  # output bias and −r of the base
+        self._tls = threading.local()
+
+    # -- scratch ------------------------------------------------------------------------------
+
+    def _fk_scratch(self) -> SimpleNamespace:
+        n, n_l = self.n, self.n_l
+        f = SimpleNamespace()
+        f.coeff = np.zeros((n, 1, 3))
+        f.coeff[:, 0, 0] = 1.0
+        f.sin = f.coeff[:, 0, 1]
+        f.cos = f.coeff[:, 0, 2]
+        f.local = np.empty((n, 1, 16))
+        loc = f.local.reshape(n, 4, 4)
+        f.pose = np.empty((n + 1, 4, 4))  # row 0: world; row p + 1: moved frame of joint p
+        f.pose[0] = np.eye(4)
+        f.chain = [(f.pose[int(self.par[p]) + 1], loc[p], f.pose[p + 1]) for p in range(n)]
+        f.rot = f.pose[1:, :3, :3]
+        f.org = f.pose[1:, :3, 3]  # joint origins oⱼ (n, 3)
+        f.tl = np.empty((n_l, 4, 5))  # [Rᵢ tᵢ cʷᵢ]
+        f.r = f.tl[:, :3, :3]
+        f.t = f.tl[:, :3, 3]
+        f.cw = f.tl[:, :3, 4]  # far-field base centre in the world, cʷ = tᵢ + Rᵢcᵢ
+        f.pose16 = f.pose[1:].reshape(n, 1, 16)
+        f.bt = np.empty((n, 3, 3))  # [ωⱼ]×ᵀ (0 for prismatic), so that r @ [ω]×ᵀ = ω × r
+        f.bt9 = f.bt.reshape(n, 1, 9)
+        f.k = {}
+        return f
+
+    def _k_scratch(self, k: int) -> SimpleNamespace:
+        n, n_l = self.n, self.n_l
+        s = SimpleNamespace()
+        for name in ("r", "u", "v", "qq", "tt"):
+            setattr(s, name, np.empty((k, n, 3)))
+        s.r_t, s.u_t, s.qq_t, s.tt_t = (a.transpose(1, 0, 2) for a in (s.r, s.u, s.qq, s.tt))
+        s.u_tt = s.u.transpose(0, 2, 1)  # (K, 3, n)
+        s.maskq = np.empty((n_l, n))
+        s.tsum = np.empty((k, n_l, 3))
+        s.d = np.empty((k, n_l, 3))
+        s.ub = np.empty((k, n_l, 3))
+        s.sb, s.inv, s.ud, s.zz = (np.empty((k, n_l)) for _ in range(4))
+        s.inv3 = s.inv[..., None]
+        # Curvature terms summed in one product: c = cw · [gw·Σ, per-layer network terms, base].
+        if self.one_group:
+            n_h = len(self.groups[0].widths)
+            s.terms = np.zeros((n_h + 2, k, n_l))
+            s.cw = np.array([1.0] + [-1.0] * n_h + [1.0])
+            s.grp = [self.groups[0].scratch(k, s.terms[1 : n_h + 1])]
+        else:
+            s.terms = np.zeros((3, k, n_l))
+            s.cw = np.ones(3)
+            s.grp = [g.scratch(k) for g in self.groups]
+        s.terms2 = s.terms.reshape(len(s.cw), -1)
+        return s
+
+    def _scratch(self, k: int) -> tuple[SimpleNamespace, SimpleNamespace]:
+        f = getattr(self._tls, "fk", None)
+        if f is None:
+            f = self._tls.fk = self._fk_scratch()
+        s = f.k.get(k)
+        if s is None:
+            s = f.k[k] = self._k_scratch(k)
+        return f, s
+
+    # -- evaluation ---------------------------------------------------------------------------
+
+    def _fk(self, f: SimpleNamespace, q: np.ndarray) -> None:
+        """Poses of the joints' moved frames and of the JSDF links; world axes; [ω]×ᵀ."""
+        th = q if self.identity else q[self.order]
+        if self.has_offset:
+            th = th + self.offset
+        np.sin(th, out=f.sin)
+        np.cos(th, out=f.cos)
+        np.subtract(1.0, f.cos, out=f.cos)
+        if self.has_pri:
+            f.sin[self.pri] = th[self.pri]
+        mm = np.matmul
+        mm(f.coeff, self.basis, out=f.local)
+        for a, b, o in f.chain:
+            mm(a, b, out=o)
+        mm(f.pose[self.link_anchor], self.link_const, out=f.tl)
+        mm(f.pose16, self.skew, out=f.bt9)
+
+    @staticmethod
+    def _mlp(g: _NetGroup, b: SimpleNamespace,
+             rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Value y − b_o (K, Lg) and world gradient ∇ₓy (K, Lg, 3) of the networks at the points
+        in ``b.xt`` (x − tᵢ); the curvature along ``b.zeta`` (ζ = √2 ṗʷᵢ) is left per hidden layer
+        in ``b.yq`` (H, K, Lg), with ṗʷᵀ∇²ₓy ṗʷ = −Σₖ b.yq[k].
+
+        Forward: rows [a, ȧ′] per layer (z = Wa + b, ż′ = Wȧ′, a = tanh z, s = 1 − a²,
+        ȧ′ = s ż′), with the direction scaled by √2 (ż′ = √2 ż). Backward: the adjoints
+        gₖ = ∂y/∂aₖ (g_H = w_o, gₖ₋₁ = (gₖ ⊙ sₖ) Wₖ), ∇ₓy = (g₁ ⊙ s₁) W₁Rᵢᵀ, and the adjoint
+        form of the Hessian (see :mod:`~boundary_learn.export.mlp`) contracted with ṗʷ:
+        ṗʷᵀ∇²y ṗʷ = Σₖ (gₖ ⊙ tanh''(zₖ)) · żₖ² = −Σₖ (gₖ ⊙ sₖ) · (aₖ ż′ₖ²).
+        """
+        mm, mul, vd = np.matmul, np.multiply, np.vecdot
+        mm(rot, g.w1t, out=b.w1_t)  # ∂z₁/∂x = Rᵢ W₁ᵀ: the pass runs in world coordinates
+        if not g.widths:  # linear network
+            gw = b.w1[:, :, 0].T
+            return vd(b.xt, gw), np.broadcast_to(gw, b.xt.shape)
+        mm(b.x0_t, b.w1a_t, out=b.z1_t)  # layer 1: z = W₁Rᵀ(x − t) + b₁, ż′ = W₁Rᵀζ
+        for inp, wt, z_t, zv, bias, av, zd, ad, sl, qa in b.fwd:
+            if inp is not None:
+                mm(inp, wt, out=z_t)
+                np.add(zv, bias, out=zv)
+            np.tanh(zv, out=av)
+            mul(av, av, out=sl)
+            np.subtract(1.0, sl, out=sl)
+            if ad is not None:  # ȧ′ is not needed after the last hidden layer
+                mul(zd, sl, out=ad)
+            mul(zd, zd, out=qa)
+            mul(qa, av, out=qa)  # a ż′²
+        val = vd(b.a_last, g.wo)  # linear output layer (bias added by the caller)
+        for g_in, sl, wkf, wk, qa, yq, wk_t, w, g_out_t in b.bwd:
+            mul(g_in, sl, out=wkf)  # ∂y/∂z = g ⊙ s
+            vd(wk, qa, out=yq)
+            if w is not None:
+                mm(wk_t, w, out=g_out_t)  # ∂y/∂a of the layer below
+        return val, vd(b.w_first, b.w1).transpose(0, 2, 1)
+
+    def run(self, q: np.ndarray, dq: np.ndarray,
+            x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(K, L) Γ, (K, L, n) ∂Γ/∂q, (K, L) q̇ᵀ∂²Γ/∂q²q̇ for validated q, dq (n,), x (K, 3)."""
+        k = x.shape[0]
+        f, s = self._scratch(k)
+        self._fk(f, q)
+        mm, mul, sub = np.matmul, np.multiply, np.subtract
+        dqp = dq if self.identity else dq[self.order]
+        xk = x[:, None, :]
+        # Per point: Uⱼ = ωⱼ × (x − oⱼ) (ωⱼ for prismatic), Vⱼ = q̇ⱼ Uⱼ — laid out (K, n, 3).
+        sub(xk, f.org, out=s.r)
+        mm(s.r_t, f.bt, out=s.u_t)
+        if self.has_pri:
+            s.u[:, self.pri] += (f.rot[self.pri] @ self.axis_pri)[:, :, 0]
+        mul(s.u, dqp[:, None], out=s.v)
+        # Second-order chain term: Σₐ Mᵢₐ q̇ₐ ωₐ × (Vₐ + 2 Σ_{b ancestor of a} V_b).
+        mm(self.anc2, s.v, out=s.qq)
+        mm(s.qq_t, f.bt, out=s.tt_t)
+        mul(self.mask, dqp, out=s.maskq)
+        mm(s.maskq, s.tt, out=s.tsum)
+        if self.one_group:
+            b = s.grp[0]
+            sub(xk, f.t, out=b.xt)
+            mm(self.neg_sqrt2_mask, s.v, out=b.zeta)  # ζ = √2 ṗʷ, ṗʷ = −Σⱼ Mᵢⱼ Vⱼ
+            val, gw = self._mlp(self.groups[0], b, f.r)
+            zeta = b.zeta
+        else:
+            xt = xk - f.t
+            zeta = self.neg_sqrt2_mask @ s.v
+            shape = (k, self.n_l)
+            val, gw = np.empty(shape), np.empty((*shape, 3))
+            for g, b in zip(self.groups, s.grp, strict=True):
+                b.xt[...] = xt[:, g.links]
+                b.zeta[...] = zeta[:, g.links]
+                val[:, g.links], gw[:, g.links] = self._mlp(g, b, f.r[g.links])
+                s.terms[1][:, g.links] = -b.yq.sum(axis=0)
+        val = val + self.bo_r
+        if self.has_base:
+            # b = √(|x − cʷ|² + δ²) − r, cʷ = t + Rc; ∇ₓb = u = (x − cʷ)/s_b;
+            # ṗʷᵀ∇²ₓb ṗʷ = (|ṗʷ|² − (u·ṗʷ)²)/s_b = (|ζ|² − (u·ζ)²)/(2 s_b).
+            sb, inv, u = s.sb, s.inv, s.ub
+            sub(xk, f.cw, out=s.d)
+            np.vecdot(s.d, s.d, out=sb)
+            np.add(sb, self.base_d2, out=sb)
+            np.sqrt(sb, out=sb)
+            np.divide(0.5, sb, out=inv)
+            if not self.base_all:
+                sb *= self.base_on
+                inv *= self.base_on
+            val += sb
+            mul(s.d, s.inv3, out=u)
+            u += u  # u = (x − cʷ)/s_b
+            gw = gw + u
+            ud, zz = np.vecdot(u, zeta, out=s.ud), np.vecdot(zeta, zeta, out=s.zz)
+            mul(ud, ud, out=ud)
+            sub(zz, ud, out=zz)
+            mul(zz, inv, out=s.terms[-1])
+        np.vecdot(gw, s.tsum, out=s.terms[0])
+        c = (s.cw @ s.terms2).reshape(k, self.n_l)
+        # ∂Γᵢ/∂qⱼ = −gwᵢ·Uⱼ Mᵢⱼ: (K, L, n).
+        grad = mm(gw, s.u_tt)
+        grad *= self.neg_mask
+        if not self.identity:
+            grad = grad[..., self.pos]
+        return val, grad, c
 
 
 def structured_arrays(tree: KinematicTree, nets: list[MLPWeights],

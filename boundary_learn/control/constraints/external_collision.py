@@ -7,6 +7,8 @@ For every obstacle k (centre c_k in m, radius r_k in m) and every considered lin
 from a :class:`~boundary_learn.control.interfaces.JSDFEvaluator` (distance from a point to each
 link). Obstacles are static (ċ = 0). Each (obstacle, link) row has its own slack with weight Π_i
 (with one obstacle this is exactly δ_ECA ∈ ℝ^{n_L} of paper eq. 24). Rows are obstacle-major.
+When the evaluator has ``evaluate_directional(q, dq, x)`` (the exported models do), the curvature
+comes from it: the same q̇ᵀ∂²Γ/∂q²q̇ without forming the per-link n×n Hessians.
 """
 
 from __future__ import annotations
@@ -64,6 +66,7 @@ class ExternalCollisionBarrier(Barrier):
         )
         self._link_weight = w
         self.eps = float(eps)
+        self._directional = getattr(jsdf, "evaluate_directional", None)
         self.set_obstacles(obstacles)
 
     def set_obstacles(self, obstacles: Sequence[SphereObstacle]) -> None:
@@ -88,6 +91,11 @@ class ExternalCollisionBarrier(Barrier):
         k, n = len(self.radii), q.shape[0]
         if k == 0:
             return BarrierValue(np.zeros(0), np.zeros((0, n)), np.zeros(0))
+        if self._directional is not None:
+            v, g, c = self._directional(q, dq, self.centres[0] if k == 1 else self.centres)
+            if not self._all:
+                v, g, c = v[..., self._idx], g[..., self._idx, :], c[..., self._idx]
+            return BarrierValue(np.ravel(v) - self._offset, g.reshape(-1, n), np.ravel(c))
         if k == 1:
             v, g, H = self.jsdf.evaluate(q, self.centres[0])
         else:
