@@ -13,12 +13,20 @@ def test_bench_controller_run_keys() -> None:
 
     res = run(iterations=40, warmup=5, cvxpy_iterations=5, cvxpy_rebuild_iterations=2)
     for key in ("step_median_us", "step_p99_us", "ratios", "cvxpy", "cvxpy_rebuild",
-                "evaluators", "fallback_levels"):
+                "evaluators", "fallback_levels", "variants"):
         assert key in res
-    assert res["ratios"]["step_vs_cvxpy"] > 0
+    assert res["ratios"]["step_vs_cvxpy"] > 0 and res["ratios"]["step_vs_cvxpy_parametrized"] > 0
     assert np.isfinite(res["step_median_us"]) and res["step_p99_us"] >= res["step_median_us"]
     assert res["max_abs_tau_diff_Nm"] < 1e-3  # CVXPY solves the same QP
     assert res["qp_size"] == {"variables": 17, "rows": 25}
+    # the shipped control models are what the headline uses
+    assert res["evaluators"] == {"sca": "model file panda_sca_paper_arch.npz",
+                                 "jsdf": "model file panda_jsdf_compact.npz"}
+    assert set(res["variants"]) == {"large_models", "control_models_full_hessians",
+                                    "large_models_full_hessians"}
+    assert res["variants"]["large_models"]["evaluators"]["sca"] == "model file panda_sca.npz"
+    for v in res["variants"].values():
+        assert v["n"] == 20 and v["step_median_us"] > 0
     json.dumps(res)
 
 
@@ -27,8 +35,16 @@ def test_bench_controller_cli_json() -> None:
 
     out = CliRunner().invoke(app, ["bench", "controller", "--iterations", "20",
                                    "--cvxpy-iterations", "3", "--cvxpy-rebuild-iterations", "1",
-                                   "--json"])
+                                   "--no-variants", "--json"])
     assert out.exit_code == 0, out.output
     res = json.loads(out.stdout)
     assert {"step_median_us", "step_p99_us"} <= set(res)
-    assert "step_vs_cvxpy" in res["ratios"]
+    assert "step_vs_cvxpy" in res["ratios"] and res["variants"] == {}
+
+
+def test_bench_controller_cli_missing_model() -> None:
+    from boundary_learn_cli.main import app
+
+    out = CliRunner().invoke(app, ["bench", "controller", "--sca-model", "no/such.npz"])
+    assert out.exit_code != 0
+    assert "does not exist" in out.output and "Traceback" not in out.output

@@ -109,14 +109,38 @@ def point_jacobian_second_rate(JJdot: np.ndarray, dq: np.ndarray) -> np.ndarray:
     P_j = Σ_{k≤j} q̇_k ẇ_k (all four from one matmul),
 
         J̈_j = d/dt(Ω_j × v_j + w_j × R_j) = P_j × v_j + Ω_j × v̇_j + ẇ_j × R_j + w_j × Ṙ_j.
+
+    The eight column blocks are gathered with two cached index arrays (one ``take`` each) and
+    crossed in one ``einsum``.
     """
     n = JJdot.shape[-1]
-    st = JJdot @ (dq[:, None] * _prefix_tail(n))
-    c = cross_columns(
-        np.concatenate((st[9:, :n], st[3:6, :n], JJdot[9:], JJdot[3:6]), axis=1),
-        np.concatenate((JJdot[:3], JJdot[6:9], st[:3, n:], st[6:9, n:]), axis=1),
-    )
-    return c.reshape(3, 4, n).sum(axis=1)
+    ia, ib = _second_rate_index(n)
+    # columns: [prefix sums (n) | tail sums (n) | JJdot itself (n)] of all 12 rows
+    big = np.concatenate((JJdot @ (dq[:, None] * _prefix_tail(n)), JJdot), axis=1)
+    c = np.einsum("abc,bm,cm->am", _EPS, big.take(ia), big.take(ib))
+    return np.add.reduce(c.reshape(3, 4, n), axis=1)
+
+
+_SR: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _second_rate_index(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices into the (12, 3n) array of :func:`point_jacobian_second_rate` giving the
+    (3, 4n) operands [P | Ω | ẇ | w] and [v | v̇ | R | Ṙ]."""
+    m = _SR.get(n)
+    if m is None:
+        pre, tail, raw = 0, n, 2 * n  # column offsets of the three blocks
+        v, w, vd, wd = 0, 3, 6, 9  # row offsets of Jv, Jw, J̇v, J̇w
+        blocks_a = ((wd, pre), (w, pre), (wd, raw), (w, raw))
+        blocks_b = ((v, raw), (vd, raw), (v, tail), (vd, tail))
+        r = np.arange(3)[:, None]
+        j = np.arange(n)[None, :]
+
+        def flat(blocks: tuple[tuple[int, int], ...]) -> np.ndarray:
+            return np.concatenate([(r0 + r) * 3 * n + c0 + j for r0, c0 in blocks], axis=1)
+
+        m = _SR[n] = (flat(blocks_a), flat(blocks_b))
+    return m
 
 
 def kinematic_hessian_contract(Jv: np.ndarray, Jw: np.ndarray, B: np.ndarray) -> np.ndarray:
@@ -128,10 +152,26 @@ def kinematic_hessian_contract(Jv: np.ndarray, Jw: np.ndarray, B: np.ndarray) ->
     ``Jv``, ``Jw``: (3, n) linear and angular rows of the world-aligned frame Jacobian.
     """
     n = Jv.shape[-1]
-    c = cross_columns(np.concatenate((Jv, B), axis=1), np.concatenate((B, Jw), axis=1))
-    # suffix sums Σ_{j≥i} c_j and strict prefix sums Σ_{j<i} d_j, one matmul
-    s = c @ _suffix_prefix(n)
-    return np.einsum("ai,ai->i", Jw, s[:, :n]) + np.einsum("ai,ai->i", Jv, s[:, n:])
+    x = np.concatenate((Jv, Jw, B), axis=1)  # (3, 3n)
+    ia, ib, ip = _contract_index(n)
+    c = np.einsum("abc,bm,cm->am", _EPS, x.take(ia), x.take(ib))  # [v × B | B × w]
+    s = c @ _suffix_prefix(n)  # [Σ_{j≥i} (v_j × B_j) | Σ_{j<i} (B_j × w_j)]
+    return np.add.reduce(np.einsum("ak,ak->k", x.take(ip), s).reshape(2, n), axis=0)
+
+
+_CI: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _contract_index(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Flat indices into [Jv | Jw | B] (3, 3n): operands [v | B], [B | w]; pairing [w | v]."""
+    m = _CI.get(n)
+    if m is None:
+        r = np.arange(3)[:, None] * 3 * n
+        j = np.arange(n)[None, :]
+        v, w, b = j + r, n + j + r, 2 * n + j + r
+        m = _CI[n] = (np.concatenate((v, b), axis=1), np.concatenate((b, w), axis=1),
+                      np.concatenate((w, v), axis=1))
+    return m
 
 
 _SP: dict[int, np.ndarray] = {}

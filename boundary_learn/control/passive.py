@@ -243,11 +243,11 @@ class PassiveDSLaw:
         else:
             D = damping_matrix(self.basis.update(f), self.lambdas)
             F = -D @ e
-        jpt = inv_det(J @ J.T + self._mu2_eye)[0] @ J  # J⁺ᵀ (d, n)
+        jpt = inv_det(state.jjt + self._mu2_eye)[0] @ J  # J⁺ᵀ (d, n)
         jt = J.T
         tau_task = jt @ F
         # −(I − Jᵀ J⁺ᵀ) d_N q̇  (J⁺ᵀJᵀ = I, so J⁺ᵀ tau_null = 0: no task force)
-        tau_null = jt @ (self.null_damping * (jpt @ dq)) - self.null_damping * dq
+        tau_null = self.null_damping * (jt @ (jpt @ dq) - dq)
         tau_ref = state.G + tau_task + tau_null
         return PassiveCommand(f, xdot, F, D, jpt, tau_task, tau_null, tau_ref,
                               damping_factors=None if D is not None else (self._lperp, dl, u))

@@ -90,12 +90,13 @@ class QPProblem:
     command: PassiveCommand
     Q_tau: np.ndarray
     barriers: list[Barrier] = field(default_factory=list, repr=False)
-    rows: tuple[np.ndarray, ...] = field(default=(), repr=False)  # G, h_qp, h, ḣ (stacked)
+    rows: tuple[np.ndarray, ...] = field(default=(), repr=False)  # M = −G, h_qp, h, ḣ (stacked)
 
     @cached_property
     def constraints(self) -> list[Constraint]:
         """Each barrier's rows as a :class:`Constraint` (hard first, then soft; row order)."""
-        G, rhs, h, hdot = self.rows
+        M, rhs, h, hdot = self.rows
+        G = -M
         return [
             Constraint(b.name, G[sl], rhs[sl], b.soft, h[sl], hdot[sl], b.slack_weights(),
                        b.row_names)
@@ -143,8 +144,7 @@ class _Layout:
         self.lb1 = np.concatenate((self.lb0, np.zeros(mh)))
         self.ub1 = np.concatenate((self.ub0, np.full(mh, INF)))
         self.row_scale = np.ones(m)
-        self.hard = np.zeros(m, dtype=bool)
-        self.hard[:mh] = True
+        self.neg_col = np.full((m, 1), -1.0)
 
 
 class RCBFQP:
@@ -236,8 +236,10 @@ class RCBFQP:
         # G = −∇h H⁻¹,  h_qp = k₁h + k₂ḣ + q̇ᵀ∇²h q̇ − ∇h H⁻¹ bias
         hdot = grad @ state.dq
         M = grad @ state.mass_inverse
-        rhs = lay.k1 * h + lay.k2 * hdot + curv - M @ state.bias
-        G = -M
+        rhs = lay.k1 * h
+        rhs += lay.k2 * hdot
+        rhs += curv
+        rhs -= M @ state.bias
         # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ,  Q = w_task J⁺J⁺ᵀ + w_joint I
         jpt = cmd.Jpinv_T
         Q = jpt.T @ jpt
@@ -246,14 +248,16 @@ class RCBFQP:
         Q += self._wj_eye
         np.multiply(Q, 2.0, out=lay.P0[:n, :n])
         np.matmul(Q, cmd.tau_ref * -2.0, out=lay.c0[:n])
-        # rows: hard ones scaled to unit row norm (rows without authority unscaled), soft as is
-        nrm = np.sqrt(np.einsum("ij,ij->i", M, M))
+        # rows: hard ones scaled to unit row norm (a row without authority, ‖G_i‖ ≤ 1e-9, is
+        # scaled by 1e9 instead: same feasible set), soft rows as they are. A = −M·s, b = h_qp·s.
         scale = lay.row_scale
-        scale.fill(1.0)
-        np.divide(1.0, nrm, out=scale, where=lay.hard & (nrm > 1e-9))
-        np.multiply(G, scale[:, None], out=lay.A0[:, :n])
+        np.power(np.maximum(np.einsum("ij,ij->i", M, M), 1e-18), -0.5, out=scale)
+        scale[mh:] = 1.0
+        np.multiply(M, lay.neg_col * scale[:, None], out=lay.A0[:, :n])
         np.multiply(rhs, scale, out=lay.b0)
-        if not math.isfinite(float(M.sum()) + float(rhs.sum()) + float(lay.c0.sum())):
+        if not math.isfinite(float(np.add.reduce(lay.A0, None)) + float(np.add.reduce(lay.b0))
+                             + float(np.add.reduce(lay.c0))):
+            G = -M
             bad = [b.name for b, sl in zip(self.barriers, lay.slices, strict=True)
                    if not (np.isfinite(G[sl]).all() and np.isfinite(rhs[sl]).all())]
             if bad:
@@ -277,7 +281,7 @@ class RCBFQP:
             command=cmd,
             Q_tau=Q,
             barriers=self.barriers,
-            rows=(G, rhs, h, hdot),
+            rows=(M, rhs, h, hdot),
         )
 
     # ------------------------------------------------------------------ solve
@@ -288,7 +292,7 @@ class RCBFQP:
         else:
             res = self._solvers[1].solve(lay.P1, lay.c1, lay.A1, lay.b0, lay.lb1, lay.ub1)
         dt = time.perf_counter() - t0
-        if res.x is not None and not np.isfinite(res.x).all():
+        if res.x is not None and not math.isfinite(float(np.add.reduce(res.x))):
             res = QPResult(None, "failed", res.iterations, "non-finite solution")
         return res, dt
 

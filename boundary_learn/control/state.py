@@ -17,7 +17,7 @@ uses. Pinocchio is imported only when a :class:`PinocchioDynamics` is built.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -55,7 +55,7 @@ def as_vector(name: str, a: Any, n: int) -> np.ndarray:
     if v.shape != (n,):
         raise InvalidStateError(f"{name} has shape {v.shape}, expected ({n},)")
     # one reduction: a finite sum means finite entries (an overflowing sum is re-checked)
-    if not math.isfinite(float(v.sum())) and not np.isfinite(v).all():
+    if not math.isfinite(float(np.add.reduce(v))) and not np.isfinite(v).all():
         raise InvalidStateError(f"{name} contains NaN or inf: {v}")
     return v
 
@@ -102,6 +102,7 @@ class RobotState:
     tau_ext: np.ndarray | None = None
     t: float | None = None
     trusted: bool = False
+    _jjt: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -123,6 +124,14 @@ class RobotState:
         if self.dJ is None and self.Jw is not None:
             self.dJ = kinematic_hessian(np.concatenate((self.J, self.Jw)))
         return self.dJ
+
+    @property
+    def jjt(self) -> np.ndarray:
+        """J Jᵀ (d, d), m²/rad² (computed once and cached; shared by the law and C4)."""
+        a = self._jjt
+        if a is None:
+            a = self._jjt = self.J @ self.J.T
+        return a
 
     @property
     def xdot(self) -> np.ndarray:
@@ -177,7 +186,7 @@ def _sym_upper(a: np.ndarray) -> np.ndarray:
     if idx is None:
         i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
         idx = _SYM[n] = (np.minimum(i, j) * n + np.maximum(i, j)).ravel()
-    return np.take(a, idx).reshape(n, n)  # take reads a in C order, whatever its layout
+    return a.take(idx).reshape(n, n)  # take reads a in C order, whatever its layout
 
 
 class PinocchioDynamics:

@@ -149,15 +149,17 @@ class SCAModel(BoundaryModel):
         return v[:, 0], g[:, 0], h[:, 0]
 
     def evaluate_directional(
-        self, q: np.ndarray, dq: np.ndarray
+        self, q: np.ndarray, dq: np.ndarray, *, checked: bool = True
     ) -> tuple[float, np.ndarray, float]:
         """(Γ, ∇Γ (n,), q̇ᵀ∇²Γ q̇) at one configuration q (n,) along q̇ (n,).
 
         Exactly the quadratic form of :meth:`evaluate`'s Hessian, without forming it (second-order
         forward mode, :class:`~boundary_learn.export.mlp.DirectionalMLP`): what an exponential CBF
-        needs per control step, at about half the cost of the Hessian.
+        needs per control step, at about half the cost of the Hessian. ``checked=False`` skips
+        the shape/finiteness checks (for a loop whose q, q̇ are validated float64 (n,) arrays).
         """
-        q, dq = self._q_dq(q, dq)
+        if checked:
+            q, dq = self._q_dq(q, dq)
         kern = self._directional
         if kern is None:
             kern = self._directional = DirectionalMLP(self.net)

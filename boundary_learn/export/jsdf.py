@@ -183,7 +183,7 @@ class JSDFModel(BoundaryModel):
         return qa, da, xa, single
 
     def evaluate_directional(
-        self, q: np.ndarray, dq: np.ndarray, x: np.ndarray
+        self, q: np.ndarray, dq: np.ndarray, x: np.ndarray, *, checked: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(Γ, ∂Γ/∂q, c) at one configuration, with c = q̇ᵀ (∂²Γ/∂q²) q̇ the curvature along dq.
 
@@ -194,6 +194,9 @@ class JSDFModel(BoundaryModel):
             q: (n,) joint configuration (rad; m for prismatic joints).
             dq: (n,) joint velocity (rad/s; m/s), or any direction in joint space.
             x: (3,) point or (K, 3) points in the world (root-link) frame (m).
+            checked: validate shapes, dtypes and finiteness (default). ``False`` is for a
+                control loop whose inputs are already validated: q, dq must then be float64
+                (n,) arrays and x a float64 (K, 3) array, K ≥ 1 (results are (K, …)).
 
         Returns:
             For x (3,): Γ (L,) in m, ∂Γ/∂q (L, n) in m/rad, c (L,) in m/s² (for dq in rad/s).
@@ -202,6 +205,8 @@ class JSDFModel(BoundaryModel):
         Raises:
             ValueError: on a wrong shape or a NaN/inf entry.
         """
+        if not checked:
+            return self._directional(q, dq, x)
         qa, da, xa, single = self._qdx(q, dq, x)
         n_l, n = self.n_links, self.n_joints
         if xa.shape[0] == 0:

@@ -21,7 +21,10 @@ through the activations. Tanh is C^∞, so the result is the C² boundary functi
 
 from __future__ import annotations
 
+import math
+import threading
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -63,6 +66,7 @@ def mlp_value(net: MLPWeights, u: np.ndarray) -> np.ndarray:
     return a @ net.weights[-1].T + net.biases[-1]
 
 
+_SQRT2 = math.sqrt(2.0)
 _CHUNK = 2048  # rows per pass: keeps the (B, I, m) intermediates in cache
 
 
@@ -207,60 +211,80 @@ class DirectionalMLP:
     docstring). The gradient comes either from the same pass, carrying the input Jacobian
     ``∂a_k/∂u`` as I more rows (narrow networks: no reverse pass, fewer numpy calls), or from one
     reverse pass (wide networks: the forward pass then carries only 3 rows). The result equals
-    ``du @ hess @ du`` of :func:`mlp_evaluate` to round-off. Weights are stored transposed and
-    contiguous once, at construction.
+    ``du @ hess @ du`` of :func:`mlp_evaluate` to round-off.
+
+    Implementation: the weights are stored transposed with the bias as an extra input row (the
+    activations carry a constant column: 1 in the value row, 0 in the tangent rows), the tangent
+    is carried scaled by √2 (so ä = s ⊙ (z̈ − a ⊙ ż′²) needs no factor 2), and every layer writes
+    into per-thread scratch buffers through precomputed views: a forward-gradient layer is eight
+    numpy calls. Returned arrays are fresh.
 
     Args:
         net: a one-output network.
         forward_gradient: carry the Jacobian forward (default: when every layer is ≤ 128 wide).
     """
 
-    __slots__ = ("_b", "_b_out", "_fwd", "_rows", "_w_out", "_wt", "n_in")
-
     def __init__(self, net: MLPWeights, forward_gradient: bool | None = None) -> None:
         if net.n_out != 1:
             raise ValueError(f"DirectionalMLP needs a one-output network, got {net.n_out}")
-        self._wt = tuple(np.ascontiguousarray(w.T) for w in net.weights[:-1])
-        self._b = tuple(np.ascontiguousarray(b) for b in net.biases[:-1])
+        self.n_in = n = net.n_in
+        self._widths = [int(w.shape[0]) for w in net.weights[:-1]]
+        # (in + 1, out): Wᵀ with the bias as last input row
+        self._wt = tuple(np.ascontiguousarray(np.vstack((w.T, b[None])))
+                         for w, b in zip(net.weights, net.biases, strict=True))
+        self._wt_plain = tuple(np.ascontiguousarray(w.T) for w in net.weights[:-1])
         self._w_out = np.ascontiguousarray(net.weights[-1][0])
-        self._b_out = float(net.biases[-1][0])
-        n = self.n_in = net.n_in
-        self._fwd = (max(net.widths[1:-1]) <= 128) if forward_gradient is None else forward_gradient
-        # input rows of the forward pass: [u; ∂u/∂u = I; u̇; ü = 0] or [u; u̇; 0]
-        self._rows = np.zeros((n + 3, n)) if self._fwd else np.zeros((3, n))
+        self._fwd = (max(self._widths, default=0) <= 128) if forward_gradient is None \
+            else bool(forward_gradient)
+        self._rows = n + 3 if self._fwd else 3
+        self._tls = threading.local()
+
+    def _scratch(self) -> SimpleNamespace:
+        b = SimpleNamespace()
+        r, n = self._rows, self.n_in
+        dims = [n, *self._widths]
+        # activation buffers (rows, width + 1); last column = [1, 0, …] (bias input)
+        acts = [np.zeros((r, m + 1)) for m in dims]
+        for a in acts:
+            a[0, -1] = 1.0
         if self._fwd:
-            self._rows[1 : n + 1] = np.eye(n)
+            acts[0][1 : n + 1, :n] = np.eye(n)
+        b.x0 = acts[0][0, :n]
+        b.dx0 = acts[0][r - 2, :n]
+        b.layers = []
+        for k, m in enumerate(self._widths):
+            z = np.empty((r, m))
+            nxt = acts[k + 1]
+            b.layers.append((acts[k], self._wt[k], z, z[0], nxt[0, :m], np.empty(m), np.empty(m),
+                             z[r - 2], z[r - 1], z[1:], nxt[1:, :m]))
+        b.last = acts[-1]
+        return b
 
     def __call__(self, u: np.ndarray, du: np.ndarray) -> tuple[float, np.ndarray, float]:
         """(y, ∂y/∂u (I,), u̇ᵀ(∂²y/∂u²)u̇) at the input ``u`` (I,) along ``du`` (I,)."""
-        x = self._rows.copy()
-        last = x.shape[0] - 1  # row of ä; row last − 1 is ȧ
-        x[0] = u
-        x[last - 1] = du
-        if self._fwd:
-            for wt, b in zip(self._wt, self._b, strict=True):
-                z = x @ wt  # rows: z, ∂z/∂u (I rows), ż, z̈
-                a = np.tanh(z[0] + b)
-                zd = z[last - 1]
-                z[last] -= (2.0 * a) * (zd * zd)  # z̈ + (t/s)ż²,  t = −2as
-                z[1:] *= 1.0 - a * a
-                z[0] = a
-                x = z
-            y = x @ self._w_out
-            return float(y[0]) + self._b_out, y[1:last - 1], float(y[last])
+        b = getattr(self._tls, "b", None)
+        if b is None:
+            b = self._tls.b = self._scratch()
+        mm, mul = np.matmul, np.multiply
+        b.x0[:] = u
+        mul(du, _SQRT2, out=b.dx0)  # carried as ż′ = √2 ż
         slopes = []
-        for wt, b in zip(self._wt, self._b, strict=True):
-            z = x @ wt  # rows: z, ż, z̈
-            a = np.tanh(z[0] + b)
-            s = 1.0 - a * a
-            zd = z[1]
-            z[2] -= (2.0 * a) * (zd * zd)
-            z[1:] *= s
-            z[0] = a
-            slopes.append(s)
-            x = z
-        y = x @ self._w_out
+        for x, wt, z, z0, a, s, t, zd, zdd, zrest, arest in b.layers:
+            mm(x, wt, out=z)  # rows: z, (∂z/∂u), ż′, z̈ — bias via the constant column
+            np.tanh(z0, out=a)
+            mul(a, a, out=s)
+            np.subtract(1.0, s, out=s)  # s = 1 − a²
+            mul(zd, zd, out=t)
+            mul(t, a, out=t)
+            np.subtract(zdd, t, out=zdd)  # z̈ − a ż′²  (= z̈ + (t''/s) ż² with t'' = −2as)
+            mul(zrest, s, out=arest)
+            if not self._fwd:
+                slopes.append(s.copy())
+        y = b.last @ self._wt[-1][:, 0]
+        r = self._rows
+        if self._fwd:
+            return float(y[0]), y[1 : r - 2], float(y[r - 1])
         g = self._w_out
-        for k in range(len(self._wt) - 1, -1, -1):
-            g = self._wt[k] @ (g * slopes[k])
-        return float(y[0]) + self._b_out, g, float(y[2])
+        for k in range(len(self._widths) - 1, -1, -1):
+            g = self._wt_plain[k] @ (g * slopes[k])
+        return float(y[0]), g, float(y[r - 1])

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.table import Table
 
+from boundary_learn.errors import BoundaryLearnError
 from boundary_learn_cli._common import RobotOpt, console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Benchmarks (ratios against same-run baselines).")
@@ -79,21 +81,36 @@ def controller(
         int, typer.Option(min=1, help="Steps re-solved with the parametrised CVXPY problem.")
     ] = 300,
     cvxpy_rebuild_iterations: Annotated[
-        int, typer.Option(min=1, help="Steps with the CVXPY problem rebuilt each step.")
-    ] = 30,
+        int, typer.Option(min=1, help="Steps with the CVXPY problem formulated each step.")
+    ] = 100,
     cvxpy_solver: Annotated[str, typer.Option(help="CVXPY back-end.")] = "CLARABEL",
     solver: Annotated[str, typer.Option(help="Our QP back-end (daqp, quadprog).")] = "daqp",
+    sca_model: Annotated[
+        Path | None, typer.Option(help="SCA model file (default: the control model).")
+    ] = None,
+    jsdf_model: Annotated[
+        Path | None, typer.Option(help="JSDF model file (default: the control model).")
+    ] = None,
+    variants: Annotated[
+        bool, typer.Option(help="Also time the accurate models and full Hessians.")
+    ] = True,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY."""
     from boundary_learn.bench import controller as b
 
+    for p in (sca_model, jsdf_model):
+        if p is not None and not p.exists():
+            raise BoundaryLearnError(f"model file {p} does not exist")
     res = b.run(
         iterations=iterations,
         cvxpy_iterations=cvxpy_iterations,
         cvxpy_rebuild_iterations=cvxpy_rebuild_iterations,
         cvxpy_solver=cvxpy_solver,
         solver=solver,
+        sca_path=sca_model,
+        jsdf_path=jsdf_model,
+        variants=variants,
     )
     if as_json:
         print_json(res)
@@ -101,10 +118,14 @@ def controller(
     t = Table("path", "median µs", "p99 µs", title="R-CBF-QP control step (panda, C1–C4)")
     t.add_row(f"ours ({res['solver']})", f"{res['step_median_us']:,.0f}",
               f"{res['step_p99_us']:,.0f}")
-    for key, label in (("cvxpy", "CVXPY, parametrised"), ("cvxpy_rebuild", "CVXPY, rebuilt")):
+    for key, label in (("cvxpy_rebuild", "CVXPY, formulated each step"),
+                       ("cvxpy", "CVXPY, parametrised")):
         r = res[key]
         t.add_row(f"{label} ({r['solver']})", f"{r['step_median_us']:,.0f}",
                   f"{r['step_p99_us']:,.0f}")
+    for name, v in res["variants"].items():
+        t.add_row(f"ours, {name.replace('_', ' ')}", f"{v['step_median_us']:,.0f}",
+                  f"{v['step_p99_us']:,.0f}")
     console.print(t)
     for k, v in res["ratios"].items():
         console.print(f"{k}: [bold]{v:.1f}×[/]")

@@ -18,14 +18,28 @@ G τ − δ ≤ h, δ ≥ 0, with penalty weight ``slack_weight``·δ². A subcl
 
 from __future__ import annotations
 
+import inspect
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from boundary_learn.control.state import RobotState
 
-__all__ = ["Barrier", "BarrierValue", "Constraint", "ecbf_rows"]
+__all__ = ["Barrier", "BarrierValue", "Constraint", "ecbf_rows", "takes_checked"]
+
+
+def takes_checked(fn: Callable[..., Any] | None) -> bool:
+    """Whether an evaluator method accepts ``checked=False`` (skip its own input validation when
+    the caller passes a validated, trusted state's float64 arrays)."""
+    if fn is None:
+        return False
+    try:
+        return "checked" in inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        return False
 
 
 @dataclass(slots=True)

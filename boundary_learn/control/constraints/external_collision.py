@@ -17,7 +17,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.constraints.base import Barrier, BarrierValue, takes_checked
 from boundary_learn.control.interfaces import JSDFEvaluator
 from boundary_learn.control.state import RobotState
 
@@ -67,6 +67,7 @@ class ExternalCollisionBarrier(Barrier):
         self._link_weight = w
         self.eps = float(eps)
         self._directional = getattr(jsdf, "evaluate_directional", None)
+        self._unchecked = takes_checked(self._directional)
         self.set_obstacles(obstacles)
 
     def set_obstacles(self, obstacles: Sequence[SphereObstacle]) -> None:
@@ -92,7 +93,10 @@ class ExternalCollisionBarrier(Barrier):
         if k == 0:
             return BarrierValue(np.zeros(0), np.zeros((0, n)), np.zeros(0))
         if self._directional is not None:
-            v, g, c = self._directional(q, dq, self.centres[0] if k == 1 else self.centres)
+            if self._unchecked and state.trusted:  # validated float64 q, q̇; centres (K, 3)
+                v, g, c = self._directional(q, dq, self.centres, checked=False)
+            else:
+                v, g, c = self._directional(q, dq, self.centres[0] if k == 1 else self.centres)
             if not self._all:
                 v, g, c = v[..., self._idx], g[..., self._idx, :], c[..., self._idx]
             return BarrierValue(np.ravel(v) - self._offset, g.reshape(-1, n), np.ravel(c))

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.constraints.base import Barrier, BarrierValue, takes_checked
 from boundary_learn.control.interfaces import SCAEvaluator
 from boundary_learn.control.state import RobotState
 
@@ -51,6 +51,7 @@ class SelfCollisionBarrier(Barrier):
         self.sca = sca
         self.eps = float(eps)
         self._directional = getattr(sca, "evaluate_directional", None)
+        self._unchecked = takes_checked(self._directional)
 
     @property
     def row_names(self) -> tuple[str, ...]:
@@ -59,7 +60,9 @@ class SelfCollisionBarrier(Barrier):
     def evaluate(self, state: RobotState) -> BarrierValue:
         dq = state.dq
         if self._directional is not None:
-            v, g, c = self._directional(state.q, dq)
+            # a trusted state (PinocchioDynamics) holds validated float64 q, q̇: no re-check
+            v, g, c = (self._directional(state.q, dq, checked=False) if self._unchecked
+                       and state.trusted else self._directional(state.q, dq))
             return BarrierValue(
                 np.array((float(v) - self.eps,)),
                 np.asarray(g, dtype=np.float64).reshape(1, -1),

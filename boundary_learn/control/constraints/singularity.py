@@ -94,7 +94,7 @@ class SingularityBarrier(Barrier):
                 "(∂J/∂q); PinocchioDynamics fills Jw"
             )
         n = J.shape[1]
-        A = J @ J.T
+        A = state.jjt
         Ainv, det = inv_det(A)
         if not det > self.det_floor:  # (near-)singular: regularised inverse, MI ≥ √det_floor
             Ainv = inv_det(A + self.det_floor ** (1.0 / A.shape[0]) * np.eye(A.shape[0]))[0]
