@@ -8,6 +8,7 @@ network and a partly switched-off far-field base)."""
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import threading
 from pathlib import Path
@@ -226,3 +227,30 @@ def test_toy_tree_is_exercised():
     dk = m._dk
     assert len(dk.groups) == 3 and dk.has_pri and not dk.identity and dk.has_offset is False
     assert dk.has_base and not dk.base_all
+
+
+def test_external_collision_barrier_fast_path_matches_hessian_path() -> None:
+    from boundary_learn.control import PinocchioDynamics
+    from boundary_learn.control.constraints.external_collision import ExternalCollisionBarrier
+
+    model = load_model(MODELS / "panda_jsdf_compact.npz")
+
+    class HessianOnly:  # the same model without evaluate_directional
+        link_names = model.link_names
+        evaluate = staticmethod(model.evaluate)
+
+    dyn = PinocchioDynamics.panda()
+    obstacles = [([0.45, -0.15, 0.45], 0.05), ([0.1, 0.4, 0.6], 0.1)]
+    links = ["panda_link3", "panda_link6", "panda_hand"]
+    for sel in (None, links):
+        fast = ExternalCollisionBarrier(model, obstacles, links=sel)
+        slow = ExternalCollisionBarrier(HessianOnly(), obstacles, links=sel)
+        assert fast._unchecked and slow._directional is None
+        rng = np.random.default_rng(6)
+        for _ in range(4):
+            s = dyn.compute(rng.uniform(dyn.lower, dyn.upper), rng.uniform(-1.5, 1.5, 7))
+            for st in (s, dataclasses.replace(s, trusted=False)):  # unchecked and checked calls
+                a, b = fast.evaluate(st), slow.evaluate(st)
+                np.testing.assert_allclose(a.h, b.h, rtol=1e-12, atol=1e-13)
+                np.testing.assert_allclose(a.grad, b.grad, rtol=1e-10, atol=1e-12)
+                np.testing.assert_allclose(a.curvature, b.curvature, rtol=1e-9, atol=1e-11)

@@ -3,7 +3,9 @@ the full closed-form Hessian, finite differences, both gradient strategies, bad 
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -131,7 +133,34 @@ def test_barrier_uses_directional_and_matches_hessian_path() -> None:
     rng = np.random.default_rng(4)
     for _ in range(5):
         s = dyn.compute(rng.uniform(dyn.lower, dyn.upper), rng.uniform(-1.5, 1.5, 7))
-        a, b = fast.evaluate(s), slow.evaluate(s)
-        np.testing.assert_allclose(a.h, b.h, rtol=1e-13)
-        np.testing.assert_allclose(a.grad, b.grad, rtol=1e-11, atol=1e-12)
-        np.testing.assert_allclose(a.curvature, b.curvature, rtol=1e-10, atol=1e-10)
+        for st in (s, dataclasses.replace(s, trusted=False)):  # unchecked and checked calls
+            a, b = fast.evaluate(st), slow.evaluate(st)
+            np.testing.assert_allclose(a.h, b.h, rtol=1e-13)
+            np.testing.assert_allclose(a.grad, b.grad, rtol=1e-11, atol=1e-12)
+            np.testing.assert_allclose(a.curvature, b.curvature, rtol=1e-10, atol=1e-10)
+    assert fast._unchecked
+
+
+def test_directional_kernel_is_thread_safe() -> None:
+    kern = DirectionalMLP(_random_net([7, 40, 30, 1], seed=9))
+    rng = np.random.default_rng(8)
+    cases = [(rng.standard_normal(7), rng.standard_normal(7)) for _ in range(8)]
+    want = [kern(u, du) for u, du in cases]
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            for _ in range(50):
+                for (u, du), w in zip(cases, want, strict=True):
+                    v, g, c = kern(u, du)
+                    assert v == w[0] and c == w[2]
+                    np.testing.assert_array_equal(g, w[1])
+        except BaseException as e:  # reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=work) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors[0]
