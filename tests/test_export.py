@@ -323,3 +323,17 @@ def test_structured_with_far_field_base_vs_autograd(panda):
     loop.stacked = None
     for a, b_ in zip(loop.evaluate(q, x), (v, g, h), strict=True):
         np.testing.assert_allclose(a, b_, rtol=1e-12, atol=1e-13)
+
+
+def test_bench_evaluator_reports_directional_paths() -> None:
+    from pathlib import Path
+
+    from boundary_learn.bench.evaluator import run
+
+    models = Path(__file__).resolve().parents[1] / "models"
+    res = run(load_model(models / "panda_sca_paper_arch.npz"),
+              load_model(models / "panda_jsdf_compact.npz"), batch=50, repeats=10)
+    for key in ("sca_directional_vs_autograd", "jsdf_directional_vs_autograd",
+                "sca_single_vs_autograd", "jsdf_single_vs_autograd"):
+        assert res["ratios"][key] > 0
+    assert res["sca_directional_ours_us"] > 0 and res["jsdf_directional_ours_us"] > 0

@@ -38,6 +38,12 @@ COMMANDS = {
         "--form structured --arch 64,64,64 --epochs 100 --batch-size 8192 --lr 3e-3 --patience 15 "
         f"--minutes 45 --seed 0 --test {D}/panda_jsdf_test --device cpu",
     ],
+    "panda_jsdf_compact.npz": [
+        f"boundary-learn train jsdf --data {D}/panda_jsdf_train --out {D}/models/panda_jsdf_small.npz "
+        "--form structured --arch 32,32,32 --epochs 100 --batch-size 8192 --lr 3e-3 --patience 15 "
+        f"--minutes 40 --seed 0 --test {D}/panda_jsdf_test --device cpu",
+        f"cp {D}/models/panda_jsdf_small.npz models/panda_jsdf_compact.npz",
+    ],
     "panda_jsdf_monolithic.npz": [
         f"boundary-learn train jsdf --data {D}/panda_jsdf_train --out models/panda_jsdf_monolithic.npz "
         "--form monolithic --arch 256,256,256,256 --epochs 10 --batch-size 4096 --lr 2e-3 "

@@ -5,6 +5,11 @@ Same network weights, same run. The baseline is what the reference implementatio
 CPU, float32, one configuration at a time; for batches, ``torch.func.vmap`` over
 ``torch.func.hessian`` (the fastest autograd path). SCA: Γ(q). JSDF: Γ(q, x) for every link,
 ∂/∂q and ∂²/∂q² (structured model: per-link networks composed with FK in torch).
+
+``*_directional_*``: what the controller actually evaluates — value, gradient and the curvature
+q̇ᵀ∇²Γq̇ along one joint velocity — ours by second-order forward mode (``evaluate_directional``)
+vs torch's best single-q path for the same three quantities (``torch.func``: ``grad`` plus a
+forward-over-forward ``jvp`` for the curvature; float32).
 """
 
 from __future__ import annotations
@@ -89,6 +94,18 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
 
     res["sca_single_ours_us"] = _median_us(lambda: sca.evaluate(q1), repeats)
     res["sca_single_autograd_us"] = _median_us(torch_single, repeats)
+    dq1 = rng.uniform(-1.0, 1.0, sca.n_joints)
+    dqt = torch.tensor(dq1, dtype=torch.float32)
+    sca_grad = torch.func.grad(sca_f)
+
+    def torch_directional() -> None:
+        sca_f(qt)
+        sca_grad(qt)
+        torch.func.jvp(lambda z: torch.func.jvp(sca_f, (z,), (dqt,))[1], (qt,), (dqt,))
+
+    res["sca_directional_ours_us"] = _median_us(lambda: sca.evaluate_directional(q1, dq1),
+                                                repeats)
+    res["sca_directional_autograd_us"] = _median_us(torch_directional, repeats)
     qbt = torch.tensor(qb, dtype=torch.float32)
     hess_v = torch.func.vmap(torch.func.hessian(sca_f))
     grad_v = torch.func.vmap(torch.func.grad(sca_f))
@@ -110,6 +127,17 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
 
         res["jsdf_single_ours_us"] = _median_us(lambda: jsdf.evaluate(q1, x1), repeats)
         res["jsdf_single_autograd_us"] = _median_us(jsdf_single, max(5, repeats // 20))
+        jq = torch.func.jacrev(lambda z: jf(z, xt))
+
+        def jsdf_directional() -> None:
+            jq(qt)
+            torch.func.jvp(lambda z: torch.func.jvp(lambda w: jf(w, xt), (z,), (dqt,))[1],
+                           (qt,), (dqt,))
+
+        res["jsdf_directional_ours_us"] = _median_us(
+            lambda: jsdf.evaluate_directional(q1, dq1, x1), repeats)
+        res["jsdf_directional_autograd_us"] = _median_us(jsdf_directional,
+                                                         max(5, repeats // 4))
         nb = min(batch, 2000)
         xb = rng.uniform(-0.6, 0.8, size=(nb, 3))
         res["jsdf_batch"] = nb
@@ -122,10 +150,14 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
         "sca_single_vs_autograd": res["sca_single_autograd_us"] / res["sca_single_ours_us"],
         "sca_batch_vs_autograd": res["sca_batch_autograd_us_per_q"]
         / res["sca_batch_ours_us_per_q"],
+        "sca_directional_vs_autograd": res["sca_directional_autograd_us"]
+        / res["sca_directional_ours_us"],
     }
     if jf is not None:
         res["ratios"]["jsdf_single_vs_autograd"] = (
             res["jsdf_single_autograd_us"] / res["jsdf_single_ours_us"])
         res["ratios"]["jsdf_batch_vs_autograd"] = (
             res["jsdf_batch_autograd_us_per_q"] / res["jsdf_batch_ours_us_per_q"])
+        res["ratios"]["jsdf_directional_vs_autograd"] = (
+            res["jsdf_directional_autograd_us"] / res["jsdf_directional_ours_us"])
     return res
