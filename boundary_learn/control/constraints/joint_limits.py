@@ -54,6 +54,7 @@ class JointLimitBarrier(Barrier):
         self._rows = tuple(f"{j}:upper" for j in names) + tuple(f"{j}:lower" for j in names)
         self._grad = np.vstack((-np.eye(n), np.eye(n)))
         self._zeros = np.zeros(2 * n)
+        self._off = np.concatenate((self.upper, -self.lower)) - self.eps  # h = ∇h·q + off
 
     @property
     def row_names(self) -> tuple[str, ...]:
@@ -61,7 +62,7 @@ class JointLimitBarrier(Barrier):
 
     def values(self, q: np.ndarray) -> np.ndarray:
         """(2n,) [h⁺, h⁻] at q."""
-        return np.concatenate((self.upper - q, q - self.lower)) - self.eps
+        return self._grad @ q + self._off
 
     def evaluate(self, state: RobotState) -> BarrierValue:
         return BarrierValue(self.values(state.q), self._grad, self._zeros)
