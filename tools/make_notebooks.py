@@ -69,7 +69,11 @@ print(describe(r["metrics"]))"""),
         new_code_cell("""from boundary_learn import load_model
 m = load_model(WORK / "sca.npz", robot=robot)          # numpy only: value, gradient, Hessian
 v, g, H = m.evaluate(np.zeros(7) + [0, 0, 0, -1.5, 0, 1.5, 0])
-print(f"Γ = {v:.3f}", "\\n∇Γ =", np.round(g, 3), "\\nHessian symmetric:", np.allclose(H, H.T))"""),
+print(f"Γ = {v:.3f}", "\\n∇Γ =", np.round(g, 3), "\\nHessian symmetric:", np.allclose(H, H.T))
+# what an exponential CBF needs per control step: Γ, ∇Γ and q̇ᵀ∇²Γq̇, without the Hessian
+dq = np.full(7, 0.3)
+v2, g2, c = m.evaluate_directional(np.zeros(7) + [0, 0, 0, -1.5, 0, 1.5, 0], dq)
+print("q̇ᵀ∇²Γq̇ =", round(c, 6), "= from the Hessian:", np.isclose(c, dq @ H @ dq))"""),
         new_code_cell("""shipped = MODELS / "panda_sca.npz"
 if shipped.exists():
     ms = load_model(shipped, robot=robot)
@@ -100,6 +104,9 @@ if path.exists():
         print(f"{name:>12}: mean |error| near surface {err[near[:, i], i].mean():.3f} cm, max {err[:, i].max():.2f} cm")
     v, g, H = m.evaluate(ds.q[0], ds.points[0])
     print("per-link ∂Γ/∂q shape", g.shape, "Hessian shape", H.shape)
+    dq = np.full(7, 0.3)  # the controller's path: curvature q̇ᵀ∂²Γᵢ/∂q²q̇ per link, no Hessians
+    v2, g2, c = m.evaluate_directional(ds.q[0], dq, ds.points[0])
+    print("directional = Hessian form:", np.allclose(c, np.einsum("lij,i,j->l", H, dq, dq)))
 else:
     print("no shipped model at", path)"""),
         new_code_cell("""# A slice: distance from the hand body over a plane through the end effector.
