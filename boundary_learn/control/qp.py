@@ -251,7 +251,7 @@ class RCBFQP:
         # rows: hard ones scaled to unit row norm (a row without authority, ‖G_i‖ ≤ 1e-9, is
         # scaled by 1e9 instead: same feasible set), soft rows as they are. A = −M·s, b = h_qp·s.
         scale = lay.row_scale
-        np.power(np.maximum(np.einsum("ij,ij->i", M, M), 1e-18), -0.5, out=scale)
+        np.power(np.maximum(np.vecdot(M, M), 1e-18), -0.5, out=scale)
         scale[mh:] = 1.0
         np.multiply(M, lay.neg_col * scale[:, None], out=lay.A0[:, :n])
         np.multiply(rhs, scale, out=lay.b0)
