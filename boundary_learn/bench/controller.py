@@ -37,7 +37,8 @@ Ours runs first, in closed loop (the plant step is outside the timed region); th
 ``cvxpy_iterations`` states of that run are then replayed through the CVXPY paths, and CVXPY's τ is
 compared with ours (``max_abs_tau_diff_Nm``). ``step_median_cpu_us`` is the same step in thread CPU
 time (excludes time the process was descheduled by other jobs). Times drift 10–40 % on a loaded
-machine; ratios are from the same run.
+machine; ratios are from the same run. While timing, the process is pinned to one CPU
+(``pinned_cpu``; Linux), so "one core" holds for numpy's BLAS threads too.
 """
 
 from __future__ import annotations
@@ -296,6 +297,12 @@ def run(
     gc.collect()
     gc.disable()
     variant_res: dict[str, Any] = {}
+    # "one core": the process (and any BLAS threads) is pinned to one CPU while timing (Linux)
+    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    pinned = None
+    if affinity:
+        pinned = max(affinity)
+        os.sched_setaffinity(0, {pinned})
     try:
         # 1) ours, closed loop; the plant step is outside the timed region
         loop = _closed_loop(dyn, qp, q0, iterations, warmup, n_shadow)
@@ -349,6 +356,8 @@ def run(
     finally:
         if gc_was:
             gc.enable()
+        if affinity:
+            os.sched_setaffinity(0, affinity)
     s_ours = _stats(loop["step"])
     s_cvx = _stats(cvx)
     s_reb = _stats(rebuild)
@@ -409,6 +418,7 @@ def run(
         "passive_fraction": loop["passive"] / max(iterations, 1),
         "active_fraction": {k: v / max(iterations, 1) for k, v in sorted(loop["active"].items())},
         "gc_disabled_while_timing": True,
+        "pinned_cpu": pinned,
         "cpu_count": os.cpu_count(),
         "targets": {"step_median_us_max": TARGET_MEDIAN_US, "step_vs_cvxpy_min": TARGET_RATIO},
         "meets_targets": bool(med <= TARGET_MEDIAN_US and ratio >= TARGET_RATIO),
