@@ -8,8 +8,9 @@ CPU, float32, one configuration at a time; for batches, ``torch.func.vmap`` over
 
 ``*_directional_*``: what the controller actually evaluates — value, gradient and the curvature
 q̇ᵀ∇²Γq̇ along one joint velocity — ours by second-order forward mode (``evaluate_directional``)
-vs torch's best single-q path for the same three quantities (``torch.func``: ``grad`` plus a
-forward-over-forward ``jvp`` for the curvature; float32).
+vs torch's fastest single-q path for the same three quantities: the faster of ``torch.func``
+(``grad`` plus a forward-over-forward ``jvp`` for the curvature; ``*_directional_jvp_us``) and the
+full autograd Hessian contracted with q̇ (``*_single_autograd_us``); float32.
 """
 
 from __future__ import annotations
@@ -105,7 +106,9 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
 
     res["sca_directional_ours_us"] = _median_us(lambda: sca.evaluate_directional(q1, dq1),
                                                 repeats)
-    res["sca_directional_autograd_us"] = _median_us(torch_directional, repeats)
+    res["sca_directional_jvp_us"] = _median_us(torch_directional, repeats)
+    res["sca_directional_autograd_us"] = min(res["sca_directional_jvp_us"],
+                                             res["sca_single_autograd_us"])
     qbt = torch.tensor(qb, dtype=torch.float32)
     hess_v = torch.func.vmap(torch.func.hessian(sca_f))
     grad_v = torch.func.vmap(torch.func.grad(sca_f))
@@ -136,8 +139,9 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
 
         res["jsdf_directional_ours_us"] = _median_us(
             lambda: jsdf.evaluate_directional(q1, dq1, x1), repeats)
-        res["jsdf_directional_autograd_us"] = _median_us(jsdf_directional,
-                                                         max(5, repeats // 4))
+        res["jsdf_directional_jvp_us"] = _median_us(jsdf_directional, max(5, repeats // 4))
+        res["jsdf_directional_autograd_us"] = min(res["jsdf_directional_jvp_us"],
+                                                  res["jsdf_single_autograd_us"])
         nb = min(batch, 2000)
         xb = rng.uniform(-0.6, 0.8, size=(nb, 3))
         res["jsdf_batch"] = nb
