@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import os
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,6 +28,29 @@ PANDA_FREE = [
     [-2.63, -1.59, 2.89, -1.11, -1.54, 1.62, 2.75],
     [-1.32, 1.34, -2.53, -1.03, 2.14, 0.84, 2.29],
 ]
+
+
+def assert_same_in_threads(fn: Callable[..., Sequence[Any]], cases: list[tuple[Any, ...]],
+                           repeats: int = 10, n_threads: int = 3) -> None:
+    """``fn(*case)`` from several threads at once returns exactly what it returned alone."""
+    want = [fn(*c) for c in cases]
+    errors: list[BaseException] = []
+
+    def work() -> None:
+        try:
+            for _ in range(repeats):
+                for c, w in zip(cases, want, strict=True):
+                    for a, b in zip(fn(*c), w, strict=True):
+                        np.testing.assert_array_equal(a, b)
+        except BaseException as e:  # reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=work) for _ in range(n_threads)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors[0]
 
 
 @pytest.fixture(scope="session")

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_same_in_threads
 
 from boundary_learn import load_model
 from boundary_learn.export.jsdf import JSDFModel, StructuredJSDF
@@ -173,25 +173,7 @@ def test_threads_do_not_share_scratch(which: str) -> None:
     rng = np.random.default_rng(5)
     cases = [(rng.uniform(model.lower, model.upper), rng.standard_normal(model.n_joints),
               rng.uniform(-0.5, 0.5, 3)) for _ in range(6)]
-    want = [model.evaluate_directional(*c) for c in cases]
-    errors: list[BaseException] = []
-
-    def work() -> None:
-        try:
-            for _ in range(5):
-                for c, w in zip(cases, want, strict=True):
-                    got = model.evaluate_directional(*c)
-                    for a, b in zip(got, w, strict=True):
-                        np.testing.assert_array_equal(a, b)
-        except BaseException as e:  # reported below
-            errors.append(e)
-
-    threads = [threading.Thread(target=work) for _ in range(3)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors, errors[0]
+    assert_same_in_threads(model.evaluate_directional, cases, repeats=5)
 
 
 def test_bad_inputs(model):

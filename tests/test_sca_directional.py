@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import threading
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import assert_same_in_threads
 
 from boundary_learn import load_model
 from boundary_learn.control.analytic import TanhMLPSCA
@@ -145,22 +145,4 @@ def test_directional_kernel_is_thread_safe() -> None:
     kern = DirectionalMLP(_random_net([7, 40, 30, 1], seed=9))
     rng = np.random.default_rng(8)
     cases = [(rng.standard_normal(7), rng.standard_normal(7)) for _ in range(8)]
-    want = [kern(u, du) for u, du in cases]
-    errors: list[BaseException] = []
-
-    def work() -> None:
-        try:
-            for _ in range(50):
-                for (u, du), w in zip(cases, want, strict=True):
-                    v, g, c = kern(u, du)
-                    assert v == w[0] and c == w[2]
-                    np.testing.assert_array_equal(g, w[1])
-        except BaseException as e:  # reported below
-            errors.append(e)
-
-    threads = [threading.Thread(target=work) for _ in range(3)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    assert not errors, errors[0]
+    assert_same_in_threads(kern, cases, repeats=50)

@@ -156,7 +156,7 @@ def kinematic_hessian_contract(Jv: np.ndarray, Jw: np.ndarray, B: np.ndarray) ->
     ia, ib, ip = _contract_index(n)
     c = np.einsum("abc,bm,cm->am", _EPS, x.take(ia), x.take(ib))  # [v × B | B × w]
     s = c @ _suffix_prefix(n)  # [Σ_{j≥i} (v_j × B_j) | Σ_{j<i} (B_j × w_j)]
-    return np.add.reduce(np.vecdot(x.take(ip), s, axis=0).reshape(2, n), axis=0)
+    return np.add.reduce(np.vecdot(x.take(ip).T, s.T).reshape(2, n), axis=0)
 
 
 _CI: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}

@@ -404,21 +404,6 @@ def _forward_directional(net: MLPWeights, rows: np.ndarray, idot: int) -> np.nda
     return y
 
 
-def _motion_basis(tree: KinematicTree) -> tuple[np.ndarray, np.ndarray]:
-    """(Lt, 4, 4) K₁, K₂ with joint motion M(θ) = I + a(θ) K₁ + b(θ) K₂ (a = sin θ, b = 1 − cos θ
-    for revolute; a = θ for prismatic, K₂ = 0; fixed: K₁ = K₂ = 0), as in ``KinematicTree``."""
-    n = tree.n_links
-    k1, k2 = np.zeros((n, 4, 4)), np.zeros((n, 4, 4))
-    for i, (ax, jt) in enumerate(zip(tree.axis, tree.joint_type, strict=True)):
-        x, y, z = ax
-        if jt == REVOLUTE:
-            k1[i, :3, :3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
-            k2[i] = k1[i] @ k1[i]
-        elif jt == PRISMATIC:
-            k1[i, :3, 3] = ax
-    return k1, k2
-
-
 _SQRT2 = math.sqrt(2.0)
 # [ω]×ᵀ (flattened, row-major) = ω @ _SKEW_T: row m of [ω]×ᵀ is ω × e_m, so r @ [ω]×ᵀ = ω × r.
 _SKEW_T = np.zeros((3, 9))
@@ -522,7 +507,7 @@ class _DirectionalKernel:
         self.pos = np.argsort(order)  # joint index → FK position
         self.identity = bool(np.array_equal(order, np.arange(n)))
         link_pos = {int(jl[j]): int(self.pos[j]) for j in range(n)}
-        k1, k2 = _motion_basis(tree)
+        k1, k2 = tree.motion_basis[:2]
         eye = np.eye(4)
         n_t = tree.n_links
         anchor = np.full(n_t, -1, dtype=np.int64)  # nearest actuated ancestor-or-self (FK pos)

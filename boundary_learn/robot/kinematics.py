@@ -50,8 +50,10 @@ class KinematicTree:
     mimic_multiplier: np.ndarray
 
     @cached_property
-    def _motion_basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(L,4,4) K₁, (L,4,4) K₂ and (L,) revolute / prismatic masks for :meth:`forward`."""
+    def motion_basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(L,4,4) K₁, (L,4,4) K₂ and (L,) revolute / prismatic masks: the joint motion of link
+        i is M(θ) = I + a(θ)K₁ + b(θ)K₂ (revolute a = sin θ, b = 1 − cos θ; prismatic a = θ,
+        K₂ = 0; fixed K₁ = K₂ = 0)."""
         n = self.n_links
         k1, k2 = np.zeros((n, 4, 4)), np.zeros((n, 4, 4))
         for i, (ax, jt) in enumerate(zip(self.axis, self.joint_type, strict=True)):
@@ -98,7 +100,7 @@ class KinematicTree:
         # Joint motion of every link at once: M = I + a·K₁ + b·K₂ — revolute (Rodrigues):
         # a = sin θ, b = 1 − cos θ, K₁ = [axis]×, K₂ = K₁²; prismatic: a = d, K₁ = axis
         # translation; fixed: M = I. Then A = origin · M, and FK is one product per link.
-        k1, k2, rev, pri = self._motion_basis
+        k1, k2, rev, pri = self.motion_basis
         a = np.where(rev, np.sin(vals), np.where(pri, vals, 0.0))
         bb = np.where(rev, 1.0 - np.cos(vals), 0.0)
         motion = _EYE4 + a[:, :, None, None] * k1 + bb[:, :, None, None] * k2
