@@ -22,7 +22,7 @@ def test_bench_controller_run_keys() -> None:
     # the shipped control models are what the headline uses
     assert res["evaluators"] == {"sca": "model file panda_sca_paper_arch.npz",
                                  "jsdf": "model file panda_jsdf_compact.npz"}
-    assert set(res["variants"]) == {"large_models", "control_models_full_hessians",
+    assert set(res["variants"]) == {"large_models", "headline_models_full_hessians",
                                     "large_models_full_hessians"}
     assert res["variants"]["large_models"]["evaluators"]["sca"] == "model file panda_sca.npz"
     for v in res["variants"].values():

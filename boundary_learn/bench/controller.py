@@ -338,7 +338,7 @@ def run(
                 dyn0, _MODELS / LARGE_MODELS[0], _MODELS / LARGE_MODELS[1])
             for name, (s_ev, j_ev, d_ev) in {
                 "large_models": (sca_l, jsdf_l, desc_l),
-                "control_models_full_hessians": (_HessianOnly(sca), _HessianOnly(jsdf), desc),
+                "headline_models_full_hessians": (_HessianOnly(sca), _HessianOnly(jsdf), desc),
                 "large_models_full_hessians": (_HessianOnly(sca_l), _HessianOnly(jsdf_l),
                                                   desc_l),
             }.items():
