@@ -74,6 +74,8 @@ class QPProblem:
         slices: row slice of each constraint in A.
         command: the passive law's output (τ_ref, F, J⁺ᵀ, …).
         Q_tau: (n, n) w_task J⁺J⁺ᵀ + w_joint I, the torque block of P/2.
+        rows: this step's stacked, unscaled (M = ∇h H⁻¹ = −G, h_qp, h, ḣ) of all barriers;
+            ``A[:, :n] = −M·s`` and ``b = h_qp·s`` with the row scales s.
     """
 
     P: np.ndarray
