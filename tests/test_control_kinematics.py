@@ -11,6 +11,7 @@ from boundary_learn.control.kinematics import (
     kinematic_hessian,
     kinematic_hessian_contract,
     point_jacobian_derivatives,
+    point_jacobian_rates,
 )
 
 
@@ -71,6 +72,10 @@ def test_jacobian_derivatives_by_finite_differences(
         assert full[1] is not None and full[2] is not None
         np.testing.assert_allclose(s.Jdot, full[1], atol=1e-12)
         np.testing.assert_allclose(s.Jddot, full[2], atol=1e-12)
+        # numpy-only rates (no Pinocchio J̇) give the same J̇ and J̈
+        jd, jdd = point_jacobian_rates(s.J, s.Jw, dq)
+        np.testing.assert_allclose(jd, s.Jdot, atol=1e-12)
+        np.testing.assert_allclose(jdd, s.Jddot, atol=1e-12)
         np.testing.assert_allclose(s.Jdot, (jac(q + e * dq) - jac(q - e * dq)) / (2 * e), atol=1e-8)
         h = 1e-4
         jdd_fd = (jac(q + h * dq) - 2 * jac(q) + jac(q - h * dq)) / h**2
