@@ -1,0 +1,122 @@
+"""Physical limits of a real arm: what its controller interface accepts before a reflex stop.
+
+An :class:`ArmLimits` holds, per actuated joint (in q order):
+
+========================  =====================  ============================================
+field                     unit (revolute)         source
+========================  =====================  ============================================
+``velocity``              rad/s                   URDF ``<limit velocity>`` / datasheet
+``acceleration``          rad/s²                  datasheet (URDF has none)
+``jerk``                  rad/s³                  datasheet
+``torque``                N·m                     URDF ``<limit effort>`` / datasheet
+``torque_rate``           N·m/s                   datasheet / vendor interface (libfranka)
+========================  =====================  ============================================
+
+Prismatic joints use m, m/s, N. A limit that is not known is ``inf`` (never checked). The
+bundled table :data:`KNOWN_ARM_LIMITS` has the vendors' published numbers; :meth:`ArmLimits.for_robot`
+takes the table's row when the robot's name is in it and otherwise the URDF's ``velocity`` and
+``effort`` attributes (acceleration, jerk and torque rate unknown → ``inf``).
+
+Franka Emika Panda (manufacturer's datasheet, libfranka ``kMaxTorqueRate``):
+velocity 2.175 (j1–4) / 2.61 (j5–7) rad/s, acceleration 15, 7.5, 10, 12.5, 15, 20, 20 rad/s²,
+jerk 7500, 3750, 5000, 6250, 7500, 10000, 10000 rad/s³, torque 87 (j1–4) / 12 (j5–7) N·m,
+torque rate 1000 N·m/s per joint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from boundary_learn.robot.model import RobotModel
+
+__all__ = ["KNOWN_ARM_LIMITS", "ArmLimits"]
+
+
+@dataclass(frozen=True)
+class ArmLimits:
+    """Per-joint physical limits of an arm (see the module docstring for units and sources).
+
+    Attributes:
+        joint_names: actuated joints, in q order.
+        velocity: (n,) |q̇ᵢ| ≤ velocityᵢ (rad/s).
+        acceleration: (n,) |q̈ᵢ| ≤ accelerationᵢ (rad/s²).
+        jerk: (n,) |q⃛ᵢ| ≤ jerkᵢ (rad/s³).
+        torque: (n,) |τᵢ| ≤ torqueᵢ (N·m).
+        torque_rate: (n,) |τ̇ᵢ| ≤ torque_rateᵢ (N·m/s), on the commanded torque.
+        source: where the numbers come from (free text, shown in reports).
+    """
+
+    joint_names: tuple[str, ...]
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+    torque: np.ndarray
+    torque_rate: np.ndarray
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.joint_names)
+        for name in ("velocity", "acceleration", "jerk", "torque", "torque_rate"):
+            v = np.asarray(getattr(self, name), dtype=np.float64).copy()
+            if v.shape != (n,):
+                raise ValueError(f"ArmLimits.{name} must have shape ({n},), got {v.shape}")
+            if np.any(np.isnan(v)) or np.any(v <= 0):
+                raise ValueError(f"ArmLimits.{name} must be > 0 (inf = unknown), got {v}")
+            v.setflags(write=False)
+            object.__setattr__(self, name, v)
+
+    @property
+    def n(self) -> int:
+        return len(self.joint_names)
+
+    @classmethod
+    def for_robot(cls, robot: RobotModel) -> ArmLimits:
+        """The table's row for ``robot.name`` if there is one (joint names must match), else
+        the URDF's ``velocity``/``effort`` with acceleration, jerk and torque rate unknown."""
+        names = tuple(robot.joint_names)
+        row = KNOWN_ARM_LIMITS.get(robot.name)
+        if row is not None and tuple(row["joint_names"]) == names:
+            return cls(**row)
+        n = len(names)
+        inf = np.full(n, np.inf)
+        vel = np.where(np.asarray(robot.velocity) > 0, robot.velocity, np.inf)
+        eff = np.where(np.asarray(robot.effort) > 0, robot.effort, np.inf)
+        return cls(names, vel, inf, inf, eff, inf, source=f"URDF {robot.urdf_path.name}")
+
+    @classmethod
+    def panda(cls) -> ArmLimits:
+        return cls(**KNOWN_ARM_LIMITS["panda"])
+
+    def to_dict(self) -> dict[str, Any]:
+        def enc(a: np.ndarray) -> list[float | None]:
+            return [None if not np.isfinite(x) else float(x) for x in a]
+
+        return {
+            "joint_names": list(self.joint_names),
+            "velocity_rad_s": enc(self.velocity),
+            "acceleration_rad_s2": enc(self.acceleration),
+            "jerk_rad_s3": enc(self.jerk),
+            "torque_Nm": enc(self.torque),
+            "torque_rate_Nm_s": enc(self.torque_rate),
+            "source": self.source,
+        }
+
+
+_PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+
+#: Vendors' published limits, by robot name (the name :class:`RobotModel` gives the robot).
+KNOWN_ARM_LIMITS: dict[str, dict[str, Any]] = {
+    "panda": {
+        "joint_names": _PANDA_JOINTS,
+        "velocity": np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]),
+        "acceleration": np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]),
+        "jerk": np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]),
+        "torque": np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]),
+        "torque_rate": np.full(7, 1000.0),
+        "source": "Franka Emika Panda datasheet; libfranka kMaxTorqueRate",
+    },
+}
