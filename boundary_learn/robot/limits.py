@@ -13,9 +13,10 @@ field                     unit (revolute)         source
 ========================  =====================  ============================================
 
 Prismatic joints use m, m/s, N. A limit that is not known is ``inf`` (never checked). The
-bundled table :data:`KNOWN_ARM_LIMITS` has the vendors' published numbers; :meth:`ArmLimits.for_robot`
-takes the table's row when the robot's name is in it and otherwise the URDF's ``velocity`` and
-``effort`` attributes (acceleration, jerk and torque rate unknown → ``inf``).
+bundled table :data:`KNOWN_ARM_LIMITS` has the vendors' published numbers;
+:meth:`ArmLimits.for_robot` takes the table's row when the robot's name is in it and
+otherwise the URDF's ``velocity`` and ``effort`` attributes (acceleration, jerk and
+torque rate unknown → ``inf``).
 
 Franka Emika Panda (manufacturer's datasheet, libfranka ``kMaxTorqueRate``):
 velocity 2.175 (j1–4) / 2.61 (j5–7) rad/s, acceleration 15, 7.5, 10, 12.5, 15, 20, 20 rad/s²,
