@@ -317,3 +317,46 @@ def test_cli_model_for_other_robot(app, tmp_path, panda, ur5):
                  "--out", str(tmp_path / "o"))
         _assert_user_error(r, needle)
         assert r.output.count("error:") == 1  # one message (rich may wrap it)
+
+
+# ---------------------------------------------------------------- what a real arm would refuse
+def test_arm_limit_checks_count_every_kind():
+    from boundary_learn.robot.limits import ArmLimits
+    from boundary_learn.simulation.runner import arm_limit_checks
+
+    lim = ArmLimits(("a", "b"), np.array([2.0, 1.0]), np.array([10.0, 10.0]),
+                    np.array([1e3, 1e3]), np.array([5.0, 5.0]), np.array([1000.0, 1000.0]))
+    dt = 1e-3
+    N = 6
+    q = np.zeros((N + 1, 2))
+    dq = np.zeros((N + 1, 2))
+    tau = np.zeros((N, 2))
+    q[3, 0] = 1.5  # position beyond upper = 1
+    dq[2, 1] = 1.5  # 1.5× the velocity limit of joint b; q̈ = 1500 at steps 2 and 3
+    tau[4, 0] = 0.5  # rate 500 N·m/s from tau_hold 0: fine
+    tau[5, 0] = 5.0  # torque at its limit (not over); rate 4500 N·m/s: over
+    m = arm_limit_checks(q, dq, tau, np.zeros(2), lim, np.array([-1.0, -1.0]),
+                         np.array([1.0, 1.0]), dt)
+    assert m["max_joint_speed_ratio"] == pytest.approx(1.5)
+    assert m["max_joint_acceleration_ratio"] == pytest.approx(150.0)
+    assert m["max_torque_ratio"] == pytest.approx(1.0)
+    assert m["max_torque_rate_Nm_s"] == pytest.approx(4500.0)
+    assert m["max_torque_rate_ratio"] == pytest.approx(4.5)
+    assert m["reflex_steps_by_kind"] == {"position": 1, "velocity": 1, "acceleration": 2,
+                                         "torque": 0, "torque_rate": 1}
+    assert m["reflex_steps"] == 3  # steps 2 (vel, acc), 3 (pos, acc), 5 (rate)
+    np.testing.assert_allclose(m["_torque_rate_Nm_s"], [0, 0, 0, 0, 0, 500, 4500])
+
+
+@needs_models
+def test_metrics_have_per_step_limit_checks(panda, gt):
+    m = _run("sca-jl", panda, gt, duration=0.3)
+    for k in ("max_joint_speed_ratio", "max_joint_acceleration_ratio", "max_torque_ratio",
+              "max_torque_rate_Nm_s", "max_torque_rate_ratio", "reflex_steps",
+              "true_self_collision_steps", "true_sphere_penetration_steps", "settled",
+              "qp_fallback_steps"):
+        assert k in m
+    assert set(m["reflex_steps_by_kind"]) == {"position", "velocity", "acceleration", "torque",
+                                              "torque_rate"}
+    assert m["settled"] is False  # 0.3 s after the start it is still moving
+    assert sum(m["fallback_steps_by_level"].values()) == m["qp_fallback_steps"]

@@ -6,6 +6,22 @@ eigenvalue along f, P the DS potential), the nominal law gives Ṡ ≤ Fₑₓ�
 of consecutive steps whose torque equals the passive law's (no constraint active, no fallback,
 no saturation) we accumulate  Σ Fₑₓₜ,ₖᵀ(xₖ₊₁ − xₖ) − (S(end) − S(start))  (exact work of the
 piecewise-constant force) and report its minimum over all runs and times.
+
+What a real arm would refuse (checked on EVERY 1-ms control step, not only the decimated log),
+against :meth:`boundary_learn.robot.limits.ArmLimits.for_robot` (the Franka's published table,
+else the URDF's ``velocity``/``effort``):
+
+* position: q outside [q⁻, q⁺] (URDF limits, rad);
+* velocity: |q̇ᵢ| > v_maxᵢ (rad/s);
+* acceleration: |q̈ᵢ| > a_maxᵢ (rad/s²), q̈ by finite difference (q̇ₖ − q̇ₖ₋₁)/Δt of the plant's
+  velocities at consecutive control steps;
+* torque: |τᵢ| > τ_maxᵢ (N·m) of the commanded torque;
+* torque rate: |τₖ,ᵢ − τₖ₋₁,ᵢ|/Δt > τ̇_maxᵢ (N·m/s) of the commanded torque. Before the first
+  step the arm is taken to hold τ₋₁ = G(q₀) (a Franka in its gravity-compensated idle state),
+  which is also what the controller is told its last command was.
+
+A step is a *reflex step* when any of these is exceeded (relative tolerance 1e-9 for round-off).
+Exact-geometry self distance and sphere clearance are evaluated on every control step too.
 """
 
 from __future__ import annotations
@@ -23,9 +39,14 @@ from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, load_models
 from boundary_learn.simulation.plant import make_plant
 from boundary_learn.simulation.scenarios import CONSTRAINTS, Scenario
 
-__all__ = ["SimulationResult", "initial_configuration", "simulate"]
+__all__ = ["SimulationResult", "arm_limit_checks", "initial_configuration", "simulate"]
 
 DT = 1e-3  #: control period (s): 1 kHz
+
+#: ‖q̇‖ (rad/s) below which the arm counts as settled (over the whole last second of a run)
+SETTLED_SPEED = 0.05
+SETTLED_WINDOW_S = 1.0
+_LIMIT_RTOL = 1e-9  #: relative tolerance of the per-step limit checks (round-off)
 
 
 @dataclass
@@ -39,7 +60,9 @@ class SimulationResult:
             ``f_ext`` (N), ``h_<constraint>`` (min over rows), ``mi`` (m³), ``storage`` (J),
             ``balance`` (J, running passivity balance, NaN where not passive), ``passive`` (bool),
             ``fallback`` (level), ``self_distance`` (m), ``obstacle_clearance`` (m, min over
-            bodies, per obstacle), ``joint_margin`` (rad, min over joints).
+            bodies, per obstacle), ``joint_margin`` (rad, min over joints), ``max_speed_ratio``
+            and ``max_torque_rate_Nm_s`` (max of |q̇ᵢ|/v_maxᵢ and |τ̇ᵢ| over the control steps
+            since the previous log sample).
     """
 
     scenario: Scenario
@@ -66,6 +89,62 @@ def initial_configuration(scenario: Scenario, dyn: Any, lower: np.ndarray,
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e)
         q = np.clip(q + dq, lo, hi)
     return q
+
+
+def arm_limit_checks(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_hold: np.ndarray,
+                     limits: Any, lower: np.ndarray, upper: np.ndarray,
+                     dt: float) -> dict[str, Any]:
+    """What a real arm would refuse, on every control step (see the module docstring).
+
+    Args:
+        q, dq: (N + 1, n) joint positions (rad) and velocities (rad/s) at every control step.
+        tau: (N, n) commanded torques (N·m); step k applies tau[k] from q[k], dq[k].
+        tau_hold: (n,) torque held before the first command (N·m; gravity).
+        limits: an :class:`~boundary_learn.robot.limits.ArmLimits`.
+        lower, upper: (n,) joint position limits (rad).
+        dt: control period (s).
+
+    Returns the metrics ``max_joint_speed_ratio``, ``max_joint_acceleration_ratio``,
+    ``max_torque_ratio``, ``max_torque_rate_Nm_s``, ``max_torque_rate_ratio``,
+    ``reflex_steps`` (steps with any limit exceeded), ``reflex_steps_by_kind`` (``position``,
+    ``velocity``, ``acceleration``, ``torque``, ``torque_rate``) and, for the log, the per-step
+    ``_speed_ratio`` and ``_torque_rate_Nm_s`` (N + 1,) arrays (step 0 has no rate: 0).
+    """
+    N = tau.shape[0]
+    one = 1.0 + _LIMIT_RTOL
+    speed = np.abs(dq) / limits.velocity  # (N + 1, n); inf limit → 0
+    acc = np.abs(np.diff(dq, axis=0)) / dt / limits.acceleration  # (N, n), into step k + 1
+    torque = np.abs(tau) / limits.torque
+    rate = np.abs(np.diff(np.vstack((tau_hold[None, :], tau)), axis=0)) / dt  # (N, n)
+    rate_ratio = rate / limits.torque_rate
+    tol = 1e-9 * np.maximum(1.0, np.abs(upper - lower))
+    pos = ((q < lower - tol) | (q > upper + tol)).any(axis=1)  # (N + 1,)
+    kinds = {
+        "position": pos,
+        "velocity": (speed > one).any(axis=1),
+        "acceleration": np.r_[False, (acc > one).any(axis=1)],
+        "torque": np.r_[(torque > one).any(axis=1), False],
+        "torque_rate": np.r_[(rate_ratio > one).any(axis=1), False],
+    }
+    reflex = np.zeros(N + 1, dtype=bool)
+    for v in kinds.values():
+        reflex |= v
+
+    def mx(a: np.ndarray) -> float:
+        return float(a.max()) if a.size else 0.0
+
+    rate_max = rate.max(axis=1) if N else np.zeros(0)
+    return {
+        "max_joint_speed_ratio": mx(speed),
+        "max_joint_acceleration_ratio": mx(acc),
+        "max_torque_ratio": mx(torque),
+        "max_torque_rate_Nm_s": mx(rate),
+        "max_torque_rate_ratio": mx(rate_ratio),
+        "reflex_steps": int(reflex.sum()),
+        "reflex_steps_by_kind": {k: int(v.sum()) for k, v in kinds.items()},
+        "_speed_ratio": speed.max(axis=1),
+        "_torque_rate_Nm_s": np.r_[0.0, rate_max],
+    }
 
 
 def simulate(
@@ -98,8 +177,14 @@ def simulate(
     true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
     and obstacles; None without obstacles), true_min_obstacle_centre_distance_m, per_link
     clearance, min_joint_limit_margin_rad, min_manipulability, min_h (per constraint, over all
-    control steps), qp_fallback_steps, passivity_min_balance_J, passive_fraction,
-    control_step_median_us (Pinocchio state + QP step), qp_step_median_us.
+    control steps), qp_fallback_steps, fallback_steps_by_level ({"1": n, "2": n}),
+    passivity_min_balance_J, passive_fraction, control_step_median_us (Pinocchio state + QP
+    step), qp_step_median_us; checked on every control step (not only the log):
+    true_self_collision_steps, true_sphere_penetration_steps, joint_limit_violations (steps),
+    and the real-arm limits of :func:`arm_limit_checks` (max_joint_speed_ratio,
+    max_joint_acceleration_ratio, max_torque_ratio, max_torque_rate_Nm_s, max_torque_rate_ratio,
+    reflex_steps, reflex_steps_by_kind); settled (‖q̇‖ < 0.05 rad/s on every step of the last
+    second), final_joint_speed_rad_s, arm_limits (the limits used).
     """
     import dataclasses
 
@@ -111,8 +196,10 @@ def simulate(
         manipulability,
     )
     from boundary_learn.robot import RobotModel
+    from boundary_learn.robot.limits import ArmLimits
 
     robot = robot or RobotModel.from_preset("panda")
+    limits = ArmLimits.for_robot(robot)
     gt = ground_truth or GroundTruth(robot)
     cons = scenario.constraints
     unknown = set(cons) - set(CONSTRAINTS)
@@ -156,6 +243,12 @@ def simulate(
     lam1 = float(cfg.damping[0])
 
     steps = round(scenario.duration_s / DT)
+    n_j = len(q0)
+    # every control step's state and command, for the per-step limit and geometry checks
+    q_all = np.empty((steps + 1, n_j))
+    dq_all = np.empty((steps + 1, n_j))
+    tau_all = np.empty((steps, n_j))
+    level_all = np.zeros(steps, dtype=int)
     names = [b.name for b in ctrl.barriers]
     min_h = {n: np.inf for n in names}
     logs: dict[str, list[Any]] = {k: [] for k in (
@@ -180,6 +273,10 @@ def simulate(
             tau_ext = dyn.frame_jacobian(q_now)[:3].T @ f
         st = dyn.compute(q_now, dq_now, tau_ext=tau_ext, t=t)
         final = k == steps
+        q_all[k] = st.q
+        dq_all[k] = st.dq
+        if k == 0:
+            tau_hold = st.G.copy()  # the arm holds gravity before the first command
         if not final:
             tau, diag = ctrl.step(st)
         t1 = time.perf_counter()
@@ -202,6 +299,8 @@ def simulate(
             qp_us.append(diag.step_time_s * 1e6)
             passive = bool(diag.passive)
             n_passive += passive
+            tau_all[k] = tau
+            level_all[k] = diag.fallback_level
             if diag.fallback_level > 0:
                 fallback_steps += 1
             for n_, hv in diag.h.items():
@@ -229,12 +328,23 @@ def simulate(
     log = {k: np.asarray(v) for k, v in logs.items()}
     for n_, v in hlogs.items():
         log[f"h_{n_}"] = np.asarray(v)
-    Q = log["q"]
-    sd = gt.self_distance(Q)
-    clear = gt.obstacle_clearance(Q, scenario.obstacles)  # (B, K, L)
-    jm = gt.joint_margins(Q)
+    # exact geometry on every control step; the log keeps every log_every-th value
+    idx = np.unique(np.r_[np.arange(0, steps + 1, log_every), steps])
+    sd_all = gt.self_distance(q_all)
+    clear_all = gt.obstacle_clearance(q_all, scenario.obstacles)  # (steps + 1, K, L)
+    jm_all = gt.joint_margins(q_all)
+    sd, clear, jm = sd_all[idx], clear_all[idx], jm_all[idx]
     log["self_distance"] = sd
     log["joint_margin"] = jm.min(axis=1)
+    lim = arm_limit_checks(q_all, dq_all, tau_all, tau_hold, limits,
+                           np.asarray(robot.lower, float), np.asarray(robot.upper, float), DT)
+    # per-log-sample maxima over the control steps since the previous sample
+    for key in ("speed_ratio", "torque_rate_Nm_s"):
+        per_step = lim.pop(f"_{key}")
+        log[f"max_{key}"] = np.maximum.reduceat(per_step, np.r_[0, idx[:-1] + 1])
+    win = max(1, round(SETTLED_WINDOW_S / DT))
+    settled = bool(np.all(np.linalg.norm(dq_all[-win:], axis=1) < SETTLED_SPEED))
+    levels, counts = np.unique(level_all[level_all > 0], return_counts=True)
     metrics: dict[str, Any] = {
         "scenario": scenario.name,
         "constrained": scenario.constrained,
@@ -250,16 +360,24 @@ def simulate(
         "final_position_m": x.tolist(),
         "final_position_error_m": float(np.linalg.norm(x - np.asarray(scenario.x_star))),
         "true_min_self_distance_m": float(sd.min()),
-        "true_self_collision_steps": int((sd < 0).sum()),
+        "true_self_collision_steps": int((sd_all < 0).sum()),
+        "true_sphere_penetration_steps": int((clear_all.reshape(steps + 1, -1) < 0).any(axis=1)
+                                             .sum()) if scenario.obstacles else 0,
         "true_min_obstacle_clearance_m": None,
         "true_min_obstacle_centre_distance_m": None,
         "true_min_obstacle_clearance_per_link_m": {},
         "min_joint_limit_margin_rad": float(jm.min()),
-        "joint_limit_violations": int((jm < 0).sum()),
+        "joint_limit_violations": int((jm_all < 0).any(axis=1).sum()),
         "min_manipulability": float(min_mi),
         "final_manipulability": float(log["mi"][-1]),
         "min_h": {n_: (float(v) if np.isfinite(v) else None) for n_, v in min_h.items()},
         "qp_fallback_steps": fallback_steps,
+        "fallback_steps_by_level": {str(int(lv)): int(c) for lv, c in
+                                    zip(levels, counts, strict=True)},
+        **lim,
+        "settled": settled,
+        "final_joint_speed_rad_s": float(np.linalg.norm(dq_all[-1])),
+        "arm_limits": limits.to_dict(),
         "passive_fraction": n_passive / max(steps, 1),
         "passivity_min_balance_J": float(min_balance) if np.isfinite(min_balance) else None,
         "max_external_force_N": float(max((np.linalg.norm(v) for v in log["f_ext"]),
