@@ -22,10 +22,12 @@ from boundary_learn.control.constraints import (
     Constraint,
     ExternalCollisionBarrier,
     JointLimitBarrier,
+    JointVelocityBarrier,
     SelfCollisionBarrier,
     SingularityBarrier,
     SphereObstacle,
     TorqueLimits,
+    TorqueRateLimit,
     manipulability,
 )
 from boundary_learn.control.diagnostics import FALLBACK_LEVELS, StepDiagnostics
@@ -56,6 +58,7 @@ __all__ = [
     "InvalidStateError",
     "JSDFEvaluator",
     "JointLimitBarrier",
+    "JointVelocityBarrier",
     "LinearDS",
     "PassiveCommand",
     "PassiveDSLaw",
@@ -72,6 +75,7 @@ __all__ = [
     "StepDiagnostics",
     "TanhMLPSCA",
     "TorqueLimits",
+    "TorqueRateLimit",
     "available_solvers",
     "build_controller",
     "damping_matrix",

@@ -35,6 +35,17 @@ class ControllerConfig:
         k1_sa, k2_sa, eps_sa: C4 singularity, h = MI(q) − ε_sa, MI = √det(JJᵀ) in m³ for the
             3×n position Jacobian (Panda: ≈ 0.08 m³ at the home pose, → 0 at singularities). Soft.
 
+    Limits of the real arm (values from the robot's profile, e.g. ``ArmLimits``; these fields
+    only say how they are enforced):
+        k_vel: gain k (s⁻¹) of the joint-velocity CBF ḣ ≥ −k·h, h = v̄ ∓ q̇ (relative degree 1);
+            k·dt ≤ 1 keeps the discrete-time loop from overshooting the bound. Hard.
+        velocity_margin: v̄ = velocity_margin·v_max (fraction), room for model error.
+        velocity_relax_weight: level-1 penalty of the velocity rows' slacks (per (rad/s²)² of the
+            normalised row): below ``hard_relax_weight``, so when hard rows cannot all hold a
+            velocity row gives way before a joint-position or self-collision row.
+        torque_rate_margin: the torque-rate box is |τₖ − τₖ₋₁| ≤ torque_rate_margin·τ̇_max·dt
+            (fraction); never relaxed.
+
     Slack weights (the R-CBF-QP objective adds δᵀΠδ + π·δ_SA²):
         eca_weight: Π, per slack of C3 (scalar, or one value per link), in N² / (m/s²)² — one
             m/s² of violated ECBF acceleration costs as much as √Π N of task-force error.
@@ -80,6 +91,10 @@ class ControllerConfig:
     k1_sa: float = 100.0
     k2_sa: float = 20.0
     eps_sa: float = 0.03
+    k_vel: float = 20.0
+    velocity_margin: float = 0.9
+    velocity_relax_weight: float = 1e6
+    torque_rate_margin: float = 0.98
     eca_weight: float | tuple[float, ...] = 1e4
     sa_weight: float = 1e4
     hard_relax_weight: float = 1e8
@@ -109,6 +124,10 @@ class ControllerConfig:
         if self.sa_curvature not in ("exact", "time_difference"):
             raise ValueError(f"sa_curvature must be 'exact' or 'time_difference', got "
                              f"{self.sa_curvature!r}")
+        if not self.k_vel > 0 or not 0 < self.velocity_margin <= 1:
+            raise ValueError("need k_vel > 0 and 0 < velocity_margin <= 1")
+        if not self.velocity_relax_weight > 0 or not 0 < self.torque_rate_margin <= 1:
+            raise ValueError("need velocity_relax_weight > 0 and 0 < torque_rate_margin <= 1")
         if self.dt <= 0:
             raise ValueError("dt must be > 0")
 

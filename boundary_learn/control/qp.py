@@ -45,9 +45,11 @@ from boundary_learn.control.constraints.external_collision import (
     SphereObstacle,
 )
 from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
+from boundary_learn.control.constraints.joint_velocity import JointVelocityBarrier
 from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
 from boundary_learn.control.constraints.singularity import SingularityBarrier
 from boundary_learn.control.constraints.torque_limits import TorqueLimits
+from boundary_learn.control.constraints.torque_rate import TorqueRateLimit
 from boundary_learn.control.diagnostics import StepDiagnostics
 from boundary_learn.control.ds import ConservativeDS
 from boundary_learn.control.interfaces import JSDFEvaluator, SCAEvaluator
@@ -124,6 +126,10 @@ class _Layout:
             r += c
         self.k1 = np.concatenate([np.full(c, b.k1) for b, c in zip(barriers, counts, strict=True)])
         self.k2 = np.concatenate([np.full(c, b.k2) for b, c in zip(barriers, counts, strict=True)])
+        relax_w = np.concatenate(
+            [np.full(c, b.relax_weight if b.relax_weight is not None else hard_w)
+             for b, c in zip(barriers, counts, strict=True) if not b.soft]
+        ) if mh else np.zeros(0)
         sw = [b.slack_weights() for b in barriers if b.soft]
         soft_w = np.concatenate([w for w in sw if w is not None]) if ms else np.zeros(0)
         nz0, nz1 = n + ms, n + ms + mh
@@ -139,12 +145,14 @@ class _Layout:
         # level 1: z = [τ, δ_soft, δ_hard]
         self.P1 = np.zeros((nz1, nz1))
         self.P1[n:nz0, n:nz0] = self.P0[n:, n:]
-        self.P1[nz0:, nz0:] = np.diag(np.full(mh, 2.0 * hard_w))
+        self.P1[nz0:, nz0:] = np.diag(2.0 * relax_w)
         self.c1 = np.zeros(nz1)
         self.A1 = np.zeros((m, nz1))
         self.A1[:mh, nz0:] = -np.eye(mh)
         self.lb1 = np.concatenate((self.lb0, np.zeros(mh)))
         self.ub1 = np.concatenate((self.ub0, np.full(mh, INF)))
+        self.tau_lower = tl.lower.copy()
+        self.tau_upper = tl.upper.copy()
         self.row_scale = np.ones(m)
         self.neg_col = np.full((m, 1), -1.0)
 
@@ -175,6 +183,7 @@ class RCBFQP:
         torque_limits: TorqueLimits,
         config: ControllerConfig | None = None,
         solver: str | Callable[[], QPSolver] = "auto",
+        torque_rate: TorqueRateLimit | None = None,
     ) -> None:
         self.law = law
         self.config = config or ControllerConfig()
@@ -193,6 +202,11 @@ class RCBFQP:
         else:
             self._solvers = [solver(), solver()]
         self.solver_name = self._solvers[0].name
+        if torque_rate is not None and torque_rate.n != self.n:
+            raise ValueError(f"torque-rate limits for {torque_rate.n} joints, controller has "
+                             f"{self.n}")
+        self.torque_rate = torque_rate
+        self.last_command: np.ndarray | None = None  #: τₖ₋₁ (N·m); None: G(q) at the next step
         self._layout: _Layout | None = None
         self._eye = np.eye(self.n)
         self._wj_eye = self.config.w_joint * self._eye
@@ -298,9 +312,23 @@ class RCBFQP:
             res = QPResult(None, "failed", res.iterations, "non-finite solution")
         return res, dt
 
-    def _brake(self, state: RobotState) -> np.ndarray:
+    def _brake(self, state: RobotState, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
         tau = state.bias - state.H @ (self.config.brake_gain * state.dq)
-        return self._torque_limits.clip(tau)
+        return np.minimum(np.maximum(tau, lo), hi)
+
+    def _set_torque_box(self, state: RobotState, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
+        """This step's box on τ: the torque limits ∩ the torque-rate box around τₖ₋₁."""
+        n = self.n
+        tl = self._torque_limits
+        if self.torque_rate is None:
+            return tl.lower, tl.upper
+        prev = self.last_command if self.last_command is not None else state.G
+        lo, hi = self.torque_rate.box(prev, tl.lower, tl.upper)
+        lay.lb0[:n] = lo
+        lay.ub0[:n] = hi
+        lay.lb1[:n] = lo
+        lay.ub1[:n] = hi
+        return lo, hi
 
     def step(self, state: RobotState) -> tuple[np.ndarray, StepDiagnostics]:
         """One control step: τ (n,) and its :class:`StepDiagnostics`."""
@@ -308,6 +336,7 @@ class RCBFQP:
         prob = self.assemble(state)
         lay = self._layout
         assert lay is not None
+        lo, hi = self._set_torque_box(state, lay)
         cfg = self.config
         n, ms = self.n, lay.ms
         level, reason = 0, ""
@@ -325,13 +354,12 @@ class RCBFQP:
             if z is None:
                 level = 2
                 reason += f"; level 1 {res.status} ({res.message}): braking"
-        tl = self._torque_limits
         if z is None:
-            tau = self._brake(state)
+            tau = self._brake(state, lo, hi)
             delta = np.zeros(ms)
             dhard = None
         else:
-            tau = np.minimum(np.maximum(z[:n], tl.lower), tl.upper)
+            tau = np.minimum(np.maximum(z[:n], lo), hi)
             delta = np.maximum(z[n : n + ms], 0.0)
             dhard = np.maximum(z[n + ms :], 0.0) if level == 1 else None
         cmd = prob.command
@@ -354,8 +382,10 @@ class RCBFQP:
             _row_scale=lay.row_scale.copy(),
             _n_hard=lay.mh,
             _active_tol=cfg.active_tol,
-            _tau_bounds=(tl.lower, tl.upper),
+            _tau_bounds=(lo, hi),
         )
+        if self.torque_rate is not None:
+            self.last_command = tau.copy()
         diag.step_time_s = time.perf_counter() - t_start
         return tau, diag
 
@@ -364,6 +394,7 @@ class RCBFQP:
         for s in self._solvers:
             s.reset()
         self.law.reset()
+        self.last_command = None
         for b in self.barriers:
             if isinstance(b, SingularityBarrier):
                 b.reset()
@@ -384,9 +415,14 @@ def build_controller(
     singularity: bool = True,
     joint_limits: bool = True,
     solver: str | Callable[[], QPSolver] = "auto",
+    velocity_limits: np.ndarray | Sequence[float] | None = None,
+    torque_rate_limits: np.ndarray | Sequence[float] | None = None,
 ) -> RCBFQP:
-    """An :class:`RCBFQP` with C1 (joint limits), C2 (if ``sca``), C3 (if ``jsdf``), C4 (if
-    ``singularity``), every gain/margin/weight taken from one :class:`ControllerConfig`."""
+    """An :class:`RCBFQP` with C1 (joint limits), the joint-velocity CBF (if
+    ``velocity_limits``, rad/s), C2 (if ``sca``), C3 (if ``jsdf``), C4 (if ``singularity``), the
+    torque box and the torque-rate box (if ``torque_rate_limits``, N·m/s), every
+    gain/margin/weight taken from one :class:`ControllerConfig`. The limits are the robot's
+    (e.g. :meth:`boundary_learn.robot.limits.ArmLimits.for_robot`): none are built in here."""
     cfg = config or ControllerConfig()
     law = PassiveDSLaw(
         ds,
@@ -400,6 +436,13 @@ def build_controller(
         barriers.append(
             JointLimitBarrier(
                 lower, upper, eps=cfg.eps_jl, k1=cfg.k1_jl, k2=cfg.k2_jl, joint_names=joint_names
+            )
+        )
+    if velocity_limits is not None:
+        barriers.append(
+            JointVelocityBarrier(
+                velocity_limits, k=cfg.k_vel, margin=cfg.velocity_margin,
+                joint_names=joint_names, relax_weight=cfg.velocity_relax_weight,
             )
         )
     if sca is not None:
@@ -431,4 +474,7 @@ def build_controller(
                 dt=cfg.dt,
             )
         )
-    return RCBFQP(law, barriers, torque_limits, cfg, solver)
+    rate = (None if torque_rate_limits is None or not np.isfinite(torque_rate_limits).any()
+            else TorqueRateLimit(np.asarray(torque_rate_limits, dtype=np.float64), cfg.dt,
+                                 margin=cfg.torque_rate_margin))
+    return RCBFQP(law, barriers, torque_limits, cfg, solver, torque_rate=rate)

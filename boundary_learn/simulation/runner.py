@@ -158,6 +158,7 @@ def simulate(
     external_torque_estimate: bool = True,
     sca_form: str = "classification",
     ground_truth: GroundTruth | None = None,
+    arm_limits: bool = True,
 ) -> SimulationResult:
     """Simulate ``scenario`` and measure it.
 
@@ -172,6 +173,10 @@ def simulate(
             torque estimate provides) for its ECBF rows; False: the controller assumes τ_ext = 0.
         sca_form: ``"classification"`` (paper) or ``"distance"`` SCA model file.
         robot, ground_truth: reuse already built objects (speed).
+        arm_limits: give the controller the arm's joint-velocity and torque-rate limits
+            (:class:`~boundary_learn.robot.limits.ArmLimits`) as QP constraints; False: only
+            joint positions and torques (the controller before issue 11, for comparisons).
+            The plant checks every limit either way.
 
     Metrics (units in the key names): steps, duration_s, final_position_error_m,
     true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
@@ -226,8 +231,10 @@ def simulate(
         ds,
         lower=lower,
         upper=upper,
-        torque_limits=TorqueLimits(-np.asarray(robot.effort, dtype=float),
-                                   np.asarray(robot.effort, dtype=float)),
+        torque_limits=TorqueLimits(-np.asarray(limits.torque, dtype=float),
+                                   np.asarray(limits.torque, dtype=float)),
+        velocity_limits=limits.velocity if arm_limits else None,
+        torque_rate_limits=limits.torque_rate if arm_limits else None,
         config=cfg,
         joint_names=list(robot.joint_names),
         sca=sca,

@@ -1,4 +1,5 @@
-"""The controller's constraints C1–C4 (exponential CBFs) and the torque limits, one per module."""
+"""The controller's constraints C1–C4 (exponential CBFs), the joint-velocity CBF, the torque and
+torque-rate limits, one per module."""
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue, Constraint, ecbf_rows
 from boundary_learn.control.constraints.external_collision import (
@@ -6,9 +7,11 @@ from boundary_learn.control.constraints.external_collision import (
     SphereObstacle,
 )
 from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
+from boundary_learn.control.constraints.joint_velocity import JointVelocityBarrier
 from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
 from boundary_learn.control.constraints.singularity import SingularityBarrier, manipulability
 from boundary_learn.control.constraints.torque_limits import PANDA_TORQUE_LIMITS, TorqueLimits
+from boundary_learn.control.constraints.torque_rate import TorqueRateLimit
 
 __all__ = [
     "PANDA_TORQUE_LIMITS",
@@ -17,10 +20,12 @@ __all__ = [
     "Constraint",
     "ExternalCollisionBarrier",
     "JointLimitBarrier",
+    "JointVelocityBarrier",
     "SelfCollisionBarrier",
     "SingularityBarrier",
     "SphereObstacle",
     "TorqueLimits",
+    "TorqueRateLimit",
     "ecbf_rows",
     "manipulability",
 ]

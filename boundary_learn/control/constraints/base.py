@@ -100,12 +100,22 @@ def ecbf_rows(
 class Barrier(ABC):
     """A (vector of) relative-degree-2 barrier(s) h(q) with ECBF gains k₁ (s⁻²), k₂ (s⁻¹).
 
+    A barrier of relative degree 1 (``relative_degree = 1``: τ already appears in ḣ, e.g. a
+    joint-velocity limit) uses the same rows with k₂ = 0: ``evaluate`` then returns as ``grad``
+    the coefficient a of q̈ in ḣ = a·q̈ + b and as ``curvature`` the q̈-free part b, and the row is
+    ḣ ≥ −k₁h.
+
     Args:
         name: unique name (diagnostics key).
-        k1, k2: exponential-CBF gains; k₁ = p₁p₂, k₂ = p₁ + p₂ for poles −p₁, −p₂.
+        k1, k2: exponential-CBF gains; k₁ = p₁p₂, k₂ = p₁ + p₂ for poles −p₁, −p₂
+            (relative degree 1: k₁ = k, k₂ = 0).
         soft: whether the R-CBF-QP may relax these rows (with slacks) or must keep them (hard).
         slack_weight: penalty of each slack (soft only): a scalar or one value per row.
+        relax_weight: penalty of each row's slack at fallback level 1 (hard rows only; None:
+            the controller's ``hard_relax_weight``). Sets the order in which hard rows give way.
     """
+
+    relative_degree: int = 2
 
     def __init__(
         self,
@@ -115,9 +125,15 @@ class Barrier(ABC):
         *,
         soft: bool = False,
         slack_weight: float | np.ndarray | None = None,
+        relax_weight: float | None = None,
     ) -> None:
-        if not (k1 > 0 and k2 > 0):
-            raise ValueError(f"{name}: ECBF gains must be positive, got k1={k1}, k2={k2}")
+        ok = k1 > 0 and (k2 > 0 if self.relative_degree == 2 else k2 == 0)
+        if not ok:
+            raise ValueError(f"{name}: ECBF gains must be positive (k2 = 0 for relative degree "
+                             f"1), got k1={k1}, k2={k2}")
+        if relax_weight is not None and not relax_weight > 0:
+            raise ValueError(f"{name}: relax_weight must be > 0, got {relax_weight}")
+        self.relax_weight = None if relax_weight is None else float(relax_weight)
         self.name = name
         self.k1 = float(k1)
         self.k2 = float(k2)

@@ -1,0 +1,88 @@
+"""Joint-velocity limits |q̇ⱼ| ≤ v_maxⱼ as a relative-degree-1 CBF (hard).
+
+A real arm stops on a velocity violation (Franka: ``joint_velocity_violation`` above 2.175 rad/s
+on joints 1–4, 2.61 rad/s on 5–7). Per joint j, two barriers of the *velocity* (rad/s, or m/s for
+prismatic joints), with v̄ⱼ = ``margin``·v_maxⱼ:
+
+    h⁺ⱼ = v̄ⱼ − q̇ⱼ,   ḣ⁺ⱼ = −q̈ⱼ;         h⁻ⱼ = v̄ⱼ + q̇ⱼ,   ḣ⁻ⱼ = +q̈ⱼ.
+
+They have relative degree 1 (τ appears in ḣ), so the CBF condition is first order,
+
+    ḣ ≥ −k·h   ⇔   ∓q̈ⱼ ≥ −k(v̄ⱼ ∓ q̇ⱼ),      q̈ = H⁻¹(τ − nle + τ_ext),
+
+i.e. q̇ⱼ may approach ±v̄ⱼ no faster than e^{−kt}. In discrete time (period Δt, q̇ₖ₊₁ = q̇ₖ + Δt·q̈ₖ)
+the row gives v̄ − q̇ₖ₊₁ ≥ (1 − kΔt)(v̄ − q̇ₖ), so with k·Δt ≤ 1 the limit is not overshot by the
+controller's own model. The ``margin`` < 1 leaves room for model error (plant ≠ Pinocchio model,
+τ_ext estimate) before the real limit.
+
+In the stacked R-CBF-QP form (see :mod:`.base`) the row is an ECBF row with ∇h := a = ∓eⱼ (the
+coefficient of q̈ in ḣ), k₁ := k, k₂ := 0 and curvature := 0 (the q̈-free part of ḣ). Rows: the n
+upper limits, then the n lower limits. The ``hdot`` a :class:`~.base.Constraint` reports for
+these rows is a·q̇ = ∓q̇ⱼ (the first-order rows have no separate ḣ in state).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.state import RobotState
+
+__all__ = ["JointVelocityBarrier"]
+
+
+class JointVelocityBarrier(Barrier):
+    """Keep |q̇ⱼ| ≤ margin·v_maxⱼ (hard, relative degree 1).
+
+    Args:
+        v_max: (n,) velocity limits (rad/s or m/s); ``inf`` entries are not constrained
+            (their rows are kept with a large finite value so the row count stays fixed).
+        k: CBF gain (s⁻¹); k·Δt ≤ 1 avoids overshoot in discrete time.
+        margin: fraction of v_max used as the bound (0 < margin ≤ 1).
+        joint_names: labels for the diagnostics.
+        relax_weight: penalty of this barrier's slacks at fallback level 1 (None: the
+            controller's ``hard_relax_weight``); lower than the position/self-collision rows'
+            so that a velocity row is given up first.
+    """
+
+    relative_degree = 1
+
+    def __init__(
+        self,
+        v_max: np.ndarray | Sequence[float],
+        *,
+        k: float = 20.0,
+        margin: float = 0.9,
+        joint_names: Sequence[str] | None = None,
+        relax_weight: float | None = None,
+        name: str = "joint_velocity",
+    ) -> None:
+        super().__init__(name, k, 0.0, soft=False, relax_weight=relax_weight)
+        v = np.asarray(v_max, dtype=np.float64).copy()
+        if v.ndim != 1 or np.any(~(v > 0)):
+            raise ValueError(f"v_max must be an (n,) vector of positive limits, got {v_max}")
+        if not 0.0 < margin <= 1.0:
+            raise ValueError(f"margin must be in (0, 1], got {margin}")
+        self.v_max = v
+        self.margin = float(margin)
+        self.k = float(k)
+        n = v.shape[0]
+        bound = np.where(np.isfinite(v), margin * v, 1e6)
+        names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
+        self._rows = tuple(f"{j}:+v" for j in names) + tuple(f"{j}:-v" for j in names)
+        self._grad = np.vstack((-np.eye(n), np.eye(n)))
+        self._bound = np.concatenate((bound, bound))
+        self._zeros = np.zeros(2 * n)
+
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        return self._rows
+
+    def values(self, dq: np.ndarray) -> np.ndarray:
+        """(2n,) [v̄ − q̇, v̄ + q̇] (rad/s)."""
+        return self._bound + self._grad @ dq
+
+    def evaluate(self, state: RobotState) -> BarrierValue:
+        return BarrierValue(self.values(state.dq), self._grad, self._zeros)
