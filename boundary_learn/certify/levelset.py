@@ -1,0 +1,309 @@
+"""Sampling a learned level set {q : Γ(q) = L} inside the joint limits (numpy only).
+
+Uniform seeds are projected onto the set with Newton steps along the gradient,
+
+    q ← clip(q − (Γ(q) − L) ∇Γ / ‖∇Γ‖²),
+
+(the step capped at ``max_step_rad``, every iterate clipped into the joint box) until
+|Γ − L| ≤ ``tol``. Projection alone covers the set in proportion to the basins of the seeds, so
+part of the sample is then spread along the set: tangent random walks (steps orthogonal to ∇Γ,
+scaled per joint by its range) re-projected after every step, started preferentially from points
+in sparse regions. Every returned point satisfies |Γ − L| ≤ tol and lies inside [lower, upper].
+
+The evaluator is generic: anything with ``evaluate(Q) -> (value (B,), grad (B, n), ...)``, or a
+``value_and_gradient(Q)`` method; exported MLP models (``.net``) use a first-order pass only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from boundary_learn.export.mlp import MLPWeights
+
+
+def value_and_gradient(evaluator: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Γ (B,), ∇Γ (B, n)) of a generic evaluator at configurations ``q`` (B, n)."""
+    net = getattr(evaluator, "net", None)
+    if isinstance(net, MLPWeights) and net.n_out == 1:
+        return _mlp_value_grad(net, q)
+    vg = getattr(evaluator, "value_and_gradient", None)
+    if callable(vg):
+        v, g = vg(q)
+    else:
+        out = evaluator.evaluate(q)
+        v, g = out[0], out[1]
+    return np.asarray(v, dtype=np.float64).reshape(len(q)), np.asarray(g, dtype=np.float64)
+
+
+def _mlp_value_grad(net: MLPWeights, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Value and input gradient of a single-output Tanh MLP: one forward + one reverse pass.
+
+    Same maths as :func:`~boundary_learn.export.mlp.mlp_evaluate` (order 1) with 2-D GEMMs only
+    (no (B, O, m) adjoints), which is what the projection loop spends its time in.
+    """
+    acts: list[np.ndarray] = []
+    a = q
+    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
+        a = np.tanh(a @ w.T + b)
+        acts.append(a)
+    w_o = net.weights[-1]
+    y = a @ w_o[0] + net.biases[-1][0]
+    g = np.broadcast_to(w_o, (q.shape[0], w_o.shape[1]))
+    for k in range(len(acts) - 1, -1, -1):
+        g = (g * (1.0 - acts[k] * acts[k])) @ net.weights[k]
+    return y, np.ascontiguousarray(g)
+
+
+@dataclass
+class LevelSetSample:
+    """Points on {Γ = level} inside the joint limits.
+
+    Attributes:
+        q: (N, n) configurations, rad.
+        value: (N,) Γ at ``q`` (model units).
+        residual: (N,) Γ − level; |residual| ≤ ``tol``.
+        seed_index: (N,) index of the uniform seed each point descends from (a spread point
+            carries the index of the projected seed its walk started at).
+        spread: (N,) bool, True for points produced by a tangent walk.
+        level, tol: the level and the convergence tolerance (model units).
+        n_seeds: uniform seeds drawn; n_converged: seeds whose projection converged.
+        coverage: diagnostics from :func:`coverage` (normalised joint coordinates).
+    """
+
+    q: np.ndarray
+    value: np.ndarray
+    residual: np.ndarray
+    seed_index: np.ndarray
+    spread: np.ndarray
+    level: float
+    tol: float
+    n_seeds: int
+    n_converged: int
+    coverage: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.q.shape[0])
+
+    @property
+    def converged_fraction(self) -> float:
+        return self.n_converged / self.n_seeds if self.n_seeds else 0.0
+
+
+def project(
+    evaluator: Any,
+    q: np.ndarray,
+    level: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    tol: float = 1e-6,
+    max_iter: int = 40,
+    max_step_rad: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Newton-project ``q`` (B, n) onto {Γ = level} inside the box; returns (q, Γ, converged).
+
+    ``tol`` is in model units; ``max_step_rad`` caps the norm of one step (rad). Rows whose
+    gradient vanishes or that do not reach |Γ − level| ≤ tol in ``max_iter`` steps are flagged
+    not converged (their q is the last iterate).
+    """
+    q = np.clip(np.array(q, dtype=np.float64, copy=True), lower, upper)
+    b = q.shape[0]
+    val = np.full(b, np.nan)
+    conv = np.zeros(b, dtype=bool)
+    active = np.arange(b)
+    for it in range(max_iter + 1):
+        if active.size == 0:
+            break
+        v, g = value_and_gradient(evaluator, q[active])
+        val[active] = v
+        r = v - level
+        ok = np.abs(r) <= tol
+        conv[active[ok]] = True
+        g2 = np.einsum("ij,ij->i", g, g)
+        keep = ~ok & np.isfinite(r) & (g2 > 1e-24)
+        if it == max_iter:
+            break
+        active, r, g, g2 = active[keep], r[keep], g[keep], g2[keep]
+        step = (r / g2)[:, None] * g
+        norm = np.linalg.norm(step, axis=1)
+        scale = np.minimum(1.0, max_step_rad / np.maximum(norm, 1e-300))
+        q[active] = np.clip(q[active] - step * scale[:, None], lower, upper)
+    return q, val, conv
+
+
+def coverage(
+    q: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    bins: int = 10,
+    cell_bins: int = 4,
+    max_points: int = 5000,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """How well ``q`` (N, n) covers the joint box, in coordinates u = (q − lower)/(upper − lower).
+
+    Returns per-joint std of u (uniform on [0, 1]: 0.289) and fraction of ``bins`` bins occupied;
+    ``occupied_cells``: distinct cells of a ``cell_bins``ⁿ grid holding a point (and the total);
+    nearest-neighbour distance in u (median, p90) over a random subsample of ≤ ``max_points``
+    points (smaller = denser; compare only at equal subsample sizes).
+    """
+    n_pts = int(q.shape[0])
+    if n_pts == 0:
+        return {"points": 0}
+    span = np.asarray(upper) - np.asarray(lower)
+    u = np.clip((q - lower) / span, 0.0, 1.0)
+    idx = np.minimum((u * bins).astype(np.int64), bins - 1)
+    occ = [len(np.unique(idx[:, j])) / bins for j in range(u.shape[1])]
+    cidx = np.minimum((u * cell_bins).astype(np.int64), cell_bins - 1)
+    cells = len(np.unique(cidx, axis=0))
+    out: dict[str, Any] = {
+        "points": n_pts,
+        "per_joint_std": [float(s) for s in u.std(axis=0)],
+        "per_joint_bins_occupied": [float(o) for o in occ],
+        "bins": bins,
+        "occupied_cells": int(cells),
+        "cells": int(cell_bins ** u.shape[1]),
+        "cell_bins": cell_bins,
+    }
+    if n_pts >= 2:
+        from scipy.spatial import cKDTree
+
+        rng = np.random.default_rng(seed)
+        sub = u[rng.choice(n_pts, size=min(n_pts, max_points), replace=False)]
+        d, _ = cKDTree(sub).query(sub, k=2)
+        out["nn_distance_subsample"] = len(sub)
+        out["nn_distance_median"] = float(np.median(d[:, 1]))
+        out["nn_distance_p90"] = float(np.percentile(d[:, 1], 90))
+    return out
+
+
+def sample_level_set(
+    evaluator: Any,
+    lower: Any,
+    upper: Any,
+    level: float,
+    n: int,
+    seed: int | np.random.SeedSequence = 0,
+    *,
+    spread: bool = True,
+    spread_fraction: float = 0.5,
+    walk_steps: int = 10,
+    walk_step: float = 0.05,
+    tol: float = 1e-6,
+    max_iter: int = 40,
+    max_step_rad: float = 0.5,
+    batch: int = 4096,
+    max_seeds: int | None = None,
+    seeds: np.ndarray | None = None,
+) -> LevelSetSample:
+    """Sample ``n`` points of {Γ = level} inside [lower, upper] (rad).
+
+    Args:
+        evaluator: generic Γ evaluator (see module docstring).
+        lower, upper: (n_joints,) joint limits, rad.
+        level: the level L (model units: logit for classification models, m for distance ones).
+        n: number of points wanted. Fewer come back only when ``max_seeds`` seeds (default
+            ``50 n``) do not converge often enough (e.g. a level outside the range of Γ).
+        seed: an int or a SeedSequence; the sample is a deterministic function of it.
+        spread: replace ``spread_fraction`` of the points by tangent random walks of
+            ``walk_steps`` steps, each of ``walk_step`` × (joint range) per joint (rad), started
+            from projected points chosen with weights ∝ their nearest-neighbour distance.
+        tol: convergence tolerance on |Γ − L| (model units).
+        max_iter, max_step_rad: Newton iterations and the cap on one step's norm (rad).
+        batch: seeds projected per round.
+        seeds: optional (S, n_joints) start configurations used instead of uniform draws.
+    """
+    lo = np.asarray(lower, dtype=np.float64)
+    hi = np.asarray(upper, dtype=np.float64)
+    if n <= 0:
+        raise ValueError(f"n must be positive, got {n}")
+    if not np.isfinite(level):
+        raise ValueError(f"level must be finite, got {level}")
+    if not 0.0 <= spread_fraction < 1.0:
+        raise ValueError("spread_fraction must be in [0, 1)")
+    ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+    rng = np.random.default_rng(ss)
+    dim = lo.size
+    n_walk = round(n * spread_fraction) if spread else 0
+    n_proj = n - n_walk
+    budget = 50 * n if max_seeds is None else max_seeds
+    qs: list[np.ndarray] = []
+    vs: list[np.ndarray] = []
+    si: list[np.ndarray] = []
+    got = drawn = n_conv = 0
+    while got < n_proj and drawn < budget:
+        m = min(batch, budget - drawn)
+        if seeds is not None:
+            take = np.arange(drawn, drawn + m) % len(seeds)
+            q0 = np.asarray(seeds, dtype=np.float64)[take]
+        else:
+            q0 = lo + rng.random((m, dim)) * (hi - lo)
+        qp, vp, ok = project(evaluator, q0, level, lo, hi, tol=tol, max_iter=max_iter,
+                             max_step_rad=max_step_rad)
+        n_conv += int(ok.sum())
+        k = np.flatnonzero(ok)[: n_proj - got]
+        qs.append(qp[k])
+        vs.append(vp[k])
+        si.append(drawn + k)
+        got += k.size
+        drawn += m
+    q = np.concatenate(qs) if qs else np.empty((0, dim))
+    v = np.concatenate(vs) if vs else np.empty(0)
+    sidx = np.concatenate(si) if si else np.empty(0, dtype=np.int64)
+    is_spread = np.zeros(len(q), dtype=bool)
+    if n_walk and len(q):
+        qw, vw, sw = _spread(evaluator, q, sidx, lo, hi, level, n_walk, rng, walk_steps=walk_steps,
+                             walk_step=walk_step, tol=tol, max_iter=max_iter,
+                             max_step_rad=max_step_rad)
+        q = np.concatenate([q, qw])
+        v = np.concatenate([v, vw])
+        sidx = np.concatenate([sidx, sw])
+        is_spread = np.concatenate([is_spread, np.ones(len(qw), dtype=bool)])
+    cov = coverage(q, lo, hi, seed=int(rng.integers(2**31)))
+    return LevelSetSample(q=q, value=v, residual=v - level, seed_index=sidx, spread=is_spread,
+                          level=float(level), tol=float(tol), n_seeds=int(drawn),
+                          n_converged=int(n_conv), coverage=cov)
+
+
+def _spread(
+    evaluator: Any,
+    q: np.ndarray,
+    sidx: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    level: float,
+    m: int,
+    rng: np.random.Generator,
+    *,
+    walk_steps: int,
+    walk_step: float,
+    tol: float,
+    max_iter: int,
+    max_step_rad: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``m`` tangent random walks on the level set starting from (sparse-biased) points of q."""
+    span = hi - lo
+    if len(q) >= 3:
+        from scipy.spatial import cKDTree
+
+        u = (q - lo) / span
+        d, _ = cKDTree(u).query(u, k=min(3, len(u)))
+        w = d[:, -1] + 1e-12
+        start = rng.choice(len(q), size=m, p=w / w.sum())
+    else:
+        start = rng.integers(0, len(q), size=m)
+    cur = q[start].copy()
+    for _ in range(walk_steps):
+        _, g = value_and_gradient(evaluator, cur)
+        d = rng.standard_normal(cur.shape) * span * walk_step
+        g2 = np.maximum(np.einsum("ij,ij->i", g, g), 1e-300)
+        d -= (np.einsum("ij,ij->i", d, g) / g2)[:, None] * g  # tangent to the level set
+        prop, _, ok = project(evaluator, cur + d, level, lo, hi, tol=tol,
+                               max_iter=max_iter // 2 or 1, max_step_rad=max_step_rad)
+        cur[ok] = prop[ok]  # a rejected move keeps the (converged) previous point
+    v, _ = value_and_gradient(evaluator, cur)
+    return cur, v, sidx[start]
