@@ -1,0 +1,804 @@
+"""Randomized safety campaign: many seeded episodes with every constraint on, checked against
+exact geometry and the real arm's limits.
+
+Each episode is a :class:`~boundary_learn.simulation.scenarios.Scenario` drawn from
+``np.random.SeedSequence([campaign seed, episode index])`` alone, so any episode can be rerun
+(:func:`make_episode`, :func:`run_episode`) without the rest of the campaign:
+
+* **start** q₀: uniform inside the joint limits shrunk by ``start_joint_margin_rad``, kept when
+  the exact self distance (GJK/EPA on the convex collision meshes) exceeds
+  ``start_self_margin_m``, the manipulability exceeds the C4 floor by ``start_mi_margin`` and —
+  with ``start_in_safe_set`` — the learned SCA's barrier is positive (an ECBF only promises
+  invariance of its safe set from a state inside it);
+* **target** x* of one of :data:`TARGET_KINDS`: ``inside_body`` (a point in the robot's base
+  column: unreachable, the arm must hold at the self-collision boundary), ``behind_sphere``
+  (beyond a sphere placed between the EE and the target) or ``workspace`` (anywhere reachable);
+* **spheres**: 0–2 (``behind_sphere``: at least one) of radius 5–12 cm, centred near the EE's
+  straight path to x* so that they are in the way, each kept only if every body of the start
+  pose is ``start_sphere_margin_m`` clear of it (exact mesh SDF);
+* **pushes**: 1–3 world-frame forces of 5–30 N on the EE in random directions, all over before
+  the last ``quiet_s`` seconds (so that "settled" can be judged).
+
+Every episode runs :func:`~boundary_learn.simulation.runner.simulate` (MuJoCo plant, the
+R-CBF-QP at 1 kHz) with C1–C4 on. Its truth comes from exact geometry and per-step checks of the
+real arm's limits (:class:`~boundary_learn.robot.limits.ArmLimits`) — the metrics that
+``simulate()`` computes at every 1-ms step. With a runner that does not compute them yet, the
+episode is simulated with a 1-ms log and the same quantities are computed from it here
+(``truth_source`` in each episode's metrics says which); the saved log is then thinned to
+``log_every`` steps.
+
+Output folder::
+
+    DIR/campaign.json              config, fingerprint, per-episode summary, aggregates
+    DIR/models/                    copies of the model files the episodes used (sha256 in config)
+    DIR/episode-NNNN/metrics.json  simulate()'s metrics + the episode's draw + violation flags
+    DIR/episode-NNNN/log.npz       t, q, dq, x, tau, f_ext, self_distance, obstacle_clearance, …
+
+An episode is finished when its ``metrics.json`` exists (written last, atomically); rerunning
+the same campaign skips finished episodes. A folder made with another configuration is refused
+(:class:`CampaignMismatchError`) unless ``force=True``, which deletes the old run's files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn.errors import BoundaryLearnError, ConfigError
+from boundary_learn.simulation.models import MODEL_FILES, ModelNotFoundError
+from boundary_learn.simulation.scenarios import CONSTRAINTS, ForcePulse, ForceSchedule, Scenario
+
+__all__ = [
+    "AGGREGATE_KEYS",
+    "TARGET_KINDS",
+    "CampaignConfig",
+    "CampaignMismatchError",
+    "Episode",
+    "aggregate",
+    "episode_dir",
+    "make_episode",
+    "run_campaign",
+    "run_episode",
+]
+
+#: Target kinds an episode draws from (uniformly).
+TARGET_KINDS = ("inside_body", "behind_sphere", "workspace")
+
+#: Control period of the runner (s).
+DT = 1e-3
+
+#: The per-step truth keys this module needs from ``simulate()``'s metrics.
+STEP_METRIC_KEYS = (
+    "max_joint_speed_ratio", "max_joint_acceleration_ratio", "max_torque_ratio",
+    "max_torque_rate_Nm_s", "max_torque_rate_ratio", "reflex_steps", "reflex_steps_by_kind",
+    "true_self_collision_steps", "true_sphere_penetration_steps", "settled",
+    "fallback_steps_by_level", "qp_fallback_steps",
+)
+
+#: Keys of the aggregate object (``--json`` output, ``campaign.json["aggregate"]``).
+AGGREGATE_KEYS = (
+    "episodes", "true_self_collision_episodes", "sphere_penetration_episodes",
+    "joint_limit_violation_episodes", "velocity_limit_violation_episodes",
+    "acceleration_limit_violation_episodes", "torque_limit_violation_episodes",
+    "torque_rate_violation_episodes", "reflex_episodes", "settled_episodes",
+    "settled_fraction", "fallback_steps", "steps", "fallback_step_fraction",
+    "fallback_episodes", "worst",
+)
+
+
+class CampaignMismatchError(BoundaryLearnError):
+    """The output folder holds a different campaign (or something that is not a campaign)."""
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """What a campaign draws and runs. Two runs with equal configs (``episodes`` and ``workers``
+    aside) produce the same episodes; see :meth:`fingerprint`.
+
+    Attributes:
+        episodes: number of episodes (indices 0 … episodes − 1); ≥ 1.
+        seed: campaign seed; episode i draws from ``SeedSequence([seed, i])``.
+        duration_s: simulated time per episode (s); > ``quiet_s``.
+        model_dir: folder with ``panda_sca.npz`` / ``panda_jsdf.npz``.
+        sca_model: SCA model file (overrides ``model_dir``'s), or None.
+        jsdf_model: JSDF model file (overrides ``model_dir``'s), or None.
+        plant: ``"mujoco"`` or ``"pinocchio"``.
+        log_every: steps between saved log rows (10 → every 10 ms). The truth is checked every
+            step regardless.
+        workers: processes running episodes in parallel (capped at the usable CPU count).
+        n_spheres: (min, max) number of spheres, inclusive.
+        sphere_radius_m: (min, max) sphere radius (m).
+        push_force_N: (min, max) magnitude of each push (N).
+        n_pushes: (min, max) number of pushes, inclusive.
+        push_length_s: (min, max) length of each push (s).
+        push_start_s: earliest push start (s).
+        quiet_s: the last ``quiet_s`` seconds have no push (s); ``settled`` is judged over the
+            last second of the episode.
+        damping: λ of the passive law, D = λI (N·s/m); the project's perturbation scenarios use
+            20 so that pushes of tens of N move the EE by centimetres.
+        max_speed: cap on the DS speed ‖f(x)‖ (m/s).
+        ds_gain: K of f(x) = −K(x − x*) (s⁻¹).
+        sa_floor: C4 manipulability floor ε_SA (m³).
+        start_self_margin_m: minimum exact self distance of the start pose (m).
+        start_joint_margin_rad: start poses lie this far inside the joint limits (rad).
+        start_sphere_margin_m: minimum exact clearance of every body to every sphere at the
+            start (m).
+        start_mi_margin: start manipulability ≥ sa_floor + this (m³).
+        start_in_safe_set: also require the learned SCA barrier Γ(q₀) − margin > 0 at the start
+            (the controller's safe set; the truth is still exact geometry).
+        min_target_distance_m: ‖x* − x₀‖ at least this (m).
+    """
+
+    episodes: int
+    seed: int = 0
+    duration_s: float = 4.0
+    model_dir: str = "models"
+    sca_model: str | None = None
+    jsdf_model: str | None = None
+    plant: str = "mujoco"
+    log_every: int = 10
+    workers: int = 1
+    n_spheres: tuple[int, int] = (0, 2)
+    sphere_radius_m: tuple[float, float] = (0.05, 0.12)
+    push_force_N: tuple[float, float] = (5.0, 30.0)
+    n_pushes: tuple[int, int] = (1, 3)
+    push_length_s: tuple[float, float] = (0.1, 0.4)
+    push_start_s: float = 0.2
+    quiet_s: float = 1.5
+    damping: float = 20.0
+    max_speed: float = 0.5
+    ds_gain: float = 50.0
+    sa_floor: float = 0.05
+    start_self_margin_m: float = 0.03
+    start_joint_margin_rad: float = 0.15
+    start_sphere_margin_m: float = 0.05
+    start_mi_margin: float = 0.01
+    start_in_safe_set: bool = True
+    min_target_distance_m: float = 0.15
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` for values out of range."""
+        if not isinstance(self.episodes, int) or self.episodes < 1:
+            raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
+        if not self.duration_s > 0 or not math.isfinite(self.duration_s):
+            raise ConfigError(f"--duration must be > 0 s, got {self.duration_s}")
+        if self.duration_s <= self.quiet_s:
+            raise ConfigError(f"--duration must exceed the push-free tail of {self.quiet_s} s, "
+                              f"got {self.duration_s}")
+        if self.workers < 1:
+            raise ConfigError(f"--workers must be >= 1, got {self.workers}")
+        if self.log_every < 1:
+            raise ConfigError(f"log_every must be >= 1, got {self.log_every}")
+        if self.plant not in ("mujoco", "pinocchio"):
+            raise ConfigError(f"unknown plant {self.plant!r}; choose mujoco or pinocchio")
+        for name in ("n_spheres", "sphere_radius_m", "push_force_N", "n_pushes",
+                     "push_length_s"):
+            lo, hi = getattr(self, name)
+            if lo > hi or lo < 0:
+                raise ConfigError(f"{name} must be (min, max) with 0 <= min <= max, got "
+                                  f"{(lo, hi)}")
+
+    def model_paths(self) -> dict[str, Path]:
+        """{"sca": path, "jsdf": path} of the model files the episodes use."""
+        d = Path(self.model_dir)
+        return {"sca": Path(self.sca_model) if self.sca_model else d / MODEL_FILES["sca"],
+                "jsdf": Path(self.jsdf_model) if self.jsdf_model else d / MODEL_FILES["jsdf"]}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in dataclasses.fields(self)}
+
+    def fingerprint(self, model_sha256: dict[str, str]) -> dict[str, Any]:
+        """What must match for two runs to share an output folder: every field but
+        ``episodes``, ``workers`` and the model paths (their contents count, by sha256)."""
+        d = self.to_dict()
+        for k in ("episodes", "workers", "model_dir", "sca_model", "jsdf_model"):
+            d.pop(k)
+        from boundary_learn._version import __version__
+
+        d["model_sha256"] = dict(model_sha256)
+        d["boundary_learn_version"] = __version__
+        return d
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One drawn episode.
+
+    Attributes:
+        index: episode index in the campaign.
+        seed: the campaign seed (the episode draws from ``SeedSequence([seed, index])``).
+        kind: target kind (one of :data:`TARGET_KINDS`).
+        scenario: what :func:`~boundary_learn.simulation.runner.simulate` runs.
+        start_self_distance_m: exact self distance of q₀ (m).
+        start_min_sphere_clearance_m: exact clearance of q₀ to the spheres (m; None: none).
+        start_manipulability: MI(q₀) (m³).
+        start_draws: start poses drawn until one was accepted.
+    """
+
+    index: int
+    seed: int
+    kind: str
+    scenario: Scenario
+    start_self_distance_m: float
+    start_min_sphere_clearance_m: float | None
+    start_manipulability: float
+    start_draws: int
+
+    def describe(self) -> dict[str, Any]:
+        s = self.scenario
+        return {
+            "index": self.index, "seed": self.seed, "kind": self.kind,
+            "q0_rad": list(s.q0), "x_star_m": list(s.x_star),
+            "spheres": [{"centre_m": list(c), "radius_m": r} for c, r in s.obstacles],
+            "pushes": [{"start_s": p.start, "end_s": p.end, "force_N": list(p.force)}
+                       for p in s.forces.pulses],
+            "start_self_distance_m": self.start_self_distance_m,
+            "start_min_sphere_clearance_m": self.start_min_sphere_clearance_m,
+            "start_manipulability": self.start_manipulability,
+            "start_draws": self.start_draws,
+        }
+
+
+# --------------------------------------------------------------------------- per-process tools
+@dataclass
+class _Tools:
+    robot: Any
+    gt: Any
+    dyn: Any
+    limits: Any
+    sca: Any = None
+    model_dir: Path | None = None
+    runner_has_step_checks: bool | None = None
+
+
+_TOOLS: dict[str, _Tools] = {}
+
+
+def _tools(model_dir: Path | None) -> _Tools:
+    """Robot, exact geometry, dynamics and the SCA model, built once per process."""
+    key = str(model_dir)
+    if key not in _TOOLS:
+        from boundary_learn.control import PinocchioDynamics
+        from boundary_learn.robot import RobotModel
+        from boundary_learn.robot.limits import ArmLimits
+        from boundary_learn.simulation.ground_truth import GroundTruth
+
+        robot = RobotModel.from_preset("panda")
+        sca = None
+        if model_dir is not None:
+            from boundary_learn.simulation.models import load_models
+
+            sca, _ = load_models(model_dir, robot, sca=True, jsdf=False)
+        _TOOLS[key] = _Tools(robot, GroundTruth(robot), PinocchioDynamics.from_robot(robot),
+                             ArmLimits.for_robot(robot), sca, model_dir)
+    return _TOOLS[key]
+
+
+# --------------------------------------------------------------------------- drawing episodes
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return np.asarray(v / np.linalg.norm(v))
+
+
+def _workspace_point(rng: np.random.Generator) -> np.ndarray:
+    """A point the Panda can reach: 0.3–0.75 m from the shoulder (z = 0.333 m), z ≥ 0.1 m."""
+    shoulder = np.array([0.0, 0.0, 0.333])
+    while True:
+        p = shoulder + _unit(rng) * rng.uniform(0.3, 0.75)
+        if p[2] >= 0.1:
+            return p
+
+
+def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
+                  ) -> tuple[np.ndarray, float, float, int]:
+    from boundary_learn.control import manipulability
+
+    lo = np.asarray(tools.robot.lower, dtype=float) + cfg.start_joint_margin_rad
+    hi = np.asarray(tools.robot.upper, dtype=float) - cfg.start_joint_margin_rad
+    eps_sca = max(float(getattr(tools.sca, "margin", 0.0)), 0.0) if tools.sca else 0.0
+    for draws in range(1, 100_001):
+        q = rng.uniform(lo, hi)
+        mi = manipulability(tools.dyn.frame_jacobian(q)[:3])
+        if mi < cfg.sa_floor + cfg.start_mi_margin:
+            continue
+        sd = float(tools.gt.self_distance(q)[0])
+        if sd <= cfg.start_self_margin_m:
+            continue
+        if cfg.start_in_safe_set and tools.sca is not None:
+            if float(np.asarray(tools.sca.value(q)).reshape(-1)[0]) - eps_sca <= 0:
+                continue
+        return q, sd, mi, draws
+    raise RuntimeError("no admissible start pose in 100 000 draws")  # pragma: no cover
+
+
+def _sphere_ok(c: np.ndarray, r: float, q0: np.ndarray, cfg: CampaignConfig,
+               tools: _Tools) -> float | None:
+    """Exact min clearance of the start pose to sphere (c, r), or None if below the margin."""
+    clr = float(tools.gt.obstacle_clearance(q0, [(c, r)]).min())
+    return clr if clr > cfg.start_sphere_margin_m else None
+
+
+def make_episode(config: CampaignConfig, index: int, *, model_dir: str | Path | None = None
+                 ) -> Episode:
+    """Draw episode ``index`` of the campaign (deterministic in (config, model files, index)).
+
+    ``model_dir``: folder with the models under their standard names (default: the config's);
+    only the SCA model is used here (start poses inside its safe set).
+    """
+    mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
+    return _draw(config, index, _tools(mdir if config.start_in_safe_set else None))
+
+
+def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+    kind = TARGET_KINDS[int(rng.integers(len(TARGET_KINDS)))]
+    q0, sd0, mi0, draws = _sample_start(cfg, tools, rng)
+    x0 = np.asarray(tools.dyn.frame_position(q0), dtype=float)
+    n_sph = int(rng.integers(cfg.n_spheres[0], cfg.n_spheres[1] + 1))
+    if kind == "behind_sphere":
+        n_sph = max(n_sph, 1)
+    spheres: list[tuple[np.ndarray, float]] = []
+    clearances: list[float] = []
+    x_star: np.ndarray | None = None
+    for _ in range(200):  # target (and the first sphere for behind_sphere)
+        if kind == "inside_body":
+            x_star = np.array([rng.uniform(-0.12, 0.12), rng.uniform(-0.12, 0.12),
+                               rng.uniform(0.1, 0.55)])
+        elif kind == "workspace":
+            x_star = _workspace_point(rng)
+        else:
+            r = float(rng.uniform(*cfg.sphere_radius_m))
+            d = _workspace_point(rng) - x0
+            d /= max(float(np.linalg.norm(d)), 1e-9)
+            c = x0 + d * (r + rng.uniform(0.08, 0.25))
+            clr = _sphere_ok(c, r, q0, cfg, tools)
+            if clr is None:
+                continue
+            x_star = c + d * (r + rng.uniform(0.05, 0.2))
+            spheres.append((c, r))
+            clearances.append(clr)
+        if float(np.linalg.norm(x_star - x0)) >= cfg.min_target_distance_m:
+            break
+        spheres.clear()
+        clearances.clear()
+    else:  # pragma: no cover - the draws above succeed in a few tries
+        raise RuntimeError(f"episode {index}: no target after 200 draws")
+    assert x_star is not None
+    for _ in range(200):  # the remaining spheres, near the straight path x0 → x*
+        if len(spheres) >= n_sph:
+            break
+        r = float(rng.uniform(*cfg.sphere_radius_m))
+        c = x0 + rng.uniform(0.3, 0.8) * (x_star - x0) + rng.normal(scale=0.05, size=3)
+        clr = _sphere_ok(c, r, q0, cfg, tools)
+        if clr is not None:
+            spheres.append((c, r))
+            clearances.append(clr)
+    # pushes: all over before the quiet tail
+    push_end = cfg.duration_s - cfg.quiet_s
+    pulses: list[ForcePulse] = []
+    for _ in range(int(rng.integers(cfg.n_pushes[0], cfg.n_pushes[1] + 1))):
+        start = float(rng.uniform(min(cfg.push_start_s, push_end), push_end))
+        end = min(start + float(rng.uniform(*cfg.push_length_s)), push_end)
+        f = _unit(rng) * rng.uniform(*cfg.push_force_N)
+        if end > start:
+            pulses.append(ForcePulse(start, end, (float(f[0]), float(f[1]), float(f[2]))))
+    pulses.sort(key=lambda p: p.start)
+    sc = Scenario(
+        name=f"campaign-{index:04d}",
+        description=f"campaign seed {cfg.seed} episode {index}: target {kind}, "
+                    f"{len(spheres)} sphere(s), {len(pulses)} push(es)",
+        duration_s=float(cfg.duration_s),
+        x_star=(float(x_star[0]), float(x_star[1]), float(x_star[2])),
+        ds_gain=cfg.ds_gain,
+        max_speed=cfg.max_speed,
+        damping=cfg.damping,
+        obstacles=tuple(((float(c[0]), float(c[1]), float(c[2])), float(r))
+                        for c, r in spheres),
+        forces=ForceSchedule(tuple(pulses)),
+        constraints=frozenset(CONSTRAINTS),
+        q0=tuple(float(v) for v in q0),
+        sa_floor=cfg.sa_floor,
+        quick_duration_s=float(cfg.duration_s),
+    )
+    return Episode(index, cfg.seed, kind, sc, sd0,
+                   float(min(clearances)) if clearances else None, float(mi0), draws)
+
+
+# --------------------------------------------------------------------------- per-step truth
+def _runner_has_step_checks(tools: _Tools, plant: str) -> bool:
+    """Does this ``simulate()`` compute the per-step truth keys? (probed with a 2-ms run)."""
+    if tools.runner_has_step_checks is None:
+        from boundary_learn.simulation.runner import simulate
+
+        probe = Scenario(name="probe", description="", duration_s=0.002,
+                         x_star=(0.3, 0.0, 0.5))
+        m = simulate(probe, plant=plant, robot=tools.robot, ground_truth=tools.gt).metrics
+        tools.runner_has_step_checks = all(k in m for k in STEP_METRIC_KEYS)
+    return bool(tools.runner_has_step_checks)
+
+
+def _truth_from_log(log: dict[str, np.ndarray], tools: _Tools, dt: float) -> dict[str, Any]:
+    """The per-step truth keys from a 1-ms log, for a ``simulate()`` that does not compute them
+    (older runners: used to measure the controller before the per-step checks landed). Same
+    definitions as the runner's ``arm_limit_checks``: acceleration from successive q̇, torque
+    rate from successive commands with gravity G(q₀) held before the first one."""
+    q, dq = np.asarray(log["q"]), np.asarray(log["dq"])
+    tau = np.asarray(log["tau"])[:-1]  # the final row is the state after the last command
+    lim, robot = tools.limits, tools.robot
+    lo, hi = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
+    hold = tools.dyn.compute(q[0], np.zeros_like(q[0])).G
+    one = 1.0 + 1e-9
+    speed = np.abs(dq) / lim.velocity
+    acc = np.abs(np.diff(dq, axis=0)) / dt / lim.acceleration
+    trq = np.abs(tau) / lim.torque
+    rate = np.abs(np.diff(np.vstack((hold[None, :], tau)), axis=0)) / dt
+    rate_ratio = rate / lim.torque_rate
+    tol = 1e-9 * np.maximum(1.0, np.abs(hi - lo))
+    kinds = {
+        "position": ((q < lo - tol) | (q > hi + tol)).any(axis=1),
+        "velocity": (speed > one).any(axis=1),
+        "acceleration": np.r_[False, (acc > one).any(axis=1)],
+        "torque": np.r_[(trq > one).any(axis=1), False],
+        "torque_rate": np.r_[(rate_ratio > one).any(axis=1), False],
+    }
+    any_bad = np.zeros(q.shape[0], bool)
+    for v in kinds.values():
+        any_bad |= v
+    t = np.asarray(log["t"])
+    fb = np.asarray(log["fallback"][:-1], dtype=int)
+    levels = {str(int(lv)): int((fb == lv).sum()) for lv in np.unique(fb) if lv > 0}
+    pen = 0
+    if "obstacle_clearance" in log:
+        pen = int((np.asarray(log["obstacle_clearance"]).min(axis=1) < 0).sum())
+    win = max(1, round(1.0 / dt))
+    return {
+        "max_joint_speed_ratio": float(speed.max()),
+        "max_joint_acceleration_ratio": float(acc.max()) if acc.size else 0.0,
+        "max_torque_ratio": float(trq.max()) if trq.size else 0.0,
+        "max_torque_rate_Nm_s": float(rate.max()) if rate.size else 0.0,
+        "max_torque_rate_ratio": float(rate_ratio.max()) if rate.size else 0.0,
+        "reflex_steps": int(any_bad.sum()),
+        "reflex_steps_by_kind": {k: int(v.sum()) for k, v in kinds.items()},
+        "true_self_collision_steps": int((np.asarray(log["self_distance"]) < 0).sum()),
+        "true_sphere_penetration_steps": pen,
+        "settled": bool(t.size and np.all(np.linalg.norm(dq[-win:], axis=1) < 0.05)),
+        "fallback_steps_by_level": levels,
+        "qp_fallback_steps": int((fb > 0).sum()),
+    }
+
+
+def _thin(log: dict[str, np.ndarray], every: int) -> dict[str, np.ndarray]:
+    n = len(log["t"])
+    idx = np.arange(0, n, every)
+    if idx[-1] != n - 1:
+        idx = np.append(idx, n - 1)
+    return {k: (np.asarray(v)[idx] if np.ndim(v) and len(v) == n else np.asarray(v))
+            for k, v in log.items()}
+
+
+def _flags(m: dict[str, Any]) -> dict[str, bool]:
+    """Per-episode violation flags from the metrics (one source: simulate()'s keys)."""
+    rk = m.get("reflex_steps_by_kind") or {}
+    clr = m.get("true_min_obstacle_clearance_m")
+    return {
+        "true_self_collision": int(m["true_self_collision_steps"]) > 0,
+        "sphere_penetration": int(m.get("true_sphere_penetration_steps") or 0) > 0
+        or (clr is not None and clr < 0),
+        "joint_limit_violation": int(rk.get("position", 0)) > 0
+        or int(m.get("joint_limit_violations") or 0) > 0,
+        "velocity_limit_violation": float(m["max_joint_speed_ratio"]) > 1.0,
+        "acceleration_limit_violation": float(m["max_joint_acceleration_ratio"]) > 1.0,
+        "torque_limit_violation": float(m["max_torque_ratio"]) > 1.0 + 1e-9,
+        "torque_rate_violation": float(m["max_torque_rate_ratio"]) > 1.0 + 1e-9,
+        "reflex": int(m["reflex_steps"]) > 0,
+        "settled": bool(m["settled"]),
+        "fallback": int(m["qp_fallback_steps"]) > 0,
+    }
+
+
+#: Per-episode numbers copied into campaign.json's episode list (and used by the report).
+SUMMARY_KEYS = (
+    "steps", "true_min_self_distance_m", "true_self_collision_steps",
+    "true_min_obstacle_clearance_m", "true_sphere_penetration_steps",
+    "min_joint_limit_margin_rad", "max_joint_speed_ratio", "max_joint_acceleration_ratio",
+    "max_torque_ratio", "max_torque_rate_Nm_s", "max_torque_rate_ratio", "reflex_steps",
+    "reflex_steps_by_kind", "settled", "qp_fallback_steps", "fallback_steps_by_level",
+    "final_position_error_m", "min_manipulability",
+)
+
+
+def episode_dir(out: str | Path, index: int) -> Path:
+    """``out/episode-NNNN``."""
+    return Path(out) / f"episode-{index:04d}"
+
+
+def run_episode(config: CampaignConfig, index: int, out: str | Path | None = None,
+                *, model_dir: str | Path | None = None) -> dict[str, Any]:
+    """Draw and simulate episode ``index``; return its metrics (and write
+    ``out/episode-NNNN/{log.npz, metrics.json}`` when ``out`` is given).
+
+    Args:
+        config: the campaign.
+        index: episode index (≥ 0).
+        out: campaign folder, or None to write nothing.
+        model_dir: folder holding the models under their standard names (default: the
+            config's; :func:`run_campaign` passes its ``out/models`` copy).
+    """
+    from boundary_learn.simulation.output import _jsonable
+    from boundary_learn.simulation.runner import simulate
+
+    t0 = time.perf_counter()
+    mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
+    tools = _tools(mdir if config.start_in_safe_set else None)
+    ep = _draw(config, index, tools)
+    step_checks = _runner_has_step_checks(tools, config.plant)
+    res = simulate(ep.scenario, model_dir=mdir, plant=config.plant,
+                   log_every=config.log_every if step_checks else 1,
+                   robot=tools.robot, ground_truth=tools.gt)
+    metrics = dict(res.metrics)
+    log = res.log
+    if step_checks:
+        metrics["truth_source"] = "simulate() per-step metrics"
+    else:
+        for k, v in _truth_from_log(log, tools, DT).items():
+            metrics[k] = v  # every step, not only the logged ones
+        metrics["truth_source"] = "1-ms log (runner without per-step metrics)"
+        log = _thin(log, config.log_every)
+        metrics["log_period_s"] = config.log_every * DT
+    metrics["episode"] = ep.describe()
+    metrics["flags"] = _flags(metrics)
+    metrics["arm_limits"] = tools.limits.to_dict()
+    metrics["wall_s"] = time.perf_counter() - t0
+    metrics = _jsonable(metrics)
+    if out is not None:
+        d = episode_dir(out, index)
+        d.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(d / "log.npz", **log)  # type: ignore[arg-type]
+        tmp = d / ".metrics.json.tmp"
+        tmp.write_text(json.dumps(metrics, indent=2) + "\n")
+        os.replace(tmp, d / "metrics.json")  # written last: marks the episode finished
+    return metrics
+
+
+def _config_model_dir(config: CampaignConfig) -> Path:
+    """A folder holding the config's SCA and JSDF files under their standard names."""
+    p = config.model_paths()
+    if p["sca"].parent == p["jsdf"].parent and p["sca"].name == MODEL_FILES["sca"] \
+            and p["jsdf"].name == MODEL_FILES["jsdf"]:
+        return p["sca"].parent
+    h = hashlib.sha256((_sha256(p["sca"]) + _sha256(p["jsdf"])).encode()).hexdigest()[:16]
+    d = Path(os.environ.get("TMPDIR", "/tmp")) / f"boundary_learn_campaign_models_{h}"
+    _copy_models(p, d)
+    return d
+
+
+# --------------------------------------------------------------------------- the campaign
+def _sha256(p: Path) -> str:
+    h = hashlib.sha256()
+    with open(p, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _copy_models(paths: dict[str, Path], dst: Path) -> None:
+    dst.mkdir(parents=True, exist_ok=True)
+    for which, p in paths.items():
+        target = dst / MODEL_FILES[which]
+        if target.is_file() and _sha256(target) == _sha256(p):
+            continue
+        tmp = dst / f".{MODEL_FILES[which]}.{os.getpid()}.tmp"
+        shutil.copyfile(p, tmp)
+        os.replace(tmp, target)
+
+
+def _check_models(config: CampaignConfig) -> dict[str, Path]:
+    """The model files, checked to exist and to be the Panda's (user errors otherwise)."""
+    from boundary_learn import load_model
+    from boundary_learn.robot import RobotModel
+
+    paths = config.model_paths()
+    robot = RobotModel.from_preset("panda")
+    for which, p in paths.items():
+        if not p.is_file():
+            hint = (f"--{which}-model" if getattr(config, f"{which}_model") else "--model-dir")
+            raise ModelNotFoundError(f"model file {p} not found (the campaign needs the "
+                                     f"{which.upper()} model); check {hint}")
+        m = load_model(p, robot=robot, joint_names=list(robot.joint_names))
+        if getattr(m, "kind", which) != which:
+            raise ConfigError(f"{p} holds a {m.kind!r} model, expected {which!r}")
+    return paths
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return os.cpu_count() or 1
+
+
+def _prepare_out(out: Path, fingerprint: dict[str, Any], force: bool) -> None:
+    cj = out / "campaign.json"
+    if out.exists() and any(out.iterdir()):
+        if cj.is_file():
+            try:
+                old = json.loads(cj.read_text()).get("fingerprint")
+            except (OSError, ValueError):
+                old = None
+            if old == json.loads(json.dumps(fingerprint)):
+                return
+            what = "a campaign made with another configuration or other models"
+        else:
+            what = "files that are not a campaign"
+        if not force:
+            raise CampaignMismatchError(
+                f"{out} holds {what}; use another --out, or --force to delete it and start over")
+        if cj.is_file():
+            for p in out.glob("episode-*"):
+                if p.is_dir():
+                    shutil.rmtree(p)
+            for p in (out / "models", out / "figures"):
+                if p.is_dir():
+                    shutil.rmtree(p)
+            cj.unlink()
+        else:
+            raise CampaignMismatchError(
+                f"{out} holds {what}; --force only replaces a campaign folder, choose another "
+                "--out")
+    out.mkdir(parents=True, exist_ok=True)
+
+
+def _finished(out: Path, index: int) -> bool:
+    return (episode_dir(out, index) / "metrics.json").is_file()
+
+
+def _worker(config: CampaignConfig, index: int, out: str, model_dir: str
+            ) -> tuple[int, dict[str, Any]]:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return index, run_episode(config, index, out, model_dir=model_dir)
+
+
+def _summary(m: dict[str, Any]) -> dict[str, Any]:
+    ep = m["episode"]
+    s: dict[str, Any] = {"index": ep["index"], "kind": ep["kind"],
+                         "spheres": len(ep["spheres"]),
+                         "max_push_N": max((float(np.linalg.norm(p["force_N"]))
+                                            for p in ep["pushes"]), default=0.0)}
+    s.update({k: m.get(k) for k in SUMMARY_KEYS})
+    s["flags"] = m["flags"]
+    s["wall_s"] = m.get("wall_s")
+    return s
+
+
+def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Campaign totals from per-episode summaries (see :data:`AGGREGATE_KEYS`)."""
+    def count(flag: str) -> int:
+        return sum(bool(s["flags"][flag]) for s in summaries)
+
+    steps = sum(int(s["steps"]) for s in summaries)
+    fb = sum(int(s["qp_fallback_steps"]) for s in summaries)
+    n = len(summaries)
+
+    def worst(key: str, lowest: bool) -> dict[str, Any] | None:
+        vals = [(s[key], s["index"]) for s in summaries if s.get(key) is not None]
+        if not vals:
+            return None
+        v, i = (min if lowest else max)(vals)
+        return {"value": v, "episode": i}
+
+    by_kind: dict[str, int] = {}
+    for s in summaries:
+        for k, v in (s.get("reflex_steps_by_kind") or {}).items():
+            by_kind[k] = by_kind.get(k, 0) + (int(v) > 0)
+    return {
+        "episodes": n,
+        "true_self_collision_episodes": count("true_self_collision"),
+        "sphere_penetration_episodes": count("sphere_penetration"),
+        "joint_limit_violation_episodes": count("joint_limit_violation"),
+        "velocity_limit_violation_episodes": count("velocity_limit_violation"),
+        "acceleration_limit_violation_episodes": count("acceleration_limit_violation"),
+        "torque_limit_violation_episodes": count("torque_limit_violation"),
+        "torque_rate_violation_episodes": count("torque_rate_violation"),
+        "reflex_episodes": count("reflex"),
+        "reflex_episodes_by_kind": by_kind,
+        "settled_episodes": count("settled"),
+        "settled_fraction": count("settled") / n if n else None,
+        "fallback_episodes": count("fallback"),
+        "fallback_steps": fb,
+        "steps": steps,
+        "fallback_step_fraction": fb / steps if steps else None,
+        "worst": {
+            "min_self_distance_m": worst("true_min_self_distance_m", True),
+            "min_sphere_clearance_m": worst("true_min_obstacle_clearance_m", True),
+            "min_joint_limit_margin_rad": worst("min_joint_limit_margin_rad", True),
+            "max_joint_speed_ratio": worst("max_joint_speed_ratio", False),
+            "max_joint_acceleration_ratio": worst("max_joint_acceleration_ratio", False),
+            "max_torque_ratio": worst("max_torque_ratio", False),
+            "max_torque_rate_Nm_s": worst("max_torque_rate_Nm_s", False),
+            "max_final_position_error_m": worst("final_position_error_m", False),
+        },
+    }
+
+
+def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False,
+                 progress: Callable[[int, int, dict[str, Any] | None], None] | None = None
+                 ) -> dict[str, Any]:
+    """Run (or resume) a campaign into ``out``; return ``campaign.json``'s content.
+
+    Args:
+        config: what to draw and run (validated here).
+        out: campaign folder (created). Finished episodes in it are kept and skipped.
+        force: delete a different campaign found in ``out`` instead of refusing.
+        progress: called as ``progress(done, total, episode_summary)`` once before the first
+            episode (summary None) and after each finished one.
+
+    Raises:
+        ConfigError: bad values. ModelNotFoundError / RobotMismatchError: model files.
+        CampaignMismatchError: ``out`` holds another campaign (and not ``force``).
+    """
+    config.validate()
+    out = Path(out)
+    paths = _check_models(config)
+    sha = {k: _sha256(p) for k, p in paths.items()}
+    fp = config.fingerprint(sha)
+    _prepare_out(out, fp, force)
+    _copy_models(paths, out / "models")
+    model_dir = out / "models"
+    t0 = time.perf_counter()
+    header = {"config": config.to_dict(), "fingerprint": fp, "status": "running",
+              "models": {k: str(p) for k, p in paths.items()}}
+    _write_json(out / "campaign.json", header)
+    todo = [i for i in range(config.episodes) if not _finished(out, i)]
+    done = config.episodes - len(todo)
+    if progress:
+        progress(done, config.episodes, None)
+    workers = max(1, min(config.workers, usable_cpus(), len(todo) or 1))
+    if workers == 1 or len(todo) <= 1:
+        for i in todo:
+            m = run_episode(config, i, out, model_dir=model_dir)
+            done += 1
+            if progress:
+                progress(done, config.episodes, _summary(m))
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(_worker, config, i, str(out), str(model_dir)) for i in todo]
+            for fu in as_completed(futs):
+                _, m = fu.result()
+                done += 1
+                if progress:
+                    progress(done, config.episodes, _summary(m))
+    summaries = [_summary(json.loads((episode_dir(out, i) / "metrics.json").read_text()))
+                 for i in range(config.episodes)]
+    agg = aggregate(summaries)
+    result = dict(header, status="finished", seed=config.seed, aggregate=agg,
+                  episodes=summaries, workers_used=workers, ran_episodes=len(todo),
+                  runtime_s=time.perf_counter() - t0,
+                  truth_source=sorted({json.loads((episode_dir(out, i) / "metrics.json")
+                                                  .read_text())["truth_source"]
+                                       for i in range(config.episodes)}))
+    _write_json(out / "campaign.json", result)
+    return result
+
+
+def _write_json(p: Path, obj: Any) -> None:
+    from boundary_learn.simulation.output import _jsonable
+
+    tmp = p.with_name(f".{p.name}.tmp")
+    tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
+    os.replace(tmp, p)

@@ -1,0 +1,123 @@
+"""``boundary-learn campaign``: a seeded randomized safety campaign (all constraints on, exact
+geometry and the real arm's limits checked on every 1-ms step)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from boundary_learn_cli._common import console, err_console, guard, print_json
+
+
+@guard
+def campaign(
+    episodes: Annotated[int, typer.Option("--episodes", help="Number of episodes (>= 1).")],
+    out: Annotated[Path, typer.Option("--out", help="Campaign folder (created; resumable).")],
+    seed: Annotated[int, typer.Option("--seed", help="Campaign seed; episode i draws from "
+                                                     "numpy's SeedSequence of (seed, i).")] = 0,
+    model_dir: Annotated[
+        Path, typer.Option("--model-dir", help="Folder with panda_sca.npz / panda_jsdf.npz.")
+    ] = Path("models"),
+    sca_model: Annotated[
+        Path | None, typer.Option("--sca-model", help="SCA model file (overrides --model-dir's).")
+    ] = None,
+    jsdf_model: Annotated[
+        Path | None,
+        typer.Option("--jsdf-model", help="JSDF model file (overrides --model-dir's)."),
+    ] = None,
+    duration: Annotated[
+        float, typer.Option("--duration", help="Simulated time per episode (s).")
+    ] = 4.0,
+    workers: Annotated[
+        int, typer.Option("--workers", help="Parallel episode processes (capped at the cores).")
+    ] = 1,
+    plant: Annotated[str, typer.Option("--plant", help="mujoco (default) | pinocchio.")] = (
+        "mujoco"
+    ),
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON object (the aggregate), no progress.")
+    ] = False,
+    force: Annotated[
+        bool, typer.Option("--force", help="Delete a different campaign found in --out.")
+    ] = False,
+) -> None:
+    """Run (or resume) a randomized safety campaign; write DIR/episode-NNNN/{log.npz,
+    metrics.json} and DIR/campaign.json. Rerunning the same command skips finished episodes."""
+    from boundary_learn.simulation.campaign import CampaignConfig, run_campaign, usable_cpus
+
+    cfg = CampaignConfig(
+        episodes=episodes, seed=seed, duration_s=duration, model_dir=str(model_dir),
+        sca_model=str(sca_model) if sca_model is not None else None,
+        jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
+        plant=plant, workers=workers,
+    )
+    cfg.validate()
+    if workers > usable_cpus() and not as_json:
+        err_console.print(f"note: --workers {workers} capped at the {usable_cpus()} usable "
+                          "cores", highlight=False)
+    if as_json:
+        result = run_campaign(cfg, out, force=force)
+        print_json(dict(result["aggregate"], out=str(out), seed=seed,
+                        runtime_s=result["runtime_s"], ran_episodes=result["ran_episodes"]))
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    counts = {"bad": 0}
+    bar = Progress(TextColumn("campaign"), BarColumn(), MofNCompleteColumn(),
+                   TimeElapsedColumn(), TimeRemainingColumn(), TextColumn("{task.description}"),
+                   console=console)
+    task = bar.add_task("", total=episodes, start=False)
+
+    def progress(done: int, total: int, s: dict[str, Any] | None) -> None:
+        if s is None:  # the folder and models are checked: show the bar from now on
+            bar.start()
+            bar.start_task(task)
+        else:
+            f = s["flags"]
+            counts["bad"] += bool(f["true_self_collision"] or f["sphere_penetration"]
+                                  or f["joint_limit_violation"]
+                                  or f["velocity_limit_violation"]
+                                  or f["torque_rate_violation"])
+        bar.update(task, completed=done,
+                   description=f"episodes with a violation: {counts['bad']}")
+
+    try:
+        result = run_campaign(cfg, out, force=force, progress=progress)
+    finally:
+        bar.stop()
+    a = result["aggregate"]
+    w = a["worst"]
+
+    def wv(key: str, fmt: str) -> str:
+        v = w.get(key)
+        return "–" if v is None else f"{format(v['value'], fmt)} (episode {v['episode']})"
+
+    n = a["episodes"]
+    lines = [
+        f"{n} episodes ({result['ran_episodes']} run now, {result['runtime_s']:.0f} s), "
+        f"seed {seed}: {out / 'campaign.json'}",
+        f"  self-collision episodes      {a['true_self_collision_episodes']}/{n}",
+        f"  sphere penetration episodes  {a['sphere_penetration_episodes']}/{n}",
+        f"  joint-limit violations       {a['joint_limit_violation_episodes']}/{n}",
+        f"  velocity-limit violations    {a['velocity_limit_violation_episodes']}/{n}",
+        f"  torque-rate violations       {a['torque_rate_violation_episodes']}/{n}",
+        f"  reflex episodes (any limit)  {a['reflex_episodes']}/{n}",
+        f"  settled                      {a['settled_episodes']}/{n}",
+        f"  fallback steps               {a['fallback_steps']}/{a['steps']} "
+        f"({100 * (a['fallback_step_fraction'] or 0):.3f} %)",
+        f"  worst: min self distance {wv('min_self_distance_m', '.4f')} m, min sphere "
+        f"clearance {wv('min_sphere_clearance_m', '.4f')} m, max speed ratio "
+        f"{wv('max_joint_speed_ratio', '.2f')}, max torque rate "
+        f"{wv('max_torque_rate_Nm_s', '.0f')} N·m/s",
+    ]
+    for line in lines:
+        console.print(line, highlight=False)
