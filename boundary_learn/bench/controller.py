@@ -60,6 +60,7 @@ from boundary_learn.control import (
     TanhMLPSCA,
     panda_controller,
 )
+from boundary_learn.robot.limits import ArmLimits
 
 __all__ = ["run"]
 
@@ -135,44 +136,48 @@ class _CvxpyQP:
         self.cp = cp
         n, ms = prob.n, prob.n_soft
         mh = prob.hard_rows.stop
-        d = prob.command.Jpinv_T.shape[0]
         self.n, self.ms, self.mh = n, ms, mh
         self.tau = cp.Variable(n)
         self.delta = cp.Variable(ms)
-        self.Jw = cp.Parameter((d, n))
-        self.Jw_ref = cp.Parameter(d)
-        self.tau_ref = cp.Parameter(n)
+        # torque block of the objective (τ − τ_ref)ᵀQ(τ − τ_ref) = ‖W(τ − τ_ref)‖², Q = WᵀW
+        self.W = cp.Parameter((n, n))
+        self.W_ref = cp.Parameter(n)
+        self.lb = cp.Parameter(n)
+        self.ub = cp.Parameter(n)
         self.Ah = cp.Parameter((mh, n))
         self.bh = cp.Parameter(mh)
         self.As = cp.Parameter((ms, n))
         self.bs = cp.Parameter(ms)
         sw = np.sqrt(np.diag(prob.P)[n:] / 2.0)
         obj = (
-            cp.sum_squares(self.Jw @ self.tau - self.Jw_ref)
-            + cfg.w_joint * cp.sum_squares(self.tau - self.tau_ref)
+            cp.sum_squares(self.W @ self.tau - self.W_ref)
             + cp.sum_squares(cp.multiply(sw, self.delta))
         )
         cons = [
             self.Ah @ self.tau <= self.bh,
             self.As @ self.tau - self.delta <= self.bs,
             self.delta >= 0,
-            self.tau >= prob.lb[:n],
-            self.tau <= prob.ub[:n],
+            self.tau >= self.lb,
+            self.tau <= self.ub,
         ]
         self.problem = cp.Problem(cp.Minimize(obj), cons)
         if not self.problem.is_dpp():  # pragma: no cover
             raise RuntimeError("CVXPY baseline is not DPP")
         self.solver = solver
-        self.w_task = cfg.w_task
-        self.w_joint = cfg.w_joint
         self.sw = sw
 
-    def solve(self, prob: QPProblem) -> np.ndarray:
+    @staticmethod
+    def _w(prob: QPProblem) -> np.ndarray:
+        """W with WᵀW = Q_tau (upper Cholesky factor)."""
+        return np.linalg.cholesky(prob.Q_tau).T
+
+    def solve(self, prob: QPProblem, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        """Solve with τ in ``box`` (this step's torque ∩ torque-rate box)."""
         n, mh = self.n, self.mh
-        jw = np.sqrt(self.w_task) * prob.command.Jpinv_T
-        self.Jw.value = jw
-        self.Jw_ref.value = jw @ prob.command.tau_ref
-        self.tau_ref.value = prob.command.tau_ref
+        W = self._w(prob)
+        self.W.value = W
+        self.W_ref.value = W @ prob.command.tau_ref
+        self.lb.value, self.ub.value = box
         self.Ah.value = prob.A[:mh, :n]
         self.bh.value = prob.b[:mh]
         self.As.value = prob.A[mh:, :n]
@@ -182,23 +187,22 @@ class _CvxpyQP:
             raise RuntimeError(f"CVXPY/{self.solver}: {self.problem.status}")
         return np.asarray(self.tau.value)
 
-    def solve_rebuilt(self, prob: QPProblem) -> np.ndarray:
+    def solve_rebuilt(self, prob: QPProblem, box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         """Build a fresh, parameter-free CVXPY problem for this state and solve it."""
         cp = self.cp
         n, mh = self.n, self.mh
         tau, delta = cp.Variable(n), cp.Variable(self.ms)
-        jw = np.sqrt(self.w_task) * prob.command.Jpinv_T
+        W = self._w(prob)
         obj = (
-            cp.sum_squares(jw @ tau - jw @ prob.command.tau_ref)
-            + self.w_joint * cp.sum_squares(tau - prob.command.tau_ref)
+            cp.sum_squares(W @ tau - W @ prob.command.tau_ref)
             + cp.sum_squares(cp.multiply(self.sw, delta))
         )
         cons = [
             prob.A[:mh, :n] @ tau <= prob.b[:mh],
             prob.A[mh:, :n] @ tau - delta <= prob.b[mh:],
             delta >= 0,
-            tau >= prob.lb[:n],
-            tau <= prob.ub[:n],
+            tau >= box[0],
+            tau <= box[1],
         ]
         p = cp.Problem(cp.Minimize(obj), cons)
         p.solve(solver=self.solver)
@@ -251,7 +255,8 @@ def _closed_loop(
             if diag.fallback_level != 0:
                 out["not_level0"] += 1
             elif len(out["recorded"]) < n_record:
-                out["recorded"].append((q.copy(), dq.copy(), tau.copy()))
+                lo, hi = diag._tau_bounds
+                out["recorded"].append((q.copy(), dq.copy(), tau.copy(), lo.copy(), hi.copy()))
         ddq = dyn.forward_dynamics(q, dq, tau)
         dq = dq + dt * ddq
         q = q + dt * dq
@@ -288,8 +293,10 @@ def run(
     sca, jsdf, desc = _load_evaluators(dyn0, sca_path, jsdf_path)
     cfg = ControllerConfig()
     ds = LinearDS(X_STAR, 5.0)
+    limits = ArmLimits.panda()
     dyn, qp = panda_controller(
-        ds, config=cfg, sca=sca, jsdf=jsdf, obstacles=[OBSTACLE], solver=solver
+        ds, config=cfg, sca=sca, jsdf=jsdf, obstacles=[OBSTACLE], solver=solver,
+        velocity_limits=limits.velocity, torque_rate_limits=limits.torque_rate,
     )
     q0 = PANDA_HOME + 0.01 * rng.standard_normal(7)
     n_shadow = max(cvxpy_iterations, cvxpy_rebuild_iterations)
@@ -315,20 +322,20 @@ def run(
         qp.reset()
         prob = qp.assemble(dyn.compute(*recorded[0][:2]))
         cvx_qp = _CvxpyQP(prob, cfg, cvxpy_solver)
-        cvx_qp.solve(prob)  # compiles the parametrised problem once (not timed)
-        for j, (qj, dqj, tau_j) in enumerate(recorded):
+        cvx_qp.solve(prob, recorded[0][3:])  # compiles the parametrised problem once (untimed)
+        for j, (qj, dqj, tau_j, lo_j, hi_j) in enumerate(recorded):
             if j < cvxpy_iterations:
                 t3 = time.perf_counter_ns()
                 prob = qp.assemble(dyn.compute(qj, dqj))
                 t4 = time.perf_counter_ns()
-                tau_c = cvx_qp.solve(prob)
+                tau_c = cvx_qp.solve(prob, (lo_j, hi_j))
                 t5 = time.perf_counter_ns()
                 cvx.append(t5 - t3)
                 cvx_solve.append(t5 - t4)
                 diffs.append(float(np.max(np.abs(tau_c - tau_j))))
             if j < cvxpy_rebuild_iterations:
                 t6 = time.perf_counter_ns()
-                tau_r = cvx_qp.solve_rebuilt(qp.assemble(dyn.compute(qj, dqj)))
+                tau_r = cvx_qp.solve_rebuilt(qp.assemble(dyn.compute(qj, dqj)), (lo_j, hi_j))
                 rebuild.append(time.perf_counter_ns() - t6)
                 diffs.append(float(np.max(np.abs(tau_r - tau_j))))
         # 3) the same loop with other evaluators (same run, same machine state)
@@ -343,7 +350,9 @@ def run(
                                                   desc_l),
             }.items():
                 dyn_v, qp_v = panda_controller(ds, config=cfg, sca=s_ev, jsdf=j_ev,
-                                               obstacles=[OBSTACLE], solver=solver)
+                                               obstacles=[OBSTACLE], solver=solver,
+                                               velocity_limits=limits.velocity,
+                                               torque_rate_limits=limits.torque_rate)
                 lv = _closed_loop(dyn_v, qp_v, q0, n_var, warmup)
                 st = _stats(lv["step"])
                 variant_res[name] = {
@@ -378,7 +387,7 @@ def run(
         "solver": qp.solver_name,
         "evaluators": desc,
         "curvature": "directional (exact q̇ᵀ∇²h q̇ by second-order forward mode; no n×n Hessian)",
-        "constraints": [b.name for b in qp.barriers] + ["torque_limits"],
+        "constraints": [b.name for b in qp.barriers] + ["torque_limits", "torque_rate"],
         "qp_size": {
             "variables": qp.n + (qp._layout.ms if qp._layout else 0),
             "rows": qp._layout.m if qp._layout else 0,

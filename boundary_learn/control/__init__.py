@@ -13,6 +13,8 @@ Only numpy (and, where used, Pinocchio and a QP back-end) are imported; never to
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from boundary_learn.control.analytic import SphereJSDF, TanhMLPSCA
 from boundary_learn.control.config import ControllerConfig
 from boundary_learn.control.constraints import (
@@ -96,9 +98,13 @@ def panda_controller(
     eca_links: Sequence[str] | None = None,
     singularity: bool = True,
     solver: str = "auto",
+    velocity_limits: Sequence[float] | np.ndarray | None = None,
+    torque_rate_limits: Sequence[float] | np.ndarray | None = None,
 ) -> tuple[PinocchioDynamics, RCBFQP]:
     """The bundled Panda: its :class:`PinocchioDynamics` and an :class:`RCBFQP` with C1 (URDF
-    joint limits), C2/C3 if evaluators are given, C4, and the Panda torque limits."""
+    joint limits), C2/C3 if evaluators are given, C4, and the Panda torque limits; the joint
+    velocity CBF and torque-rate box when their limits are given (rad/s, N·m/s — e.g.
+    ``boundary_learn.robot.limits.ArmLimits.panda()``)."""
     dyn = PinocchioDynamics.panda()
     qp = build_controller(
         ds,
@@ -113,5 +119,7 @@ def panda_controller(
         eca_links=eca_links,
         singularity=singularity,
         solver=solver,
+        velocity_limits=velocity_limits,
+        torque_rate_limits=torque_rate_limits,
     )
     return dyn, qp

@@ -101,6 +101,7 @@ class ControllerConfig:
     damping: tuple[float, ...] = (80.0, 80.0, 80.0)
     null_damping: float = 2.0
     basis_min_speed: float = 1e-6
+    objective: Literal["gauss", "task"] = "gauss"
     w_task: float = 1.0
     w_joint: float = 1e-2
     pinv_damping: float = 1e-3
@@ -128,6 +129,8 @@ class ControllerConfig:
             raise ValueError("need k_vel > 0 and 0 < velocity_margin <= 1")
         if not self.velocity_relax_weight > 0 or not 0 < self.torque_rate_margin <= 1:
             raise ValueError("need velocity_relax_weight > 0 and 0 < torque_rate_margin <= 1")
+        if self.objective not in ("gauss", "task"):
+            raise ValueError(f"objective must be 'gauss' or 'task', got {self.objective!r}")
         if self.dt <= 0:
             raise ValueError("dt must be > 0")
 

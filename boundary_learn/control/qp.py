@@ -210,6 +210,7 @@ class RCBFQP:
         self._layout: _Layout | None = None
         self._eye = np.eye(self.n)
         self._wj_eye = self.config.w_joint * self._eye
+        self._gauss = self.config.objective == "gauss"
 
     @property
     def torque_limits(self) -> TorqueLimits:
@@ -256,12 +257,16 @@ class RCBFQP:
         rhs += lay.k2 * hdot
         rhs += curv
         rhs -= M @ state.bias
-        # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ,  Q = w_task J⁺J⁺ᵀ + w_joint I
-        jpt = cmd.Jpinv_T
-        Q = jpt.T @ jpt
-        if cfg.w_task != 1.0:
-            Q *= cfg.w_task
-        Q += self._wj_eye
+        # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ, Q = w_task·H⁻¹ (Gauss, default) or
+        # Q = w_task J⁺J⁺ᵀ + w_joint I (the paper's task-force metric)
+        if self._gauss:
+            Q = state.mass_inverse * cfg.w_task
+        else:
+            jpt = cmd.Jpinv_T
+            Q = jpt.T @ jpt
+            if cfg.w_task != 1.0:
+                Q *= cfg.w_task
+            Q += self._wj_eye
         np.multiply(Q, 2.0, out=lay.P0[:n, :n])
         np.matmul(Q, cmd.tau_ref * -2.0, out=lay.c0[:n])
         # rows: hard ones scaled to unit row norm (a row without authority, ‖G_i‖ ≤ 1e-9, is
