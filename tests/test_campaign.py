@@ -1,0 +1,289 @@
+"""Randomized safety campaign: episode draws (seeded, collision-free starts by exact geometry),
+the per-step truth, the CLI (outputs, --json, resume, refusals, user errors) and — slow — a small
+campaign against the targets of issue 11."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from boundary_learn_cli.main import app
+
+pytest.importorskip("mujoco")
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL_DIR = REPO / "models"
+needs_models = pytest.mark.skipif(
+    not all((MODEL_DIR / n).is_file() for n in ("panda_sca.npz", "panda_jsdf.npz")),
+    reason="no trained Panda models in models/")
+
+JSON_KEYS = ("episodes", "true_self_collision_episodes", "sphere_penetration_episodes",
+             "joint_limit_violation_episodes", "velocity_limit_violation_episodes",
+             "torque_rate_violation_episodes", "settled_episodes", "fallback_step_fraction",
+             "reflex_episodes", "worst")
+
+
+def _cli(*args: str):
+    return CliRunner().invoke(app, list(args), env={"COLUMNS": "200"})
+
+
+def _assert_user_error(r, needle: str) -> None:
+    assert r.exit_code == 2, r.output
+    assert needle in r.output, r.output
+    assert "Traceback" not in r.output
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:"), r.output
+
+
+@pytest.fixture(scope="module")
+def gt(panda):
+    from boundary_learn.simulation.ground_truth import GroundTruth
+
+    return GroundTruth(panda)
+
+
+def _cfg(**kw):
+    from boundary_learn.simulation.campaign import CampaignConfig
+
+    return CampaignConfig(**dict({"episodes": 2, "seed": 7, "duration_s": 2.0,
+                                  "model_dir": str(MODEL_DIR)}, **kw))
+
+
+# ------------------------------------------------------------------------------- episode draws
+@needs_models
+def test_episodes_are_deterministic_in_seed_and_index():
+    from boundary_learn.simulation.campaign import make_episode
+
+    a = [make_episode(_cfg(), i) for i in range(4)]
+    b = [make_episode(_cfg(), i) for i in (3, 2, 1, 0)][::-1]  # order does not matter
+    assert [e.scenario for e in a] == [e.scenario for e in b]
+    assert [e.describe() for e in a] == [e.describe() for e in b]
+    assert len({e.scenario.q0 for e in a}) == 4  # episodes differ
+    other = make_episode(_cfg(seed=8), 0)
+    assert other.scenario.q0 != a[0].scenario.q0
+    # the episode count does not change episode i
+    assert make_episode(_cfg(episodes=50), 2).scenario == a[2].scenario
+
+
+@needs_models
+def test_starts_are_collision_free_by_exact_geometry(panda, gt):
+    from boundary_learn.control import PinocchioDynamics, manipulability
+    from boundary_learn.simulation.campaign import TARGET_KINDS, make_episode
+
+    cfg = _cfg(duration_s=4.0)
+    dyn = PinocchioDynamics.from_robot(panda)
+    kinds = set()
+    lo, hi = np.asarray(panda.lower), np.asarray(panda.upper)
+    for i in range(24):
+        e = make_episode(cfg, i)
+        s = e.scenario
+        q0 = np.asarray(s.q0)
+        kinds.add(e.kind)
+        assert float(gt.self_distance(q0)[0]) > cfg.start_self_margin_m
+        assert np.all(q0 >= lo + cfg.start_joint_margin_rad - 1e-12)
+        assert np.all(q0 <= hi - cfg.start_joint_margin_rad + 1e-12)
+        assert manipulability(dyn.frame_jacobian(q0)[:3]) > cfg.sa_floor
+        assert cfg.n_spheres[0] <= len(s.obstacles) <= cfg.n_spheres[1]
+        if e.kind == "behind_sphere":
+            assert s.obstacles
+        if s.obstacles:
+            assert gt.obstacle_clearance(q0, s.obstacles).min() > cfg.start_sphere_margin_m
+        for _, r in s.obstacles:
+            assert cfg.sphere_radius_m[0] <= r <= cfg.sphere_radius_m[1]
+        assert s.constraints == {"joint_limits", "self_collision", "external_collision",
+                                 "singularity"}
+        assert s.forces.pulses
+        for p in s.forces.pulses:
+            assert cfg.push_force_N[0] - 1e-9 <= np.linalg.norm(p.force) \
+                <= cfg.push_force_N[1] + 1e-9
+            assert 0 <= p.start < p.end <= cfg.duration_s - cfg.quiet_s
+        x0 = dyn.frame_position(q0)
+        assert np.linalg.norm(np.asarray(s.x_star) - x0) >= cfg.min_target_distance_m
+    assert kinds == set(TARGET_KINDS)
+
+
+def test_aggregate_counts_flags_and_names_the_worst_episode():
+    from boundary_learn.simulation.campaign import AGGREGATE_KEYS, aggregate
+
+    flags = dict.fromkeys(("true_self_collision", "sphere_penetration", "joint_limit_violation",
+                           "velocity_limit_violation", "acceleration_limit_violation",
+                           "torque_limit_violation", "torque_rate_violation", "reflex",
+                           "settled", "fallback"), False)
+
+    def ep(i, sd, speed, fb, **f):
+        return {"index": i, "steps": 1000, "qp_fallback_steps": fb,
+                "true_min_self_distance_m": sd, "max_joint_speed_ratio": speed,
+                "true_min_obstacle_clearance_m": None, "flags": dict(flags, **f),
+                "reflex_steps_by_kind": {"velocity": int(speed > 1)}}
+
+    a = aggregate([ep(0, 0.05, 0.5, 0, settled=True), ep(1, -0.01, 1.5, 3,
+                   true_self_collision=True, velocity_limit_violation=True, reflex=True),
+                   ep(2, 0.02, 0.9, 1, settled=True)])
+    assert set(AGGREGATE_KEYS) <= set(a)
+    assert a["episodes"] == 3 and a["true_self_collision_episodes"] == 1
+    assert a["velocity_limit_violation_episodes"] == 1 and a["settled_episodes"] == 2
+    assert a["sphere_penetration_episodes"] == 0 and a["reflex_episodes"] == 1
+    assert a["fallback_step_fraction"] == pytest.approx(4 / 3000)
+    assert a["worst"]["min_self_distance_m"] == {"value": -0.01, "episode": 1}
+    assert a["worst"]["max_joint_speed_ratio"] == {"value": 1.5, "episode": 1}
+    assert a["worst"]["min_sphere_clearance_m"] is None
+    assert a["reflex_episodes_by_kind"] == {"velocity": 1}
+
+
+@needs_models
+def test_truth_from_a_1ms_log_equals_the_runners_per_step_metrics():
+    """The fallback (for runners without per-step checks, e.g. the baseline commit) computes
+    the same numbers as simulate() itself."""
+    from boundary_learn.simulation.campaign import (
+        DT,
+        STEP_METRIC_KEYS,
+        _tools,
+        _truth_from_log,
+        make_episode,
+    )
+    from boundary_learn.simulation.runner import simulate
+
+    tools = _tools(MODEL_DIR)
+    e = make_episode(_cfg(duration_s=1.0), 1)
+    r = simulate(e.scenario, model_dir=MODEL_DIR, log_every=1, robot=tools.robot,
+                 ground_truth=tools.gt)
+    if not all(k in r.metrics for k in STEP_METRIC_KEYS):
+        pytest.skip("this runner has no per-step metrics to compare with")
+    mine = _truth_from_log(r.log, tools, DT)
+    for k in STEP_METRIC_KEYS:
+        v = r.metrics[k]
+        if isinstance(v, float):
+            assert mine[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+        else:
+            assert mine[k] == v, k
+
+
+# ------------------------------------------------------------------------------------------ CLI
+@needs_models
+def test_cli_two_episodes_json_and_resume(tmp_path):
+    out = tmp_path / "camp"
+    args = ("campaign", "--episodes", "2", "--seed", "3", "--duration", "2",
+            "--model-dir", str(MODEL_DIR), "--out", str(out))
+    r = _cli(*args, "--json")
+    assert r.exit_code == 0, r.output
+    s = json.loads(r.output)
+    for k in JSON_KEYS:
+        assert k in s, k
+    assert s["episodes"] == 2 and s["ran_episodes"] == 2
+    assert s["steps"] == 2 * 2000
+    c = json.loads((out / "campaign.json").read_text())
+    assert c["status"] == "finished" and c["seed"] == 3 and len(c["episodes"]) == 2
+    assert c["aggregate"]["episodes"] == 2
+    for i in range(2):
+        d = out / f"episode-{i:04d}"
+        m = json.loads((d / "metrics.json").read_text())
+        assert m["episode"]["index"] == i and m["steps"] == 2000
+        assert m["truth_source"]
+        with np.load(d / "log.npz", allow_pickle=False) as log:
+            assert {"t", "q", "dq", "tau", "x", "self_distance"} <= set(log.files)
+            assert log["q"].shape == (len(log["t"]), 7)
+            assert log["t"][-1] == pytest.approx(2.0)
+        # the summary in campaign.json is the episode's own metrics
+        assert c["episodes"][i]["max_joint_speed_ratio"] == m["max_joint_speed_ratio"]
+        assert c["episodes"][i]["flags"] == m["flags"]
+    stamp = (out / "episode-0001" / "metrics.json").stat().st_mtime_ns
+    # resume: nothing to run, same totals; the human-readable form prints the table
+    r2 = _cli(*args)
+    assert r2.exit_code == 0, r2.output
+    assert "2 episodes (0 run now" in r2.output and "self-collision episodes" in r2.output
+    assert (out / "episode-0001" / "metrics.json").stat().st_mtime_ns == stamp
+    # a third episode: only it runs
+    r3 = _cli(*args[:2], "3", *args[3:], "--json")
+    assert r3.exit_code == 0, r3.output
+    s3 = json.loads(r3.output)
+    assert s3["episodes"] == 3 and s3["ran_episodes"] == 1
+    assert (out / "episode-0001" / "metrics.json").stat().st_mtime_ns == stamp
+    # another config in the same folder: refused, nothing touched; --force starts over
+    r4 = _cli(*args[:4], "4", *args[5:], "--json")
+    _assert_user_error(r4, "another configuration")
+    assert (out / "episode-0002").is_dir()
+    r5 = _cli("campaign", "--episodes", "1", "--seed", "4", "--duration", "2",
+              "--model-dir", str(MODEL_DIR), "--out", str(out), "--json", "--force")
+    assert r5.exit_code == 0, r5.output
+    assert not (out / "episode-0001").exists()
+    assert json.loads((out / "campaign.json").read_text())["seed"] == 4
+
+
+@needs_models
+def test_cli_rerun_of_an_episode_reproduces_it(tmp_path):
+    """An episode is rerunnable from (seed, index) alone: run_episode outside the campaign
+    gives the campaign's trajectory."""
+    from boundary_learn.simulation.campaign import run_episode
+
+    out = tmp_path / "camp"
+    r = _cli("campaign", "--episodes", "2", "--seed", "11", "--duration", "2",
+             "--model-dir", str(MODEL_DIR), "--out", str(out), "--json")
+    assert r.exit_code == 0, r.output
+    m = run_episode(_cfg(seed=11), 1, tmp_path / "again")
+    with np.load(out / "episode-0001" / "log.npz") as a, \
+            np.load(tmp_path / "again" / "episode-0001" / "log.npz") as b:
+        np.testing.assert_array_equal(a["q"], b["q"])
+    assert m["episode"] == json.loads((out / "episode-0001" / "metrics.json").read_text()
+                                      )["episode"]
+
+
+@needs_models
+def test_cli_user_errors_are_one_line_exit_2(tmp_path, panda, ur5):
+    from boundary_learn.export.modelfile import read_model_file, write_model_file
+
+    base = ("campaign", "--seed", "0", "--duration", "2")
+    _assert_user_error(_cli(*base, "--episodes", "0", "--out", str(tmp_path / "a")),
+                       "--episodes must be >= 1")
+    _assert_user_error(_cli(*base, "--episodes", "-3", "--out", str(tmp_path / "a")),
+                       "--episodes must be >= 1")
+    _assert_user_error(_cli(*base[:3], "--duration", "0", "--episodes", "1",
+                            "--out", str(tmp_path / "a")), "--duration must be > 0")
+    _assert_user_error(_cli(*base, "--episodes", "1", "--workers", "0",
+                            "--out", str(tmp_path / "a")), "--workers must be >= 1")
+    _assert_user_error(_cli(*base, "--episodes", "1", "--model-dir", str(tmp_path / "none"),
+                            "--out", str(tmp_path / "a")), "not found")
+    _assert_user_error(_cli(*base, "--episodes", "1", "--sca-model", str(tmp_path / "x.npz"),
+                            "--model-dir", str(MODEL_DIR), "--out", str(tmp_path / "a")),
+                       "x.npz not found")
+    assert not (tmp_path / "a").exists()  # nothing written on a user error
+    meta, arrays = read_model_file(MODEL_DIR / "panda_sca.npz")
+    for robot_id, needle in (
+        (dict(panda.identity(), name="fr3", urdf_sha256="0" * 64), "trained for robot 'fr3'"),
+        (ur5.identity(), "error:"),
+    ):
+        p = tmp_path / f"{robot_id['name']}_sca.npz"
+        write_model_file(p, arrays, dict(meta, robot=robot_id))
+        _assert_user_error(_cli(*base, "--episodes", "1", "--sca-model", str(p),
+                                "--model-dir", str(MODEL_DIR), "--out", str(tmp_path / "b")),
+                           needle)
+    # a folder that is not a campaign is never overwritten, not even with --force
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "precious.txt").write_text("keep")
+    for extra in ((), ("--force",)):
+        _assert_user_error(_cli(*base, "--episodes", "1", "--model-dir", str(MODEL_DIR),
+                                "--out", str(other), *extra), "not a campaign")
+    assert (other / "precious.txt").read_text() == "keep"
+
+
+# ----------------------------------------------------------------------------- slow: targets
+@pytest.mark.slow
+@needs_models
+def test_small_campaign_meets_the_targets(tmp_path):
+    """Issue 11's targets on a fresh seed: 10 episodes of 3 s, all constraints, pushes."""
+    from boundary_learn.simulation.campaign import run_campaign
+
+    cfg = _cfg(episodes=10, seed=20261215, duration_s=3.0)
+    a = run_campaign(cfg, tmp_path / "camp")["aggregate"]
+    assert a["episodes"] == 10
+    assert a["true_self_collision_episodes"] == 0, a["worst"]
+    assert a["sphere_penetration_episodes"] == 0, a["worst"]
+    assert a["joint_limit_violation_episodes"] == 0, a["worst"]
+    assert a["velocity_limit_violation_episodes"] == 0, a["worst"]
+    assert a["torque_rate_violation_episodes"] == 0, a["worst"]
+    assert a["fallback_step_fraction"] <= 1e-3, a
+    assert a["settled_episodes"] >= 0.95 * a["episodes"], a
