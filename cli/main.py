@@ -8,6 +8,7 @@ import typer
 
 from boundary_learn._version import __version__
 from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, simulate, train
+from boundary_learn_cli.commands import refine as refine_cmd
 from boundary_learn_cli.commands import campaign as campaign_cmd
 
 app = typer.Typer(
@@ -27,6 +28,7 @@ app.command("simulate")(simulate.simulate)
 app.command("report")(simulate.report)
 app.add_typer(bench.app, name="bench")
 app.command("demo")(demo.demo)
+app.command("refine")(refine_cmd.refine)
 app.command("campaign")(campaign_cmd.campaign)
 
 

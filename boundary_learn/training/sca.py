@@ -8,6 +8,11 @@ Two forms:
 ``distance`` (beyond the paper)
     One output regressed to the signed minimum distance clipped to ±``distance_clip_m``
     (Huber loss on d / clip); exported in metres, so a CBF margin ε is a distance.
+    ``overestimate_weight`` w > 1 makes the loss **conservative** (asymmetric): a residual
+    Γ − d > 0 (the model says farther from collision than the truth — the unsafe error) costs w
+    times the same-size under-estimate, so the learned level sets {Γ = ε} move into free space
+    and the certified margin ε* (the smallest level whose level set is collision-free) can be
+    small. See :func:`conservative_huber`.
 
 Inputs are normalised by the joint limits (folded into the first layer on export).
 """
@@ -45,6 +50,8 @@ class SCATrainConfig:
         form: ``"classification"`` or ``"distance"``.
         hidden: hidden-layer widths (paper: 80, 50, 30, 10).
         distance_clip_m: distance form — targets clipped to ±this (m).
+        overestimate_weight: distance form — weight w ≥ 1 of over-estimates (Γ > d) relative to
+            under-estimates in the Huber loss (1 = the symmetric loss; 4–10 = conservative).
         val_fraction: share of the training rows held out for early stopping.
         max_rows: use at most this many training rows (None = all).
         loop: optimisation settings.
@@ -53,6 +60,7 @@ class SCATrainConfig:
     form: Form = "classification"
     hidden: tuple[int, ...] = (80, 50, 30, 10)
     distance_clip_m: float = 0.10
+    overestimate_weight: float = 1.0
     val_fraction: float = 0.02
     max_rows: int | None = None
     loop: LoopConfig = field(default_factory=LoopConfig)
@@ -66,12 +74,79 @@ class SCATrainConfig:
             raise ConfigError("validation fraction must be in (0, 0.5)")
         if self.distance_clip_m <= 0:
             raise ConfigError("distance clip must be positive")
+        if not self.overestimate_weight >= 1.0:
+            raise ConfigError(
+                f"over-estimate weight must be >= 1 (1 = symmetric), got {self.overestimate_weight}"
+            )
+        if self.overestimate_weight != 1.0 and self.form != "distance":
+            raise ConfigError("the conservative (over-estimate weighted) loss is for the "
+                              "distance form only")
         self.loop.validate()
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
+        if d["overestimate_weight"] == 1.0:  # keep configs (and checkpoints) of older runs valid
+            del d["overestimate_weight"]
         return d
+
+
+HUBER_DELTA = 0.1  # of the normalised residual (Γ − d) / clip: 1 cm for a 10 cm clip
+
+
+def conservative_huber(
+    pred: torch.Tensor, target: torch.Tensor, overestimate_weight: float = 1.0,
+    delta: float = HUBER_DELTA,
+) -> torch.Tensor:
+    """Mean asymmetric Huber loss of ``pred − target`` (both normalised distances, d / clip).
+
+    Residuals r = pred − target > 0 (over-estimated distance: the model claims more clearance
+    than there is) are weighted by ``overestimate_weight`` w, r ≤ 0 by 1:
+    L = mean(w(r) · huber_δ(r)). With w = 1 this is ``torch.nn.HuberLoss(delta)``. The minimiser
+    of the expected loss is a lower quantile-like statistic of the target given q, so the model
+    under-estimates where it is uncertain — the safe direction for a CBF h = Γ − ε.
+    """
+    r = pred - target
+    a = r.abs()
+    h = torch.where(a <= delta, 0.5 * r * r, delta * (a - 0.5 * delta))
+    if overestimate_weight == 1.0:
+        return h.mean()
+    w = torch.where(r > 0, torch.full_like(r, overestimate_weight), torch.ones_like(r))
+    return (w * h).mean()
+
+
+def tanh_mlp_from_weights(
+    net: MLPWeights, lower: np.ndarray, upper: np.ndarray, out_scale: float = 1.0
+) -> TanhMLP:
+    """A trainable :class:`TanhMLP` that computes exactly the exported ``net`` (for fine-tuning).
+
+    Undoes the export's folding: layer 0 gets W·diag(s) and b + W c (input normalisation by the
+    joint limits, c mid-range, s half-range, rad), the last layer is divided by ``out_scale``
+    (the distance clip in m for the distance form, 1 for the classification form, whose single
+    exported output Γ = γ₁ − γ₂ is trained with the equivalent logistic loss, see
+    :func:`logistic_loss`). Weights are read from the numpy model file, never from a pickle.
+    """
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    c, s = 0.5 * (lower + upper), 0.5 * (upper - lower)
+    model = TanhMLP(net.widths, in_center=c, in_scale=s, out_scale=out_scale)
+    ws = [np.array(w, dtype=np.float64) for w in net.weights]
+    bs = [np.array(b, dtype=np.float64) for b in net.biases]
+    bs[0] = bs[0] + ws[0] @ c
+    ws[0] = ws[0] * s[None, :]
+    ws[-1] = ws[-1] / out_scale
+    bs[-1] = bs[-1] / out_scale
+    with torch.no_grad():
+        for lin, w, b in zip(model.linears, ws, bs, strict=True):
+            lin.weight.copy_(torch.tensor(w, dtype=torch.float32))
+            lin.bias.copy_(torch.tensor(b, dtype=torch.float32))
+    return model
+
+
+def logistic_loss(gamma: torch.Tensor, collided: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of the two-logit classifier written in Γ = γ₁ − γ₂ (positive = free):
+    softplus(−Γ) for free rows, softplus(Γ) for collided rows (identical to the paper's loss)."""
+    sign = 1.0 - 2.0 * collided.to(gamma.dtype)  # +1 free, −1 collided
+    return torch.nn.functional.softplus(-sign * gamma).mean()
 
 
 def manifest_sha256(path: str | Path) -> str:
@@ -147,10 +222,10 @@ def train_sca(
     else:
         dt = torch.tensor(np.clip(dist[ti], -clip, clip) / clip, dtype=torch.float32, device=dev)
         train = (qt, dt)
-        hub = torch.nn.HuberLoss(delta=0.1)
+        w_over = cfg.overestimate_weight
 
         def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
-            return hub(model(x)[:, 0] / clip, batch[1])
+            return conservative_huber(model(x)[:, 0] / clip, batch[1], w_over)
 
         def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
             return m(x)[:, 0]
