@@ -45,3 +45,19 @@ class RobotMismatchError(BoundaryLearnError):
 
 class ConfigError(BoundaryLearnError):
     """An option value is out of range or inconsistent."""
+
+
+class OutputExistsError(BoundaryLearnError):
+    """An output file or directory exists and would be replaced (pass ``--force`` to allow it)."""
+
+
+class DiskSpaceError(BoundaryLearnError):
+    """The estimated output does not fit on the disk (pass ``--force`` to try anyway)."""
+
+
+class WorkerError(BoundaryLearnError):
+    """A worker process died (killed, out of memory) before returning its shard."""
+
+
+class JointLimitError(BoundaryLearnError, ValueError):
+    """A configuration q lies outside the joint limits a model was trained within."""

@@ -1,9 +1,22 @@
-"""Shared CLI pieces: consoles, user-error handling, robot options."""
+"""Shared CLI pieces: consoles, error handling (one line, exit code 2), robot options, checks.
+
+Error policy (README: "user errors print one line and exit with code 2"):
+
+* :class:`~boundary_learn.errors.BoundaryLearnError` (raised anywhere, worker processes included),
+  ``OSError`` with a file name (missing file, permission, disk full, read-only file system) and
+  ``MemoryError`` are user / environment errors: one line ``error: …`` on stderr, exit code 2.
+* Anything else is a bug: one line naming the exception, a bug-report hint, exit code 1; with the
+  root option ``--debug`` (or ``BOUNDARY_LEARN_DEBUG=1``) the traceback is shown instead.
+* Ctrl-C: one line, exit code 130 (everything written so far is intact; re-run to resume).
+"""
 
 from __future__ import annotations
 
+import errno
 import functools
 import json
+import os
+import shutil
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -11,35 +24,219 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 from rich.console import Console
+from typer._click.exceptions import ClickException
 
-from boundary_learn.errors import BoundaryLearnError
+from boundary_learn.errors import (
+    BoundaryLearnError,
+    ConfigError,
+    DiskSpaceError,
+    OutputExistsError,
+)
 
 console = Console()
 err_console = Console(stderr=True)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
+DEBUG_ENV = "BOUNDARY_LEARN_DEBUG"
+BUG_HINT = (
+    "this is a bug in boundary_learn: re-run with --debug (or BOUNDARY_LEARN_DEBUG=1) for the "
+    "traceback and report it with the command line"
+)
+
+
+class _State:
+    debug: bool = False
+
+
+STATE = _State()
+
+
+def debug_enabled() -> bool:
+    """``--debug`` was given, or ``BOUNDARY_LEARN_DEBUG`` is set to a true value."""
+    env = os.environ.get(DEBUG_ENV, "").strip().lower()
+    return STATE.debug or env not in ("", "0", "false", "no", "off")
+
+
+def one_line(text: str) -> str:
+    """Collapse a message onto one line (newlines become '; ')."""
+    parts = [p.strip() for p in str(text).splitlines() if p.strip()]
+    return "; ".join(parts)
+
+
+def _os_error_message(e: OSError) -> str:
+    name = e.filename if e.filename is not None else ""
+    what = f" {name}" if name else ""
+    if isinstance(e, FileNotFoundError):
+        return f"file or directory not found:{what} (check the path)"
+    if isinstance(e, PermissionError):
+        return f"permission denied:{what} (choose a path you can write, or fix its permissions)"
+    if isinstance(e, IsADirectoryError):
+        return f"{name or 'path'} is a directory, a file was expected (check the path)"
+    if isinstance(e, NotADirectoryError):
+        return f"a part of {name or 'the path'} is not a directory (check the path)"
+    if e.errno in (errno.ENOSPC, errno.EDQUOT):
+        return (f"no space left on the device while writing{what}: free some space and re-run "
+                "the same command (finished shards / checkpoints are kept)")
+    if e.errno == errno.EROFS:
+        return f"read-only file system:{what} (choose another --out)"
+    return f"{e.strerror or e}:{what}"
+
+
+def _unwrap(e: BaseException) -> BaseException:
+    """The user error inside a wrapper (a worker's exception, an exception group)."""
+    seen = 0
+    cur: BaseException = e
+    while seen < 10 and not isinstance(cur, BoundaryLearnError):
+        nxt = cur.__cause__ or (
+            cur.__context__ if not cur.__suppress_context__ else None
+        )
+        if nxt is None or type(nxt).__name__ == "_RemoteTraceback":
+            break
+        cur = nxt
+        seen += 1
+    return cur if isinstance(cur, BoundaryLearnError | OSError | MemoryError) else e
+
+
+def classify(e: BaseException) -> tuple[int, str]:
+    """(exit code, one-line message) for an exception escaping a command."""
+    inner = _unwrap(e)
+    if isinstance(inner, BoundaryLearnError):
+        return inner.exit_code, f"error: {one_line(str(inner))}"
+    if isinstance(inner, MemoryError) or type(inner).__name__ == "OutOfMemoryError":
+        return 2, ("error: out of memory: use fewer rows (--n, --max-rows, --batch-size) or "
+                   "fewer --workers")
+    if isinstance(inner, OSError):
+        return 2, f"error: {one_line(_os_error_message(inner))}"
+    return 1, f"internal error: {type(e).__name__}: {one_line(str(e))[:300]} — {BUG_HINT}"
+
+
+def report_error(e: BaseException) -> int:
+    """Print the one line for ``e`` on stderr and return the exit code."""
+    code, msg = classify(e)
+    typer.echo(msg, err=True)
+    return code
+
 
 def guard(fn: F) -> F:
-    """Turn user errors into one clear line on stderr and a non-zero exit (no traceback)."""
+    """Turn errors into one clear line on stderr and an exit code (see the module docstring)."""
 
     @functools.wraps(fn)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
-        except BoundaryLearnError as e:
-            err_console.print(f"[bold red]error:[/] {e}", markup=True, highlight=False)
-            raise typer.Exit(e.exit_code) from None
+        except (typer.Exit, typer.Abort, ClickException):
+            raise
         except KeyboardInterrupt:
-            err_console.print(
+            typer.echo(
                 "interrupted: everything written so far is intact; re-run the same command to "
-                "resume"
+                "resume", err=True,
             )
             raise typer.Exit(130) from None
+        except Exception as e:
+            code, _ = classify(e)
+            if code != 2 and debug_enabled():
+                raise
+            raise typer.Exit(report_error(e)) from None
 
     return wrapper  # type: ignore[return-value]
 
 
+def warn(msg: str) -> None:
+    """One warning line on stderr."""
+    typer.echo(f"warning: {one_line(msg)}", err=True)
+
+
+def available_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def cap_workers(workers: int) -> int:
+    """``workers``, capped at the usable cores (with a warning when capped)."""
+    cores = available_cores()
+    if workers > cores:
+        warn(f"--workers {workers} is more than the {cores} usable cores: using {cores} "
+             "(more processes than cores only slows the work down)")
+        return cores
+    return workers
+
+
+def human_bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
+        if abs(n) < 1000 or unit == "PB":
+            return f"{n:,.0f} {unit}" if unit == "B" else f"{n:,.1f} {unit}"
+        n /= 1000
+    return f"{n:.1f} PB"  # pragma: no cover
+
+
+def _existing_ancestor(path: Path) -> Path:
+    p = path.absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    return p
+
+
+def check_disk_space(out: Path, needed_bytes: float, *, force: bool, what: str) -> None:
+    """Refuse (with the estimate) when ``needed_bytes`` exceeds the free space under ``out``."""
+    try:
+        free = shutil.disk_usage(_existing_ancestor(out)).free
+    except OSError:  # pragma: no cover - cannot tell: do not block
+        return
+    if needed_bytes > free:
+        msg = (f"{what} needs about {human_bytes(needed_bytes)} but {_existing_ancestor(out)} "
+               f"has {human_bytes(free)} free; reduce the size, choose another --out, or pass "
+               "--force to start anyway (it stops with a clear error when the disk is full, and "
+               "resumes after you free space)")
+        if not force:
+            raise DiskSpaceError(msg)
+        warn(msg.split(";")[0] + " — going on (--force)")
+
+
+def refuse_existing_file(path: Path, force: bool, what: str = "file") -> None:
+    """Raise unless ``path`` does not exist, or ``force`` (then it is replaced atomically)."""
+    if path.is_dir():
+        raise OutputExistsError(f"{path} is a directory; --out must name a {what}")
+    if path.exists() and not force:
+        raise OutputExistsError(
+            f"{what} {path} already exists; pass --force to replace it, or choose another --out"
+        )
+
+
+def refuse_nonempty_dir(path: Path, force: bool, what: str = "output directory") -> None:
+    """Raise unless ``path`` is absent or empty, or ``force`` (then files in it are replaced)."""
+    if path.exists() and not path.is_dir():
+        raise OutputExistsError(f"{what} {path} exists and is not a directory")
+    if path.is_dir() and any(path.iterdir()) and not force:
+        raise OutputExistsError(
+            f"{what} {path} is not empty (an earlier run?); pass --force to replace its files, "
+            "or choose another --out"
+        )
+
+
+def check_writable_dir(folder: Path) -> None:
+    """Create ``folder`` if needed and make sure a file can be written there (before the work)."""
+    import tempfile
+
+    folder = folder if str(folder) else Path(".")
+    if folder.exists() and not folder.is_dir():
+        raise OutputExistsError(f"{folder} exists and is not a directory")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise ConfigError(
+            f"cannot write into {folder} ({e.strerror or e}); choose another --out or fix the "
+            "folder's permissions"
+        ) from None
+
+
+ForceOpt = Annotated[
+    bool, typer.Option("--force", help="Replace existing outputs / skip the disk-space check.")
+]
 RobotOpt = Annotated[
     str, typer.Option("--robot", help="Bundled robot (panda, ur5); ignored with --urdf.")
 ]

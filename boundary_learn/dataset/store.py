@@ -108,24 +108,39 @@ class DatasetWriter:
             "n_shards": self.n_shards,
         }
         mpath = self.out / MANIFEST
+        replaceable = False  # an empty dataset's manifest and unlisted shard files
         if self.out.exists() and not self.out.is_dir():
             raise DatasetError(f"output path {self.out} exists and is not a directory")
         if mpath.is_file():
-            old = read_manifest(self.out)
+            found = read_manifest(self.out)
+            old: dict[str, Any] | None = found
             diff = _diff(
-                {k: old.get(k) for k in identity}, json.loads(json.dumps(identity))
+                {k: found.get(k) for k in identity}, json.loads(json.dumps(identity))
             )
-            if diff:
+            if diff and not found.get("shards"):
+                # Nothing was written under the old configuration (e.g. a run that failed before
+                # its first shard): start over with the new one instead of blocking it.
+                old = None
+                replaceable = True
+            elif diff:
                 raise DatasetConfigMismatchError(
                     f"output directory {self.out} holds a dataset made with a different "
                     f"configuration or robot ({'; '.join(diff[:4])}); use another --out, or delete "
                     "it to start over"
                 )
-            self.manifest = old
-            self._drop_unverifiable()
+            if old is not None:
+                self.manifest = old
+                self._drop_unverifiable()
         else:
-            # robot.srdf: allowed pairs computed for this dataset (written just before).
-            if self.out.is_dir() and any(p.name != "robot.srdf" for p in self.out.iterdir()):
+            old = None
+        if old is None:
+            # robot.srdf: allowed pairs computed for this dataset (written just before);
+            # after an empty manifest, unlisted shard files (not data) are replaced too.
+            if self.out.is_dir() and any(
+                p.name != "robot.srdf"
+                and not (replaceable and (p.name == MANIFEST or _is_shard_file(p.name)))
+                for p in self.out.iterdir()
+            ):
                 raise DatasetError(
                     f"output directory {self.out} is not empty and has no {MANIFEST}; "
                     "refusing to write into it (choose an empty or new directory)"
@@ -191,6 +206,12 @@ class DatasetWriter:
     def _write_manifest(self) -> None:
         data = json.dumps(self.manifest, indent=2, sort_keys=False).encode()
         _atomic_write_bytes(self.out / MANIFEST, data)
+
+
+def _is_shard_file(name: str) -> bool:
+    return (name.startswith("shard-") and name.endswith((".npy", ".npy.tmp"))) or (
+        name.endswith(".tmp")
+    )
 
 
 def _diff(a: Any, b: Any, path: str = "") -> list[str]:
@@ -317,7 +338,63 @@ def load_dataset(
         if arr.dtype != dtype or len(arr) != s["rows"]:
             raise DatasetCorruptedError(f"dataset {p}: shard {s['file']} has the wrong layout")
         shards.append(arr)
+    rows = m.get("counts", {}).get("rows")
+    if verify and m.get("complete") and rows is not None and rows != sum(len(a) for a in shards):
+        raise DatasetCorruptedError(
+            f"dataset {p}: the manifest says {rows} rows, its shards hold "
+            f"{sum(len(a) for a in shards)} (manifest edited or damaged); re-run the generating "
+            "command into a new directory"
+        )
     return Dataset(p, m, shards)
+
+
+def verify_counts(ds: Dataset) -> None:
+    """Recompute the manifest's summary counts from the shards; raise if they differ.
+
+    The shard checksums cover the rows but not the manifest's own numbers; this closes that gap
+    (a hand-edited or tampered ``counts`` block, a shard list that does not cover ``n_shards``).
+    """
+    m, p = ds.manifest, ds.path
+    problems: list[str] = []
+    listed = sorted(int(s["index"]) for s in m["shards"])
+    if m.get("complete") and listed != list(range(int(m["n_shards"]))):
+        problems.append(f"shard list {listed[:5]}… does not cover n_shards = {m['n_shards']}")
+    counts = m.get("counts", {})
+    sampler = m.get("config", {}).get("sampler", {})
+    if m["kind"] == "self_collision":
+        from boundary_learn.sampling.self_collision import summarize
+
+        want = summarize(np.asarray(ds.collided), np.asarray(ds.min_distance))
+        if m.get("complete") and sampler.get("n") is not None and sampler["n"] != len(ds):
+            problems.append(f"config n = {sampler['n']} but the shards hold {len(ds)} rows")
+    elif m["kind"] == "jsdf":
+        from boundary_learn.sampling.jsdf import HIST_EDGES_M, HIST_LABELS
+
+        d = np.asarray(ds.distances)
+        want = {
+            "rows": len(ds),
+            "configs": sampler.get("configs"),
+            "links": len(ds.link_names),
+            "distance_histogram_per_link": {
+                name: {lab: int(c) for lab, c in zip(
+                    HIST_LABELS, np.histogram(d[:, i], bins=HIST_EDGES_M)[0], strict=True)}
+                for i, name in enumerate(ds.link_names)
+            },
+        }
+        ppc = sampler.get("points_per_config")
+        if m.get("complete") and ppc and sampler.get("configs") * ppc != len(ds):
+            problems.append(f"config {sampler.get('configs')} × {ppc} rows but the shards hold "
+                            f"{len(ds)}")
+    else:
+        want = dict(counts)
+    diff = _diff(json.loads(json.dumps(counts)), json.loads(json.dumps(want)))
+    problems += [d.replace("existing", "manifest").replace("requested", "shards") for d in diff]
+    if problems:
+        raise DatasetCorruptedError(
+            f"dataset {p}: the manifest's counts do not match its shards ("
+            + "; ".join(problems[:3]) + "); the manifest was edited or damaged — re-run the "
+            "generating command into a new directory"
+        )
 
 
 def check_robot(stored: dict[str, Any], current: dict[str, Any], *, what: str) -> None:

@@ -7,6 +7,15 @@
   Implemented in :mod:`boundary_learn.export.jsdf`.
 
 Shapes: a single ``q`` of shape (n,) gives unbatched results; ``Q`` (B, n) gives batched ones.
+
+Joint limits (``check_limits``): a model is only meaningful on the joint range it was trained on
+(SCA: the joint limits; JSDF: the limits widened by 5 % of the range, as its data). Outside it
+the network extrapolates — e.g. an SCA model calls many colliding configurations beyond the limits
+"free". Every checked evaluation therefore compares q with that range: ``check_limits="warn"``
+(the default) emits one :class:`OutsideJointLimitsWarning` per model, ``"raise"`` raises
+:class:`~boundary_learn.errors.JointLimitError` (what a controller must use for untrusted states),
+``"ignore"`` skips the test. Set it with ``load_model(..., check_limits=...)`` or the attribute.
+The unchecked fast path (``evaluate_directional(..., checked=False)``) skips all checks.
 """
 
 from __future__ import annotations
@@ -17,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.errors import RobotMismatchError
+from boundary_learn.errors import JointLimitError, RobotMismatchError
 from boundary_learn.export.mlp import DirectionalMLP, MLPWeights, mlp_evaluate, mlp_value
 from boundary_learn.export.modelfile import ModelFileError, read_model_file
 
@@ -45,10 +54,18 @@ def mlp_to_arrays(net: MLPWeights, prefix: str = "") -> dict[str, np.ndarray]:
     return out
 
 
+class OutsideJointLimitsWarning(UserWarning):
+    """A model was evaluated at a configuration outside the range it was trained on."""
+
+
+CHECK_LIMITS_MODES = ("ignore", "warn", "raise")
+
+
 class BoundaryModel:
-    """Common metadata handling (robot identity, joint order)."""
+    """Common metadata handling (robot identity, joint order, the joint-limit check)."""
 
     kind: str = ""
+    check_limits: str = "warn"
 
     def __init__(self, meta: dict[str, Any], path: Path | None = None) -> None:
         self.meta = meta
@@ -60,6 +77,43 @@ class BoundaryModel:
         self.lower = np.asarray(robot["lower"], dtype=np.float64)
         self.upper = np.asarray(robot["upper"], dtype=np.float64)
         self.metrics: dict[str, Any] = meta.get("metrics", {})
+        # Trained range: the limits (SCA), widened by 5 % of the range for JSDF data.
+        widen = 0.05 if meta.get("kind") == "jsdf" else 0.0
+        span = self.upper - self.lower
+        self.q_low = self.lower - widen * span - 1e-9
+        self.q_high = self.upper + widen * span + 1e-9
+        self._limits_warned = False
+
+    def outside_limits(self, q: Any) -> np.ndarray:
+        """(B,) bool (or a bool for q (n,)): rows outside the range the model was trained on."""
+        qa = np.asarray(q, dtype=np.float64)
+        out = np.any((qa < self.q_low) | (qa > self.q_high), axis=-1)
+        return out
+
+    def _check_limits(self, qb: np.ndarray) -> None:
+        mode = self.check_limits
+        if mode == "ignore":
+            return
+        bad = np.any((qb < self.q_low) | (qb > self.q_high), axis=-1)
+        if not bad.any():
+            return
+        if mode not in CHECK_LIMITS_MODES:
+            raise ValueError(f"check_limits must be one of {CHECK_LIMITS_MODES}, got {mode!r}")
+        k = int(np.argmax(bad))
+        row = qb[k]
+        j = int(np.argmax(np.maximum(self.q_low - row, row - self.q_high)))
+        msg = (f"{int(bad.sum())} of {len(qb)} configurations lie outside the joint range "
+               f"{self.kind or 'the'} model {self.path or ''} was trained on (e.g. "
+               f"{self.joint_names[j]} = {row[j]:.4f}, range [{self.q_low[j]:.4f}, "
+               f"{self.q_high[j]:.4f}]); its values there are extrapolations")
+        if mode == "raise":
+            raise JointLimitError(msg)
+        if not self._limits_warned:
+            import warnings
+
+            self._limits_warned = True
+            warnings.warn(msg + " (warned once per model; check_limits='raise' to refuse)",
+                          OutsideJointLimitsWarning, stacklevel=4)
 
     @property
     def n_joints(self) -> int:
@@ -78,6 +132,8 @@ class BoundaryModel:
             np.isfinite(q).all() and np.isfinite(dq).all()
         ):
             raise ValueError("q or dq contains NaN or inf")
+        if self.check_limits != "ignore":
+            self._check_limits(q[None])
         return q, dq
 
     def _q(self, q: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -90,6 +146,8 @@ class BoundaryModel:
             )
         if not np.all(np.isfinite(qb)):
             raise ValueError("q contains NaN or inf")
+        if self.check_limits != "ignore":
+            self._check_limits(qb)
         return qb, single
 
     def check_robot(self, robot: Any = None, joint_names: list[str] | None = None) -> None:
@@ -172,7 +230,11 @@ class SCAModel(BoundaryModel):
 
 
 def load_model(
-    path: str | Path, *, robot: Any = None, joint_names: list[str] | None = None
+    path: str | Path,
+    *,
+    robot: Any = None,
+    joint_names: list[str] | None = None,
+    check_limits: str = "warn",
 ) -> Any:
     """Load an exported model file (verified; no pickle) and return its evaluator.
 
@@ -180,7 +242,11 @@ def load_model(
         path: ``.npz`` model file.
         robot: optional :class:`~boundary_learn.robot.RobotModel`; the model must be for it.
         joint_names: optional joint order the caller will use; must equal the model's.
+        check_limits: ``"warn"`` (default: once per model), ``"raise"`` or ``"ignore"`` for q
+            outside the trained joint range (see the module docstring).
     """
+    if check_limits not in CHECK_LIMITS_MODES:
+        raise ValueError(f"check_limits must be one of {CHECK_LIMITS_MODES}, got {check_limits!r}")
     p = Path(path)
     meta, arrays = read_model_file(p)
     kind = meta.get("kind")
@@ -194,4 +260,5 @@ def load_model(
     else:
         raise ModelFileError(f"{p}: unknown model kind {kind!r}")
     model.check_robot(robot, joint_names)
+    model.check_limits = check_limits
     return model

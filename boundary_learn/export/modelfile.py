@@ -11,10 +11,12 @@ never loads silently. Files are written atomically (temporary file + rename).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import os
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -22,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from boundary_learn._version import __version__
-from boundary_learn.errors import BoundaryLearnError
+from boundary_learn.errors import BoundaryLearnError, OutputExistsError
 
 FORMAT = "boundary_learn.model"
 FORMAT_VERSION = 1
@@ -45,9 +47,24 @@ def _meta_digest(meta: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
 
 
-def write_model_file(path: str | Path, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Path:
-    """Write arrays + metadata to ``path`` (``.npz``) atomically; returns the path."""
+def write_model_file(
+    path: str | Path,
+    arrays: dict[str, np.ndarray],
+    meta: dict[str, Any],
+    *,
+    overwrite: bool = True,
+) -> Path:
+    """Write arrays + metadata to ``path`` (``.npz``) atomically; returns the path.
+
+    The bytes go to a temporary file in the same folder, are fsynced and renamed over ``path``
+    (``os.replace``): an existing file is either kept whole or replaced whole. With
+    ``overwrite=False`` an existing ``path`` is refused (:class:`OutputExistsError`).
+    """
     p = Path(path)
+    if not overwrite and p.exists():
+        raise OutputExistsError(
+            f"model file {p} already exists; pass --force to replace it, or choose another --out"
+        )
     if _META in arrays:
         raise ValueError(f"array name {_META!r} is reserved")
     meta = json.loads(json.dumps(meta))  # plain JSON types only
@@ -63,12 +80,18 @@ def write_model_file(path: str | Path, arrays: dict[str, np.ndarray], meta: dict
     payload: dict[str, np.ndarray] = {_META: blob, **{k: np.asarray(v) for k, v in arrays.items()}}
     np.savez(buf, **payload)  # type: ignore[arg-type]
     p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(p.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(buf.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, p)
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, p)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
     return p
 
 

@@ -44,6 +44,11 @@ class RobotSpec:
         locked_joints: joint name → fixed value (rad or m); those joints are not in q.
         end_effector: task-space frame name (default: last link of the actuated chain).
         package_dirs: extra ``package://NAME`` → folder mappings.
+        auto_disable: disable (and report in ``RobotModel.auto_disabled_pairs``) pairs of links
+            that are rigidly attached (fixed or locked joints only between them) and in contact —
+            they would be "collided" in every configuration — unless the SRDF lists them.
+        extra_disabled: further ``(link1, link2, reason)`` pairs to exclude (e.g. found always in
+            contact by :func:`~boundary_learn.robot.pairs.always_colliding_pairs`).
     """
 
     urdf: str
@@ -52,6 +57,8 @@ class RobotSpec:
     locked_joints: dict[str, float] = field(default_factory=dict)
     end_effector: str | None = None
     package_dirs: dict[str, str] = field(default_factory=dict)
+    auto_disable: bool = True
+    extra_disabled: tuple[tuple[str, str, str], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -98,7 +105,11 @@ class RobotModel:
         lower, upper: (n,) position limits (rad or m); effort (N·m or N), velocity (rad/s or m/s).
         tree: the torch-free :class:`KinematicTree`.
         geometry: collision link name → :class:`LinkGeometry`, in tree order.
-        disabled_pairs: SRDF ``disable_collisions`` entries (sorted pair → reason).
+        disabled_pairs: SRDF ``disable_collisions`` entries (sorted pair → reason), plus the
+            automatically disabled ones.
+        auto_disabled_pairs: pairs disabled on load although no SRDF lists them (pair → why):
+            rigidly attached links in contact (MoveIt: "Adjacent" / "Always"), and
+            ``spec.extra_disabled``.
         allowed_pairs: collision-link pairs that are checked (all pairs minus disabled), sorted.
     """
 
@@ -120,6 +131,16 @@ class RobotModel:
         if self.srdf_path is not None:
             for dp in read_srdf(self.srdf_path, known_links=self.tree.link_names):
                 self.disabled_pairs[dp.key] = dp.reason
+        self.auto_disabled_pairs: dict[tuple[str, str], str] = {}
+        for a, b, reason in spec.extra_disabled:
+            key = pair_key(a, b)
+            if key not in self.disabled_pairs:
+                self.disabled_pairs[key] = reason
+                self.auto_disabled_pairs[key] = reason
+        if spec.auto_disable:
+            for key, why in self._rigid_contacts().items():
+                self.disabled_pairs[key] = "Always"
+                self.auto_disabled_pairs[key] = why
         self.end_effector = spec.end_effector or self._default_end_effector()
 
     # ------------------------------------------------------------------ construction
@@ -203,6 +224,22 @@ class RobotModel:
             vel.append(
                 float(lim.velocity) if lim is not None and lim.velocity is not None else np.inf
             )
+        if not actuated:
+            raise RobotModelError(
+                f"URDF {self.spec.urdf} has no movable joints (revolute, continuous or prismatic "
+                "that are neither locked nor mimic): there is no joint space to learn"
+            )
+        for j, a, b in zip(actuated, lo, hi, strict=True):
+            if not (np.isfinite(a) and np.isfinite(b)):
+                raise RobotModelError(
+                    f"URDF {self.spec.urdf}: joint {j.name} has non-finite limits "
+                    f"[{a}, {b}]; give finite lower/upper values"
+                )
+            if not a < b:
+                raise RobotModelError(
+                    f"URDF {self.spec.urdf}: joint {j.name} has lower limit {a} >= upper limit "
+                    f"{b} (inverted or empty range); swap them, or make the joint fixed"
+                )
         self.lower = np.array(lo)
         self.upper = np.array(hi)
         self.effort = np.array(eff)
@@ -300,6 +337,57 @@ class RobotModel:
         if len(geom) < 2:
             raise RobotModelError("URDF has fewer than two links with collision geometry")
         self.geometry: dict[str, LinkGeometry] = geom
+
+    def rigid_body_of(self, link: str) -> str:
+        """The link that carries ``link`` rigidly (up through fixed and locked joints)."""
+        tree = self.tree
+        i = tree.link_index(link)
+        while tree.parent[i] >= 0 and (
+            tree.joint_type[i] == FIXED
+            or (tree.q_index[i] < 0 and tree.mimic_index[i] < 0)
+        ):
+            i = int(tree.parent[i])
+        return tree.link_names[i]
+
+    def _rigid_contacts(self) -> dict[tuple[str, str], str]:
+        """Collision-link pairs not disabled yet whose relative pose is constant and that touch.
+
+        Such a pair is in contact in every configuration, so it would label everything
+        "collided" (e.g. the UR5's ``ee_link`` on ``wrist_3_link``). Checked once, at q = 0,
+        with the meshes and with their convex hulls (the two label geometries).
+        """
+        import fcl
+
+        from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
+
+        body = {n: self.rigid_body_of(n) for n in self.collision_links}
+        cand = [p for p in self.all_pairs if body[p[0]] == body[p[1]]
+                and p not in self.disabled_pairs]
+        if not cand:
+            return {}
+        idx = [self.tree.link_index(n) for n in self.collision_links]
+        poses = dict(zip(self.collision_links,
+                         self.tree.forward(np.zeros((1, self.n_joints)), idx)[0], strict=True))
+
+        def objs(name: str, convex: bool) -> list[Any]:
+            t = fcl.Transform(poses[name][:3, :3], poses[name][:3, 3])
+            g = self.geometry[name]
+            shapes = [fcl_convex(p) for p in g.pieces] if convex else [fcl_bvh(g.mesh)]
+            return [fcl.CollisionObject(sh, t) for sh in shapes]
+
+        out: dict[tuple[str, str], str] = {}
+        for a, b in cand:
+            for convex in (False, True):
+                hit = any(fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+                          for oa in objs(a, convex) for ob in objs(b, convex))
+                if hit:
+                    out[(a, b)] = (
+                        f"rigidly attached to {body[a]} (fixed/locked joints only) and in contact "
+                        f"({'convex hulls' if convex else 'meshes'}): in collision in every "
+                        "configuration; the SRDF does not list the pair"
+                    )
+                    break
+        return out
 
     def _default_end_effector(self) -> str:
         # Deepest link whose pose depends on the last actuated joint.

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from boundary_learn.errors import ConfigError
 from boundary_learn.robot.model import RobotModel
 from boundary_learn.robot.srdf import DisabledPair, pair_key
 
@@ -80,7 +81,9 @@ def compute_disabled_pairs(
     from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
     if n_samples < 1:
-        raise ValueError("n_samples must be >= 1")
+        raise ConfigError(f"--samples must be >= 1, got {n_samples}")
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
     pairs = robot.all_pairs
     lab = SelfCollisionLabeler(robot, geometry, pairs=pairs)  # type: ignore[arg-type]
     disabled: dict[tuple[str, str], str] = {}
@@ -108,3 +111,40 @@ def compute_disabled_pairs(
         contact_fraction={p: float(f) for p, f in zip(pairs, frac, strict=True)},
         n_samples=n_samples,
     )
+
+
+def always_colliding_pairs(
+    robot: RobotModel,
+    *,
+    n_samples: int = 200,
+    fraction: float = 0.95,
+    seed: int = 0,
+) -> dict[tuple[str, str], float]:
+    """Allowed pairs in contact in more than ``fraction`` of ``n_samples`` uniform configurations.
+
+    A sanity check of a robot's allowed pairs (cheap: a few hundred configurations): such a pair
+    makes (nearly) every configuration "collided" — typically links joined by a fixed joint that
+    the SRDF forgot. Returns pair → contact fraction (empty when all is well).
+    """
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    pairs = robot.allowed_pairs
+    if not pairs or n_samples < 1:
+        return {}
+    lab = SelfCollisionLabeler(robot, "mesh", pairs=pairs)
+    q = robot.sample_uniform(np.random.default_rng(seed), n_samples)
+    frac = lab.collided_pairs(q).mean(axis=0)
+    return {p: float(f) for p, f in zip(pairs, frac, strict=True) if f > fraction}
+
+
+def disable_always_colliding(
+    robot: RobotModel, found: dict[tuple[str, str], float]
+) -> RobotModel:
+    """``robot`` rebuilt with the ``found`` pairs disabled (reason ``Always``), spec included —
+    so worker processes that rebuild the model from its spec agree."""
+    from dataclasses import replace
+
+    extra = tuple(robot.spec.extra_disabled) + tuple(
+        (a, b, "Always") for (a, b) in sorted(found)
+    )
+    return RobotModel(replace(robot.spec, extra_disabled=extra))

@@ -6,6 +6,7 @@ ignored, with their reason (``Adjacent``, ``Default``, ``Never``, ``Always``, ``
 
 from __future__ import annotations
 
+import contextlib
 import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -80,7 +81,26 @@ def write_srdf(
         a, b = pr.key
         ET.SubElement(root, "disable_collisions", {"link1": a, "link2": b, "reason": pr.reason})
     ET.indent(root, space="    ")
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text('<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "unicode") + "\n")
-    tmp.replace(p)
+    text = '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, "unicode") + "\n"
+    atomic_write_text(p, text)
     return p
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file in the same folder + ``os.replace``: a
+    reader (or a crash) never sees a half-written file; the old file stays until the rename."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise

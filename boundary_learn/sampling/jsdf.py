@@ -73,6 +73,8 @@ class JsdfSamplerConfig:
             raise ConfigError(
                 f"--points-per-config must be positive, got {self.points_per_config}"
             )
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.configs_per_shard <= 0:
             raise ConfigError("configurations per shard must be positive")
         fr = (self.frac_inside, self.frac_near, self.frac_box, self.frac_far)
@@ -87,6 +89,11 @@ class JsdfSamplerConfig:
     @property
     def n_shards(self) -> int:
         return -(-self.configs // self.configs_per_shard)
+
+    def estimated_bytes(self, n_joints: int, n_bodies: int) -> int:
+        """Size of the finished dataset on disk (rows × row size + shard headers + manifest)."""
+        row = 8 * n_joints + 24 + 8 * n_bodies
+        return self.configs * self.points_per_config * row + self.n_shards * 300 + 4096
 
     def shard_configs(self, index: int) -> int:
         return min(self.configs_per_shard, self.configs - index * self.configs_per_shard)

@@ -75,6 +75,8 @@ class SelfCollisionSamplerConfig:
     def validate(self) -> None:
         if self.n <= 0:
             raise ConfigError(f"--n must be a positive number of configurations, got {self.n}")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.shard_size <= 0:
             raise ConfigError(f"shard size must be positive, got {self.shard_size}")
         if self.strategy not in ("uniform", "boundary"):
@@ -94,6 +96,11 @@ class SelfCollisionSamplerConfig:
     @property
     def n_shards(self) -> int:
         return -(-self.n // self.shard_size)
+
+    def estimated_bytes(self, n_joints: int) -> int:
+        """Size of the finished dataset on disk (rows × row size + shard headers + manifest)."""
+        row = 8 * n_joints + 1 + 8
+        return self.n * row + self.n_shards * 300 + 4096
 
     def shard_rows(self, index: int) -> int:
         return min(self.shard_size, self.n - index * self.shard_size)

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from boundary_learn.errors import BoundaryLearnError
-from boundary_learn_cli._common import RobotOpt, console, guard, print_json
+from boundary_learn_cli._common import RobotOpt, cap_workers, console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Benchmarks (ratios against same-run baselines).")
 
@@ -27,7 +27,7 @@ def sampling(
     from boundary_learn.bench import sampling as b
     from boundary_learn.robot import load_robot
 
-    res = b.run(load_robot(robot), n=n, n_naive=n_naive, workers=workers)
+    res = b.run(load_robot(robot), n=n, n_naive=n_naive, workers=cap_workers(workers))
     if as_json:
         print_json(res)
         return
@@ -62,7 +62,13 @@ def evaluator(
     from boundary_learn.bench import evaluator as b
     from boundary_learn.export import load_model
 
-    res = b.run(load_model(sca_model), load_model(jsdf_model), batch=batch)
+    sca, jsdf_m = load_model(sca_model), load_model(jsdf_model)
+    if sca.kind != "sca" or jsdf_m.kind != "jsdf":
+        raise BoundaryLearnError(
+            f"--sca {sca_model} is a {sca.kind} model and --jsdf {jsdf_model} a {jsdf_m.kind} "
+            "model; give an SCA and a JSDF model file"
+        )
+    res = b.run(sca, jsdf_m, batch=batch)
     if as_json:
         print_json(res)
         return
@@ -148,7 +154,8 @@ def jsdf(
     from boundary_learn.bench import jsdf as b
     from boundary_learn.robot import load_robot
 
-    res = b.run(load_robot(robot), n_points=n_points, n_baseline=n_baseline, workers=workers)
+    res = b.run(load_robot(robot), n_points=n_points, n_baseline=n_baseline,
+                workers=cap_workers(workers))
     if as_json:
         print_json(res)
         return

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from boundary_learn.dataset import load_dataset
+from boundary_learn.dataset.store import verify_counts
 from boundary_learn_cli._common import console, guard, print_json
 
 app = typer.Typer(no_args_is_help=True, help="Inspect and verify dataset directories.")
@@ -22,19 +23,20 @@ def info(
     ] = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
-    """Verify checksums (and the robot), print the manifest summary."""
+    """Verify checksums, the manifest's counts against the shards (and the robot); summarise."""
     rm = None
     if robot:
         from boundary_learn.robot import load_robot
 
         rm = load_robot(robot)
     ds = load_dataset(path, robot=rm)
+    verify_counts(ds)
     m = ds.manifest
     if as_json:
         print_json({k: v for k, v in m.items() if k != "shards"} | {"rows": len(ds)})
         return
     console.print(f"[bold]{path}[/]: {m['kind']}, {len(ds)} rows, {len(m['shards'])} shards, "
-                  "checksums OK")
+                  "checksums OK, counts match the shards")
     console.print(f"robot {m['robot']['name']} (URDF sha256 {m['robot']['urdf_sha256'][:16]}…)")
     console.print(f"joints {ds.joint_names}")
     console.print(f"columns {ds.columns}")

@@ -16,7 +16,7 @@ from typing import Annotated, Any
 
 import typer
 
-from boundary_learn_cli._common import console, guard
+from boundary_learn_cli._common import cap_workers, check_writable_dir, console, guard
 
 
 @guard
@@ -30,6 +30,7 @@ def demo(
     skip_simulation: Annotated[bool, typer.Option(help="Only the data/training part.")] = False,
 ) -> None:
     """Small sample → train → export run, then the paper's experiments and a report."""
+    from boundary_learn.errors import ConfigError
     from boundary_learn.robot import RobotModel
     from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
     from boundary_learn.sampling.self_collision import Strategy
@@ -37,8 +38,18 @@ def demo(
     from boundary_learn.training.sca import SCATrainConfig, describe, train_sca
     from boundary_learn_cli.commands.sample import print_summary
 
+    if n < 1000:
+        raise ConfigError(f"--n must be >= 1000 configurations for the demo, got {n}")
+    if not skip_simulation:
+        for name in ("panda_sca.npz", "panda_jsdf.npz"):
+            if not (model_dir / name).is_file():
+                raise ConfigError(
+                    f"--model-dir {model_dir} has no {name} (needed for the simulations); "
+                    "point --model-dir at the shipped models/ or pass --skip-simulation"
+                )
+    workers = cap_workers(workers)
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
+    check_writable_dir(out)
     robot = RobotModel.from_preset("panda")
     console.rule(f"[bold]boundary-learn demo[/] — {robot.name}, {robot.n_joints} joints, "
                  f"{len(robot.allowed_pairs)} allowed pairs")

@@ -9,7 +9,15 @@ import typer
 from rich.table import Table
 
 from boundary_learn.robot import load_robot, write_srdf
-from boundary_learn_cli._common import RobotOpt, SrdfOpt, UrdfOpt, console, guard, print_json
+from boundary_learn_cli._common import (
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    check_writable_dir,
+    console,
+    guard,
+    print_json,
+)
 
 app = typer.Typer(no_args_is_help=True, help="Inspect a robot model and its allowed link pairs.")
 
@@ -23,7 +31,10 @@ def info(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Joints (order, limits), collision links, disabled and allowed pairs."""
+    from boundary_learn.robot.pairs import always_colliding_pairs
+
     m = load_robot(robot, urdf=urdf, srdf=srdf)
+    always = always_colliding_pairs(m)
     if as_json:
         print_json(
             {
@@ -35,6 +46,11 @@ def info(
                 "collision_links": m.collision_links,
                 "allowed_pairs": [list(p) for p in m.allowed_pairs],
                 "disabled_pairs": {f"{a} {b}": r for (a, b), r in m.disabled_pairs.items()},
+                "auto_disabled_pairs": {
+                    f"{a} {b}": r for (a, b), r in m.auto_disabled_pairs.items()
+                },
+                "always_colliding_allowed_pairs": {f"{a} {b}": f for (a, b), f in
+                                                   always.items()},
                 "end_effector": m.end_effector,
             }
         )
@@ -60,6 +76,12 @@ def info(
     )
     for a, b in m.allowed_pairs:
         console.print(f"  {a} — {b}")
+    for (a, b), why in m.auto_disabled_pairs.items():
+        console.print(f"[yellow]disabled automatically[/]: {a} — {b}: {why}", highlight=False)
+    for (a, b), f in always.items():
+        console.print(f"[yellow]warning[/]: allowed pair {a} — {b} is in contact in "
+                      f"{100 * f:.0f} % of random configurations; disable it in the SRDF "
+                      "(sampling disables it automatically)", highlight=False)
     console.print(f"end effector: {m.end_effector}")
 
 
@@ -79,8 +101,13 @@ def pairs(
     from boundary_learn.errors import ConfigError
     from boundary_learn.robot.pairs import compute_disabled_pairs
 
+    if out.is_dir():
+        raise ConfigError(f"--out {out} is a directory; give the SRDF file to write")
     if out.exists() and not force:
         raise ConfigError(f"{out} exists; pass --force to overwrite it")
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
+    check_writable_dir(out.parent)
     m = load_robot(robot, urdf=urdf)
     with console.status(f"checking {len(m.all_pairs)} pairs in {samples} configurations…"):
         rep = compute_disabled_pairs(m, n_samples=samples, seed=seed)

@@ -7,7 +7,13 @@ from typing import Annotated
 
 import typer
 
-from boundary_learn_cli._common import console, guard
+from boundary_learn_cli._common import (
+    ForceOpt,
+    check_writable_dir,
+    console,
+    guard,
+    refuse_nonempty_dir,
+)
 
 ModelDirOpt = Annotated[
     Path, typer.Option("--model-dir", help="Folder with panda_sca.npz / panda_jsdf.npz.")
@@ -41,6 +47,7 @@ def simulate(
     gif: Annotated[
         bool, typer.Option("--gif", help="Also render run.gif offscreen (MUJOCO_GL=egl).")
     ] = False,
+    force: ForceOpt = False,
 ) -> None:
     """Simulate one of the paper's experiments; write metrics.json, log.npz and figures."""
     if gif:
@@ -53,6 +60,7 @@ def simulate(
     from boundary_learn.simulation.scenarios import get_scenario
 
     sc = get_scenario(scenario)
+    refuse_nonempty_dir(out, force)
     if duration is not None:
         if not duration > 0:
             raise ConfigError(f"--duration must be > 0 s, got {duration}")
@@ -65,6 +73,7 @@ def simulate(
         sc = dataclasses.replace(sc, max_speed=float(max_speed))
     if no_constraints:
         sc = sc.without_constraints()
+    check_writable_dir(out)
     r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form)
     m = write_run(r, out, plots=not no_plots)
     clr = m["true_min_obstacle_clearance_m"]
@@ -95,9 +104,13 @@ def report(
         False
     ),
     plant: PlantOpt = "mujoco",
+    force: ForceOpt = False,
 ) -> None:
     """Run every scenario with and without constraints; write report.md (claims vs ours)."""
     from boundary_learn.simulation.report import write_report
+
+    refuse_nonempty_dir(out, force)
+    check_writable_dir(out)
 
     s = write_report(out, model_dir, quick, plant=plant,
                      progress=lambda line: console.print(line, highlight=False))

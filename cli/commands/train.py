@@ -7,7 +7,15 @@ from typing import Annotated, Any
 
 import typer
 
-from boundary_learn_cli._common import console, guard, print_json
+from boundary_learn.errors import ConfigError
+from boundary_learn_cli._common import (
+    ForceOpt,
+    check_writable_dir,
+    console,
+    guard,
+    print_json,
+    refuse_existing_file,
+)
 
 app = typer.Typer(no_args_is_help=True, help="Train Tanh MLP boundary models; export to numpy.")
 
@@ -65,14 +73,30 @@ def sca(
         Path | None, typer.Option(help="Independent dataset for the near-boundary test set.")
     ] = None,
     device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+    force: ForceOpt = False,
 ) -> None:
     """Train the self-collision boundary Γ_SCA(q) and export it."""
+    from boundary_learn.training import validate as val
     from boundary_learn.training.loop import LoopConfig
     from boundary_learn.training.sca import SCATrainConfig, describe, train_sca
 
+    # Everything that can be wrong is checked before the first epoch.
+    val.check_options(lr=lr, seed=seed, max_rows=max_rows, minutes=minutes)
+    hidden = parse_arch(arch)
+    if not distance_clip > 0:
+        raise ConfigError(f"--distance-clip must be > 0 m, got {distance_clip}")
+    refuse_existing_file(out, force, "model file")
+    check_writable_dir(out.parent)
+    device = val.check_device(device)
+    ds = val.open_training_data(data, "self_collision")
+    if form not in ("classification", "distance"):
+        raise ConfigError(f"--form must be classification or distance, got {form!r}")
+    val.check_sca_classes(ds, max_rows, form)
+    val.check_sca_test_sets(uniform_test, near_test, ds)
+    val.check_checkpoint(out.with_name(out.name + ".ckpt.npz"))
     cfg = SCATrainConfig(
         form=form,  # type: ignore[arg-type]
-        hidden=parse_arch(arch),
+        hidden=hidden,
         distance_clip_m=distance_clip,
         max_rows=max_rows,
         loop=LoopConfig(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
@@ -105,13 +129,26 @@ def jsdf(
         Path | None, typer.Option(help="Independent JSDF test dataset (other configurations).")
     ] = None,
     device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+    force: ForceOpt = False,
 ) -> None:
     """Train the joint-space SDF Γᵢ(q, x) for every link and export it."""
+    from boundary_learn.training import validate as val
     from boundary_learn.training.jsdf import JsdfTrainConfig, train_jsdf
     from boundary_learn.training.loop import LoopConfig
 
+    val.check_options(lr=lr, seed=seed, max_rows=max_rows, minutes=minutes)
+    if form not in ("structured", "monolithic"):
+        raise ConfigError(f"--form must be structured or monolithic, got {form!r}")
     hidden = parse_arch(arch) if arch else ((64, 64, 64) if form == "structured"
                                             else (256, 256, 256, 256))
+    refuse_existing_file(out, force, "model file")
+    check_writable_dir(out.parent)
+    device = val.check_device(device)
+    ds = val.open_training_data(data, "jsdf")
+    if test is not None:
+        val.check_test_set(test, option="--test", kind="jsdf", train=ds)
+    val.check_checkpoint(out.with_name(out.name + ".ckpt.npz"))
+
     cfg = JsdfTrainConfig(
         form=form,  # type: ignore[arg-type]
         hidden=hidden,
