@@ -270,6 +270,49 @@ def test_cli_user_errors_are_one_line_exit_2(tmp_path, panda, ur5):
     assert (other / "precious.txt").read_text() == "keep"
 
 
+# ------------------------------------------------------------------------------------ report
+@needs_models
+def test_report_section_runs_a_campaign_and_plots_it(tmp_path):
+    from boundary_learn.simulation.campaign_report import campaign_section
+
+    md = campaign_section(tmp_path / "campaign", 1, model_dir=MODEL_DIR, quick=True, seed=2)
+    assert md.startswith("## Randomized safety campaign")
+    assert "| episodes with a true self-collision |" in md and "/1 |" in md
+    assert "![campaign histograms](campaign/campaign_histograms.png)" in md
+    assert (tmp_path / "campaign" / "campaign_histograms.png").stat().st_size > 1000
+    c = json.loads((tmp_path / "campaign" / "campaign.json").read_text())
+    assert c["config"]["duration_s"] == 2.5 and c["aggregate"]["episodes"] == 1
+
+
+def test_report_section_marks_missed_targets(tmp_path):
+    from boundary_learn.simulation.campaign import CampaignConfig, aggregate
+    from boundary_learn.simulation.campaign_report import campaign_markdown
+
+    flags = dict.fromkeys(("true_self_collision", "sphere_penetration", "joint_limit_violation",
+                           "velocity_limit_violation", "acceleration_limit_violation",
+                           "torque_limit_violation", "torque_rate_violation", "reflex",
+                           "settled", "fallback"), False)
+    eps = [{"index": i, "steps": 1000, "qp_fallback_steps": 0, "true_min_self_distance_m": 0.1,
+            "true_min_obstacle_clearance_m": 0.05, "max_joint_speed_ratio": 0.5,
+            "max_torque_rate_Nm_s": 500.0, "flags": dict(flags, settled=i < 18,
+                                                          sphere_penetration=i == 3)}
+           for i in range(20)]
+    camp = {"aggregate": aggregate(eps), "episodes": eps, "seed": 0,
+            "config": CampaignConfig(episodes=20).to_dict()}
+    md = campaign_markdown(camp, tmp_path)
+    rows = {ln.split("|")[1].strip(): ln for ln in md.splitlines() if ln.startswith("| ")}
+    assert rows["episodes with a sphere penetration"].endswith("| **fail** |")
+    assert "18/20" in rows["episodes settled (‖q̇‖ < 0.05 rad/s over the last second)"]
+    assert rows["episodes settled (‖q̇‖ < 0.05 rad/s over the last second)"].endswith(
+        "| **fail** |")  # 90 % < 95 %
+    assert rows["episodes with a true self-collision"].endswith("| pass |")
+
+
+def test_report_cli_rejects_negative_campaign_episodes(tmp_path):
+    _assert_user_error(_cli("report", "--quick", "--campaign-episodes", "-1",
+                            "--out", str(tmp_path / "r")), "--campaign-episodes must be >= 0")
+
+
 # ----------------------------------------------------------------------------- slow: targets
 @pytest.mark.slow
 @needs_models

@@ -786,7 +786,11 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
     summaries = [_summary(json.loads((episode_dir(out, i) / "metrics.json").read_text()))
                  for i in range(config.episodes)]
     agg = aggregate(summaries)
-    result = dict(header, status="finished", seed=config.seed, aggregate=agg,
+    from boundary_learn.robot import RobotModel
+    from boundary_learn.robot.limits import ArmLimits
+
+    limits = ArmLimits.for_robot(RobotModel.from_preset("panda")).to_dict()
+    result = dict(header, status="finished", seed=config.seed, aggregate=agg, arm_limits=limits,
                   episodes=summaries, workers_used=workers, ran_episodes=len(todo),
                   runtime_s=time.perf_counter() - t0,
                   truth_source=sorted({json.loads((episode_dir(out, i) / "metrics.json")

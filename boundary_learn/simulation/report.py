@@ -123,7 +123,8 @@ def _fmt(v: Any) -> str:
 
 def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
                  quick: bool = False, *, plant: str = "mujoco",
-                 progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 progress: Callable[[str], None] | None = None,
+                 campaign_episodes: int = 0) -> dict[str, Any]:
     """Run every scenario with and without constraints, write ``out/report.md`` (+ per-run
     ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
 
@@ -132,6 +133,8 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
         quick: use each scenario's ``quick_duration_s`` (the whole report in about a minute).
         plant: ``"mujoco"`` or ``"pinocchio"``.
         progress: called with one line per finished run.
+        campaign_episodes: > 0 adds a randomized safety campaign of that many episodes
+            (``out/campaign/``, see :mod:`.campaign_report`) as the report's last section.
 
     Returns:
         {"report": path, "claims": [...], "passed": n, "failed": n, "runtime_s": s,
@@ -179,6 +182,12 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
                 lines.append(f"![{name} {kind}]({name}/{figs[kind]})")
         lines.append("")
         sections.append("\n".join(lines))
+    if campaign_episodes > 0:
+        from boundary_learn.simulation.campaign_report import campaign_section
+
+        sections.append(campaign_section(outp / "campaign", campaign_episodes,
+                                         model_dir=model_dir, plant=plant, quick=quick,
+                                         progress=progress, force=True))
     runtime = time.perf_counter() - t0
     n_pass = sum(c.passed for c in claims)
     head = [

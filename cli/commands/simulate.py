@@ -105,15 +105,22 @@ def report(
     ),
     plant: PlantOpt = "mujoco",
     force: ForceOpt = False,
+    campaign_episodes: Annotated[int, typer.Option(
+        "--campaign-episodes", help="Add a randomized safety campaign of N episodes (0: none).",
+    )] = 0,
 ) -> None:
     """Run every scenario with and without constraints; write report.md (claims vs ours)."""
+    from boundary_learn.errors import ConfigError
     from boundary_learn.simulation.report import write_report
 
+    if campaign_episodes < 0:
+        raise ConfigError(f"--campaign-episodes must be >= 0, got {campaign_episodes}")
     refuse_nonempty_dir(out, force)
     check_writable_dir(out)
 
     s = write_report(out, model_dir, quick, plant=plant,
-                     progress=lambda line: console.print(line, highlight=False))
+                     progress=lambda line: console.print(line, highlight=False),
+                     campaign_episodes=campaign_episodes)
     console.print(f"{s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:

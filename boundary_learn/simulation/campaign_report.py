@@ -1,0 +1,195 @@
+"""The campaign section of ``report.md``: targets table, worst episodes and histograms.
+
+:func:`campaign_markdown` turns a finished campaign (``campaign.json``'s content) into markdown
+and writes ``campaign_histograms.png`` (per-episode min exact self distance, min exact sphere
+clearance, max joint-speed ratio |q̇ᵢ|/v_maxᵢ and max torque rate |τ̇ᵢ|, with the real arm's
+limits drawn in); :func:`campaign_section` runs (or resumes) the campaign first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TARGETS", "campaign_markdown", "campaign_section", "plot_campaign"]
+
+#: Issue 11's campaign targets: (aggregate key, label, test on (value, episodes)).
+TARGETS: tuple[tuple[str, str, Callable[[float, int], bool], str], ...] = (
+    ("true_self_collision_episodes", "episodes with a true self-collision",
+     lambda v, n: v == 0, "0"),
+    ("sphere_penetration_episodes", "episodes with a sphere penetration",
+     lambda v, n: v == 0, "0"),
+    ("joint_limit_violation_episodes", "episodes with a joint-position limit violation",
+     lambda v, n: v == 0, "0"),
+    ("velocity_limit_violation_episodes", "episodes with a joint-velocity limit violation",
+     lambda v, n: v == 0, "0"),
+    ("torque_rate_violation_episodes", "episodes with a torque-rate violation (1000 N·m/s)",
+     lambda v, n: v == 0, "0"),
+    ("fallback_step_fraction", "QP fallback steps (fraction of all steps)",
+     lambda v, n: v <= 1e-3, "≤ 0.1 %"),
+    ("settled_episodes", "episodes settled (‖q̇‖ < 0.05 rad/s over the last second)",
+     lambda v, n: v >= 0.95 * n, "≥ 95 %"),
+)
+
+
+def plot_campaign(campaign: dict[str, Any], out_png: str | Path) -> Path:
+    """Write the 2×2 histogram figure of the per-episode worst values; return its path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    eps = campaign["episodes"]
+
+    def col(key: str) -> np.ndarray:
+        return np.array([e[key] for e in eps if e.get(key) is not None], dtype=float)
+
+    limits = (campaign.get("arm_limits") or {})
+    rate_lim = 1000.0
+    if limits.get("torque_rate_Nm_s"):
+        rate_lim = float(min(v for v in limits["torque_rate_Nm_s"] if v is not None))
+    fig, axs = plt.subplots(2, 2, figsize=(10, 7))
+    panels = (
+        (axs[0, 0], 100 * col("true_min_self_distance_m"), "min exact self distance (cm)",
+         0.0, False),
+        (axs[0, 1], 100 * col("true_min_obstacle_clearance_m"),
+         "min exact sphere clearance (cm; episodes with spheres)", 0.0, False),
+        (axs[1, 0], col("max_joint_speed_ratio"), "max |q̇ᵢ| / velocity limitᵢ", 1.0, False),
+        (axs[1, 1], col("max_torque_rate_Nm_s"), "max |τ̇ᵢ| (N·m/s)", rate_lim, True),
+    )
+    for ax, v, label, limit, logx in panels:
+        if v.size:
+            lo, hi = min(float(v.min()), limit), max(float(v.max()), limit)
+            if logx:
+                lo = max(lo, 1.0)
+                bins = np.geomspace(lo / 1.2, hi * 1.2, 31)
+                ax.set_xscale("log")
+            else:
+                pad = 0.05 * max(hi - lo, 1e-3)
+                bins = np.linspace(lo - pad, hi + pad, 31)
+            ax.hist(v, bins=bins, color="tab:blue", alpha=0.8)
+        else:
+            ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center")
+        ax.axvline(limit, color="tab:red", ls="--", lw=1.2, label="limit")
+        ax.set_xlabel(label)
+        ax.set_ylabel("episodes")
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"campaign: {len(eps)} episodes, seed {campaign.get('seed')}")
+    fig.tight_layout()
+    p = Path(out_png)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(p, dpi=90)
+    plt.close(fig)
+    return p
+
+
+def _fmt(v: Any) -> str:
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
+                      rel_prefix: str = "") -> str:
+    """Markdown section for a finished campaign; writes the figure into ``out_dir``.
+
+    Args:
+        campaign: ``campaign.json``'s content (:func:`~.campaign.run_campaign`'s return).
+        out_dir: folder of the figure (``campaign_histograms.png``).
+        rel_prefix: path of ``out_dir`` relative to the markdown file (for the image link).
+    """
+    a = campaign["aggregate"]
+    cfg = campaign["config"]
+    n = int(a["episodes"])
+    fig = plot_campaign(campaign, Path(out_dir) / "campaign_histograms.png")
+    rows = ["| target | ours | wanted | result |", "|---|---|---|---|"]
+    for key, label, ok, wanted in TARGETS:
+        v = a.get(key)
+        shown = (f"{100 * v:.3f} % ({a['fallback_steps']}/{a['steps']} steps)"
+                 if key == "fallback_step_fraction" and v is not None
+                 else f"{v}/{n}" if v is not None else "–")
+        passed = v is not None and ok(float(v), n)
+        rows.append(f"| {label} | {shown} | {wanted} | {'pass' if passed else '**fail**'} |")
+    w = a["worst"]
+    worst = ["| worst over the campaign | value | episode |", "|---|---|---|"]
+    for key, label in (
+        ("min_self_distance_m", "min exact self distance (m)"),
+        ("min_sphere_clearance_m", "min exact sphere clearance (m)"),
+        ("min_joint_limit_margin_rad", "min joint-limit margin (rad)"),
+        ("max_joint_speed_ratio", "max joint-speed ratio"),
+        ("max_joint_acceleration_ratio", "max joint-acceleration ratio"),
+        ("max_torque_ratio", "max torque ratio"),
+        ("max_torque_rate_Nm_s", "max torque rate (N·m/s)"),
+        ("max_final_position_error_m", "max final position error (m)"),
+    ):
+        e = w.get(key)
+        worst.append(f"| {label} | {_fmt(e['value']) if e else '–'} | "
+                     f"{e['episode'] if e else '–'} |")
+    other = (f"Also: {a['reflex_episodes']}/{n} episodes with a step a real Franka would stop "
+             f"on (any limit; by kind: "
+             + ", ".join(f"{k} {v}" for k, v in (a.get('reflex_episodes_by_kind') or {}).items())
+             + f"), {a['acceleration_limit_violation_episodes']}/{n} over the joint "
+             f"acceleration limits, {a['torque_limit_violation_episodes']}/{n} over the torque "
+             f"limits, {a['fallback_episodes']}/{n} with a QP fallback step.")
+    cmd = (f"boundary-learn campaign --episodes {n} --seed {campaign['seed']} "
+           f"--duration {cfg['duration_s']:g} --model-dir {cfg['model_dir']} --out DIR")
+    lines = [
+        "## Randomized safety campaign",
+        "",
+        f"{n} seeded episodes of {cfg['duration_s']:g} s (seed {campaign['seed']}), every "
+        "constraint on (joint limits, self-collision, external collision, singularity, and the "
+        "controller's own velocity/torque-rate rows where it has them). Each episode: a "
+        "collision-free start (exact self distance > "
+        f"{100 * cfg['start_self_margin_m']:g} cm, ≥ {cfg['start_joint_margin_rad']:g} rad "
+        f"inside the joint limits, ≥ {100 * cfg['start_sphere_margin_m']:g} cm from every "
+        "sphere), a target inside the body, behind a sphere or elsewhere in the workspace, "
+        f"{cfg['n_spheres'][0]}–{cfg['n_spheres'][1]} spheres of "
+        f"{100 * cfg['sphere_radius_m'][0]:g}–{100 * cfg['sphere_radius_m'][1]:g} cm, "
+        f"{cfg['n_pushes'][0]}–{cfg['n_pushes'][1]} pushes of "
+        f"{cfg['push_force_N'][0]:g}–{cfg['push_force_N'][1]:g} N on the EE (none in the "
+        f"last {cfg['quiet_s']:g} s). Truth: exact geometry and the Franka's published limits, "
+        f"checked on every 1-ms step ({', '.join(campaign.get('truth_source') or ['–'])}). "
+        f"Every episode reruns from (seed, index): `{cmd}`.",
+        "",
+        *rows,
+        "",
+        *worst,
+        "",
+        other,
+        "",
+        f"![campaign histograms]({rel_prefix}{fig.name})",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Path = "models",
+                     plant: str = "mujoco", quick: bool = False, seed: int = 0,
+                     rel_prefix: str = "campaign/", force: bool = False,
+                     progress: Callable[[str], None] | None = None) -> str:
+    """Run (or resume) a campaign of ``episodes`` into ``out_dir`` and return its section.
+
+    ``quick``: 2.5-s episodes instead of the default 4 s. ``progress`` gets one line per
+    finished episode. ``force``: replace a different campaign found in ``out_dir``.
+    """
+    from boundary_learn.simulation.campaign import CampaignConfig, run_campaign
+
+    cfg = CampaignConfig(episodes=int(episodes), seed=seed, model_dir=str(model_dir),
+                         plant=plant)
+    if quick:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, duration_s=2.5)
+
+    def tick(done: int, total: int, s: dict[str, Any] | None) -> None:
+        if progress and s is not None:
+            progress(f"campaign episode {s['index']} ({done}/{total}): "
+                     f"{'settled' if s['flags']['settled'] else 'not settled'}")
+
+    result = run_campaign(cfg, out_dir, progress=tick, force=force)
+    return campaign_markdown(result, out_dir, rel_prefix)
