@@ -5,6 +5,7 @@ campaign against the targets of issue 11."""
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -215,14 +216,16 @@ def test_cli_two_episodes_json_and_resume(tmp_path):
 
 @needs_models
 def test_cli_rerun_of_an_episode_reproduces_it(tmp_path):
-    """An episode is rerunnable from (seed, index) alone: run_episode outside the campaign
-    gives the campaign's trajectory."""
+    """An episode is rerunnable from (seed, index) alone: run_episode in this process gives
+    the trajectory the campaign's worker processes computed."""
     from boundary_learn.simulation.campaign import run_episode
 
     out = tmp_path / "camp"
-    r = _cli("campaign", "--episodes", "2", "--seed", "11", "--duration", "2",
+    r = _cli("campaign", "--episodes", "2", "--seed", "11", "--duration", "2", "--workers", "2",
              "--model-dir", str(MODEL_DIR), "--out", str(out), "--json")
     assert r.exit_code == 0, r.output
+    assert json.loads((out / "campaign.json").read_text())["workers_used"] == min(
+        2, len(os.sched_getaffinity(0)))
     m = run_episode(_cfg(seed=11), 1, tmp_path / "again")
     with np.load(out / "episode-0001" / "log.npz") as a, \
             np.load(tmp_path / "again" / "episode-0001" / "log.npz") as b:
