@@ -16,6 +16,7 @@ The evaluator is generic: anything with ``evaluate(Q) -> (value (B,), grad (B, n
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,6 +37,17 @@ def value_and_gradient(evaluator: Any, q: np.ndarray) -> tuple[np.ndarray, np.nd
         out = evaluator.evaluate(q)
         v, g = out[0], out[1]
     return np.asarray(v, dtype=np.float64).reshape(len(q)), np.asarray(g, dtype=np.float64)
+
+
+def value_only(evaluator: Any, q: np.ndarray) -> np.ndarray:
+    """Γ (B,) of a generic evaluator (a forward pass only for exported MLPs)."""
+    net = getattr(evaluator, "net", None)
+    if isinstance(net, MLPWeights) and net.n_out == 1:
+        a = q.astype(net.weights[0].dtype, copy=False)
+        for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
+            a = np.tanh(a @ w.T + b)
+        return np.asarray(a @ net.weights[-1][0] + net.biases[-1][0])
+    return value_and_gradient(evaluator, q)[0]
 
 
 def _mlp_value_grad(net: MLPWeights, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -69,7 +81,7 @@ class LevelSetSample:
             carries the index of the projected seed its walk started at).
         spread: (N,) bool, True for points produced by a tangent walk.
         level, tol: the level and the convergence tolerance (model units).
-        n_seeds: uniform seeds drawn; n_converged: seeds whose projection converged.
+        n_seeds: seeds projected; n_converged: seeds whose projection converged.
         coverage: diagnostics from :func:`coverage` (normalised joint coordinates).
     """
 
@@ -92,24 +104,35 @@ class LevelSetSample:
         return self.n_converged / self.n_seeds if self.n_seeds else 0.0
 
 
-def project(
-    evaluator: Any,
-    q: np.ndarray,
-    level: float,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    *,
-    tol: float = 1e-6,
-    max_iter: int = 40,
-    max_step_rad: float = 0.5,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Newton-project ``q`` (B, n) onto {Γ = level} inside the box; returns (q, Γ, converged).
+class _Float32MLP:
+    """A float32 copy of an exported MLP: ~4× faster GEMMs for the coarse Newton phase."""
 
-    ``tol`` is in model units; ``max_step_rad`` caps the norm of one step (rad). Rows whose
-    gradient vanishes or that do not reach |Γ − level| ≤ tol in ``max_iter`` steps are flagged
-    not converged (their q is the last iterate).
-    """
-    q = np.clip(np.array(q, dtype=np.float64, copy=True), lower, upper)
+    def __init__(self, net: MLPWeights) -> None:
+        self.net = MLPWeights(tuple(w.astype(np.float32) for w in net.weights),
+                              tuple(b.astype(np.float32) for b in net.biases))
+
+
+_F32_CACHE: dict[int, tuple[MLPWeights, _Float32MLP]] = {}
+
+
+def _float32_twin(evaluator: Any) -> _Float32MLP | None:
+    net = getattr(evaluator, "net", None)
+    if not (isinstance(net, MLPWeights) and net.n_out == 1):
+        return None
+    hit = _F32_CACHE.get(id(net))
+    if hit is None or hit[0] is not net:
+        if len(_F32_CACHE) > 8:
+            _F32_CACHE.clear()
+        hit = (net, _Float32MLP(net))
+        _F32_CACHE[id(net)] = hit
+    return hit[1]
+
+
+def _newton(
+    evaluator: Any, q: np.ndarray, level: float, lower: np.ndarray, upper: np.ndarray,
+    tol: float, max_iter: int, max_step_rad: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    q = np.clip(q, lower, upper)
     b = q.shape[0]
     val = np.full(b, np.nan)
     conv = np.zeros(b, dtype=bool)
@@ -129,9 +152,46 @@ def project(
         active, r, g, g2 = active[keep], r[keep], g[keep], g2[keep]
         step = (r / g2)[:, None] * g
         norm = np.linalg.norm(step, axis=1)
-        scale = np.minimum(1.0, max_step_rad / np.maximum(norm, 1e-300))
+        scale = np.minimum(1.0, max_step_rad / np.maximum(norm, 1e-30))
         q[active] = np.clip(q[active] - step * scale[:, None], lower, upper)
     return q, val, conv
+
+
+def project(
+    evaluator: Any,
+    q: np.ndarray,
+    level: float,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    tol: float = 1e-6,
+    max_iter: int = 40,
+    max_step_rad: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Newton-project ``q`` (B, n) onto {Γ = level} inside the box; returns (q, Γ, converged).
+
+    ``tol`` is in model units; ``max_step_rad`` caps the norm of one step (rad). Rows whose
+    gradient vanishes or that do not reach |Γ − level| ≤ tol in ``max_iter`` steps are flagged
+    not converged (their q is the last iterate). Exported MLPs run the coarse iterations in
+    float32 (to |Γ − L| ≤ 1e-4 (1 + |L|)) and finish in float64: the returned Γ and the
+    tolerance are float64.
+    """
+    lower = np.asarray(lower, dtype=np.float64)
+    upper = np.asarray(upper, dtype=np.float64)
+    q = np.array(q, dtype=np.float64, copy=True)
+    twin = _float32_twin(evaluator)
+    if twin is not None and max_iter > 4:
+        coarse = max(tol, 1e-4 * (1.0 + abs(level)))
+        q32, _, ok32 = _newton(twin, q.astype(np.float32), level, lower.astype(np.float32),
+                               upper.astype(np.float32), coarse, max_iter - 4, max_step_rad)
+        q = q32.astype(np.float64)
+        out_q, out_v, out_c = q, np.full(len(q), np.nan), np.zeros(len(q), dtype=bool)
+        idx = np.flatnonzero(ok32)
+        if idx.size:
+            qf, vf, cf = _newton(evaluator, q[idx], level, lower, upper, tol, 4, max_step_rad)
+            out_q[idx], out_v[idx], out_c[idx] = qf, vf, cf
+        return out_q, out_v, out_c
+    return _newton(evaluator, q, level, lower, upper, tol, max_iter, max_step_rad)
 
 
 def coverage(
@@ -190,15 +250,16 @@ def sample_level_set(
     seed: int | np.random.SeedSequence = 0,
     *,
     spread: bool = True,
-    spread_fraction: float = 0.5,
-    walk_steps: int = 10,
-    walk_step: float = 0.05,
+    spread_fraction: float = 0.3,
+    walk_steps: int = 6,
+    walk_step: float = 0.03,
     tol: float = 1e-6,
     max_iter: int = 40,
     max_step_rad: float = 0.5,
     batch: int = 4096,
     max_seeds: int | None = None,
     seeds: np.ndarray | None = None,
+    shell_pool: int = 8,
 ) -> LevelSetSample:
     """Sample ``n`` points of {Γ = level} inside [lower, upper] (rad).
 
@@ -216,6 +277,10 @@ def sample_level_set(
         max_iter, max_step_rad: Newton iterations and the cap on one step's norm (rad).
         batch: seeds projected per round.
         seeds: optional (S, n_joints) start configurations used instead of uniform draws.
+        shell_pool: draw ``shell_pool`` × batch uniform candidates per round and project the
+            ``batch`` with the smallest |Γ − L| (a thin shell around the set: uniform points in
+            a shell are spread over the set with density ∝ 1/‖∇Γ‖, and converge in a few
+            Newton steps). 1 projects plain uniform seeds.
     """
     lo = np.asarray(lower, dtype=np.float64)
     hi = np.asarray(upper, dtype=np.float64)
@@ -235,11 +300,17 @@ def sample_level_set(
     vs: list[np.ndarray] = []
     si: list[np.ndarray] = []
     got = drawn = n_conv = 0
+    rate = 0.9 if (shell_pool > 1 or seeds is not None) else 0.5  # expected convergence
     while got < n_proj and drawn < budget:
-        m = min(batch, budget - drawn)
+        m = min(batch, budget - drawn, max(64, math.ceil(1.1 * (n_proj - got) / rate)))
         if seeds is not None:
             take = np.arange(drawn, drawn + m) % len(seeds)
             q0 = np.asarray(seeds, dtype=np.float64)[take]
+        elif shell_pool > 1:
+            cand = lo + rng.random((m * shell_pool, dim)) * (hi - lo)
+            twin = _float32_twin(evaluator)
+            r = np.abs(value_only(twin or evaluator, cand) - level)
+            q0 = cand[np.sort(np.argpartition(r, m - 1)[:m])]
         else:
             q0 = lo + rng.random((m, dim)) * (hi - lo)
         qp, vp, ok = project(evaluator, q0, level, lo, hi, tol=tol, max_iter=max_iter,
@@ -251,6 +322,7 @@ def sample_level_set(
         si.append(drawn + k)
         got += k.size
         drawn += m
+        rate = max(n_conv / drawn, 0.02)
     q = np.concatenate(qs) if qs else np.empty((0, dim))
     v = np.concatenate(vs) if vs else np.empty(0)
     sidx = np.concatenate(si) if si else np.empty(0, dtype=np.int64)
