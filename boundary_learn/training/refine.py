@@ -22,10 +22,11 @@ configurations visited by closed-loop runs (``log.npz`` files with a ``q`` array
    repeated ``new_repeat`` times per epoch) mixed with ``replay_rows`` rows of the original data
    (against forgetting), → M_{r+1}.
 
-After the last round M_K is measured the same way on fresh seeds. Every round's model is kept in
-``<out>.refine/round-XX.npz`` with its measurement; a re-run skips finished rounds (and resumes a
-fine-tune from its checkpoint). The output model's metadata (``refinement``) and
-``<out>.refine.json`` record per round what it bought.
+After the last round M_K is measured the same way on fresh seeds. In ``<out>.refine/``,
+``round-XX.json`` holds the measurement of the model entering round XX (and the round's
+fine-tune record) and ``round-XX.npz`` the model round XX produced (M_{XX+1}); a re-run skips
+finished rounds (and resumes an interrupted fine-tune from its checkpoint). The output model's
+metadata (``refinement``) and ``<out>.refine.json`` record per round what it bought.
 """
 
 from __future__ import annotations
