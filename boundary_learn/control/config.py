@@ -43,6 +43,8 @@ class ControllerConfig:
         velocity_relax_weight: level-1 penalty of the velocity rows' slacks (per (rad/s²)² of the
             normalised row): below ``hard_relax_weight``, so when hard rows cannot all hold a
             velocity row gives way before a joint-position or self-collision row.
+        acceleration_margin: soft rows |q̈| ≤ acceleration_margin·a_max (fraction).
+        acceleration_weight: slack penalty of those rows, per (rad/s²)².
         torque_rate_margin: the torque-rate box is |τₖ − τₖ₋₁| ≤ torque_rate_margin·τ̇_max·dt
             (fraction); never relaxed.
 
@@ -95,6 +97,8 @@ class ControllerConfig:
     velocity_margin: float = 0.9
     velocity_relax_weight: float = 1e6
     torque_rate_margin: float = 0.98
+    acceleration_margin: float = 0.9
+    acceleration_weight: float = 1e3
     eca_weight: float | tuple[float, ...] = 1e4
     sa_weight: float = 1e4
     hard_relax_weight: float = 1e8

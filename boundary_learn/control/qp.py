@@ -44,6 +44,7 @@ from boundary_learn.control.constraints.external_collision import (
     ExternalCollisionBarrier,
     SphereObstacle,
 )
+from boundary_learn.control.constraints.joint_acceleration import JointAccelerationLimit
 from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
 from boundary_learn.control.constraints.joint_velocity import JointVelocityBarrier
 from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
@@ -317,9 +318,12 @@ class RCBFQP:
             res = QPResult(None, "failed", res.iterations, "non-finite solution")
         return res, dt
 
+    def _brake_torque(self, state: RobotState) -> np.ndarray:
+        """τ_b = (C q̇ + G − τ_ext) − H·k_b·q̇: the torque giving q̈ = −k_b q̇ (N·m)."""
+        return state.bias - state.H @ (self.config.brake_gain * state.dq)
+
     def _brake(self, state: RobotState, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        tau = state.bias - state.H @ (self.config.brake_gain * state.dq)
-        return np.minimum(np.maximum(tau, lo), hi)
+        return np.minimum(np.maximum(self._brake_torque(state), lo), hi)
 
     def _set_torque_box(self, state: RobotState, lay: _Layout) -> tuple[np.ndarray, np.ndarray]:
         """This step's box on τ: the torque limits ∩ the torque-rate box around τₖ₋₁."""
@@ -352,6 +356,9 @@ class RCBFQP:
             reason = f"level 0 {res.status} ({res.message})"
             lay.P1[: n + ms, : n + ms] = lay.P0
             lay.c1[: n + ms] = lay.c0
+            # level 1 gives up tracking: the torque term pulls towards the braking torque
+            # τ_b = bias − H·k_b·q̇ (q̈ = −k_b q̇) instead of τ_ref
+            lay.c1[:n] = lay.P0[:n, :n] @ self._brake_torque(state) * -1.0
             lay.A1[:, : n + ms] = lay.A0
             res, dt = self._solve(1, lay)
             solve_t += dt
@@ -422,9 +429,11 @@ def build_controller(
     solver: str | Callable[[], QPSolver] = "auto",
     velocity_limits: np.ndarray | Sequence[float] | None = None,
     torque_rate_limits: np.ndarray | Sequence[float] | None = None,
+    acceleration_limits: np.ndarray | Sequence[float] | None = None,
 ) -> RCBFQP:
     """An :class:`RCBFQP` with C1 (joint limits), the joint-velocity CBF (if
-    ``velocity_limits``, rad/s), C2 (if ``sca``), C3 (if ``jsdf``), C4 (if ``singularity``), the
+    ``velocity_limits``, rad/s), soft joint-acceleration rows (if ``acceleration_limits``,
+    rad/s²), C2 (if ``sca``), C3 (if ``jsdf``), C4 (if ``singularity``), the
     torque box and the torque-rate box (if ``torque_rate_limits``, N·m/s), every
     gain/margin/weight taken from one :class:`ControllerConfig`. The limits are the robot's
     (e.g. :meth:`boundary_learn.robot.limits.ArmLimits.for_robot`): none are built in here."""
@@ -466,6 +475,13 @@ def build_controller(
                 k1=cfg.k1_eca,
                 k2=cfg.k2_eca,
                 slack_weight=cfg.eca_weight,
+            )
+        )
+    if acceleration_limits is not None and np.isfinite(acceleration_limits).any():
+        barriers.append(
+            JointAccelerationLimit(
+                acceleration_limits, margin=cfg.acceleration_margin,
+                slack_weight=cfg.acceleration_weight, joint_names=joint_names,
             )
         )
     if singularity:

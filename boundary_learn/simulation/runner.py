@@ -235,6 +235,7 @@ def simulate(
                                    np.asarray(limits.torque, dtype=float)),
         velocity_limits=limits.velocity if arm_limits else None,
         torque_rate_limits=limits.torque_rate if arm_limits else None,
+        acceleration_limits=limits.acceleration if arm_limits else None,
         config=cfg,
         joint_names=list(robot.joint_names),
         sca=sca,

@@ -6,6 +6,7 @@ from boundary_learn.control.constraints.external_collision import (
     ExternalCollisionBarrier,
     SphereObstacle,
 )
+from boundary_learn.control.constraints.joint_acceleration import JointAccelerationLimit
 from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
 from boundary_learn.control.constraints.joint_velocity import JointVelocityBarrier
 from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
@@ -19,6 +20,7 @@ __all__ = [
     "BarrierValue",
     "Constraint",
     "ExternalCollisionBarrier",
+    "JointAccelerationLimit",
     "JointLimitBarrier",
     "JointVelocityBarrier",
     "SelfCollisionBarrier",

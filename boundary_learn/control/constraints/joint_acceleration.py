@@ -1,0 +1,71 @@
+"""Joint-acceleration limits |q̈ⱼ| ≤ a_maxⱼ (rad/s²) as linear rows in τ (soft).
+
+The Franka's datasheet gives joint accelerations of 7.5–20 rad/s². In torque control the arm does
+not stop on them (they bind its motion generators), so here they are *soft* rows with a large slack
+weight: the QP keeps the commanded accelerations inside them whenever the hard rows allow. Doing
+so also keeps the light distal joints from building up accelerations that the torque-rate box
+(1 N·m per ms) could not unwind quickly when a push or a constraint suddenly demands a change.
+
+With q̈ = H⁻¹(τ − nle + τ_ext) each row is affine in τ:
+
+    −q̈ⱼ ≥ −ā ⱼ  and  +q̈ⱼ ≥ −āⱼ,     āⱼ = margin·a_maxⱼ,
+
+written in the stacked R-CBF-QP form of :mod:`.base` as a first-order row with ∇h := ∓eⱼ,
+h := āⱼ (constant), k₁ := 1, k₂ := 0, curvature := 0 (so "ḣ ≥ −k₁h" reads ∓q̈ⱼ ≥ −āⱼ). The
+``barrier`` values it reports are āⱼ (constant), not a distance to the limit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.state import RobotState
+
+__all__ = ["JointAccelerationLimit"]
+
+
+class JointAccelerationLimit(Barrier):
+    """Keep |q̈ⱼ| ≤ margin·a_maxⱼ (soft; one slack per row).
+
+    Args:
+        a_max: (n,) acceleration limits (rad/s²); ``inf`` entries get a large finite bound.
+        margin: fraction of a_max used (0 < margin ≤ 1).
+        slack_weight: penalty per (rad/s²)² of violation.
+        joint_names: labels for the diagnostics.
+    """
+
+    relative_degree = 1
+
+    def __init__(
+        self,
+        a_max: np.ndarray | Sequence[float],
+        *,
+        margin: float = 0.9,
+        slack_weight: float = 1e4,
+        joint_names: Sequence[str] | None = None,
+        name: str = "joint_acceleration",
+    ) -> None:
+        super().__init__(name, 1.0, 0.0, soft=True, slack_weight=slack_weight)
+        a = np.asarray(a_max, dtype=np.float64).copy()
+        if a.ndim != 1 or np.any(~(a > 0)):
+            raise ValueError(f"a_max must be an (n,) vector of positive limits, got {a_max}")
+        if not 0.0 < margin <= 1.0:
+            raise ValueError(f"margin must be in (0, 1], got {margin}")
+        self.a_max = a
+        n = a.shape[0]
+        bound = np.where(np.isfinite(a), margin * a, 1e6)
+        names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
+        self._rows = tuple(f"{j}:+a" for j in names) + tuple(f"{j}:-a" for j in names)
+        self._grad = np.vstack((-np.eye(n), np.eye(n)))
+        self._h = np.concatenate((bound, bound))
+        self._zeros = np.zeros(2 * n)
+
+    @property
+    def row_names(self) -> tuple[str, ...]:
+        return self._rows
+
+    def evaluate(self, state: RobotState) -> BarrierValue:
+        return BarrierValue(self._h, self._grad, self._zeros)
