@@ -14,6 +14,7 @@ from boundary_learn._version import __version__
 from boundary_learn_cli._common import STATE, debug_enabled, one_line, report_error
 from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, simulate, train
 from boundary_learn_cli.commands import campaign as campaign_cmd
+from boundary_learn_cli.commands import certify as certify_cmd
 from boundary_learn_cli.commands import refine as refine_cmd
 
 
@@ -81,6 +82,7 @@ app.add_typer(bench.app, name="bench")
 app.command("demo")(demo.demo)
 app.command("campaign")(campaign_cmd.campaign)
 app.command("refine")(refine_cmd.refine)
+app.command("certify")(certify_cmd.certify)
 
 
 def _version(value: bool) -> None:

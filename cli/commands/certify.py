@@ -1,0 +1,130 @@
+"""``boundary-learn certify MODEL``: level-set certification of an SCA model (exact geometry)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from boundary_learn.errors import ConfigError
+from boundary_learn_cli._common import RobotOpt, console, err_console, guard, print_json
+
+
+def _cm(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:.2f}"
+
+
+def certify(
+    model: Annotated[Path, typer.Argument(help="SCA model file (.npz).")],
+    level: Annotated[
+        float | None, typer.Option("--level", help="Level L to report (model units; default 0).")
+    ] = None,
+    n: Annotated[int, typer.Option("--n", help="Level-set points per level.")] = 100_000,
+    seed: Annotated[int, typer.Option("--seed", help="Master seed (fresh streams).")] = 0,
+    n_search: Annotated[
+        int | None,
+        typer.Option("--n-search", help="Points per level while bisecting ε* (default "
+                     "min(N, 20000)); the result is verified on N fresh points."),
+    ] = None,
+    n_uniform: Annotated[
+        int, typer.Option("--n-uniform", help="Fresh uniform test configurations (0: skip).")
+    ] = 100_000,
+    n_near: Annotated[
+        int, typer.Option("--n-near", help="Fresh near-boundary (|d| ≤ 2 cm) rows (0: skip).")
+    ] = 20_000,
+    no_search: Annotated[
+        bool, typer.Option("--no-search", help="Do not search the certified margin ε*.")
+    ] = False,
+    workers: Annotated[int, typer.Option("--workers", help="Labelling processes.")] = 1,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    write: Annotated[
+        bool, typer.Option("--write", help="Store the result in the model file's metadata.")
+    ] = False,
+    robot: RobotOpt = "panda",
+) -> None:
+    """Sample the learned level set {Γ = L}, label it with exact geometry (mesh BVH collision,
+    convex signed distance) and search the certified margin ε* (smallest level with zero
+    colliding points among N samples of its level set)."""
+    from boundary_learn.certify import certify as run_certify
+    from boundary_learn.certify import write_certification
+    from boundary_learn.export import load_model
+    from boundary_learn.robot import load_robot
+
+    if level is not None and not math.isfinite(level):
+        raise ConfigError(f"--level must be a finite number, got {level}")
+    if n <= 0:
+        raise ConfigError(f"--n must be a positive number of level-set points, got {n}")
+    if n_search is not None and n_search <= 0:
+        raise ConfigError(f"--n-search must be positive, got {n_search}")
+    if n_uniform < 0 or n_near < 0:
+        raise ConfigError("--n-uniform and --n-near must be >= 0")
+    if workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    rob = load_robot(robot)
+    ev = load_model(model, robot=rob)
+    if getattr(ev, "kind", "") != "sca":
+        raise ConfigError(
+            f"{model} is a {getattr(ev, 'kind', '?').upper()} model; certify needs a "
+            "self-collision (SCA) model"
+        )
+
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(),
+                  TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                  console=err_console, transient=True) as bar:
+        tasks: dict[str, Any] = {}
+
+        def progress(what: str, done: int, total: int) -> None:
+            if what not in tasks:
+                tasks[what] = bar.add_task(what, total=total)
+            bar.update(tasks[what], completed=done, total=total)
+
+        cert = run_certify(ev, rob, level=level, n=n, seed=seed, n_search=n_search,
+                           search=not no_search, n_uniform=n_uniform, n_near=n_near,
+                           workers=workers, progress=progress)
+    if write:
+        write_certification(model, cert)
+    d = cert.to_dict()
+    if as_json:
+        print_json(d)
+        return
+    _print(d, model, ev.units, write)
+
+
+certify = guard(certify)
+
+
+def _print(d: dict[str, Any], model: Path, units: str, wrote: bool) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"level sets of {model.name} (Γ in {units or 'model units'})")
+    for c in ("level", "N", "colliding", "95 % UB", "p1 cm", "p10 cm", "p50 cm", "p90 cm",
+              "converged"):
+        t.add_column(c, justify="right")
+    rows = [d["level_set"], *d["other_levels"]]
+    if d["margin_stats"]:
+        rows.append(d["margin_stats"])
+    for s in sorted(rows, key=lambda s: s["level"]):
+        p = s["distance_percentiles_m"]
+        t.add_row(f"{s['level']:.4g}", str(s["n"]), str(s["colliding"]),
+                  f"{s['colliding_ub95']:.2e}", _cm(p["p1"]), _cm(p["p10"]), _cm(p["p50"]),
+                  _cm(p["p90"]), f"{100 * s['converged_fraction']:.0f} %")
+    console.print(t)
+    m = d["margin"]
+    console.print(f"certified margin ε* = {m:.4g}" if m is not None else
+                  "certified margin ε*: not found (no level without colliding points)",
+                  highlight=False)
+    for key in ("uniform", "near_boundary"):
+        a = d["accuracy"].get(key)
+        if not a:
+            continue
+        parts = [f"{name.removeprefix('at_')} (Γ > {v['level']:.4g}): acc "
+                 f"{100 * v['accuracy']:.2f} %, FNR {100 * v['fnr']:.2f} %, FPR "
+                 f"{100 * v['fpr']:.2f} %" for name, v in a.items() if isinstance(v, dict)
+                 and "accuracy" in v]
+        console.print(f"{key} ({a['rows']} rows): " + "; ".join(parts), highlight=False)
+    console.print(f"{d['seconds']:.0f} s" + (f"; wrote the certification into {model}"
+                                              if wrote else ""), highlight=False)
