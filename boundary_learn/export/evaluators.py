@@ -180,7 +180,13 @@ class SCAModel(BoundaryModel):
         self.net = net
         self.form: str = meta.get("form", "classification")
         self.units: str = meta.get("units", {}).get("output", "")
-        self.margin: float = float(meta.get("metrics", {}).get("zero_fnr_margin", 0.0))
+        # Default ε: the certified margin (boundary_learn.certify) when the file carries one,
+        # else the zero-FNR margin of the uniform test set.
+        cert_margin = (meta.get("certification") or {}).get("margin")
+        self.margin: float = float(
+            cert_margin if cert_margin is not None
+            else meta.get("metrics", {}).get("zero_fnr_margin", 0.0)
+        )
         self._directional: DirectionalMLP | None = None
 
     def value(self, q: np.ndarray) -> Any:
