@@ -222,7 +222,9 @@ def check_writable_dir(folder: Path) -> None:
 
     folder = folder if str(folder) else Path(".")
     if folder.exists() and not folder.is_dir():
-        raise OutputExistsError(f"{folder} exists and is not a directory")
+        raise ConfigError(
+            f"cannot write into {folder}: it is a file, not a directory; choose another --out"
+        )
     try:
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=folder, prefix=".write-test-"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import Annotated, Any
 
@@ -33,6 +34,7 @@ class OneLineErrors(TyperGroup):
         standalone_mode: bool = True,
         **extra: Any,
     ) -> Any:
+        STATE.debug = False  # set again by the root callback when --debug is given
         try:
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,
                               standalone_mode=False, **extra)
@@ -105,6 +107,13 @@ def _root(
 ) -> None:
     """boundary-learn command line."""
     STATE.debug = debug
+    warnings.showwarning = _warning_line
+
+
+def _warning_line(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    """Library warnings (e.g. q outside the joint limits) as one ``warning:`` line."""
+    typer.echo(f"warning: {one_line(str(message))}", err=True)
 
 
 def main() -> None:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import trimesh
 
-from boundary_learn.errors import RobotModelError
+from boundary_learn.errors import RobotModelError, SrdfError
 from boundary_learn.robot.assets import preset_paths, require_file, resolve_uri, sha256_file
 from boundary_learn.robot.kinematics import FIXED, PRISMATIC, REVOLUTE, KinematicTree
 from boundary_learn.robot.srdf import DisabledPair, pair_key, read_srdf
@@ -126,6 +126,8 @@ class RobotModel:
         self._build_tree(robot)
         self._load_geometry(robot)
         self.srdf_path = Path(spec.srdf).resolve() if spec.srdf else None
+        if self.srdf_path is not None and not self.srdf_path.is_file():
+            raise SrdfError(f"SRDF file not found: {spec.srdf}")
         self.srdf_sha256 = sha256_file(self.srdf_path) if self.srdf_path else None
         self.disabled_pairs: dict[tuple[str, str], str] = {}
         if self.srdf_path is not None:

@@ -28,7 +28,7 @@ import trimesh
 
 from boundary_learn.dataset.store import DatasetWriter, load_dataset
 from boundary_learn.errors import ConfigError
-from boundary_learn.geometry import MeshSDF
+from boundary_learn.geometry import MeshNotWatertightError, MeshSDF
 from boundary_learn.robot.model import RobotModel, RobotSpec
 from boundary_learn.sampling.parallel import run_shards
 
@@ -167,14 +167,25 @@ def body_geometry(robot: RobotModel, n_threads: int = 1,
                   n_surface: int = 20_000) -> list[BodyGeometry]:
     """Geometry of every JSDF body, in the body frame (pieces of merged links re-expressed)."""
     out = []
+    members = jsdf_bodies(robot)
     for owner, meshes in body_pieces(robot).items():
         merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
         assert isinstance(merged, trimesh.Trimesh)
         rng = np.random.default_rng(0)
         pts, fidx = trimesh.sample.sample_surface(merged, n_surface, seed=rng)
+        try:
+            sdfs = [MeshSDF.from_trimesh(m, n_threads=n_threads) for m in meshes]
+        except MeshNotWatertightError as e:
+            srcs = [src for n in members[owner] for src in robot.geometry[n].sources]
+            raise MeshNotWatertightError(
+                f"JSDF body {owner} (collision geometry {', '.join(srcs)}): {e}".split(
+                    " Pass signed=False")[0]
+                + " Repair the mesh file (e.g. trimesh: merge_vertices(), fill_holes(), "
+                "fix_normals()) or give the link a closed collision mesh."
+            ) from None
         out.append(BodyGeometry(
             name=owner,
-            pieces=[MeshSDF.from_trimesh(m, n_threads=n_threads) for m in meshes],
+            pieces=sdfs,
             mesh=merged,
             surface=np.asarray(pts),
             normals=np.asarray(merged.face_normals[fidx]),

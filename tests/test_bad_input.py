@@ -1,0 +1,637 @@
+"""Bad input and faults (issue 13): one clear line, nothing lost, no silent wrong result.
+
+The table ``CASES`` drives the CLI (typer's ``CliRunner``) with one bad input each, across every
+command group, and asserts for every case: the exit code, exactly one ``error:`` line on stderr
+containing the expected words (every other stderr line a ``warning:``), no traceback, and that
+every file that existed before the command keeps its SHA-256. The tests below the table cover
+what needs a real process (worker errors, ``kill -9``), monkeypatched faults (disk full, an
+internal bug with and without ``--debug``) and the Python API (``check_limits``, robot sanity,
+manifest counts, atomic writes).
+
+Everything is tiny (a few hundred configurations, datasets made once per module).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from boundary_learn_cli.main import app
+
+REPO = Path(__file__).resolve().parents[1]
+MODELS = REPO / "models"
+USED_MODELS = [MODELS / "panda_sca.npz", MODELS / "panda_jsdf.npz"]
+runner = CliRunner()
+
+
+def run(*args: str, env: dict[str, str] | None = None):
+    return runner.invoke(app, list(args), env={"COLUMNS": "200", **(env or {})})
+
+
+def sha_tree(*roots: Path) -> dict[str, str]:
+    out = {}
+    for root in roots:
+        files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
+        for p in files:
+            out[str(p)] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def assert_one_line_error(r, code: int, needle: str) -> None:
+    out = r.output
+    assert "Traceback" not in out, out
+    assert r.exit_code == code, (r.exit_code, out)
+    errs = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    error_lines = [ln for ln in errs if ln.startswith("error:")]
+    assert len(error_lines) == 1, errs
+    assert all(ln.startswith(("error:", "warning:")) for ln in errs), errs
+    for word in needle.split("|"):
+        assert word.lower() in error_lines[0].lower(), (word, error_lines[0])
+
+
+# ---------------------------------------------------------------------------------- fixtures
+def _urdf(lower: str = "-1.5", upper: str = "1.5", movable: bool = True,
+          mesh: str | None = None) -> str:
+    j1 = (f'<joint name="j1" type="revolute"><parent link="base"/><child link="l1"/>'
+          f'<origin xyz="0 0 0.1"/><axis xyz="0 0 1"/>'
+          f'<limit lower="{lower}" upper="{upper}" effort="1" velocity="1"/></joint>'
+          if movable else
+          '<joint name="j1" type="fixed"><parent link="base"/><child link="l1"/>'
+          '<origin xyz="0 0 0.1"/></joint>')
+    j2 = "revolute" if movable else "fixed"
+    geo = f'<mesh filename="{mesh}"/>' if mesh else '<box size="0.05 0.05 0.1"/>'
+    return f"""<?xml version="1.0"?>
+<robot name="tiny">
+  <link name="base"><collision><geometry><box size="0.1 0.1 0.05"/></geometry></collision></link>
+  {j1}
+  <link name="l1"><collision><origin xyz="0 0 0.1"/><geometry>{geo}</geometry></collision></link>
+  <joint name="j2" type="{j2}"><parent link="l1"/><child link="l2"/><origin xyz="0 0 0.2"/>
+    <axis xyz="0 1 0"/><limit lower="-2" upper="2" effort="1" velocity="1"/></joint>
+  <link name="l2"><collision><origin xyz="0 0 0.1"/><geometry><box size="0.04 0.04 0.2"/>
+  </geometry></collision></link>
+</robot>"""
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory) -> dict[str, Any]:
+    """Tiny datasets, robot files and pre-existing outputs, made once."""
+    import trimesh
+
+    from boundary_learn.robot import RobotModel
+    from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
+
+    base = tmp_path_factory.mktemp("bad_input")
+    panda = RobotModel.from_preset("panda")
+    ur5 = RobotModel.from_preset("ur5")
+    p: dict[str, Any] = {"base": base, "models": MODELS}
+
+    def ds(name: str, robot: Any, **kw: Any) -> str:
+        sample_self_collision(robot, SelfCollisionSamplerConfig(**kw), base / name)
+        return str(base / name)
+
+    p["sc"] = ds("sc", panda, n=600, strategy="boundary", shard_size=300, seed=1)
+    p["uni"] = ds("uni", panda, n=300, distances=True, shard_size=150, seed=2)
+    p["nod"] = ds("nod", panda, n=300, shard_size=150, seed=3)
+    p["ur5ds"] = ds("ur5ds", ur5, n=100, shard_size=100, seed=4)
+    # The UR5 as it was before the robot sanity check: every configuration "collided".
+    ur5_raw = RobotModel(dataclasses.replace(ur5.spec, auto_disable=False))
+    p["allcol"] = ds("allcol", ur5_raw, n=100, shard_size=100, seed=5)
+    for name, edit in {
+        "tamp": lambda m: m["counts"].update(collided=m["counts"]["collided"] + 7),
+        "tamprows": lambda m: m["counts"].update(rows=m["counts"]["rows"] + 1),
+        "incomplete": lambda m: m.update(complete=False),
+    }.items():
+        shutil.copytree(p["nod"], base / name)
+        mp = base / name / "manifest.json"
+        m = json.loads(mp.read_text())
+        edit(m)
+        mp.write_text(json.dumps(m))
+        p[name] = str(base / name)
+    shutil.copytree(p["nod"], base / "corrupt")
+    sh = base / "corrupt" / "shard-00000.npy"
+    b = bytearray(sh.read_bytes())
+    b[-5] ^= 0xFF
+    sh.write_bytes(bytes(b))
+    p["corrupt"] = str(base / "corrupt")
+    (base / "badjson").mkdir()
+    (base / "badjson" / "manifest.json").write_text("{not json")
+    p["badjson"] = str(base / "badjson")
+    (base / "notds").mkdir()
+    (base / "notds" / "notes.txt").write_text("hello")
+    p["notds"] = str(base / "notds")
+    # Robot files.
+    rob = base / "robots"
+    rob.mkdir()
+    (rob / "ok.urdf").write_text(_urdf())
+    (rob / "nan.urdf").write_text(_urdf(lower="nan"))
+    (rob / "inv.urdf").write_text(_urdf(lower="1", upper="-1"))
+    (rob / "fixed.urdf").write_text(_urdf(movable=False))
+    (rob / "broken.urdf").write_text("<robot name='x'><link name=")
+    (rob / "nomesh.urdf").write_text(_urdf(mesh="missing_mesh.stl"))
+    box = trimesh.creation.box(extents=(0.05, 0.05, 0.1))
+    box.update_faces(np.arange(len(box.faces) - 2))
+    box.export(rob / "open.stl")
+    (rob / "open.urdf").write_text(_urdf(mesh="open.stl"))
+    (rob / "empty.srdf").write_text('<robot name="tiny"/>')
+    for k in ("ok", "nan", "inv", "fixed", "broken", "nomesh", "open"):
+        p[f"{k}_urdf"] = str(rob / f"{k}.urdf")
+    p["empty_srdf"] = str(rob / "empty.srdf")
+    p["ur5_srdf"] = str(ur5.srdf_path)
+    # Pre-existing outputs that must survive.
+    (base / "existing.npz").write_bytes(b"precious model bytes")
+    p["existing_model"] = str(base / "existing.npz")
+    (base / "existing.srdf").write_text("<robot name='precious'/>")
+    p["existing_srdf"] = str(base / "existing.srdf")
+    (base / "full").mkdir()
+    (base / "full" / "metrics.json").write_text('{"earlier": "run"}')
+    p["full"] = str(base / "full")
+    (base / "afile").write_text("a plain file")
+    p["afile"] = str(base / "afile")
+    (base / "ck").mkdir()
+    (base / "ck" / "m.npz.ckpt.npz").write_bytes(b"PK\x03\x04 truncated checkpoint")
+    p["ck_out"] = str(base / "ck" / "m.npz")
+    return p
+
+
+@dataclasses.dataclass
+class Case:
+    id: str
+    category: str
+    args: list[str]
+    needle: str
+    code: int = 2
+    setup: Callable[[dict[str, Any]], None] | None = None
+    absent: str | None = None  # a path (template) that must not exist afterwards
+
+
+def C(id: str, category: str, cmd: str, needle: str, **kw: Any) -> Case:
+    return Case(id, category, cmd.split(), needle, **kw)
+
+
+NEW = "{base}/new_{id}"
+CASES = [
+    # ---- robot
+    C("robot-info-unknown-preset", "file", "robot info --robot r2d2", "unknown robot|r2d2"),
+    C("robot-info-missing-urdf", "file", "robot info --urdf {base}/none.urdf",
+      "URDF file not found|none.urdf"),
+    C("robot-info-broken-urdf", "robot", "robot info --urdf {broken_urdf}",
+      "could not parse URDF|broken.urdf"),
+    C("robot-info-nan-limits", "robot", "robot info --urdf {nan_urdf}", "non-finite limits|j1"),
+    C("robot-info-inverted-limits", "robot", "robot info --urdf {inv_urdf}",
+      "lower limit 1.0 >= upper|j1"),
+    C("robot-info-no-movable-joints", "robot", "robot info --urdf {fixed_urdf}",
+      "no movable joints|fixed.urdf"),
+    C("robot-info-missing-mesh", "file", "robot info --urdf {nomesh_urdf}",
+      "missing_mesh.stl|not found"),
+    C("robot-info-srdf-other-robot", "file", "robot info --robot panda --srdf {ur5_srdf}",
+      "names links the URDF does not have"),
+    C("robot-info-missing-srdf", "file", "robot info --robot panda --srdf {base}/none.srdf",
+      "SRDF file not found"),
+    C("robot-pairs-existing-srdf", "overwrite", "robot pairs --robot ur5 --out {existing_srdf}",
+      "exists|--force"),
+    C("robot-pairs-out-is-dir", "overwrite", "robot pairs --robot ur5 --out {full}",
+      "is a directory"),
+    C("robot-pairs-negative-seed", "option", "robot pairs --out {base}/p.srdf --seed -3",
+      "--seed must be >= 0", absent="{base}/p.srdf"),
+    C("robot-pairs-zero-samples", "usage", "robot pairs --out {base}/p.srdf --samples 0",
+      "--samples", absent="{base}/p.srdf"),
+    C("robot-pairs-out-under-file", "os", "robot pairs --out {afile}/x.srdf",
+      "cannot write into|afile"),
+    # ---- sample self-collision
+    C("sample-n-zero", "option", "sample self-collision --n 0 --out " + NEW,
+      "--n must be a positive", absent=NEW),
+    C("sample-n-negative", "option", "sample self-collision --n -5 --out " + NEW,
+      "--n must be a positive", absent=NEW),
+    C("sample-n-huge", "disk", "sample self-collision --n 1000000000000 --out " + NEW,
+      "needs about|TB|--force", absent=NEW),
+    C("sample-seed-negative", "option", "sample self-collision --n 100 --seed -1 --out " + NEW,
+      "--seed must be >= 0", absent=NEW),
+    C("sample-strategy", "option", "sample self-collision --n 10 --strategy sideways --out "
+      + NEW, "unknown strategy|sideways", absent=NEW),
+    C("sample-geometry", "option", "sample self-collision --n 10 --geometry blob --out " + NEW,
+      "--geometry|blob", absent=NEW),
+    C("sample-shard-size", "option", "sample self-collision --n 10 --shard-size 0 --out " + NEW,
+      "shard size", absent=NEW),
+    C("sample-collided-fraction", "option", "sample self-collision --n 10 --strategy boundary "
+      "--collided-fraction 1.5 --out " + NEW, "collided fraction", absent=NEW),
+    C("sample-near-band", "option", "sample self-collision --n 10 --near-low 0.1 --near-high "
+      "0.01 --out " + NEW, "near band", absent=NEW),
+    C("sample-workers-zero", "usage", "sample self-collision --n 10 --workers 0 --out " + NEW,
+      "--workers", absent=NEW),
+    C("sample-unknown-option", "usage", "sample self-collision --n 10 --frobnicate --out " + NEW,
+      "No such option|--frobnicate", absent=NEW),
+    C("sample-not-an-int", "usage", "sample self-collision --n ten --out " + NEW,
+      "--n|valid integer", absent=NEW),
+    C("sample-out-is-file", "file", "sample self-collision --n 100 --shard-size 100 --out "
+      "{afile}", "not a directory"),
+    C("sample-out-nonempty", "overwrite", "sample self-collision --n 100 --shard-size 100 --out "
+      "{notds}", "not empty"),
+    C("sample-out-other-config", "overwrite", "sample self-collision --n 300 --seed 9 "
+      "--shard-size 150 --out {nod}", "different configuration"),
+    C("sample-out-other-robot", "overwrite", "sample self-collision --robot ur5 --n 300 "
+      "--seed 3 --shard-size 150 --out {nod}", "different configuration"),
+    C("sample-unknown-robot", "file", "sample self-collision --robot r2d2 --n 10 --out " + NEW,
+      "unknown robot"),
+    C("sample-missing-urdf", "file", "sample self-collision --n 10 --urdf {base}/none.urdf "
+      "--out " + NEW, "URDF file not found"),
+    C("sample-missing-srdf", "file", "sample self-collision --n 10 --srdf {base}/none.srdf "
+      "--out " + NEW, "SRDF file not found"),
+    C("sample-inverted-limits", "robot", "sample self-collision --n 10 --urdf {inv_urdf} "
+      "--out " + NEW, "inverted", absent=NEW),
+    C("sample-nan-limits", "robot", "sample self-collision --n 10 --urdf {nan_urdf} --out "
+      + NEW, "non-finite", absent=NEW),
+    C("sample-no-movable", "robot", "sample self-collision --n 10 --urdf {fixed_urdf} --out "
+      + NEW, "no movable joints", absent=NEW),
+    # ---- sample jsdf (the non-watertight mesh is found inside the worker processes)
+    C("jsdf-configs-zero", "option", "sample jsdf --configs 0 --out " + NEW, "--configs",
+      absent=NEW),
+    C("jsdf-points-zero", "option", "sample jsdf --configs 2 --points-per-config 0 --out " + NEW,
+      "--points-per-config", absent=NEW),
+    C("jsdf-seed-negative", "option", "sample jsdf --configs 2 --seed -2 --out " + NEW,
+      "--seed must be >= 0", absent=NEW),
+    C("jsdf-huge", "disk", "sample jsdf --configs 100000000 --points-per-config 100000 --out "
+      + NEW, "needs about|--force", absent=NEW),
+    C("jsdf-open-mesh-2-workers", "worker", "sample jsdf --urdf {open_urdf} --srdf {empty_srdf} "
+      "--configs 4 --points-per-config 10 --configs-per-shard 2 --workers 2 --out " + NEW,
+      "not watertight|open.stl|l1"),
+    C("jsdf-open-mesh-1-worker", "worker", "sample jsdf --urdf {open_urdf} --srdf {empty_srdf} "
+      "--configs 4 --points-per-config 10 --configs-per-shard 2 --workers 1 --out " + NEW,
+      "not watertight|open.stl"),
+    # ---- dataset
+    C("dataset-missing", "file", "dataset info {base}/none", "not found"),
+    C("dataset-not-a-dataset", "file", "dataset info {notds}", "no manifest.json"),
+    C("dataset-bad-json", "manifest", "dataset info {badjson}", "not valid JSON"),
+    C("dataset-corrupted-shard", "manifest", "dataset info {corrupt}", "fails its checksum"),
+    C("dataset-tampered-counts", "manifest", "dataset info {tamp}", "counts do not match"),
+    C("dataset-tampered-rows", "manifest", "dataset info {tamprows}", "301 rows"),
+    C("dataset-incomplete", "manifest", "dataset info {incomplete}", "incomplete|re-run"),
+    C("dataset-other-robot", "file", "dataset info {nod} --robot ur5", "made for robot"),
+    # ---- train sca
+    C("train-lr-nan", "option", "train sca --data {sc} --out " + NEW + ".npz --lr nan",
+      "--lr must be a finite", absent=NEW + ".npz"),
+    C("train-lr-zero", "option", "train sca --data {sc} --out " + NEW + ".npz --lr 0",
+      "--lr must be", absent=NEW + ".npz"),
+    C("train-lr-inf", "option", "train sca --data {sc} --out " + NEW + ".npz --lr inf",
+      "--lr must be", absent=NEW + ".npz"),
+    C("train-seed-negative", "option", "train sca --data {sc} --out " + NEW + ".npz --seed -1",
+      "--seed must be >= 0", absent=NEW + ".npz"),
+    C("train-max-rows-zero", "option", "train sca --data {sc} --out " + NEW + ".npz "
+      "--max-rows 0", "--max-rows must be > 0", absent=NEW + ".npz"),
+    C("train-minutes-nan", "option", "train sca --data {sc} --out " + NEW + ".npz --minutes nan",
+      "--minutes", absent=NEW + ".npz"),
+    C("train-device-bogus", "option", "train sca --data {sc} --out " + NEW + ".npz --device tpu",
+      "--device must be", absent=NEW + ".npz"),
+    C("train-arch", "option", "train sca --data {sc} --out " + NEW + ".npz --arch 16,x",
+      "--arch", absent=NEW + ".npz"),
+    C("train-form", "option", "train sca --data {sc} --out " + NEW + ".npz --form fuzzy",
+      "--form|fuzzy", absent=NEW + ".npz"),
+    C("train-out-existing", "overwrite", "train sca --data {sc} --out {existing_model} "
+      "--epochs 1", "already exists|--force"),
+    C("train-out-is-dir", "overwrite", "train sca --data {sc} --out {full} --epochs 1",
+      "is a directory"),
+    C("train-out-under-file", "os", "train sca --data {sc} --out {afile}/m.npz --epochs 1",
+      "cannot write into"),
+    C("train-data-missing", "file", "train sca --data {base}/none --out " + NEW + ".npz",
+      "not found", absent=NEW + ".npz"),
+    C("train-data-corrupt", "manifest", "train sca --data {corrupt} --out " + NEW + ".npz",
+      "fails its checksum", absent=NEW + ".npz"),
+    C("train-all-collided", "degenerate", "train sca --data {allcol} --out " + NEW + ".npz",
+      "all 100 rows are collided|SRDF", absent=NEW + ".npz"),
+    C("train-distance-form-no-distances", "option", "train sca --data {nod} --form distance "
+      "--out " + NEW + ".npz", "without distances", absent=NEW + ".npz"),
+    C("train-uniform-without-near", "testset", "train sca --data {sc} --out " + NEW + ".npz "
+      "--uniform-test {uni}", "--uniform-test needs --near-test", absent=NEW + ".npz"),
+    C("train-near-without-uniform", "testset", "train sca --data {sc} --out " + NEW + ".npz "
+      "--near-test {uni}", "--near-test needs --uniform-test", absent=NEW + ".npz"),
+    C("train-uniform-missing-path", "testset", "train sca --data {sc} --out " + NEW + ".npz "
+      "--uniform-test {base}/none --near-test {sc}", "--uniform-test|not found",
+      absent=NEW + ".npz"),
+    C("train-test-other-robot", "testset", "train sca --data {sc} --out " + NEW + ".npz "
+      "--uniform-test {ur5ds} --near-test {sc}", "--uniform-test|made for robot",
+      absent=NEW + ".npz"),
+    C("train-near-test-no-distances", "testset", "train sca --data {sc} --out " + NEW + ".npz "
+      "--uniform-test {uni} --near-test {nod}", "--near-test|no distances",
+      absent=NEW + ".npz"),
+    C("train-corrupt-checkpoint", "file", "train sca --data {sc} --out {ck_out} --epochs 1",
+      "checkpoint|corrupted|m.npz.ckpt.npz", absent="{ck_out}"),
+    C("train-jsdf-on-sc-data", "testset", "train jsdf --data {sc} --out " + NEW + ".npz",
+      "self_collision dataset|jsdf", absent=NEW + ".npz"),
+    C("train-jsdf-out-existing", "overwrite", "train jsdf --data {sc} --out {existing_model}",
+      "already exists"),
+    C("train-jsdf-lr-negative", "option", "train jsdf --data {sc} --out " + NEW + ".npz "
+      "--lr -1", "--lr must be", absent=NEW + ".npz"),
+    # ---- evaluate
+    C("evaluate-missing-model", "file", "evaluate {base}/none.npz --data {sc}",
+      "model file not found"),
+    C("evaluate-garbage-model", "file", "evaluate {existing_model} --data {sc}",
+      "not a readable model file|existing.npz"),
+    C("evaluate-missing-data", "file", "evaluate {models}/panda_sca.npz --data {base}/none",
+      "not found"),
+    C("evaluate-other-robot", "file", "evaluate {models}/panda_sca.npz --data {ur5ds}",
+      "made for robot"),
+    C("evaluate-jsdf-on-sc", "file", "evaluate {models}/panda_jsdf.npz --data {sc}",
+      "JSDF models need jsdf data"),
+    # ---- simulate / report
+    C("simulate-unknown-scenario", "option", "simulate --scenario moonwalk --out " + NEW,
+      "moonwalk", absent=NEW),
+    C("simulate-out-nonempty", "overwrite", "simulate --scenario sca-jl --out {full} "
+      "--model-dir {models}", "not empty|--force"),
+    C("simulate-duration-zero", "option", "simulate --scenario sca-jl --duration 0 --out " + NEW,
+      "--duration must be > 0"),
+    C("simulate-max-speed", "option", "simulate --scenario sca-jl --max-speed -1 --out " + NEW,
+      "--max-speed"),
+    C("simulate-missing-models", "file", "simulate --scenario sca-jl --duration 0.01 "
+      "--model-dir {base}/none --out " + NEW + " --no-plots", "panda_sca.npz|not found"),
+    C("report-out-nonempty", "overwrite", "report --out {full} --quick", "not empty|--force"),
+    C("report-out-is-file", "overwrite", "report --out {afile} --quick", "not a directory"),
+    # ---- bench
+    C("bench-sampling-n-too-small", "usage", "bench sampling --n 10", "--n"),
+    C("bench-sampling-unknown-robot", "file", "bench sampling --n 100 --n-naive 10 "
+      "--robot r2d2", "unknown robot"),
+    C("bench-evaluator-missing-model", "file", "bench evaluator --sca {base}/none.npz",
+      "model file not found"),
+    C("bench-evaluator-swapped-models", "file", "bench evaluator --sca {models}/panda_jsdf.npz "
+      "--jsdf {models}/panda_sca.npz", "is a jsdf model"),
+    C("bench-controller-missing-model", "file", "bench controller --sca-model {base}/none.npz",
+      "does not exist"),
+    C("bench-jsdf-workers-zero", "usage", "bench jsdf --workers 0", "--workers"),
+    # ---- demo
+    C("demo-n-too-small", "option", "demo --n 10 --out " + NEW, "--n must be >= 1000",
+      absent=NEW),
+    C("demo-missing-model-dir", "file", "demo --model-dir {base}/none --out " + NEW,
+      "--model-dir|panda_sca.npz", absent=NEW),
+    C("demo-out-is-file", "os", "demo --out {afile} --skip-simulation --n 1000",
+      "not a directory"),
+    # ---- root
+    C("root-unknown-command", "usage", "frobnicate", "No such command"),
+    C("root-unknown-option", "usage", "--frobnicate", "No such option"),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input_table(case: Case, env: dict[str, Any]) -> None:
+    fill = {**env, "id": case.id}
+    args = [a.format(**fill) for a in case.args]
+    if case.setup:
+        case.setup(fill)
+    before = sha_tree(env["base"], *USED_MODELS)
+    t0 = time.perf_counter()
+    r = run(*args)
+    took = time.perf_counter() - t0
+    assert_one_line_error(r, case.code, case.needle)
+    after = sha_tree(env["base"], *USED_MODELS)
+    for path, digest in before.items():
+        assert after.get(path) == digest, f"{path} changed or vanished"
+    if case.absent:
+        assert not Path(case.absent.format(**fill)).exists()
+    assert took < 30, f"{case.id} took {took:.1f} s to refuse"
+
+
+def test_table_covers_every_group_and_category() -> None:
+    groups = {c.args[0] for c in CASES}
+    assert {"robot", "sample", "dataset", "train", "evaluate", "simulate", "report", "bench",
+            "demo"} <= groups
+    cats = {c.category for c in CASES}
+    assert {"option", "file", "robot", "disk", "os", "overwrite", "manifest", "testset",
+            "degenerate", "worker", "usage"} <= cats
+    assert len(CASES) >= 60
+
+
+# ------------------------------------------------------------------ warnings, not errors
+def test_workers_above_cores_warn_and_cap(env: dict[str, Any]) -> None:
+    out = env["base"] / "capped"
+    r = run("sample", "self-collision", "--n", "100", "--shard-size", "100", "--workers",
+            "1000", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    assert "warning: --workers 1000 is more than the" in r.stderr
+    assert (out / "manifest.json").is_file()
+
+
+def test_ur5_always_touching_pair_reported_and_disabled(env: dict[str, Any]) -> None:
+    r = run("robot", "info", "--robot", "ur5", "--json")
+    assert r.exit_code == 0, r.output
+    info = json.loads(r.stdout)
+    assert "ee_link wrist_3_link" in info["auto_disabled_pairs"]
+    assert ["ee_link", "wrist_3_link"] not in info["allowed_pairs"]
+    assert info["always_colliding_allowed_pairs"] == {}
+    from boundary_learn.dataset import load_dataset
+
+    ds = load_dataset(env["ur5ds"])
+    assert 0.0 < ds.collided.mean() < 0.5  # was 1.0 before the sanity check
+
+
+# ------------------------------------------------------------------ manifests and resumes
+def test_failed_start_does_not_block_the_corrected_command(env: dict[str, Any]) -> None:
+    """A manifest with no shards (a run that died before its first shard) gives way."""
+    from boundary_learn.dataset.store import DatasetWriter
+
+    out = env["base"] / "restart"
+    DatasetWriter(out, kind="self_collision", robot={"name": "x"}, config={"seed": -1},
+                  fields=[{"name": "q", "dtype": "<f8", "shape": [7], "unit": "rad"}],
+                  n_shards=3)
+    r = run("sample", "self-collision", "--n", "100", "--shard-size", "100", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    assert json.loads((out / "manifest.json").read_text())["complete"] is True
+
+
+def test_disk_full_is_one_line_and_resumable(env: dict[str, Any], monkeypatch) -> None:
+    from boundary_learn.dataset import load_dataset, store
+
+    real = store._atomic_write_bytes
+    calls = {"n": 0}
+
+    def full_after_one_shard(path: Path, data: bytes) -> None:
+        if path.name.startswith("shard-"):
+            calls["n"] += 1
+            if calls["n"] > 1:
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        real(path, data)
+
+    monkeypatch.setattr(store, "_atomic_write_bytes", full_after_one_shard)
+    out = env["base"] / "diskfull"
+    args = ("sample", "self-collision", "--n", "300", "--shard-size", "100", "--workers", "1",
+            "--out", str(out))
+    r = run(*args)
+    assert_one_line_error(r, 2, "no space left|shard-00001.npy")
+    kept = sha_tree(out / "shard-00000.npy")
+    monkeypatch.setattr(store, "_atomic_write_bytes", real)
+    r = run(*args)
+    assert r.exit_code == 0 and "resumed: 100 rows" in r.output, r.output
+    assert sha_tree(out / "shard-00000.npy") == kept
+    assert len(load_dataset(out)) == 300
+
+
+def test_internal_error_hint_and_debug(env: dict[str, Any], monkeypatch) -> None:
+    import boundary_learn_cli.commands.dataset as cmd
+
+    def boom(*_a: Any, **_k: Any) -> None:
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(cmd, "load_dataset", boom)
+    r = run("dataset", "info", env["nod"])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("internal error: RuntimeError: boom")
+    assert "--debug" in lines[0] and "report" in lines[0]
+    r = run("--debug", "dataset", "info", env["nod"])
+    assert isinstance(r.exception, RuntimeError)  # the traceback is the caller's to show
+    r = run("dataset", "info", env["nod"], env={"BOUNDARY_LEARN_DEBUG": "1"})
+    assert isinstance(r.exception, RuntimeError)
+    # User errors stay one line under --debug.
+    r = run("--debug", "robot", "info", "--robot", "r2d2")
+    assert_one_line_error(r, 2, "unknown robot")
+
+
+def test_force_replaces_a_model_atomically(env: dict[str, Any]) -> None:
+    out = env["base"] / "forced.npz"
+    out.write_bytes(b"old")
+    r = run("train", "sca", "--data", env["sc"], "--out", str(out), "--arch", "4",
+            "--epochs", "1", "--device", "cpu", "--force")
+    assert r.exit_code == 0, r.output
+    from boundary_learn.export import load_model
+
+    assert load_model(out).kind == "sca"
+    assert not [p for p in out.parent.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_atomic_model_write_keeps_the_old_file_on_failure(tmp_path: Path, monkeypatch) -> None:
+    from boundary_learn.export import modelfile
+
+    p = tmp_path / "m.npz"
+    modelfile.write_model_file(p, {"w": np.ones(3)}, {"kind": "x"})
+    before = sha_tree(p)
+
+    def fail(*_a: Any) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(modelfile.os, "replace", fail)
+    with pytest.raises(OSError):
+        modelfile.write_model_file(p, {"w": np.zeros(3)}, {"kind": "x"})
+    assert sha_tree(p) == before
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["m.npz"]
+    monkeypatch.undo()
+    with pytest.raises(modelfile.OutputExistsError):
+        modelfile.write_model_file(p, {"w": np.zeros(3)}, {"kind": "x"}, overwrite=False)
+    assert sha_tree(p) == before
+
+
+def test_verify_counts_api(env: dict[str, Any]) -> None:
+    from boundary_learn.dataset import load_dataset
+    from boundary_learn.dataset.store import verify_counts
+    from boundary_learn.errors import DatasetCorruptedError
+
+    verify_counts(load_dataset(env["nod"]))
+    with pytest.raises(DatasetCorruptedError, match="collided"):
+        verify_counts(load_dataset(env["tamp"]))
+
+
+# ------------------------------------------------------------------ evaluator joint limits
+def test_check_limits_modes() -> None:
+    from boundary_learn.errors import JointLimitError
+    from boundary_learn.export import load_model
+    from boundary_learn.export.evaluators import OutsideJointLimitsWarning
+
+    inside = np.zeros(7)
+    inside[3] = -1.5
+    m = load_model(MODELS / "panda_sca.npz")
+    outside = m.upper + 0.3
+    assert m.check_limits == "warn"
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        m.value(inside)
+        assert not w
+        m.value(outside)
+        m.evaluate(np.stack([outside, inside]))
+        m.evaluate_directional(outside, np.zeros(7))
+    assert [x.category for x in w] == [OutsideJointLimitsWarning]  # once per model
+    assert "panda_joint" in str(w[0].message) and "outside the joint range" in str(w[0].message)
+    strict = load_model(MODELS / "panda_sca.npz", check_limits="raise")
+    with pytest.raises(JointLimitError, match="outside the joint range"):
+        strict.evaluate_directional(outside, np.zeros(7))
+    with pytest.raises(JointLimitError):
+        strict.value(np.stack([inside, outside]))
+    strict.evaluate_directional(inside, np.zeros(7))
+    strict.evaluate_directional(outside, np.zeros(7), checked=False)  # trusted fast path
+    assert list(strict.outside_limits(np.stack([inside, outside]))) == [False, True]
+    quiet = load_model(MODELS / "panda_sca.npz", check_limits="ignore")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        quiet.value(outside)
+    with pytest.raises(ValueError, match="check_limits"):
+        load_model(MODELS / "panda_sca.npz", check_limits="maybe")
+
+
+def test_jsdf_check_limits_allows_its_training_margin() -> None:
+    from boundary_learn.errors import JointLimitError
+    from boundary_learn.export import load_model
+
+    m = load_model(MODELS / "panda_jsdf_compact.npz", check_limits="raise")
+    span = m.upper - m.lower
+    m.value(m.upper + 0.04 * span, np.zeros(3))  # inside the 5 % the data covered
+    with pytest.raises(JointLimitError):
+        m.value(m.upper + 0.2 * span, np.zeros(3))
+
+
+# ------------------------------------------------------------------ worker processes
+def _kill_self(_ctx: Any, _index: int) -> dict[str, np.ndarray]:
+    os.kill(os.getpid(), signal.SIGKILL)
+    return {}
+
+
+def _init_none() -> None:
+    return None
+
+
+def test_dead_worker_is_one_clear_error() -> None:
+    from boundary_learn.errors import WorkerError
+    from boundary_learn.sampling.parallel import run_shards
+    from boundary_learn_cli._common import classify
+
+    with pytest.raises(WorkerError) as ei:
+        list(run_shards(_kill_self, [0, 1], init=_init_none, init_args=(), workers=2))
+    code, line = classify(ei.value)
+    assert code == 2 and "worker process died" in line and "\n" not in line
+
+
+def test_workers_die_with_their_parent(tmp_path: Path) -> None:
+    """``kill -9`` of the sampler leaves no worker behind (PR_SET_PDEATHSIG)."""
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "big"
+    cmd = [sys.executable, "-m", "boundary_learn", "sample", "self-collision", "--n", "2000000",
+           "--shard-size", "2000", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        parent = psutil.Process(proc.pid)
+        kids: list[Any] = []
+        deadline = time.time() + 60
+        while time.time() < deadline and len(kids) < 2:
+            kids = parent.children(recursive=True)
+            time.sleep(0.2)
+        assert len(kids) >= 2, "workers did not start"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        _gone, alive = psutil.wait_procs(kids, timeout=15)
+        assert not alive, f"orphaned workers: {[p.pid for p in alive]}"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # What was written is intact (the next run would resume from it).
+    from boundary_learn.dataset import load_dataset
+
+    load_dataset(out, allow_incomplete=True)
