@@ -1,0 +1,156 @@
+"""Limits of the real arm in the R-CBF-QP: joint-velocity CBF rows, the torque-rate box, soft
+joint-acceleration rows, the Gauss-metric objective and a fallback that never jumps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from boundary_learn.control import (
+    ControllerConfig,
+    JointAccelerationLimit,
+    JointVelocityBarrier,
+    LinearDS,
+    PinocchioDynamics,
+    TanhMLPSCA,
+    TorqueLimits,
+    TorqueRateLimit,
+    build_controller,
+)
+from boundary_learn.robot.limits import ArmLimits
+
+HOME = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+LIM = ArmLimits.panda()
+
+
+@pytest.fixture(scope="module")
+def dyn() -> PinocchioDynamics:
+    return PinocchioDynamics.panda()
+
+
+def _ctrl(dyn: PinocchioDynamics, *, x_star=(0.3, 0.3, 0.5), cfg=None, sca=None, jsdf=None,
+          obstacles=(), rate=True, acc=True, velocity=True, singularity=True, joint_limits=True):
+    return build_controller(
+        LinearDS(np.asarray(x_star, float), 5.0), lower=dyn.lower, upper=dyn.upper,
+        torque_limits=TorqueLimits.symmetric(LIM.torque), config=cfg or ControllerConfig(),
+        joint_names=dyn.joint_names, sca=sca, jsdf=jsdf, obstacles=list(obstacles),
+        velocity_limits=LIM.velocity if velocity else None,
+        torque_rate_limits=LIM.torque_rate if rate else None,
+        acceleration_limits=LIM.acceleration if acc else None, solver="daqp",
+        singularity=singularity, joint_limits=joint_limits,
+    )
+
+
+def test_velocity_rows_are_first_order_cbf(dyn: PinocchioDynamics) -> None:
+    b = JointVelocityBarrier(LIM.velocity, k=20.0, margin=0.9)
+    dq = np.linspace(-2.0, 2.0, 7)
+    s = dyn.compute(HOME, dq)
+    con = b.compute_qp_inequalities(s)
+    v = 0.9 * LIM.velocity
+    np.testing.assert_allclose(con.barrier, np.r_[v - dq, v + dq])
+    # G τ ≤ h ⇔ ∓q̈ ≥ −k(v̄ ∓ q̇) with q̈ = H⁻¹(τ − bias)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        tau = rng.uniform(-10, 10, 7)
+        ddq = s.mass_inverse @ (tau - s.bias)
+        lhs = np.r_[-ddq, ddq] + 20.0 * con.barrier  # ḣ + k h
+        np.testing.assert_allclose(con.h - con.G @ tau, lhs, rtol=1e-9, atol=1e-9)
+    with pytest.raises(ValueError):
+        JointVelocityBarrier(LIM.velocity, margin=1.5)
+
+
+def test_torque_rate_box_is_intersection_and_never_empty() -> None:
+    r = TorqueRateLimit(np.full(3, 1000.0), 1e-3, margin=1.0)
+    lo, hi = r.box(np.array([0.0, 86.5, -200.0]), -np.array([87.0, 87, 87]),
+                   np.array([87.0, 87, 87]))
+    np.testing.assert_allclose(lo, [-1.0, 85.5, -87.0])
+    np.testing.assert_allclose(hi, [1.0, 87.0, -86.0])  # prev clipped into the box first
+    assert np.all(lo <= hi)
+
+
+def test_torque_rate_holds_from_gravity_and_every_step(dyn: PinocchioDynamics) -> None:
+    qp = _ctrl(dyn, x_star=(0.6, 0.4, 0.2))
+    q, dq = HOME.copy(), np.zeros(7)
+    prev = dyn.compute(q, dq).G  # the arm holds gravity before the first command
+    step_max = 0.98 * LIM.torque_rate * 1e-3
+    for _ in range(300):
+        s = dyn.compute(q, dq)
+        tau, _diag = qp.step(s)
+        assert np.all(np.abs(tau - prev) <= step_max + 1e-9)
+        prev = tau
+        dq = dq + 1e-3 * dyn.forward_dynamics(q, dq, tau)
+        q = q + 1e-3 * dq
+    assert np.abs(dq).max() <= 0.9 * LIM.velocity.max() + 1e-6
+    qp.reset()
+    assert qp.last_command is None
+
+
+def test_velocity_limit_holds_when_the_ds_asks_for_more(dyn: PinocchioDynamics) -> None:
+    # a fast DS (K = 50, far target): unconstrained it would exceed the Panda's joint speeds
+    qp = build_controller(
+        LinearDS(np.array([-0.3, -0.5, 0.3]), 50.0), lower=dyn.lower, upper=dyn.upper,
+        torque_limits=TorqueLimits.symmetric(LIM.torque), joint_names=dyn.joint_names,
+        velocity_limits=LIM.velocity, torque_rate_limits=LIM.torque_rate,
+        singularity=False)
+    free = build_controller(
+        LinearDS(np.array([-0.3, -0.5, 0.3]), 50.0), lower=dyn.lower, upper=dyn.upper,
+        torque_limits=TorqueLimits.symmetric(LIM.torque), joint_names=dyn.joint_names,
+        singularity=False)
+    peaks = []
+    for c in (qp, free):
+        q, dq = HOME.copy(), np.zeros(7)
+        peak = 0.0
+        for _ in range(1500):
+            tau, _ = c.step(dyn.compute(q, dq))
+            dq = dq + 1e-3 * dyn.forward_dynamics(q, dq, tau)
+            q = q + 1e-3 * dq
+            peak = max(peak, float(np.max(np.abs(dq) / LIM.velocity)))
+        peaks.append(peak)
+    assert peaks[1] > 1.0  # the test can fail: without the rows the limit is exceeded
+    assert peaks[0] <= 0.9 + 1e-3
+
+
+def test_acceleration_rows_soft_and_exact(dyn: PinocchioDynamics) -> None:
+    b = JointAccelerationLimit(LIM.acceleration, margin=0.9, slack_weight=10.0)
+    s = dyn.compute(HOME, np.ones(7))
+    con = b.compute_qp_inequalities(s)
+    assert con.soft and con.n_rows == 14
+    tau = s.bias + s.H @ np.r_[1.0, -2.0, 0, 0, 0, 0, 30.0]  # q̈ = (1, −2, …, 30)
+    res = con.h - con.G @ tau  # ≥ 0 ⇔ within the limits
+    a = 0.9 * LIM.acceleration
+    np.testing.assert_allclose(res[:7], a - np.r_[1.0, -2.0, 0, 0, 0, 0, 30.0], atol=1e-8)
+    assert res[6] < 0 and np.all(res[7:] > 0)
+
+
+def test_gauss_objective_reaction_is_along_the_gradient(dyn: PinocchioDynamics) -> None:
+    """With Q = H⁻¹ one active hard row changes τ by a multiple of ∇h (workless on h = const)."""
+    sca = TanhMLPSCA.random(dyn.joint_names, seed=0, value_at=HOME, value=0.02)
+    qp = _ctrl(dyn, x_star=(0.307, 0.0, 0.57), sca=sca, rate=False, acc=False, velocity=False,
+               singularity=False, joint_limits=False)
+    rng = np.random.default_rng(1)
+    found = 0
+    for _ in range(60):
+        s = dyn.compute(HOME + rng.uniform(-0.05, 0.05, 7), rng.uniform(-0.5, 0.5, 7))
+        tau, diag = qp.step(s)
+        if diag.active_constraints == ["self_collision"] and diag.fallback_level == 0:
+            g = sca.evaluate(s.q)[1]
+            d = tau - diag.tau_ref
+            cos = float(d @ g / (np.linalg.norm(d) * np.linalg.norm(g)))
+            assert cos > 1 - 1e-6
+            found += 1
+    assert found >= 3
+
+
+def test_fallback_respects_rate_box_and_brakes(dyn: PinocchioDynamics) -> None:
+    """Infeasible hard rows: level 1, inside the rate box (no torque jump)."""
+    qp = _ctrl(dyn, acc=False)
+    q = HOME.copy()
+    q[0] = dyn.upper[0] - 0.06
+    dq = np.zeros(7)
+    dq[0] = 2.0  # heading into the joint-1 limit faster than 1 N·m/ms can stop
+    s = dyn.compute(q, dq)
+    qp.last_command = s.G.copy()
+    tau, diag = qp.step(s)
+    assert diag.fallback_level == 1
+    assert np.all(np.abs(tau - s.G) <= 0.98 + 1e-9)
+    assert tau[0] < s.G[0]  # braking joint 1 as fast as the box allows
