@@ -50,7 +50,7 @@ def gt(panda):
 def _cfg(**kw):
     from boundary_learn.simulation.campaign import CampaignConfig
 
-    return CampaignConfig(**dict({"episodes": 2, "seed": 7, "duration_s": 2.0,
+    return CampaignConfig(**dict({"episodes": 2, "seed": 7, "duration_s": 3.0,
                                   "model_dir": str(MODEL_DIR)}, **kw))
 
 
@@ -75,7 +75,7 @@ def test_starts_are_collision_free_by_exact_geometry(panda, gt):
     from boundary_learn.control import PinocchioDynamics, manipulability
     from boundary_learn.simulation.campaign import TARGET_KINDS, make_episode
 
-    cfg = _cfg(duration_s=4.0)
+    cfg = _cfg(duration_s=5.0)
     dyn = PinocchioDynamics.from_robot(panda)
     kinds = set()
     lo, hi = np.asarray(panda.lower), np.asarray(panda.upper)
@@ -149,8 +149,8 @@ def test_truth_from_a_1ms_log_equals_the_runners_per_step_metrics():
     from boundary_learn.simulation.runner import simulate
 
     tools = _tools(MODEL_DIR)
-    e = make_episode(_cfg(duration_s=1.0), 1)
-    r = simulate(e.scenario, model_dir=MODEL_DIR, log_every=1, robot=tools.robot,
+    e = make_episode(_cfg(), 1)
+    r = simulate(e.scenario.with_duration(1.0), model_dir=MODEL_DIR, log_every=1, robot=tools.robot,
                  ground_truth=tools.gt)
     if not all(k in r.metrics for k in STEP_METRIC_KEYS):
         pytest.skip("this runner has no per-step metrics to compare with")
@@ -167,7 +167,7 @@ def test_truth_from_a_1ms_log_equals_the_runners_per_step_metrics():
 @needs_models
 def test_cli_two_episodes_json_and_resume(tmp_path):
     out = tmp_path / "camp"
-    args = ("campaign", "--episodes", "2", "--seed", "3", "--duration", "2",
+    args = ("campaign", "--episodes", "2", "--seed", "3", "--duration", "3",
             "--model-dir", str(MODEL_DIR), "--out", str(out))
     r = _cli(*args, "--json")
     assert r.exit_code == 0, r.output
@@ -175,19 +175,19 @@ def test_cli_two_episodes_json_and_resume(tmp_path):
     for k in JSON_KEYS:
         assert k in s, k
     assert s["episodes"] == 2 and s["ran_episodes"] == 2
-    assert s["steps"] == 2 * 2000
+    assert s["steps"] == 2 * 3000
     c = json.loads((out / "campaign.json").read_text())
     assert c["status"] == "finished" and c["seed"] == 3 and len(c["episodes"]) == 2
     assert c["aggregate"]["episodes"] == 2
     for i in range(2):
         d = out / f"episode-{i:04d}"
         m = json.loads((d / "metrics.json").read_text())
-        assert m["episode"]["index"] == i and m["steps"] == 2000
+        assert m["episode"]["index"] == i and m["steps"] == 3000
         assert m["truth_source"]
         with np.load(d / "log.npz", allow_pickle=False) as log:
             assert {"t", "q", "dq", "tau", "x", "self_distance"} <= set(log.files)
             assert log["q"].shape == (len(log["t"]), 7)
-            assert log["t"][-1] == pytest.approx(2.0)
+            assert log["t"][-1] == pytest.approx(3.0)
         # the summary in campaign.json is the episode's own metrics
         assert c["episodes"][i]["max_joint_speed_ratio"] == m["max_joint_speed_ratio"]
         assert c["episodes"][i]["flags"] == m["flags"]
@@ -207,7 +207,7 @@ def test_cli_two_episodes_json_and_resume(tmp_path):
     r4 = _cli(*args[:4], "4", *args[5:], "--json")
     _assert_user_error(r4, "another configuration")
     assert (out / "episode-0002").is_dir()
-    r5 = _cli("campaign", "--episodes", "1", "--seed", "4", "--duration", "2",
+    r5 = _cli("campaign", "--episodes", "1", "--seed", "4", "--duration", "3",
               "--model-dir", str(MODEL_DIR), "--out", str(out), "--json", "--force")
     assert r5.exit_code == 0, r5.output
     assert not (out / "episode-0001").exists()
@@ -221,7 +221,7 @@ def test_cli_rerun_of_an_episode_reproduces_it(tmp_path):
     from boundary_learn.simulation.campaign import run_episode
 
     out = tmp_path / "camp"
-    r = _cli("campaign", "--episodes", "2", "--seed", "11", "--duration", "2", "--workers", "2",
+    r = _cli("campaign", "--episodes", "2", "--seed", "11", "--duration", "3", "--workers", "2",
              "--model-dir", str(MODEL_DIR), "--out", str(out), "--json")
     assert r.exit_code == 0, r.output
     assert json.loads((out / "campaign.json").read_text())["workers_used"] == min(
@@ -238,13 +238,15 @@ def test_cli_rerun_of_an_episode_reproduces_it(tmp_path):
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, panda, ur5):
     from boundary_learn.export.modelfile import read_model_file, write_model_file
 
-    base = ("campaign", "--seed", "0", "--duration", "2")
+    base = ("campaign", "--seed", "0", "--duration", "3")
     _assert_user_error(_cli(*base, "--episodes", "0", "--out", str(tmp_path / "a")),
                        "--episodes must be >= 1")
     _assert_user_error(_cli(*base, "--episodes", "-3", "--out", str(tmp_path / "a")),
                        "--episodes must be >= 1")
     _assert_user_error(_cli(*base[:3], "--duration", "0", "--episodes", "1",
                             "--out", str(tmp_path / "a")), "--duration must be > 0")
+    _assert_user_error(_cli(*base[:3], "--duration", "2", "--episodes", "1",
+                            "--out", str(tmp_path / "a")), "--duration must be >= 2.8 s")
     _assert_user_error(_cli(*base, "--episodes", "1", "--workers", "0",
                             "--out", str(tmp_path / "a")), "--workers must be >= 1")
     _assert_user_error(_cli(*base, "--episodes", "1", "--model-dir", str(tmp_path / "none"),
@@ -284,7 +286,7 @@ def test_report_section_runs_a_campaign_and_plots_it(tmp_path):
     assert "![campaign histograms](campaign/campaign_histograms.png)" in md
     assert (tmp_path / "campaign" / "campaign_histograms.png").stat().st_size > 1000
     c = json.loads((tmp_path / "campaign" / "campaign.json").read_text())
-    assert c["config"]["duration_s"] == 2.5 and c["aggregate"]["episodes"] == 1
+    assert c["config"]["duration_s"] == 3.0 and c["aggregate"]["episodes"] == 1
 
 
 def test_report_section_marks_missed_targets(tmp_path):
@@ -320,10 +322,11 @@ def test_report_cli_rejects_negative_campaign_episodes(tmp_path):
 @pytest.mark.slow
 @needs_models
 def test_small_campaign_meets_the_targets(tmp_path):
-    """Issue 11's targets on a fresh seed: 10 episodes of 3 s, all constraints, pushes."""
+    """Issue 11's targets on a fresh seed: 10 episodes of the default 5 s, all constraints,
+    pushes."""
     from boundary_learn.simulation.campaign import run_campaign
 
-    cfg = _cfg(episodes=10, seed=20261215, duration_s=3.0)
+    cfg = _cfg(episodes=10, seed=20261215, duration_s=5.0)
     a = run_campaign(cfg, tmp_path / "camp")["aggregate"]
     assert a["episodes"] == 10
     assert a["true_self_collision_episodes"] == 0, a["worst"]

@@ -110,7 +110,9 @@ class CampaignConfig:
     Attributes:
         episodes: number of episodes (indices 0 … episodes − 1); ≥ 1.
         seed: campaign seed; episode i draws from ``SeedSequence([seed, i])``.
-        duration_s: simulated time per episode (s); > ``quiet_s``.
+        duration_s: simulated time per episode (s); ≥ push_start_s + quiet_s + 0.1. The
+            default 5 s leaves ≥ 2.5 s to reach targets ≤ ~1 m away at ``max_speed`` and 1.5 s
+            to recover from the last push before the 1-s "settled" window.
         model_dir: folder with ``panda_sca.npz`` / ``panda_jsdf.npz``.
         sca_model: SCA model file (overrides ``model_dir``'s), or None.
         jsdf_model: JSDF model file (overrides ``model_dir``'s), or None.
@@ -124,8 +126,8 @@ class CampaignConfig:
         n_pushes: (min, max) number of pushes, inclusive.
         push_length_s: (min, max) length of each push (s).
         push_start_s: earliest push start (s).
-        quiet_s: the last ``quiet_s`` seconds have no push (s); ``settled`` is judged over the
-            last second of the episode.
+        quiet_s: the last ``quiet_s`` seconds have no push (s); ``settled`` (simulate()'s:
+            ‖q̇‖ < 0.05 rad/s on every step of the last second) is judged inside it.
         damping: λ of the passive law, D = λI (N·s/m); the project's perturbation scenarios use
             20 so that pushes of tens of N move the EE by centimetres.
         max_speed: cap on the DS speed ‖f(x)‖ (m/s).
@@ -143,7 +145,7 @@ class CampaignConfig:
 
     episodes: int
     seed: int = 0
-    duration_s: float = 4.0
+    duration_s: float = 5.0
     model_dir: str = "models"
     sca_model: str | None = None
     jsdf_model: str | None = None
@@ -156,7 +158,7 @@ class CampaignConfig:
     n_pushes: tuple[int, int] = (1, 3)
     push_length_s: tuple[float, float] = (0.1, 0.4)
     push_start_s: float = 0.2
-    quiet_s: float = 1.5
+    quiet_s: float = 2.5
     damping: float = 20.0
     max_speed: float = 0.5
     ds_gain: float = 50.0
@@ -174,9 +176,11 @@ class CampaignConfig:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if not self.duration_s > 0 or not math.isfinite(self.duration_s):
             raise ConfigError(f"--duration must be > 0 s, got {self.duration_s}")
-        if self.duration_s <= self.quiet_s:
-            raise ConfigError(f"--duration must exceed the push-free tail of {self.quiet_s} s, "
-                              f"got {self.duration_s}")
+        shortest = self.push_start_s + self.quiet_s + 0.1
+        if self.duration_s < shortest:
+            raise ConfigError(f"--duration must be >= {shortest:g} s (pushes from "
+                              f"{self.push_start_s:g} s, none in the last {self.quiet_s:g} s), "
+                              f"got {self.duration_s:g}")
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.log_every < 1:
@@ -338,6 +342,7 @@ def make_episode(config: CampaignConfig, index: int, *, model_dir: str | Path | 
     ``model_dir``: folder with the models under their standard names (default: the config's);
     only the SCA model is used here (start poses inside its safe set).
     """
+    config.validate()
     mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
     return _draw(config, index, _tools(mdir if config.start_in_safe_set else None))
 
@@ -541,6 +546,7 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     from boundary_learn.simulation.runner import simulate
 
     t0 = time.perf_counter()
+    config.validate()
     mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
     tools = _tools(mdir if config.start_in_safe_set else None)
     ep = _draw(config, index, tools)

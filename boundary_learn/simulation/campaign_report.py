@@ -174,7 +174,7 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
                      progress: Callable[[str], None] | None = None) -> str:
     """Run (or resume) a campaign of ``episodes`` into ``out_dir`` and return its section.
 
-    ``quick``: 2.5-s episodes instead of the default 4 s. ``progress`` gets one line per
+    ``quick``: 3-s episodes instead of the default 5 s. ``progress`` gets one line per
     finished episode. ``force``: replace a different campaign found in ``out_dir``.
     """
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign
@@ -184,7 +184,7 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
     if quick:
         import dataclasses
 
-        cfg = dataclasses.replace(cfg, duration_s=2.5)
+        cfg = dataclasses.replace(cfg, duration_s=3.0)
 
     def tick(done: int, total: int, s: dict[str, Any] | None) -> None:
         if progress and s is not None:

@@ -29,7 +29,7 @@ def campaign(
     ] = None,
     duration: Annotated[
         float, typer.Option("--duration", help="Simulated time per episode (s).")
-    ] = 4.0,
+    ] = 5.0,
     workers: Annotated[
         int, typer.Option("--workers", help="Parallel episode processes (capped at the cores).")
     ] = 1,
