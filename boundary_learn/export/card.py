@@ -41,6 +41,9 @@ def model_card(path: str | Path, *, commands: list[str] | None = None,
     m = meta.get("metrics", {})
     lines += ["", "## Metrics (exact-geometry labels, held-out data never used in training)", ""]
     lines += _sca_metrics(m) if meta["kind"] == "sca" else _jsdf_metrics(m)
+    if meta.get("certification"):
+        lines += ["", "## Certification (level sets against exact geometry)", ""]
+        lines += certification_lines(meta["certification"])
     if notes:
         lines += ["", "## Notes", "", notes]
     return "\n".join(lines) + "\n"
@@ -79,4 +82,52 @@ def _jsdf_metrics(m: dict[str, Any]) -> list[str]:
     ts = m.get("test_set", {})
     if ts:
         out.append(f"- test set: `{ts.get('path')}` ({ts.get('rows')} rows)")
+    return out
+
+
+def _cm(x: float | None) -> str:
+    return "—" if x is None else f"{100 * x:.2f}"
+
+
+def certification_lines(c: dict[str, Any]) -> list[str]:
+    """Markdown of a ``certification`` record (see :mod:`boundary_learn.certify`)."""
+    rows = [c["level_set"], *c.get("other_levels", [])]
+    if c.get("margin_stats"):
+        rows.append(c["margin_stats"])
+    margin = c.get("margin")
+    old = {s["level"] for s in c.get("other_levels", [])}
+    out = ["| level Γ = L | level-set points N | truly colliding | 95 % upper bound | true "
+           "distance p1 / p10 / p50 / p90 (cm) |", "|---|---|---|---|---|"]
+    for s in sorted(rows, key=lambda s: s["level"]):
+        p = s["distance_percentiles_m"]
+        tag = (" (certified ε\\*)" if margin is not None and s["level"] == margin else
+               " (old zero-FNR ε)" if s["level"] in old else "")
+        out.append(f"| {s['level']:.4g}{tag} | {s['n']} | {s['colliding']} | "
+                   f"{s['colliding_ub95']:.2g} | {_cm(p['p1'])} / {_cm(p['p10'])} / "
+                   f"{_cm(p['p50'])} / {_cm(p['p90'])} |")
+    out.append("")
+    if margin is None:
+        out.append("Certified margin ε\\*: **not found** (every level tried had colliding "
+                   "level-set points).")
+    else:
+        out.append(f"Certified margin ε\\* = **{margin:.4g}**: the smallest level tried whose "
+                   f"level set had no colliding point among {c['margin_stats']['n']} fresh "
+                   "samples; the evaluator's default `margin` (the controller's ε_SCA).")
+    acc = c.get("accuracy", {})
+    for key, label in (("uniform", "uniform"), ("near_boundary", "near boundary |d| ≤ 2 cm")):
+        a = acc.get(key)
+        if not a:
+            continue
+        parts = []
+        for name, what in (("at_level", "Γ > L"), ("at_old_margin", "Γ > old ε"),
+                           ("at_margin", "Γ > ε\\*")):
+            v = a.get(name)
+            if isinstance(v, dict):
+                parts.append(f"{what}: acc {_pct(v['accuracy'])}, FNR {_pct(v['fnr'])}, FPR "
+                             f"{_pct(v['fpr'])}")
+        out.append(f"- {label} (fresh, {a['rows']} rows): " + "; ".join(parts))
+    cfg = c.get("config", {})
+    out.append(f"- seed {cfg.get('seed')}, level-set tolerance {cfg.get('tol')}, "
+               f"{c.get('seconds', 0):.0f} s; labels: mesh BVH collision, convex signed distance; "
+               "bound: one-sided 95 % Clopper–Pearson")
     return out
