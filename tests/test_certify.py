@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import shutil
@@ -113,8 +114,7 @@ def test_distance_percentiles():
 def _random_mlp(seed: int, n: int = 7) -> MLPWeights:
     rng = np.random.default_rng(seed)
     widths = [n, 32, 16, 1]
-    ws = tuple(rng.standard_normal((o, i)) / math.sqrt(i) for i, o in zip(widths, widths[1:],
-                                                                        strict=False))
+    ws = tuple(rng.standard_normal((o, i)) / math.sqrt(i) for i, o in itertools.pairwise(widths))
     bs = tuple(0.1 * rng.standard_normal(o) for o in widths[1:])
     return MLPWeights(ws, bs)
 
