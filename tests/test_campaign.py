@@ -206,6 +206,7 @@ def test_cli_two_episodes_json_and_resume(tmp_path):
     # another config in the same folder: refused, nothing touched; --force starts over
     r4 = _cli(*args[:4], "4", *args[5:], "--json")
     _assert_user_error(r4, "another configuration")
+    assert "differs in: seed" in r4.output
     assert (out / "episode-0002").is_dir()
     r5 = _cli("campaign", "--episodes", "1", "--seed", "4", "--duration", "3",
               "--model-dir", str(MODEL_DIR), "--out", str(out), "--json", "--force")

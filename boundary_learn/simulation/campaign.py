@@ -42,6 +42,7 @@ the same campaign skips finished episodes. A folder made with another configurat
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import math
@@ -206,7 +207,8 @@ class CampaignConfig:
 
     def fingerprint(self, model_sha256: dict[str, str]) -> dict[str, Any]:
         """What must match for two runs to share an output folder: every field but
-        ``episodes``, ``workers`` and the model paths (their contents count, by sha256)."""
+        ``episodes``, ``workers`` and the model paths (their contents count, by sha256), and
+        the package's source code (a changed controller must not be mixed into old episodes)."""
         d = self.to_dict()
         for k in ("episodes", "workers", "model_dir", "sca_model", "jsdf_model"):
             d.pop(k)
@@ -214,6 +216,7 @@ class CampaignConfig:
 
         d["model_sha256"] = dict(model_sha256)
         d["boundary_learn_version"] = __version__
+        d["code_sha256"] = code_sha256()
         return d
 
 
@@ -629,6 +632,19 @@ def _check_models(config: CampaignConfig) -> dict[str, Path]:
     return paths
 
 
+@functools.lru_cache(maxsize=1)
+def code_sha256() -> str:
+    """sha256 over the ``boundary_learn`` package's ``.py`` files (relative path + bytes), as
+    they were when first asked in this process."""
+    import boundary_learn
+
+    root = Path(boundary_learn.__file__).resolve().parent
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def usable_cpus() -> int:
     """CPUs this process may run on."""
     try:
@@ -645,9 +661,13 @@ def _prepare_out(out: Path, fingerprint: dict[str, Any], force: bool) -> None:
                 old = json.loads(cj.read_text()).get("fingerprint")
             except (OSError, ValueError):
                 old = None
-            if old == json.loads(json.dumps(fingerprint)):
+            new = json.loads(json.dumps(fingerprint))
+            if old == new:
                 return
-            what = "a campaign made with another configuration or other models"
+            diff = sorted(k for k in set(new) | set(old or {})
+                          if (old or {}).get(k) != new.get(k))
+            what = ("a campaign made with another configuration, other models or other code "
+                    f"(differs in: {', '.join(diff)})")
         else:
             what = "files that are not a campaign"
         if not force:
