@@ -314,6 +314,34 @@ def test_report_section_marks_missed_targets(tmp_path):
     assert rows["episodes with a true self-collision"].endswith("| pass |")
 
 
+def test_compare_markdown_puts_campaigns_side_by_side():
+    from boundary_learn.simulation.campaign import CampaignConfig, aggregate
+    from boundary_learn.simulation.campaign_report import compare_markdown
+
+    flags = dict.fromkeys(("true_self_collision", "sphere_penetration", "joint_limit_violation",
+                           "velocity_limit_violation", "acceleration_limit_violation",
+                           "torque_limit_violation", "torque_rate_violation", "reflex",
+                           "settled", "fallback"), False)
+
+    def camp(speed, vel_flag):
+        eps = [{"index": i, "steps": 1000, "qp_fallback_steps": i, "max_joint_speed_ratio": sp,
+                "flags": dict(flags, velocity_limit_violation=vel_flag(sp))}
+               for i, sp in enumerate(speed)]
+        return {"aggregate": aggregate(eps), "episodes": eps, "seed": 0,
+                "config": CampaignConfig(episodes=len(eps)).to_dict()}
+
+    md = compare_markdown({"before": camp([3.0, 5.0, 4.0], lambda v: v > 1),
+                           "after": camp([0.5, 0.9, 0.7], lambda v: v > 1)})
+    lines = md.splitlines()
+    assert lines[0] == "| | before | after |"
+    row = next(ln for ln in lines if ln.startswith("| episodes with a joint-velocity"))
+    assert row.endswith("| 3/3 | 0/3 |")
+    row = next(ln for ln in lines if ln.startswith("| max joint-speed ratio"))
+    assert "| 4 / 5 (ep. 1) | 0.7 / 0.9 (ep. 1) |" in row
+    row = next(ln for ln in lines if ln.startswith("| QP fallback steps"))
+    assert row.endswith("| 0.100 % | 0.100 % |")
+
+
 def test_report_cli_rejects_negative_campaign_episodes(tmp_path):
     _assert_user_error(_cli("report", "--quick", "--campaign-episodes", "-1",
                             "--out", str(tmp_path / "r")), "--campaign-episodes must be >= 0")

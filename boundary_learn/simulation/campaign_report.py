@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TARGETS", "campaign_markdown", "campaign_section", "plot_campaign"]
+__all__ = ["TARGETS", "campaign_markdown", "campaign_section", "compare_markdown",
+           "plot_campaign"]
 
 #: Issue 11's campaign targets: (aggregate key, label, test on (value, episodes)).
 TARGETS: tuple[tuple[str, str, Callable[[float, int], bool], str], ...] = (
@@ -193,3 +194,50 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
 
     result = run_campaign(cfg, out_dir, progress=tick, force=force)
     return campaign_markdown(result, out_dir, rel_prefix)
+
+
+def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
+    """One markdown table of several campaigns side by side (e.g. before / after a controller
+    change): the target counts, the median and worst per-episode peaks.
+
+    Args:
+        campaigns: {column label: ``campaign.json`` content}.
+    """
+    labels = list(campaigns)
+
+    def med(c: dict[str, Any], key: str) -> str:
+        v = [e[key] for e in c["episodes"] if e.get(key) is not None]
+        return _fmt(float(np.median(v))) if v else "–"
+
+    def worst(c: dict[str, Any], key: str) -> str:
+        w = c["aggregate"]["worst"].get(key)
+        return f"{_fmt(w['value'])} (ep. {w['episode']})" if w else "–"
+
+    rows: list[tuple[str, Callable[[dict[str, Any]], str]]] = [
+        ("episodes × duration (s)",
+         lambda c: f"{c['aggregate']['episodes']} × {c['config']['duration_s']:g}"),
+    ]
+    for key, label, _, wanted in TARGETS:
+        def cell(c: dict[str, Any], key: str = key) -> str:
+            a = c["aggregate"]
+            if key == "fallback_step_fraction":
+                return f"{100 * (a[key] or 0):.3f} %"
+            return f"{a[key]}/{a['episodes']}"
+        rows.append((f"{label} (target {wanted})", cell))
+    rows += [
+        ("episodes a real Franka would stop (any limit)",
+         lambda c: f"{c['aggregate']['reflex_episodes']}/{c['aggregate']['episodes']}"),
+        ("joint-acceleration limit exceeded",
+         lambda c: f"{c['aggregate']['acceleration_limit_violation_episodes']}/"
+                   f"{c['aggregate']['episodes']}"),
+        ("max joint-speed ratio: median / worst",
+         lambda c: f"{med(c, 'max_joint_speed_ratio')} / {worst(c, 'max_joint_speed_ratio')}"),
+        ("max torque rate (N·m/s): median / worst",
+         lambda c: f"{med(c, 'max_torque_rate_Nm_s')} / {worst(c, 'max_torque_rate_Nm_s')}"),
+        ("min exact self distance (m), worst", lambda c: worst(c, "min_self_distance_m")),
+        ("min exact sphere clearance (m), worst", lambda c: worst(c, "min_sphere_clearance_m")),
+    ]
+    out = ["| | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+    for label, fn in rows:
+        out.append(f"| {label} | " + " | ".join(fn(campaigns[k]) for k in labels) + " |")
+    return "\n".join(out) + "\n"
