@@ -68,8 +68,9 @@ class RefineConfig:
         rounds: refinement rounds K (each: measure, sample, label, append, fine-tune).
         per_round: labelled configurations added per round (level-set points + neighbours +
             visited configurations).
-        level_shares: shares of the level-set points taken on {Γ = 0}, {Γ = ε*/2} and
-            {Γ = ε*} (normalised to sum 1).
+        level_fractions: the sampled levels as fractions of ε*_r (default 0, ½, 1: {Γ = 0},
+            {Γ = ε*/2}, {Γ = ε*}).
+        level_shares: shares of the level-set points taken on those levels (normalised).
         neighbour_fraction: fraction of the level-set points that are Gaussian neighbours of
             other level-set points instead (Koptev-style; both sides of the true boundary).
         neighbour_sigma_rad: standard deviation of those perturbations, rad per joint.
@@ -94,7 +95,8 @@ class RefineConfig:
 
     rounds: int = 3
     per_round: int = 20_000
-    level_shares: tuple[float, float, float] = (0.4, 0.2, 0.4)
+    level_fractions: tuple[float, ...] = (0.0, 0.5, 1.0)
+    level_shares: tuple[float, ...] = (0.4, 0.2, 0.4)
     neighbour_fraction: float = 0.3
     neighbour_sigma_rad: float = 0.03
     visited_fraction: float = 0.2
@@ -116,9 +118,10 @@ class RefineConfig:
             raise ConfigError(f"--rounds must be a positive number of rounds, got {self.rounds}")
         if self.per_round < 10:
             raise ConfigError(f"--per-round must be at least 10, got {self.per_round}")
-        if len(self.level_shares) != 3 or min(self.level_shares) < 0 or \
-                sum(self.level_shares) <= 0:
-            raise ConfigError("level shares must be three non-negative numbers, not all zero")
+        if len(self.level_shares) != len(self.level_fractions) or not self.level_shares or \
+                min(self.level_shares) < 0 or sum(self.level_shares) <= 0:
+            raise ConfigError("level shares must be non-negative, one per level fraction, "
+                              "not all zero")
         if not 0 <= self.neighbour_fraction < 1 or not 0 <= self.visited_fraction < 1:
             raise ConfigError("neighbour and visited fractions must be in [0, 1)")
         if self.neighbour_sigma_rad <= 0:
@@ -138,6 +141,9 @@ class RefineConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["level_shares"] = list(self.level_shares)
+        d["level_fractions"] = list(self.level_fractions)
+        if d["level_fractions"] == [0.0, 0.5, 1.0]:  # configs of earlier runs stay valid
+            del d["level_fractions"]
         return d
 
 
@@ -411,7 +417,7 @@ def _round_configs(model: SCAModel, eps: float, vis: np.ndarray, cfg: RefineConf
     sh = sh / sh.sum()
     counts = np.floor(sh * n_on).astype(int)
     counts[0] += n_on - counts.sum()
-    levels = [0.0, 0.5 * eps, eps]
+    levels = [f * eps for f in cfg.level_fractions]
     parts = _sample_levels(model, levels, [int(c) for c in counts],
                            seed=cfg.seed * 1000 + 100 + r)
     on = np.concatenate(parts)

@@ -35,6 +35,11 @@ def refine(
         float, typer.Option("--overestimate-weight", help="Distance form: weight of "
                             "over-estimated distance (conservative loss; 1 = symmetric).")
     ] = 1.0,
+    levels: Annotated[str, typer.Option("--levels", help="Sampled levels as fractions of ε* "
+                                        "(comma-separated).")] = "0,0.5,1",
+    level_shares: Annotated[str, typer.Option("--level-shares", help="Share of the level-set "
+                                              "points per level (comma-separated).")] = (
+        "0.4,0.2,0.4"),
     visited: Annotated[
         list[Path] | None, typer.Option("--visited", help="Closed-loop log.npz (with a 'q' "
                                         "array) whose states are sampled; repeatable.")
@@ -60,7 +65,13 @@ def refine(
         raise ConfigError(f"model file not found: {model}")
     if not data.is_dir():
         raise ConfigError(f"dataset directory not found: {data}")
-    cfg = RefineConfig(rounds=rounds, per_round=per_round, seed=seed,
+    try:
+        fr = tuple(float(x) for x in levels.split(",") if x.strip())
+        sh = tuple(float(x) for x in level_shares.split(",") if x.strip())
+    except ValueError:
+        raise ConfigError("--levels and --level-shares must be comma-separated numbers") from None
+    cfg = RefineConfig(level_fractions=fr, level_shares=sh, rounds=rounds, per_round=per_round,
+                       seed=seed,
                        minutes_per_round=minutes_per_round, epochs_per_round=epochs_per_round,
                        lr=lr, replay_rows=replay_rows, new_repeat=new_repeat,
                        certify_n=certify_n,
