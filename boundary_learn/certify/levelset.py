@@ -368,14 +368,25 @@ def _spread(
         start = rng.choice(len(q), size=m, p=w / w.sum())
     else:
         start = rng.integers(0, len(q), size=m)
-    cur = q[start].copy()
+    # The walk itself runs at the coarse tolerance (in float32 for exported MLPs); the end
+    # points are then projected at full precision. A rejected move keeps the previous point;
+    # an end point that fails the final projection falls back to its (converged) start.
+    twin = _float32_twin(evaluator)
+    walker = twin if twin is not None else evaluator
+    coarse = max(tol, 1e-4 * (1.0 + abs(level))) if twin is not None else tol
+    wlo = lo.astype(np.float32) if twin is not None else lo
+    whi = hi.astype(np.float32) if twin is not None else hi
+    cur = q[start].astype(wlo.dtype)
     for _ in range(walk_steps):
-        _, g = value_and_gradient(evaluator, cur)
-        d = rng.standard_normal(cur.shape) * span * walk_step
-        g2 = np.maximum(np.einsum("ij,ij->i", g, g), 1e-300)
+        _, g = value_and_gradient(walker, cur)
+        d = (rng.standard_normal(cur.shape) * span * walk_step).astype(cur.dtype)
+        g2 = np.maximum(np.einsum("ij,ij->i", g, g), 1e-30)
         d -= (np.einsum("ij,ij->i", d, g) / g2)[:, None] * g  # tangent to the level set
-        prop, _, ok = project(evaluator, cur + d, level, lo, hi, tol=tol,
-                               max_iter=max_iter // 2 or 1, max_step_rad=max_step_rad)
-        cur[ok] = prop[ok]  # a rejected move keeps the (converged) previous point
+        prop, _, ok = _newton(walker, cur + d, level, wlo, whi, coarse, max_iter // 2 or 1,
+                              max_step_rad)
+        cur[ok] = prop[ok]
+    fin, _, ok = project(evaluator, cur.astype(np.float64), level, lo, hi, tol=tol,
+                         max_iter=max_iter, max_step_rad=max_step_rad)
+    cur = np.where(ok[:, None], fin, q[start])
     v, _ = value_and_gradient(evaluator, cur)
     return cur, v, sidx[start]
