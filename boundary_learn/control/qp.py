@@ -2,30 +2,74 @@
 
 Decision variables z = [τ (n, N·m); δ (m_s, one slack per soft row)]. Objective (strictly convex):
 
-    J(τ, δ) = w_task‖J⁺ᵀ(τ − τ_ref)‖² + w_joint‖τ − τ_ref‖² + Σ_s Π_s δ_s²,
+    J(τ, δ) = (τ − τ_ref)ᵀ Q (τ − τ_ref) + Σ_s Π_s δ_s²,
 
-τ_ref = G + JᵀF + τ_null from :class:`~boundary_learn.control.passive.PassiveDSLaw`. Because
-J⁺ᵀJᵀ = I and J⁺ᵀτ_null = 0, J⁺ᵀτ_ref = F + J⁺ᵀG = F_c (the paper's F with G_x = J⁺ᵀG), so the
-first term *is* the paper's ‖J⁺ᵀτ − F_c‖². It has rank d = 3 < n = 7; the small w_joint term makes
-the Hessian positive definite and decides the nullspace (towards τ_ref: gravity + nullspace
-damping). When no constraint binds, the unique minimiser is τ = τ_ref, δ = 0 — the controller is
+τ_ref = G + JᵀF + τ_null from :class:`~boundary_learn.control.passive.PassiveDSLaw`, and Q one of
+(``ControllerConfig.objective``):
+
+* ``"gauss"`` (default): Q = w_task·H⁻¹. (τ − τ_ref)ᵀH⁻¹(τ − τ_ref) = (q̈ − q̈_ref)ᵀH(q̈ − q̈_ref)
+  is Gauss's "constraint" of the commanded motion: the QP changes the passive law's acceleration
+  as little as possible in the kinetic-energy metric. Its KKT condition gives, for the active rows
+  (G = −∇h H⁻¹), τ − τ_ref = Σ λᵢ ∇hᵢᵀ with λᵢ ≥ 0: every constraint reaction is along its own
+  gradient ∇h, so its power q̇ᵀ(τ − τ_ref) = Σ λᵢ ḣᵢ is zero while the state slides on a surface
+  (ḣ = 0) and negative while it approaches one (ḣ < 0). Constraints never inject energy into the
+  motion along their surface, and the storage S = ½q̇ᵀHq̇ + λ₁P keeps decreasing there.
+* ``"task"`` (the paper's): Q = w_task J⁺J⁺ᵀ + w_joint I, i.e. ‖J⁺ᵀτ − F_c‖² plus a small
+  joint-space term (J⁺ᵀτ_ref = F + J⁺ᵀG = F_c; the task term has rank d = 3 < n = 7). Kept for
+  comparison; see "chattering" below for why it is not the default.
+
+Either way, when no constraint binds the unique minimiser is τ = τ_ref, δ = 0 — the controller is
 exactly the passive law ("passive when feasible").
 
-Constraints: every barrier's ECBF rows (``G τ ≤ h``; soft rows ``G τ − δ ≤ h``, δ ≥ 0) and the
-torque limits as box bounds. Hard rows are scaled to unit norm (same feasible set, better
-conditioning, a meaningful solver tolerance).
+Constraints, and who gives way first when they conflict:
 
-Fallback order when level 0 has no solution (each step reports its level):
+1. the box on τ, never relaxed: the actuator limits ∩ the torque-rate box
+   |τₖ − τₖ₋₁| ≤ τ̇_max·Δt around the last command
+   (:class:`~boundary_learn.control.constraints.torque_rate.TorqueRateLimit`; 1 N·m per 1-ms step
+   on the Panda). It is what the arm physically accepts, and it is never empty (τₖ₋₁ is inside
+   the actuator box), so every level below is feasible with respect to it;
+2. hard rows, no slack at level 0: joint positions (C1), self-collision (C2) and joint
+   velocities (first-order CBF, :mod:`~boundary_learn.control.constraints.joint_velocity`);
+3. soft rows, one slack each: external collision (C3, Π), the joint-acceleration rows of the
+   datasheet (:mod:`~boundary_learn.control.constraints.joint_acceleration`; a Franka does not stop
+   on them in torque mode), manipulability (C4, π).
 
-0. the R-CBF-QP above (hard rows hard, soft rows with slacks);
-1. the same with a slack on every hard row too, penalised by ``hard_relax_weight`` (≫ Π, π):
-   always feasible, so hard rows are violated only as little as the torque limits force, and
-   before any soft row's slack is traded for them;
-2. if no back-end returns a finite solution: the braking torque τ = C q̇ + G − H·k_b·q̇
-   (q̈ = −k_b q̇ when unsaturated), clipped to the torque limits.
+Hard rows are scaled to unit norm (same feasible set, better conditioning, a meaningful solver
+tolerance). The ECBF rows stay reachable inside the rate box in normal operation because the
+velocity rows bound how fast any barrier can be approached and the acceleration rows keep the
+light distal joints from building up accelerations the rate box could not unwind; the ECBF poles
+(p = 10 s⁻¹) then ask for torque changes well below 1 N·m/ms. What remains infeasible — a push
+that the rate limit cannot counter at once — is handled by the fallback:
 
-The returned τ is always finite and inside the torque limits; NaN/inf or wrongly shaped state
-input raises :class:`~boundary_learn.control.state.InvalidStateError` (a ``ValueError``).
+0. the R-CBF-QP above;
+1. a slack on every hard row too, penalised per row by its barrier's ``relax_weight``: the
+   velocity rows (``velocity_relax_weight`` = 10⁶) give way before joint-position and
+   self-collision rows (``hard_relax_weight`` = 10⁸), all far above Π, π; and the torque term
+   pulls towards the braking torque τ_b = C q̇ + G − τ_ext − H·k_b·q̇ instead of τ_ref (stop
+   tracking, brake as the constraints allow). Always feasible; inside the rate box, so a
+   fallback command can never jump (no bang-bang torques);
+2. if no back-end returns a finite solution: τ_b clipped to the box (torque limits ∩ rate box).
+
+The returned τ is always finite and inside the box; NaN/inf or wrongly shaped state input raises
+:class:`~boundary_learn.control.state.InvalidStateError` (a ``ValueError``).
+
+Chattering along a constraint, and its fix (issue 11). With the ``"task"`` metric the full 10-s
+``sca-jl`` run (attractor inside the body) never settled: it slid and bounced along the
+self-collision surface with joint speeds up to 13.5 rad/s, h_SCA < 0 on 13.6 % of the steps, 45
+level-1 fallback steps, a true self-collision (−0.02 cm) and a final error of 0.23 m. Measured
+cause: the metric. Its nullspace part is weighted only by w_joint = 0.01, so a constraint's
+reaction τ − τ_ref = Q⁻¹∇hᵀλ lies mostly in the task's nullspace, *not* along ∇h; on the surface
+(ḣ = 0) it still does work q̇ᵀQ⁻¹∇hᵀλ ≠ 0, which fed a limit cycle (joints 1 and 5 swinging
+±1 rad/s in antiphase at h_SCA ≈ 0 while the end effector circled x*; nullspace damping of 2
+N·m·s/rad cannot absorb it). Capping speeds alone does not remove it: with the velocity rows and
+the rate box but the "task" metric the arm still circled at up to 0.9·v_max and had not settled
+after 10 s (final error 0.15 m); the DS cap and the ECBF gains were left unchanged. With the
+Gauss metric the
+reactions are workless along the surface: ``sca-jl`` settles on the boundary
+(‖q̇‖ < 0.05 rad/s over the last second, h_SCA ≥ −4·10⁻⁵, true self distance ≥ 0.88 cm, no
+fallback). The velocity rows cap the speeds (max |q̇ᵢ|/v_maxᵢ 0.48 instead of ≈ 6), the rate box
+the torque rate (980 N·m/s instead of 10⁵), the acceleration rows the accelerations (0.90 of the
+datasheet instead of 60×).
 """
 
 from __future__ import annotations

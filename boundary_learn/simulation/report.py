@@ -107,6 +107,11 @@ _METRIC_ROWS = (
     ("min_joint_limit_margin_rad", "min joint-limit margin (rad)"),
     ("min_manipulability", "min MI (m³)"),
     ("qp_fallback_steps", "QP fallback steps"),
+    ("max_joint_speed_ratio", "max |q̇ᵢ| / v_maxᵢ (every step)"),
+    ("max_joint_acceleration_ratio", "max |q̈ᵢ| / a_maxᵢ (every step)"),
+    ("max_torque_rate_Nm_s", "max |τ̇ᵢ| (N·m/s, every step)"),
+    ("reflex_steps", "steps a real Franka would refuse"),
+    ("settled", "settled (‖q̇‖ < 0.05 rad/s over the last second)"),
     ("passive_fraction", "fraction of passive steps"),
     ("passivity_min_balance_J", "min passivity balance (J)"),
     ("control_step_median_us", "median control step (µs)"),
@@ -227,6 +232,14 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
         "- **SCA margin.** C2 uses h = Γ − m with m the model's zero-false-negative margin.",
         "- **External torque.** The controller's ECBF rows use τ_ext = JᵀF_ext (a Panda's "
         "external-torque estimate); the passive law does not.",
+        "- **Limits of the real arm.** The controller has the Franka's joint-velocity limits "
+        "(first-order CBF rows at 0.9·v_max, hard), its torque rate (a box |τₖ − τₖ₋₁| ≤ "
+        "0.98 N·m per 1-ms step around the last command, never relaxed) and its datasheet joint "
+        "accelerations (soft rows at 0.9·a_max); the plant checks position, velocity, "
+        "acceleration, torque and torque rate on every 1-ms step (`reflex_steps`). The QP "
+        "objective is Gauss's ‖τ − τ_ref‖²_{H⁻¹} instead of the paper's task-force metric, so "
+        "constraint reactions are along ∇h and do no work along a constraint surface (see "
+        "`boundary_learn/control/qp.py`).",
         "- **MuJoCo contacts are off**: links may interpenetrate; penetration is measured from "
         "exact geometry.",
         "",

@@ -386,6 +386,8 @@ def simulate(
         "settled": settled,
         "final_joint_speed_rad_s": float(np.linalg.norm(dq_all[-1])),
         "arm_limits": limits.to_dict(),
+        "arm_limits_in_controller": arm_limits,
+        "qp_objective": cfg.objective,
         "passive_fraction": n_passive / max(steps, 1),
         "passivity_min_balance_J": float(min_balance) if np.isfinite(min_balance) else None,
         "max_external_force_N": float(max((np.linalg.norm(v) for v in log["f_ext"]),
