@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from boundary_learn.export.card import model_card
+from boundary_learn.export.card import certification_table, model_card
 
 ROOT = Path(__file__).resolve().parent.parent
 MODELS = ROOT / "models"
@@ -68,6 +68,16 @@ NOTES
 
 def main(notes: str = "") -> None:
     parts = [HEADER.replace("NOTES", notes)]
+    sca = sorted(MODELS.glob("panda_sca*.npz"))
+    if sca:
+        parts.append("## Certification: the learned level sets against exact geometry\n\n"
+                     "`boundary-learn certify MODEL --n 100000 --write` (fresh seeds): points of "
+                     "the level set {Γ = L} inside the joint limits, labelled with mesh-BVH "
+                     "collision and convex signed distance. ε\\* is the smallest level whose "
+                     "level set had no colliding point among N samples; the evaluator's "
+                     "default `margin` (and so the controller's ε_SCA) is ε\\* where present. "
+                     "Accuracies on fresh uniform / near-boundary (|d| ≤ 2 cm) data.\n\n"
+                     + "\n".join(certification_table(sca)) + "\n")
     for name, cmds in COMMANDS.items():
         p = MODELS / name
         if p.exists():

@@ -131,3 +131,44 @@ def certification_lines(c: dict[str, Any]) -> list[str]:
                f"{c.get('seconds', 0):.0f} s; labels: mesh BVH collision, convex signed distance; "
                "bound: one-sided 95 % Clopper–Pearson")
     return out
+
+
+def certification_table(paths: list[Path]) -> list[str]:
+    """One Markdown table comparing the certifications of several model files (Γ = 0, the old
+    zero-FNR margin, the certified ε\\*); files without a certification are listed as such."""
+    out = ["| file | Γ = 0: colliding / N (95 % UB) | p1 / p10 / p50 / p90 cm | old ε: "
+           "colliding / N | p1 / p50 / p90 cm | **ε\\***: colliding / N (95 % UB) | "
+           "p1 / p10 / p50 / p90 cm | "
+           "uniform acc Γ>0 / Γ>ε\\* | near-boundary acc Γ>0 / Γ>ε\\* |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for p in paths:
+        meta, _ = read_model_file(p)
+        c = meta.get("certification")
+        if not c:
+            out.append(f"| `{p.name}` | (not certified) | | | | | | | |")
+            continue
+        z = c["level_set"]
+        olds = c.get("other_levels") or [None]
+        o = olds[0]
+        ms = c.get("margin_stats")
+        pc, full = _pcts, ("p1", "p10", "p50", "p90")
+        acc = c.get("accuracy", {})
+        out.append(
+            f"| `{p.name}` | {z['colliding']} / {z['n']} ({z['colliding_ub95']:.2g}) | "
+            f"{pc(z, full)} | "
+            + (f"{o['level']:.4g}: {o['colliding']} / {o['n']} | {pc(o, ('p1', 'p50', 'p90'))} | "
+               if o else "— | — | ")
+            + (f"**{c['margin']:.4g}**: {ms['colliding']} / {ms['n']} "
+               f"({ms['colliding_ub95']:.2g}) | {pc(ms, full)} | " if ms else "not found | — | ")
+            + f"{_acc_pair(acc, 'uniform')} | {_acc_pair(acc, 'near_boundary')} |")
+    return out
+
+
+def _pcts(s: dict[str, Any], keys: tuple[str, ...]) -> str:
+    return " / ".join(_cm(s["distance_percentiles_m"][k]) for k in keys)
+
+
+def _acc_pair(acc: dict[str, Any], key: str) -> str:
+    r = acc.get(key, {})
+    v0, v1 = r.get("at_level"), r.get("at_margin")
+    return f"{_pct(v0['accuracy'])} / {_pct(v1['accuracy'])}" if v0 and v1 else "—"
