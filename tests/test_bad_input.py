@@ -88,6 +88,10 @@ def _urdf(lower: str = "-1.5", upper: str = "1.5", movable: bool = True,
 </robot>"""
 
 
+def rob_dir(base: Path) -> Path:
+    return base / "robots"
+
+
 @pytest.fixture(scope="module")
 def env(tmp_path_factory) -> dict[str, Any]:
     """Tiny datasets, robot files and pre-existing outputs, made once."""
@@ -97,6 +101,9 @@ def env(tmp_path_factory) -> dict[str, Any]:
     from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
 
     base = tmp_path_factory.mktemp("bad_input")
+    (base / "robots").mkdir()
+    (base / "robots" / "ok.urdf").write_text(_urdf())
+    (base / "robots" / "empty.srdf").write_text('<robot name="tiny"/>')
     panda = RobotModel.from_preset("panda")
     ur5 = RobotModel.from_preset("ur5")
     p: dict[str, Any] = {"base": base, "models": MODELS}
@@ -112,6 +119,8 @@ def env(tmp_path_factory) -> dict[str, Any]:
     # The UR5 as it was before the robot sanity check: every configuration "collided".
     ur5_raw = RobotModel(dataclasses.replace(ur5.spec, auto_disable=False))
     p["allcol"] = ds("allcol", ur5_raw, n=100, shard_size=100, seed=5)
+    tiny = RobotModel.from_urdf(rob_dir(base) / "ok.urdf", rob_dir(base) / "empty.srdf")
+    p["allfree"] = ds("allfree", tiny, n=100, shard_size=100, seed=6)
     for name, edit in {
         "tamp": lambda m: m["counts"].update(collided=m["counts"]["collided"] + 7),
         "tamprows": lambda m: m["counts"].update(rows=m["counts"]["rows"] + 1),
@@ -136,9 +145,7 @@ def env(tmp_path_factory) -> dict[str, Any]:
     (base / "notds" / "notes.txt").write_text("hello")
     p["notds"] = str(base / "notds")
     # Robot files.
-    rob = base / "robots"
-    rob.mkdir()
-    (rob / "ok.urdf").write_text(_urdf())
+    rob = rob_dir(base)
     (rob / "nan.urdf").write_text(_urdf(lower="nan"))
     (rob / "inv.urdf").write_text(_urdf(lower="1", upper="-1"))
     (rob / "fixed.urdf").write_text(_urdf(movable=False))
@@ -148,7 +155,6 @@ def env(tmp_path_factory) -> dict[str, Any]:
     box.update_faces(np.arange(len(box.faces) - 2))
     box.export(rob / "open.stl")
     (rob / "open.urdf").write_text(_urdf(mesh="open.stl"))
-    (rob / "empty.srdf").write_text('<robot name="tiny"/>')
     for k in ("ok", "nan", "inv", "fixed", "broken", "nomesh", "open"):
         p[f"{k}_urdf"] = str(rob / f"{k}.urdf")
     p["empty_srdf"] = str(rob / "empty.srdf")
@@ -313,6 +319,11 @@ CASES = [
       "fails its checksum", absent=NEW + ".npz"),
     C("train-all-collided", "degenerate", "train sca --data {allcol} --out " + NEW + ".npz",
       "all 100 rows are collided|SRDF", absent=NEW + ".npz"),
+    C("train-all-free", "degenerate", "train sca --data {allfree} --out " + NEW + ".npz",
+      "all 100 rows are free|--strategy boundary", absent=NEW + ".npz"),
+    C("sample-boundary-nothing-collides", "degenerate", "sample self-collision --urdf {ok_urdf} "
+      "--srdf {empty_srdf} --strategy boundary --n 100 --shard-size 100 --workers 1 --out "
+      + NEW, "not one collided configuration|--strategy uniform"),
     C("train-distance-form-no-distances", "option", "train sca --data {nod} --form distance "
       "--out " + NEW + ".npz", "without distances", absent=NEW + ".npz"),
     C("train-uniform-without-near", "testset", "train sca --data {sc} --out " + NEW + ".npz "
@@ -411,6 +422,47 @@ def test_table_covers_every_group_and_category() -> None:
     assert {"option", "file", "robot", "disk", "os", "overwrite", "manifest", "testset",
             "degenerate", "worker", "usage"} <= cats
     assert len(CASES) >= 60
+
+
+def test_device_cuda_without_cuda(env: dict[str, Any]) -> None:
+    import torch
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has CUDA")
+    out = env["base"] / "cuda.npz"
+    r = run("train", "sca", "--data", env["sc"], "--out", str(out), "--device", "cuda")
+    assert_one_line_error(r, 2, "CUDA is not available|--device cpu")
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(("err", "needle"), [
+    (PermissionError(errno.EACCES, "Permission denied", "/x/shard-00000.npy"),
+     "permission denied|/x/shard-00000.npy"),
+    (OSError(errno.ENOSPC, "No space left on device", "/x/m.npz"), "no space left|/x/m.npz"),
+    (OSError(errno.EROFS, "Read-only file system", "/ro/m.npz"), "read-only|/ro/m.npz"),
+    (FileNotFoundError(errno.ENOENT, "No such file or directory", "/x/y"), "not found|/x/y"),
+    (IsADirectoryError(errno.EISDIR, "Is a directory", "/x"), "is a directory"),
+    (MemoryError(), "out of memory"),
+])
+def test_os_errors_are_one_line_user_errors(err: BaseException, needle: str) -> None:
+    from boundary_learn_cli._common import classify
+
+    code, line = classify(err)
+    assert code == 2 and line.startswith("error:") and "\n" not in line
+    for w in needle.split("|"):
+        assert w in line.lower() or w in line
+
+
+def test_permission_error_mid_run_is_one_line(env: dict[str, Any], monkeypatch) -> None:
+    from boundary_learn.dataset import store
+
+    def denied(path: Path, data: bytes) -> None:
+        raise PermissionError(errno.EACCES, "Permission denied", str(path))
+
+    out = env["base"] / "denied"
+    monkeypatch.setattr(store, "_atomic_write_bytes", denied)
+    r = run("sample", "self-collision", "--n", "100", "--shard-size", "100", "--out", str(out))
+    assert_one_line_error(r, 2, "permission denied|manifest.json")
 
 
 # ------------------------------------------------------------------ warnings, not errors
@@ -627,6 +679,8 @@ def test_workers_die_with_their_parent(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGKILL)
         proc.wait(10)
         _gone, alive = psutil.wait_procs(kids, timeout=15)
+        for p in alive:  # do not leave them behind when the test fails
+            p.kill()
         assert not alive, f"orphaned workers: {[p.pid for p in alive]}"
     finally:
         if proc.poll() is None:

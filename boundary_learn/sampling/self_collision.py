@@ -179,12 +179,21 @@ def _boundary_shard(ctx: _Context, rng: np.random.Generator, m: int) -> dict[str
 
     sigmas = np.asarray(cfg.perturb_sigma_rad)
     batch = 2048
-    for _ in range(10_000):
+    seen_col = seen_free = 0
+    for it in range(10_000):
         if all(have[k] >= need[k] for k in need):
             break
         qu = robot.sample_uniform(rng, batch)
         cu = ctx.label.collided(qu)
         free, col = qu[~cu], qu[cu]
+        seen_col, seen_free = seen_col + len(col), seen_free + len(free)
+        if it == 24 and (seen_col == 0 or seen_free == 0):
+            which = "collided" if seen_col == 0 else "free"
+            raise ConfigError(
+                f"--strategy boundary: not one {which} configuration in {25 * batch:,} uniform "
+                f"samples of {robot.name} — there is no boundary to focus on; check the "
+                "allowed pairs (`boundary-learn robot info`) or use --strategy uniform"
+            )
         if have["far"] < need["far"] and len(free):
             take = free[: need["far"] - have["far"]]
             add("far", take, ctx.dist.min_distance(take))
@@ -217,7 +226,11 @@ def _boundary_shard(ctx: _Context, rng: np.random.Generator, m: int) -> dict[str
             inband = (df >= lo_b) & (df <= hi_b)
             add("near", qf[inband], df[inband])
     else:  # pragma: no cover - only with absurd settings
-        raise RuntimeError("boundary sampler did not fill its quotas")
+        raise ConfigError(
+            f"--strategy boundary could not fill its quotas ({have} of {need} rows) for "
+            f"{robot.name}: the near band {cfg.near_band_m} m or the collided fraction "
+            f"{cfg.collided_fraction} is out of reach; widen the band or use --strategy uniform"
+        )
     q = np.concatenate([np.concatenate(buckets[k]) for k in ("col", "near", "far") if need[k]])
     d = np.concatenate([np.concatenate(dists[k]) for k in ("col", "near", "far") if need[k]])
     c = np.concatenate([np.full(need[k], k == "col") for k in ("col", "near", "far") if need[k]])
