@@ -233,11 +233,13 @@ CASES = [
     C("sample-geometry", "option", "sample self-collision --n 10 --geometry blob --out " + NEW,
       "--geometry|blob", absent=NEW),
     C("sample-shard-size", "option", "sample self-collision --n 10 --shard-size 0 --out " + NEW,
-      "shard size", absent=NEW),
+      "--shard-size", absent=NEW),
     C("sample-collided-fraction", "option", "sample self-collision --n 10 --strategy boundary "
-      "--collided-fraction 1.5 --out " + NEW, "collided fraction", absent=NEW),
+      "--collided-fraction 1.5 --out " + NEW, "--collided-fraction|1.5", absent=NEW),
     C("sample-near-band", "option", "sample self-collision --n 10 --near-low 0.1 --near-high "
-      "0.01 --out " + NEW, "near band", absent=NEW),
+      "0.01 --out " + NEW, "--near-low < --near-high", absent=NEW),
+    C("sample-near-fraction", "option", "sample self-collision --n 10 --near-fraction 2 --out "
+      + NEW, "--near-fraction|2", absent=NEW),
     C("sample-workers-zero", "usage", "sample self-collision --n 10 --workers 0 --out " + NEW,
       "--workers", absent=NEW),
     C("sample-unknown-option", "usage", "sample self-collision --n 10 --frobnicate --out " + NEW,
@@ -271,6 +273,8 @@ CASES = [
       "--points-per-config", absent=NEW),
     C("jsdf-seed-negative", "option", "sample jsdf --configs 2 --seed -2 --out " + NEW,
       "--seed must be >= 0", absent=NEW),
+    C("jsdf-joint-margin", "option", "sample jsdf --configs 2 --joint-margin -1 --out " + NEW,
+      "--joint-margin must be >= 0", absent=NEW),
     C("jsdf-huge", "disk", "sample jsdf --configs 100000000 --points-per-config 100000 --out "
       + NEW, "needs about|--force", absent=NEW),
     C("jsdf-open-mesh-2-workers", "worker", "sample jsdf --urdf {open_urdf} --srdf {empty_srdf} "
@@ -356,6 +360,10 @@ CASES = [
       "not found"),
     C("evaluate-other-robot", "file", "evaluate {models}/panda_sca.npz --data {ur5ds}",
       "made for robot"),
+    C("evaluate-near-band-nan", "option", "evaluate {models}/panda_sca.npz --data {sc} "
+      "--near-band nan", "--near-band"),
+    C("evaluate-dataset-is-file", "file", "evaluate {models}/panda_sca.npz --data {afile}",
+      "is a file"),
     C("evaluate-jsdf-on-sc", "file", "evaluate {models}/panda_jsdf.npz --data {sc}",
       "JSDF models need jsdf data"),
     # ---- simulate / report
@@ -381,6 +389,10 @@ CASES = [
       "--jsdf {models}/panda_sca.npz", "is a jsdf model"),
     C("bench-controller-missing-model", "file", "bench controller --sca-model {base}/none.npz",
       "does not exist"),
+    C("bench-controller-unknown-solver", "option", "bench controller --solver bogus "
+      "--iterations 10", "--solver|bogus"),
+    C("bench-controller-unknown-cvxpy-solver", "option", "bench controller --cvxpy-solver NOPE "
+      "--iterations 10", "--cvxpy-solver|NOPE"),
     C("bench-jsdf-workers-zero", "usage", "bench jsdf --workers 0", "--workers"),
     # ---- demo
     C("demo-n-too-small", "option", "demo --n 10 --out " + NEW, "--n must be >= 1000",

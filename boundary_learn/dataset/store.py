@@ -226,6 +226,8 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
 def read_manifest(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     mp = p / MANIFEST
+    if p.is_file():
+        raise DatasetError(f"{p} is a file; a dataset is a directory with a {MANIFEST}")
     if not p.is_dir():
         raise DatasetError(f"dataset directory not found: {p}")
     if not mp.is_file():

@@ -76,12 +76,17 @@ class JsdfSamplerConfig:
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.configs_per_shard <= 0:
-            raise ConfigError("configurations per shard must be positive")
+            raise ConfigError(f"--configs-per-shard must be positive, got {self.configs_per_shard}")
         fr = (self.frac_inside, self.frac_near, self.frac_box, self.frac_far)
         if min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-9:
             raise ConfigError(f"point-mix fractions must be >= 0 and sum to 1, got {fr}")
-        if self.near_band_m <= 0 or self.box_margin_m < 0 or self.joint_margin < 0:
-            raise ConfigError("near band must be > 0; box margin and joint margin >= 0")
+        if not self.joint_margin >= 0:
+            raise ConfigError(f"--joint-margin must be >= 0, got {self.joint_margin}")
+        if not (self.near_band_m > 0 and self.box_margin_m >= 0):
+            raise ConfigError(
+                f"near band must be > 0 and box margin >= 0, got {self.near_band_m} m and "
+                f"{self.box_margin_m} m"
+            )
         lo, hi = np.asarray(self.workspace_box_m[0]), np.asarray(self.workspace_box_m[1])
         if np.any(hi <= lo):
             raise ConfigError("workspace box: high must exceed low on every axis")

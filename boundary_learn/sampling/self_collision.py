@@ -78,16 +78,25 @@ class SelfCollisionSamplerConfig:
         if self.seed < 0:
             raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         if self.shard_size <= 0:
-            raise ConfigError(f"shard size must be positive, got {self.shard_size}")
+            raise ConfigError(f"--shard-size must be positive, got {self.shard_size}")
         if self.strategy not in ("uniform", "boundary"):
-            raise ConfigError(f"unknown strategy {self.strategy!r}: use uniform or boundary")
+            raise ConfigError(
+                f"unknown strategy {self.strategy!r}: use --strategy uniform or boundary"
+            )
         if not 0.0 < self.collided_fraction < 1.0:
-            raise ConfigError("collided fraction must be in (0, 1)")
+            raise ConfigError(
+                f"--collided-fraction must be in (0, 1), got {self.collided_fraction}"
+            )
         if not 0.0 <= self.near_fraction_of_free <= 1.0:
-            raise ConfigError("near fraction of free must be in [0, 1]")
+            raise ConfigError(
+                f"--near-fraction must be in [0, 1], got {self.near_fraction_of_free}"
+            )
         lo, hi = self.near_band_m
         if not 0.0 <= lo < hi:
-            raise ConfigError(f"near band must satisfy 0 <= low < high, got {self.near_band_m}")
+            raise ConfigError(
+                f"near band must satisfy 0 <= --near-low < --near-high, got low {lo} m, "
+                f"high {hi} m"
+            )
         if self.bisection_steps < 1 or self.perturbations_per_boundary < 1:
             raise ConfigError("bisection steps and perturbations per boundary must be >= 1")
         if not self.perturb_sigma_rad or min(self.perturb_sigma_rad) <= 0:

@@ -108,6 +108,19 @@ def controller(
     for p in (sca_model, jsdf_model):
         if p is not None and not p.exists():
             raise BoundaryLearnError(f"model file {p} does not exist")
+    from boundary_learn.control.qp_solvers import available_solvers
+
+    if solver != "auto" and solver not in available_solvers():
+        raise BoundaryLearnError(
+            f"--solver {solver!r} is not available; choose from {available_solvers()} or auto"
+        )
+    import cvxpy
+
+    if cvxpy_solver.upper() not in cvxpy.installed_solvers():
+        raise BoundaryLearnError(
+            f"--cvxpy-solver {cvxpy_solver!r} is not installed; choose from "
+            f"{sorted(cvxpy.installed_solvers())}"
+        )
     res = b.run(
         iterations=iterations,
         cvxpy_iterations=cvxpy_iterations,

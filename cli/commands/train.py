@@ -181,6 +181,8 @@ def evaluate(
     from boundary_learn.export import load_model
     from boundary_learn.training.metrics import jsdf_report, sca_classification_metrics
 
+    if not (np.isfinite(near_band) and near_band > 0):
+        raise ConfigError(f"--near-band must be a finite distance > 0 m, got {near_band}")
     m = load_model(model)
     ds = load_dataset(data)
     check_robot(ds.manifest["robot"], m.meta["robot"], what=f"dataset {data}")
@@ -195,11 +197,18 @@ def evaluate(
         d = np.asarray(ds.min_distance)
         if np.isfinite(d).all():
             sel = np.abs(d) <= near_band
-            res["near_boundary"] = sca_classification_metrics(g[sel], ds.collided[sel])
+            res["near_boundary"] = (
+                sca_classification_metrics(g[sel], ds.collided[sel]) if sel.any()
+                else {"rows": 0, "note": f"no rows with |distance| <= {near_band} m"}
+            )
     else:
         if ds.manifest["kind"] != "jsdf":
             raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset; JSDF models need "
                               "jsdf data")
+        missing = [n for n in m.link_names if n not in ds.link_names]
+        if missing:
+            raise ConfigError(f"{data} has no distances to the model's links {missing} (it has "
+                              f"{ds.link_names})")
         idx = [ds.link_names.index(n) for n in m.link_names]
         pred = m.value(np.asarray(ds.q), np.asarray(ds.points))
         res.update(jsdf_report(pred, np.asarray(ds.distances)[:, idx], m.link_names))
