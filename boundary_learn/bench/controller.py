@@ -5,7 +5,12 @@ f = −5(x − x*), x* = [0.4, −0.3, 0.4] m, drives the end effector past a sp
 (c = [0.45, −0.15, 0.45] m, r = 5 cm), so constraints switch between active and inactive along the
 run. All of C1–C4 are in the QP at every step: joint limits; self-collision (SCA value, gradient
 and Hessian); external collision for the 9 JSDF links and the obstacle (value, gradient, Hessian
-per link); manipulability (closed-form gradient, exact curvature); torque limits.
+per link); manipulability (closed-form gradient, exact curvature); and the limits of the real
+arm from :meth:`ArmLimits.panda` — joint-velocity CBF rows (14, hard), joint-acceleration rows (14,
+soft) and the torque box intersected with the torque-rate box around the last command. The
+objective is the controller's default (Gauss: (τ − τ_ref)ᵀH⁻¹(τ − τ_ref)); the CVXPY baseline
+solves the same QP (same objective via a Cholesky factor of its torque block, same rows, same
+box for the recorded step).
 
 The SCA and JSDF evaluators are trained model files. The headline numbers use the *control*
 models — ``models/panda_sca_paper_arch.npz`` (the paper's 7-80-50-30-10 Tanh SCA net) and
@@ -297,6 +302,7 @@ def run(
     dyn, qp = panda_controller(
         ds, config=cfg, sca=sca, jsdf=jsdf, obstacles=[OBSTACLE], solver=solver,
         velocity_limits=limits.velocity, torque_rate_limits=limits.torque_rate,
+        acceleration_limits=limits.acceleration,
     )
     q0 = PANDA_HOME + 0.01 * rng.standard_normal(7)
     n_shadow = max(cvxpy_iterations, cvxpy_rebuild_iterations)
@@ -352,7 +358,8 @@ def run(
                 dyn_v, qp_v = panda_controller(ds, config=cfg, sca=s_ev, jsdf=j_ev,
                                                obstacles=[OBSTACLE], solver=solver,
                                                velocity_limits=limits.velocity,
-                                               torque_rate_limits=limits.torque_rate)
+                                               torque_rate_limits=limits.torque_rate,
+                                               acceleration_limits=limits.acceleration)
                 lv = _closed_loop(dyn_v, qp_v, q0, n_var, warmup)
                 st = _stats(lv["step"])
                 variant_res[name] = {

@@ -102,10 +102,12 @@ def panda_controller(
     solver: str = "auto",
     velocity_limits: Sequence[float] | np.ndarray | None = None,
     torque_rate_limits: Sequence[float] | np.ndarray | None = None,
+    acceleration_limits: Sequence[float] | np.ndarray | None = None,
 ) -> tuple[PinocchioDynamics, RCBFQP]:
     """The bundled Panda: its :class:`PinocchioDynamics` and an :class:`RCBFQP` with C1 (URDF
     joint limits), C2/C3 if evaluators are given, C4, and the Panda torque limits; the joint
-    velocity CBF and torque-rate box when their limits are given (rad/s, N·m/s — e.g.
+    velocity CBF, torque-rate box and soft acceleration rows when their limits are given
+    (rad/s, N·m/s, rad/s² — e.g.
     ``boundary_learn.robot.limits.ArmLimits.panda()``)."""
     dyn = PinocchioDynamics.panda()
     qp = build_controller(
@@ -123,5 +125,6 @@ def panda_controller(
         solver=solver,
         velocity_limits=velocity_limits,
         torque_rate_limits=torque_rate_limits,
+        acceleration_limits=acceleration_limits,
     )
     return dyn, qp
