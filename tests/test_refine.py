@@ -218,9 +218,12 @@ def test_cli_refine_runs(small, tmp_path):
     out = tmp_path / "cli.npz"
     r = _cli("--model", str(small / "bad.npz"), "--data", str(small / "train"), "--out",
              str(out), "--rounds", "1", "--per-round", "600", "--certify-n", "200",
-             "--replay-rows", "2000", "--epochs-per-round", "1", "--seed", "5")
+             "--replay-rows", "2000", "--epochs-per-round", "1", "--seed", "5",
+             "--exploit", "0.2", "--levels=-0.5,0,1", "--level-shares", "1,1,1")
     assert r.exit_code == 0, r.output
     assert out.is_file() and "wrote" in r.output
+    ds = load_dataset(tmp_path / "cli.refine-data")
+    assert len(ds) == 600 and ds.manifest["config"]["refine"]["exploit_fraction"] == 0.2
     # An existing output is not overwritten without --force.
     r = _cli("--model", str(small / "bad.npz"), "--data", str(small / "train"), "--out",
              str(out), "--rounds", "1")

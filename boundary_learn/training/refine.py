@@ -74,6 +74,9 @@ class RefineConfig:
         neighbour_fraction: fraction of the level-set points that are Gaussian neighbours of
             other level-set points instead (Koptev-style; both sides of the true boundary).
         neighbour_sigma_rad: standard deviation of those perturbations, rad per joint.
+        exploit_fraction: share of ``per_round`` spent on neighbours (σ/2) of the round's worst
+            offenders — truly colliding points with Γ ≥ ε*/4 (Fastron's exploitation step);
+            they are what sets ε*, and the level sets alone find them rarely.
         visited_fraction: share of ``per_round`` taken from the visited configurations (when
             given; each drawn one is jittered by ``neighbour_sigma_rad`` / 2).
         certify_n: level-set points per level of every per-round certification (Γ = 0
@@ -99,6 +102,7 @@ class RefineConfig:
     level_shares: tuple[float, ...] = (0.4, 0.2, 0.4)
     neighbour_fraction: float = 0.3
     neighbour_sigma_rad: float = 0.03
+    exploit_fraction: float = 0.0
     visited_fraction: float = 0.2
     certify_n: int = 4000
     epochs_per_round: int = 3
@@ -122,8 +126,9 @@ class RefineConfig:
                 min(self.level_shares) < 0 or sum(self.level_shares) <= 0:
             raise ConfigError("level shares must be non-negative, one per level fraction, "
                               "not all zero")
-        if not 0 <= self.neighbour_fraction < 1 or not 0 <= self.visited_fraction < 1:
-            raise ConfigError("neighbour and visited fractions must be in [0, 1)")
+        if not 0 <= self.neighbour_fraction < 1 or not 0 <= self.visited_fraction < 1 or \
+                not 0 <= self.exploit_fraction < 1:
+            raise ConfigError("neighbour, visited and exploit fractions must be in [0, 1)")
         if self.neighbour_sigma_rad <= 0:
             raise ConfigError("neighbour sigma must be positive")
         if self.certify_n < 10:
@@ -144,6 +149,8 @@ class RefineConfig:
         d["level_fractions"] = list(self.level_fractions)
         if d["level_fractions"] == [0.0, 0.5, 1.0]:  # configs of earlier runs stay valid
             del d["level_fractions"]
+        if d["exploit_fraction"] == 0.0:
+            del d["exploit_fraction"]
         return d
 
 
@@ -316,9 +323,16 @@ def refine(
         # --- sample + label + append shard r
         if r not in writer.done_indices:
             say(f"round {r}: sampling {cfg.per_round} configurations (ε* = {eps:.4g})")
-            q_new = _round_configs(current, eps, vis, cfg, r, robot)
+            n_x = round(cfg.per_round * cfg.exploit_fraction)
+            q_new = _round_configs(current, eps, vis, cfg, r, robot, cfg.per_round - n_x)
             lab = labels(q_new)
             col, dist = lab.collided, lab.distance
+            if n_x:
+                q_x = _exploit(current, eps, q_new, col, n_x, cfg, r, robot)
+                lab_x = labels(q_x)
+                q_new = np.concatenate([q_new, q_x])
+                col = np.concatenate([col, lab_x.collided])
+                dist = np.concatenate([dist, lab_x.distance])
             writer.write_shard(r, {"q": q_new, "collided": col, "min_distance": dist})
         ds_new = load_dataset(ddir, allow_incomplete=True)
         shard_rows = np.cumsum([0] + [int(s["rows"]) for s in ds_new.manifest["shards"]])
@@ -406,11 +420,29 @@ def _stats(d: dict[str, Any]) -> dict[str, Any]:
     return {k: d[k] for k in keep if k in d}
 
 
+def _exploit(model: SCAModel, eps: float, q: np.ndarray, collided: np.ndarray, n: int,
+             cfg: RefineConfig, r: int, robot: RobotModel) -> np.ndarray:
+    """``n`` Gaussian neighbours (σ = ``neighbour_sigma_rad`` / 2) of the worst offenders among
+    the labelled round points: truly colliding configurations the model calls free with
+    Γ ≥ ε*/4 (at least the 50 colliding points of largest Γ) — Fastron's exploitation step."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 37, r]))
+    g = np.asarray(model.value(q)) if len(q) else np.empty(0)
+    idx = np.flatnonzero(collided & (g >= 0.25 * eps))
+    if len(idx) < 50:
+        col = np.flatnonzero(collided)
+        idx = col[np.argsort(-g[col])][:50]
+    if len(idx) == 0:
+        idx = np.argsort(g)[:50]  # no colliding point at all: the lowest-Γ ones
+    base = q[idx[rng.integers(0, len(idx), size=n)]]
+    return np.clip(base + rng.standard_normal(base.shape) * 0.5 * cfg.neighbour_sigma_rad,
+                   robot.lower, robot.upper)
+
+
 def _round_configs(model: SCAModel, eps: float, vis: np.ndarray, cfg: RefineConfig, r: int,
-                   robot: RobotModel) -> np.ndarray:
+                   robot: RobotModel, n_total: int) -> np.ndarray:
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 31, r]))
-    n_vis = round(cfg.per_round * cfg.visited_fraction) if len(vis) else 0
-    n_ls = cfg.per_round - n_vis
+    n_vis = round(n_total * cfg.visited_fraction) if len(vis) else 0
+    n_ls = n_total - n_vis
     n_nb = round(n_ls * cfg.neighbour_fraction)
     n_on = n_ls - n_nb
     sh = np.asarray(cfg.level_shares, dtype=np.float64)

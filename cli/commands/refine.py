@@ -40,6 +40,9 @@ def refine(
     level_shares: Annotated[str, typer.Option("--level-shares", help="Share of the level-set "
                                               "points per level (comma-separated).")] = (
         "0.4,0.2,0.4"),
+    exploit: Annotated[float, typer.Option("--exploit", help="Share of each round spent on "
+                                           "neighbours of the worst offenders (colliding, "
+                                           "Γ ≥ ε*/4).")] = 0.0,
     visited: Annotated[
         list[Path] | None, typer.Option("--visited", help="Closed-loop log.npz (with a 'q' "
                                         "array) whose states are sampled; repeatable.")
@@ -74,7 +77,7 @@ def refine(
                        seed=seed,
                        minutes_per_round=minutes_per_round, epochs_per_round=epochs_per_round,
                        lr=lr, replay_rows=replay_rows, new_repeat=new_repeat,
-                       certify_n=certify_n,
+                       certify_n=certify_n, exploit_fraction=exploit,
                        overestimate_weight=overestimate_weight, device=device)
     res = run_refine(model, data, out, cfg, visited=list(visited or []),
                      uniform_test=uniform_test, near_test=near_test, data_out=data_out,
