@@ -121,12 +121,19 @@ def env(tmp_path_factory) -> dict[str, Any]:
     p["allcol"] = ds("allcol", ur5_raw, n=100, shard_size=100, seed=5)
     tiny = RobotModel.from_urdf(rob_dir(base) / "ok.urdf", rob_dir(base) / "empty.srdf")
     p["allfree"] = ds("allfree", tiny, n=100, shard_size=100, seed=6)
+    from boundary_learn.sampling.jsdf import JsdfSamplerConfig, sample_jsdf
+
+    sample_jsdf(tiny, JsdfSamplerConfig(configs=4, points_per_config=20, configs_per_shard=2),
+                base / "jsdf")
+    p["jsdf"] = str(base / "jsdf")
     for name, edit in {
         "tamp": lambda m: m["counts"].update(collided=m["counts"]["collided"] + 7),
         "tamprows": lambda m: m["counts"].update(rows=m["counts"]["rows"] + 1),
         "incomplete": lambda m: m.update(complete=False),
+        "jsdftamp": lambda m: m["counts"]["distance_histogram_per_link"]["l1"].update(
+            {"<0 (inside)": 0}),
     }.items():
-        shutil.copytree(p["nod"], base / name)
+        shutil.copytree(p["jsdf" if name.startswith("jsdf") else "nod"], base / name)
         mp = base / name / "manifest.json"
         m = json.loads(mp.read_text())
         edit(m)
@@ -290,6 +297,8 @@ CASES = [
     C("dataset-corrupted-shard", "manifest", "dataset info {corrupt}", "fails its checksum"),
     C("dataset-tampered-counts", "manifest", "dataset info {tamp}", "counts do not match"),
     C("dataset-tampered-rows", "manifest", "dataset info {tamprows}", "301 rows"),
+    C("dataset-jsdf-tampered-histogram", "manifest", "dataset info {jsdftamp}",
+      "counts do not match|distance_histogram_per_link.l1"),
     C("dataset-incomplete", "manifest", "dataset info {incomplete}", "incomplete|re-run"),
     C("dataset-other-robot", "file", "dataset info {nod} --robot ur5", "made for robot"),
     # ---- train sca
@@ -347,6 +356,10 @@ CASES = [
       "checkpoint|corrupted|m.npz.ckpt.npz", absent="{ck_out}"),
     C("train-jsdf-on-sc-data", "testset", "train jsdf --data {sc} --out " + NEW + ".npz",
       "self_collision dataset|jsdf", absent=NEW + ".npz"),
+    C("train-sca-on-jsdf-data", "testset", "train sca --data {jsdf} --out " + NEW + ".npz",
+      "jsdf dataset|self_collision", absent=NEW + ".npz"),
+    C("train-jsdf-test-wrong-kind", "testset", "train jsdf --data {jsdf} --test {sc} --out "
+      + NEW + ".npz", "--test|self_collision dataset|must be jsdf", absent=NEW + ".npz"),
     C("train-jsdf-out-existing", "overwrite", "train jsdf --data {sc} --out {existing_model}",
       "already exists"),
     C("train-jsdf-lr-negative", "option", "train jsdf --data {sc} --out " + NEW + ".npz "
@@ -364,6 +377,8 @@ CASES = [
       "--near-band nan", "--near-band"),
     C("evaluate-dataset-is-file", "file", "evaluate {models}/panda_sca.npz --data {afile}",
       "is a file"),
+    C("evaluate-jsdf-other-robot", "file", "evaluate {models}/panda_jsdf.npz --data {jsdf}",
+      "made for robot"),
     C("evaluate-jsdf-on-sc", "file", "evaluate {models}/panda_jsdf.npz --data {sc}",
       "JSDF models need jsdf data"),
     # ---- simulate / report

@@ -12,7 +12,6 @@ import json
 import math
 import zipfile
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -133,7 +132,7 @@ def check_test_set(
 
 
 def check_sca_test_sets(
-    uniform_test: Path | None, near_test: Path | None, train: Dataset
+    uniform_test: Path | None, near_test: Path | None, train: Dataset, near_band_m: float = 0.02
 ) -> None:
     """Both or neither: the SCA report needs a uniform and a near-boundary test set."""
     if (uniform_test is None) != (near_test is None):
@@ -145,8 +144,16 @@ def check_sca_test_sets(
         )
     if uniform_test is not None and near_test is not None:
         check_test_set(uniform_test, option="--uniform-test", kind="self_collision", train=train)
-        check_test_set(near_test, option="--near-test", kind="self_collision", train=train,
-                       need_distances=True)
+        nt = check_test_set(near_test, option="--near-test", kind="self_collision",
+                            train=train, need_distances=True)
+        d = np.asarray(nt.min_distance)
+        if not np.all(np.isfinite(d)):
+            raise ConfigError(f"--near-test {near_test} has rows without distances")
+        if not np.any(np.abs(d) <= near_band_m):
+            raise ConfigError(
+                f"--near-test {near_test} has no rows within {near_band_m} m of the boundary; "
+                "the near-boundary metrics would be empty (sample it with --strategy boundary)"
+            )
 
 
 def check_checkpoint(ckpt: Path) -> None:
@@ -165,6 +172,3 @@ def check_checkpoint(ckpt: Path) -> None:
             "start this training over"
         ) from None
 
-
-def check_robot_of(ds: Dataset, identity: dict[str, Any], *, what: str) -> None:
-    check_robot(ds.manifest["robot"], identity, what=what)
