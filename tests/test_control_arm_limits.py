@@ -154,3 +154,18 @@ def test_fallback_respects_rate_box_and_brakes(dyn: PinocchioDynamics) -> None:
     assert diag.fallback_level == 1
     assert np.all(np.abs(tau - s.G) <= 0.98 + 1e-9)
     assert tau[0] < s.G[0]  # braking joint 1 as fast as the box allows
+
+
+def test_acceleration_rows_share_one_slack(dyn: PinocchioDynamics) -> None:
+    qp = _ctrl(dyn, x_star=(0.6, 0.4, 0.2), rate=False)  # far target: large accelerations asked
+    s = dyn.compute(HOME, np.zeros(7))
+    prob = qp.assemble(s)
+    sl = [b.name for b in qp.barriers].index("joint_acceleration")
+    assert prob.slices[sl].stop - prob.slices[sl].start == 14
+    assert prob.slack_map is not None and prob.slack_map.shape[0] == 14 + 1  # + C4's row
+    assert prob.n_soft == 2  # one shared acceleration slack + C4's
+    tau, diag = qp.step(s)
+    d = diag.slacks["joint_acceleration"]
+    assert d.shape == (14,) and np.all(d == d[0]) and d[0] > 0
+    ddq = s.mass_inverse @ (tau - s.bias)
+    assert np.max(np.abs(ddq) - 0.9 * LIM.acceleration) == pytest.approx(d[0], rel=1e-5)

@@ -157,7 +157,8 @@ def test_sca_jl_collides_without_c2_not_with(panda, gt):
     assert on["true_min_self_distance_m"] > 0.0
     assert on["joint_limit_violations"] == 0 and off["joint_limit_violations"] == 0
     assert on["min_h"]["self_collision"] is not None
-    assert set(off["min_h"]) == {"joint_limits"}
+    # without C2: joint limits and the arm's velocity/acceleration limits, nothing else
+    assert set(off["min_h"]) == {"joint_limits", "joint_velocity", "joint_acceleration"}
 
 
 @needs_models

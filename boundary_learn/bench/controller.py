@@ -139,8 +139,9 @@ class _CvxpyQP:
         import cvxpy as cp
 
         self.cp = cp
-        n, ms = prob.n, prob.n_soft
+        n, ms = prob.n, prob.n_soft  # ms slack variables relax the mr soft rows
         mh = prob.hard_rows.stop
+        mr = prob.soft_rows.stop - prob.soft_rows.start
         self.n, self.ms, self.mh = n, ms, mh
         self.tau = cp.Variable(n)
         self.delta = cp.Variable(ms)
@@ -151,16 +152,18 @@ class _CvxpyQP:
         self.ub = cp.Parameter(n)
         self.Ah = cp.Parameter((mh, n))
         self.bh = cp.Parameter(mh)
-        self.As = cp.Parameter((ms, n))
-        self.bs = cp.Parameter(ms)
+        self.As = cp.Parameter((mr, n))
+        self.bs = cp.Parameter(mr)
         sw = np.sqrt(np.diag(prob.P)[n:] / 2.0)
+        smap = prob.slack_map if prob.slack_map is not None else np.eye(mr)
+        self.smap = smap
         obj = (
             cp.sum_squares(self.W @ self.tau - self.W_ref)
             + cp.sum_squares(cp.multiply(sw, self.delta))
         )
         cons = [
             self.Ah @ self.tau <= self.bh,
-            self.As @ self.tau - self.delta <= self.bs,
+            self.As @ self.tau - smap @ self.delta <= self.bs,
             self.delta >= 0,
             self.tau >= self.lb,
             self.tau <= self.ub,
@@ -204,7 +207,7 @@ class _CvxpyQP:
         )
         cons = [
             prob.A[:mh, :n] @ tau <= prob.b[:mh],
-            prob.A[mh:, :n] @ tau - delta <= prob.b[mh:],
+            prob.A[mh:, :n] @ tau - self.smap @ delta <= prob.b[mh:],
             delta >= 0,
             tau >= box[0],
             tau <= box[1],
@@ -396,7 +399,7 @@ def run(
         "curvature": "directional (exact q̇ᵀ∇²h q̇ by second-order forward mode; no n×n Hessian)",
         "constraints": [b.name for b in qp.barriers] + ["torque_limits", "torque_rate"],
         "qp_size": {
-            "variables": qp.n + (qp._layout.ms if qp._layout else 0),
+            "variables": qp.n + (qp._layout.ns if qp._layout else 0),
             "rows": qp._layout.m if qp._layout else 0,
         },
         "step_median_us": med,

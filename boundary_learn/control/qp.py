@@ -1,6 +1,7 @@
 """The relaxed CBF-QP (R-CBF-QP, paper eq. 24), assembled in one place from the constraints.
 
-Decision variables z = [τ (n, N·m); δ (m_s, one slack per soft row)]. Objective (strictly convex):
+Decision variables z = [τ (n, N·m); δ (one slack per soft row, or one per soft barrier with
+``shared_slack``)]. Objective (strictly convex):
 
     J(τ, δ) = (τ − τ_ref)ᵀ Q (τ − τ_ref) + Σ_s Π_s δ_s²,
 
@@ -115,7 +116,9 @@ class QPProblem:
 
     Attributes:
         P, c, A, b, lb, ub: the QP data; z = [τ; δ].
-        n: number of torques; n_soft: number of slacks.
+        n: number of torques; n_soft: number of slack variables.
+        slack_map: (soft rows, n_soft) which slack relaxes which soft row (an identity block
+            per barrier, a column of ones for a barrier with ``shared_slack``).
         hard_rows, soft_rows: row index ranges of the hard and soft blocks of A.
         constraints: the constraint objects (hard first, then soft), in row order.
         slices: row slice of each constraint in A.
@@ -140,6 +143,7 @@ class QPProblem:
     Q_tau: np.ndarray
     barriers: list[Barrier] = field(default_factory=list, repr=False)
     rows: tuple[np.ndarray, ...] = field(default=(), repr=False)  # M = −G, h_qp, h, ḣ (stacked)
+    slack_map: np.ndarray | None = field(default=None, repr=False)
 
     @cached_property
     def constraints(self) -> list[Constraint]:
@@ -175,18 +179,40 @@ class _Layout:
             [np.full(c, b.relax_weight if b.relax_weight is not None else hard_w)
              for b, c in zip(barriers, counts, strict=True) if not b.soft]
         ) if mh else np.zeros(0)
-        sw = [b.slack_weights() for b in barriers if b.soft]
-        soft_w = np.concatenate([w for w in sw if w is not None]) if ms else np.zeros(0)
-        nz0, nz1 = n + ms, n + ms + mh
+        # slacks: one per soft row, or one shared by all rows of a ``shared_slack`` barrier
+        # (an ∞-norm relaxation); slack_map (ms × ns) maps slack variables to soft rows
+        soft_w_l: list[np.ndarray] = []
+        blocks: list[np.ndarray] = []
+        for b, c in zip(barriers, counts, strict=True):
+            if not b.soft or c == 0:
+                continue
+            w = b.slack_weights()
+            assert w is not None
+            if getattr(b, "shared_slack", False):
+                soft_w_l.append(w[:1])
+                blocks.append(np.ones((c, 1)))
+            else:
+                soft_w_l.append(w)
+                blocks.append(np.eye(c))
+        ns = sum(bl.shape[1] for bl in blocks)
+        self.ns = ns
+        self.slack_map = np.zeros((ms, ns))
+        r0 = c0_ = 0
+        for bl in blocks:
+            self.slack_map[r0:r0 + bl.shape[0], c0_:c0_ + bl.shape[1]] = bl
+            r0 += bl.shape[0]
+            c0_ += bl.shape[1]
+        soft_w = np.concatenate(soft_w_l) if ns else np.zeros(0)
+        nz0, nz1 = n + ns, n + ns + mh
         # level 0: z = [τ, δ_soft]
         self.P0 = np.zeros((nz0, nz0))
         self.P0[n:, n:] = np.diag(2.0 * soft_w)
         self.c0 = np.zeros(nz0)
         self.A0 = np.zeros((m, nz0))
-        self.A0[mh:, n:] = -np.eye(ms)
+        self.A0[mh:, n:] = -self.slack_map
         self.b0 = np.zeros(m)
-        self.lb0 = np.concatenate((tl.lower, np.zeros(ms)))
-        self.ub0 = np.concatenate((tl.upper, np.full(ms, INF)))
+        self.lb0 = np.concatenate((tl.lower, np.zeros(ns)))
+        self.ub0 = np.concatenate((tl.upper, np.full(ns, INF)))
         # level 1: z = [τ, δ_soft, δ_hard]
         self.P1 = np.zeros((nz1, nz1))
         self.P1[n:nz0, n:nz0] = self.P0[n:, n:]
@@ -340,7 +366,8 @@ class RCBFQP:
             lb=lay.lb0,
             ub=lay.ub0,
             n=n,
-            n_soft=lay.ms,
+            n_soft=lay.ns,
+            slack_map=lay.slack_map,
             hard_rows=slice(0, mh),
             soft_rows=slice(mh, lay.m),
             slices=lay.slices,
@@ -391,7 +418,7 @@ class RCBFQP:
         assert lay is not None
         lo, hi = self._set_torque_box(state, lay)
         cfg = self.config
-        n, ms = self.n, lay.ms
+        n, ms = self.n, lay.ns
         level, reason = 0, ""
         res, solve_t = self._solve(0, lay)
         z: np.ndarray | None = res.x
@@ -412,11 +439,13 @@ class RCBFQP:
                 reason += f"; level 1 {res.status} ({res.message}): braking"
         if z is None:
             tau = self._brake(state, lo, hi)
-            delta = np.zeros(ms)
+            delta = np.zeros(lay.ms)
             dhard = None
         else:
             tau = np.minimum(np.maximum(z[:n], lo), hi)
             delta = np.maximum(z[n : n + ms], 0.0)
+            if ms != lay.ms:
+                delta = lay.slack_map @ delta  # per soft row
             dhard = np.maximum(z[n + ms :], 0.0) if level == 1 else None
         cmd = prob.command
         passive = level == 0 and float(np.abs(tau - cmd.tau_ref).max()) <= cfg.passive_tol

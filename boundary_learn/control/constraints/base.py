@@ -116,6 +116,9 @@ class Barrier(ABC):
     """
 
     relative_degree: int = 2
+    #: soft barriers only: one slack variable shared by all rows (∞-norm relaxation) instead of one
+    #: per row
+    shared_slack: bool = False
 
     def __init__(
         self,

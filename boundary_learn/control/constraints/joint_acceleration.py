@@ -28,16 +28,18 @@ __all__ = ["JointAccelerationLimit"]
 
 
 class JointAccelerationLimit(Barrier):
-    """Keep |q̈ⱼ| ≤ margin·a_maxⱼ (soft; one slack per row).
+    """Keep |q̈ⱼ| ≤ margin·a_maxⱼ (soft; one slack shared by all rows).
 
     Args:
         a_max: (n,) acceleration limits (rad/s²); ``inf`` entries get a large finite bound.
         margin: fraction of a_max used (0 < margin ≤ 1).
-        slack_weight: penalty per (rad/s²)² of violation.
+        slack_weight: penalty per (rad/s²)² of the largest violation.
         joint_names: labels for the diagnostics.
     """
 
     relative_degree = 1
+    #: one slack for all 2n rows (the largest excess is penalised): 1 QP variable instead of 2n
+    shared_slack = True
 
     def __init__(
         self,
