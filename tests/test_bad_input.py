@@ -648,6 +648,9 @@ def test_check_limits_modes() -> None:
     strict.evaluate_directional(inside, np.zeros(7))
     strict.evaluate_directional(outside, np.zeros(7), checked=False)  # trusted fast path
     assert list(strict.outside_limits(np.stack([inside, outside]))) == [False, True]
+    with pytest.raises(JointLimitError):
+        m.check_q_limits(outside, mode="raise")  # explicit check for the fast-path callers
+    m.check_q_limits(inside, mode="raise")
     quiet = load_model(MODELS / "panda_sca.npz", check_limits="ignore")
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -90,8 +90,15 @@ class BoundaryModel:
         out = np.any((qa < self.q_low) | (qa > self.q_high), axis=-1)
         return out
 
-    def _check_limits(self, qb: np.ndarray) -> None:
-        mode = self.check_limits
+    def check_q_limits(self, q: Any, mode: str | None = None) -> None:
+        """Apply the joint-range check to q (n,) or (B, n) with ``mode`` (default: the model's
+        ``check_limits``): ``"raise"`` raises :class:`JointLimitError`, ``"warn"`` warns once.
+        For callers whose evaluations skip the check (``checked=False`` fast paths)."""
+        qb = np.asarray(q, dtype=np.float64)
+        self._check_limits(qb[None] if qb.ndim == 1 else qb, mode)
+
+    def _check_limits(self, qb: np.ndarray, mode: str | None = None) -> None:
+        mode = self.check_limits if mode is None else mode
         if mode == "ignore":
             return
         bad = np.any((qb < self.q_low) | (qb > self.q_high), axis=-1)

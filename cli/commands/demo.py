@@ -79,7 +79,9 @@ def demo(
 
         console.print(f"\n[bold]simulations[/] of the paper's experiments with {model_dir}/")
         report["simulation"] = write_report(out / "simulation", model_dir, quick=True)
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    from boundary_learn.robot.srdf import atomic_write_text
+
+    atomic_write_text(out / "report.json", json.dumps(report, indent=2, default=str))
     console.print(f"\ndone in {time.perf_counter() - t0:.0f} s: {out / 'report.json'}, "
                   f"{out / 'distance_histogram.png'}"
                   + ("" if skip_simulation else f", {out / 'simulation' / 'report.md'}"))
