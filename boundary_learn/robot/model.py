@@ -120,7 +120,13 @@ class RobotModel:
             raise RobotModelError(f"URDF file not found: {urdf_path}")
         self.urdf_path = urdf_path.resolve()
         self.urdf_sha256 = sha256_file(urdf_path)
-        self._urdf_text = urdf_path.read_text()
+        try:
+            self._urdf_text = urdf_path.read_text()
+        except UnicodeDecodeError:
+            raise RobotModelError(
+                f"{urdf_path} is not a URDF (not UTF-8 text; a mesh file?); pass the robot's "
+                ".urdf file"
+            ) from None
         robot = _parse_urdf(urdf_path)
         self.name: str = spec.name or robot.name
         self._build_tree(robot)
@@ -186,7 +192,10 @@ class RobotModel:
         joints_by_child = {j.child: j for j in robot.joints}
         roots = [n for n in links if n not in joints_by_child]
         if len(roots) != 1:
-            raise RobotModelError(f"URDF must have exactly one root link, found {roots}")
+            raise RobotModelError(
+                f"URDF {self.spec.urdf} must have exactly one root link, found {roots or 'none'}"
+                " (is it a URDF?)"
+            )
         children: dict[str, list[str]] = {n: [] for n in links}
         for j in robot.joints:
             if j.parent not in children or j.child not in children:
