@@ -156,16 +156,18 @@ def test_fallback_respects_rate_box_and_brakes(dyn: PinocchioDynamics) -> None:
     assert tau[0] < s.G[0]  # braking joint 1 as fast as the box allows
 
 
-def test_acceleration_rows_share_one_slack(dyn: PinocchioDynamics) -> None:
+def test_acceleration_rows_one_slack_per_joint(dyn: PinocchioDynamics) -> None:
     qp = _ctrl(dyn, x_star=(0.6, 0.4, 0.2), rate=False)  # far target: large accelerations asked
     s = dyn.compute(HOME, np.zeros(7))
     prob = qp.assemble(s)
     sl = [b.name for b in qp.barriers].index("joint_acceleration")
     assert prob.slices[sl].stop - prob.slices[sl].start == 14
-    assert prob.slack_map is not None and prob.slack_map.shape[0] == 14 + 1  # + C4's row
-    assert prob.n_soft == 2  # one shared acceleration slack + C4's
+    assert prob.slack_map is not None and prob.slack_map.shape == (14 + 1, 7 + 1)  # + C4's
+    assert prob.n_soft == 8
     tau, diag = qp.step(s)
     d = diag.slacks["joint_acceleration"]
-    assert d.shape == (14,) and np.all(d == d[0]) and d[0] > 0
+    assert d.shape == (14,) and d.max() > 0
+    np.testing.assert_array_equal(d[:7], d[7:])  # joint j's two rows share slack j
     ddq = s.mass_inverse @ (tau - s.bias)
-    assert np.max(np.abs(ddq) - 0.9 * LIM.acceleration) == pytest.approx(d[0], rel=1e-5)
+    excess = np.maximum(np.abs(ddq) - 0.9 * LIM.acceleration, 0.0)
+    np.testing.assert_allclose(d[:7], excess, atol=1e-6 * (1 + excess.max()))

@@ -18,8 +18,8 @@ def test_bench_controller_run_keys() -> None:
     assert res["ratios"]["step_vs_cvxpy"] > 0 and res["ratios"]["step_vs_cvxpy_parametrized"] > 0
     assert np.isfinite(res["step_median_us"]) and res["step_p99_us"] >= res["step_median_us"]
     assert res["max_abs_tau_diff_Nm"] < 1e-3  # CVXPY solves the same QP
-    # 25 + 14 joint-velocity + 14 joint-acceleration rows; one shared slack for the latter
-    assert res["qp_size"] == {"variables": 18, "rows": 53}
+    # 25 + 14 joint-velocity + 14 joint-acceleration rows; one slack per joint for the latter
+    assert res["qp_size"] == {"variables": 24, "rows": 53}
     # the shipped control models are what the headline uses
     assert res["evaluators"] == {"sca": "model file panda_sca_paper_arch.npz",
                                  "jsdf": "model file panda_jsdf_compact.npz"}

@@ -1,7 +1,7 @@
 """The relaxed CBF-QP (R-CBF-QP, paper eq. 24), assembled in one place from the constraints.
 
-Decision variables z = [τ (n, N·m); δ (one slack per soft row, or one per soft barrier with
-``shared_slack``)]. Objective (strictly convex):
+Decision variables z = [τ (n, N·m); δ (one slack per soft row, or one per group of rows that
+cannot be violated together, :meth:`Barrier.slack_groups`)]. Objective (strictly convex):
 
     J(τ, δ) = (τ − τ_ref)ᵀ Q (τ − τ_ref) + Σ_s Π_s δ_s²,
 
@@ -118,7 +118,7 @@ class QPProblem:
         P, c, A, b, lb, ub: the QP data; z = [τ; δ].
         n: number of torques; n_soft: number of slack variables.
         slack_map: (soft rows, n_soft) which slack relaxes which soft row (an identity block
-            per barrier, a column of ones for a barrier with ``shared_slack``).
+            per barrier, or one column per group for a barrier with ``slack_groups``).
         hard_rows, soft_rows: row index ranges of the hard and soft blocks of A.
         constraints: the constraint objects (hard first, then soft), in row order.
         slices: row slice of each constraint in A.
@@ -179,8 +179,8 @@ class _Layout:
             [np.full(c, b.relax_weight if b.relax_weight is not None else hard_w)
              for b, c in zip(barriers, counts, strict=True) if not b.soft]
         ) if mh else np.zeros(0)
-        # slacks: one per soft row, or one shared by all rows of a ``shared_slack`` barrier
-        # (an ∞-norm relaxation); slack_map (ms × ns) maps slack variables to soft rows
+        # slacks: one per soft row, or one per group of rows (Barrier.slack_groups);
+        # slack_map (ms × ns) maps slack variables to soft rows
         soft_w_l: list[np.ndarray] = []
         blocks: list[np.ndarray] = []
         for b, c in zip(barriers, counts, strict=True):
@@ -188,9 +188,15 @@ class _Layout:
                 continue
             w = b.slack_weights()
             assert w is not None
-            if getattr(b, "shared_slack", False):
-                soft_w_l.append(w[:1])
-                blocks.append(np.ones((c, 1)))
+            groups = b.slack_groups(c)
+            if groups is not None:
+                k = int(groups.max()) + 1
+                bl = np.zeros((c, k))
+                bl[np.arange(c), groups] = 1.0
+                wk = np.zeros(k)
+                wk[groups] = w  # one weight per group (the rows of a group share it)
+                soft_w_l.append(wk)
+                blocks.append(bl)
             else:
                 soft_w_l.append(w)
                 blocks.append(np.eye(c))

@@ -116,9 +116,6 @@ class Barrier(ABC):
     """
 
     relative_degree: int = 2
-    #: soft barriers only: one slack variable shared by all rows (∞-norm relaxation) instead of one
-    #: per row
-    shared_slack: bool = False
 
     def __init__(
         self,
@@ -162,6 +159,13 @@ class Barrier(ABC):
         if w.shape != (self.n_rows,):
             w = self._slack_weight = np.broadcast_to(w, (self.n_rows,)).astype(float)
         return w
+
+    def slack_groups(self, n_rows: int) -> np.ndarray | None:
+        """Soft barriers: (n_rows,) group index of each row's slack, or None (one slack per row).
+        Rows of one group share a slack variable; use it only for rows that cannot be violated
+        at the same time (e.g. the upper and lower bound of one joint), where it is the same
+        QP with fewer variables."""
+        return None
 
     @abstractmethod
     def evaluate(self, state: RobotState) -> BarrierValue:

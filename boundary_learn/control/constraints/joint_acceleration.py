@@ -28,18 +28,16 @@ __all__ = ["JointAccelerationLimit"]
 
 
 class JointAccelerationLimit(Barrier):
-    """Keep |q̈ⱼ| ≤ margin·a_maxⱼ (soft; one slack shared by all rows).
+    """Keep |q̈ⱼ| ≤ margin·a_maxⱼ (soft; one slack per joint, shared by its two rows).
 
     Args:
         a_max: (n,) acceleration limits (rad/s²); ``inf`` entries get a large finite bound.
         margin: fraction of a_max used (0 < margin ≤ 1).
-        slack_weight: penalty per (rad/s²)² of the largest violation.
+        slack_weight: penalty per (rad/s²)² of violation.
         joint_names: labels for the diagnostics.
     """
 
     relative_degree = 1
-    #: one slack for all 2n rows (the largest excess is penalised): 1 QP variable instead of 2n
-    shared_slack = True
 
     def __init__(
         self,
@@ -68,6 +66,12 @@ class JointAccelerationLimit(Barrier):
     @property
     def row_names(self) -> tuple[str, ...]:
         return self._rows
+
+    def slack_groups(self, n_rows: int) -> np.ndarray:
+        """Joint j's upper and lower rows share slack j (they cannot both be violated: n QP
+        variables instead of 2n, same solution)."""
+        n = n_rows // 2
+        return np.concatenate((np.arange(n), np.arange(n)))
 
     def evaluate(self, state: RobotState) -> BarrierValue:
         return BarrierValue(self._h, self._grad, self._zeros)
