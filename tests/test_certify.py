@@ -281,3 +281,13 @@ def test_cli_certify_user_errors(tmp_path):
     _one_line_error(_run("certify", str(src), "--n", "10", "--robot", "ur5"), "trained for")
     _one_line_error(_run("certify", str(MODELS / "panda_jsdf_compact.npz"), "--n", "10"),
                     "SCA")
+
+
+def test_certify_imports_no_torch():
+    import subprocess
+    import sys
+
+    code = ("import sys, boundary_learn.certify, boundary_learn_cli.commands.certify; "
+            "print('torch' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert r.stdout.strip() == "False"
