@@ -85,27 +85,33 @@ def test_torque_rate_holds_from_gravity_and_every_step(dyn: PinocchioDynamics) -
     assert qp.last_command is None
 
 
-def test_velocity_limit_holds_when_the_ds_asks_for_more(dyn: PinocchioDynamics) -> None:
-    # a fast DS (K = 50, far target): unconstrained it would exceed the Panda's joint speeds
-    qp = build_controller(
-        LinearDS(np.array([-0.3, -0.5, 0.3]), 50.0), lower=dyn.lower, upper=dyn.upper,
-        torque_limits=TorqueLimits.symmetric(LIM.torque), joint_names=dyn.joint_names,
-        velocity_limits=LIM.velocity, torque_rate_limits=LIM.torque_rate,
-        singularity=False)
-    free = build_controller(
-        LinearDS(np.array([-0.3, -0.5, 0.3]), 50.0), lower=dyn.lower, upper=dyn.upper,
-        torque_limits=TorqueLimits.symmetric(LIM.torque), joint_names=dyn.joint_names,
-        singularity=False)
+@pytest.mark.parametrize("variant", ["velocity+rate, k_vel=20", "velocity+rate+acceleration"])
+def test_velocity_limit_holds_when_the_ds_asks_for_more(dyn: PinocchioDynamics,
+                                                        variant: str) -> None:
+    """A fast DS (K = 50, far target): unconstrained it exceeds the Panda's joint speeds. The
+    default k_vel = 50 s⁻¹ relies on the acceleration rows (bounded q̈ can be unwound inside the
+    rate box before q̇ reaches v̄); without them k_vel = 20 s⁻¹ holds."""
+    acc = "acceleration" in variant
+    cfg = ControllerConfig() if acc else ControllerConfig(k_vel=20.0)
+    kw = {"velocity_limits": LIM.velocity, "torque_rate_limits": LIM.torque_rate,
+          "acceleration_limits": LIM.acceleration if acc else None}
     peaks = []
-    for c in (qp, free):
+    for c in (kw, {}):
+        qp = build_controller(
+            LinearDS(np.array([-0.3, -0.5, 0.3]), 50.0), lower=dyn.lower, upper=dyn.upper,
+            torque_limits=TorqueLimits.symmetric(LIM.torque), joint_names=dyn.joint_names,
+            singularity=False, config=cfg, **c)  # type: ignore[arg-type]
         q, dq = HOME.copy(), np.zeros(7)
-        peak = 0.0
+        peak, levels = 0.0, 0
         for _ in range(1500):
-            tau, _ = c.step(dyn.compute(q, dq))
+            tau, diag = qp.step(dyn.compute(q, dq))
+            levels += diag.fallback_level
             dq = dq + 1e-3 * dyn.forward_dynamics(q, dq, tau)
             q = q + 1e-3 * dq
             peak = max(peak, float(np.max(np.abs(dq) / LIM.velocity)))
         peaks.append(peak)
+        if c:
+            assert levels == 0
     assert peaks[1] > 1.0  # the test can fail: without the rows the limit is exceeded
     assert peaks[0] <= 0.9 + 1e-3
 

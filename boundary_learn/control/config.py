@@ -31,6 +31,10 @@ class ControllerConfig:
     Attributes:
         k1_jl, k2_jl, eps_jl: C1 joint limits, h± = ±(q± − q) − ε_jl; ε_jl in rad (m). Hard.
         k1_sca, k2_sca, eps_sca: C2 self-collision, h = Γ_SCA(q) − ε_sca (ε in Γ's units). Hard.
+        sca_squash: s (Γ's units) of C2's squashed barrier s·tanh((Γ − ε)/s); 0 = off (see
+            :mod:`~boundary_learn.control.constraints.self_collision`). The default 10 is for
+            the shipped classifiers' logits (≈ 20 at the Panda's home pose); for a distance-form
+            SCA in metres it changes nothing measurable (h ≪ s).
         k1_eca, k2_eca, eps_eca: C3 external collision, h = Γ_JSDF,i(q, c) − r − ε_eca (m). Soft.
         k1_sa, k2_sa, eps_sa: C4 singularity, h = MI(q) − ε_sa, MI = √det(JJᵀ) in m³ for the
             3×n position Jacobian (Panda: ≈ 0.08 m³ at the home pose, → 0 at singularities). Soft.
@@ -38,7 +42,11 @@ class ControllerConfig:
     Limits of the real arm (values from the robot's profile, e.g. ``ArmLimits``; these fields
     only say how they are enforced):
         k_vel: gain k (s⁻¹) of the joint-velocity CBF ḣ ≥ −k·h, h = v̄ ∓ q̇ (relative degree 1);
-            k·dt ≤ 1 keeps the discrete-time loop from overshooting the bound. Hard.
+            k·dt ≤ 1 keeps the discrete-time loop from overshooting the bound. Hard. 50 s⁻¹
+            (k·dt = 0.05): under pushes, 20 s⁻¹ left too little room (q̈ ≤ k(v̄ − q̇)) and the
+            rows became infeasible more often (31 vs 14 fallback steps in ``perturb``). This
+            relies on the joint-acceleration rows: a bounded q̈ can be unwound inside the
+            torque-rate box before q̇ reaches v̄. Without acceleration limits use ≈ 20 s⁻¹.
         velocity_margin: v̄ = velocity_margin·v_max (fraction), room for model error.
         velocity_relax_weight: level-1 penalty of the velocity rows' slacks (per (rad/s²)² of the
             normalised row): below ``hard_relax_weight``, so when hard rows cannot all hold a
@@ -87,13 +95,14 @@ class ControllerConfig:
     k1_sca: float = 100.0
     k2_sca: float = 20.0
     eps_sca: float = 0.0
+    sca_squash: float = 10.0
     k1_eca: float = 100.0
     k2_eca: float = 20.0
     eps_eca: float = 0.02
     k1_sa: float = 100.0
     k2_sa: float = 20.0
     eps_sa: float = 0.03
-    k_vel: float = 20.0
+    k_vel: float = 50.0
     velocity_margin: float = 0.9
     velocity_relax_weight: float = 1e6
     torque_rate_margin: float = 0.98

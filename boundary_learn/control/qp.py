@@ -541,7 +541,8 @@ def build_controller(
     if sca is not None:
         barriers.append(
             SelfCollisionBarrier(
-                sca, eps=cfg.eps_sca, k1=cfg.k1_sca, k2=cfg.k2_sca, joint_names=joint_names
+                sca, eps=cfg.eps_sca, k1=cfg.k1_sca, k2=cfg.k2_sca, joint_names=joint_names,
+                squash=cfg.sca_squash,
             )
         )
     if jsdf is not None:
