@@ -177,3 +177,28 @@ def test_acceleration_rows_one_slack_per_joint(dyn: PinocchioDynamics) -> None:
     ddq = s.mass_inverse @ (tau - s.bias)
     excess = np.maximum(np.abs(ddq) - 0.9 * LIM.acceleration, 0.0)
     np.testing.assert_allclose(d[:7], excess, atol=1e-6 * (1 + excess.max()))
+
+
+def test_squashed_sca_barrier_value_gradient_curvature(dyn: PinocchioDynamics) -> None:
+    from boundary_learn.control import SelfCollisionBarrier
+
+    sca = TanhMLPSCA.random(dyn.joint_names, seed=3, value_at=HOME, value=4.0)
+    plain = SelfCollisionBarrier(sca, eps=0.5)
+    sq = SelfCollisionBarrier(sca, eps=0.5, squash=2.0)
+    rng = np.random.default_rng(2)
+    q = HOME + rng.uniform(-0.2, 0.2, 7)
+    dq = rng.uniform(-1, 1, 7)
+    b0, b1 = plain.evaluate(dyn.compute(q, dq)), sq.evaluate(dyn.compute(q, dq))
+    assert b1.h[0] == pytest.approx(2.0 * np.tanh(b0.h[0] / 2.0))
+    assert np.sign(b1.h[0]) == np.sign(b0.h[0]) and abs(b1.h[0]) < abs(b0.h[0])
+
+    def h_along(t: float) -> float:
+        return float(sq.evaluate(dyn.compute(q + t * dq, dq)).h[0])
+
+    e = 1e-4
+    d1 = (h_along(e) - h_along(-e)) / (2 * e)
+    d2 = (h_along(e) - 2 * h_along(0.0) + h_along(-e)) / e**2
+    assert float(b1.grad[0] @ dq) == pytest.approx(d1, rel=1e-5, abs=1e-7)
+    assert float(b1.curvature[0]) == pytest.approx(d2, rel=1e-3, abs=1e-5)
+    with pytest.raises(ValueError):
+        SelfCollisionBarrier(sca, squash=-1.0)
