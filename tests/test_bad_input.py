@@ -672,6 +672,9 @@ def test_jsdf_check_limits_allows_its_training_margin() -> None:
     m.value(m.upper + 0.04 * span, np.zeros(3))  # inside the 5 % the data covered
     with pytest.raises(JointLimitError):
         m.value(m.upper + 0.2 * span, np.zeros(3))
+    with pytest.raises(JointLimitError):  # the control-loop method checks too
+        m.evaluate_directional(m.upper + 0.2 * span, np.zeros(7), np.zeros(3))
+    m.evaluate_directional(m.upper + 0.2 * span, np.zeros(7), np.zeros((1, 3)), checked=False)
 
 
 # ------------------------------------------------------------------ worker processes

@@ -180,6 +180,8 @@ class JSDFModel(BoundaryModel):
             for name, arr in (("q", qa), ("dq", da), ("x", xa)):
                 if not np.isfinite(arr).all():
                     raise ValueError(f"{name} contains NaN or inf")
+        if self.check_limits != "ignore":
+            self._check_limits(qa[None])
         return qa, da, xa, single
 
     def evaluate_directional(
