@@ -30,7 +30,7 @@ from boundary_learn.dataset.store import DatasetWriter, load_dataset
 from boundary_learn.errors import ConfigError
 from boundary_learn.geometry import MeshNotWatertightError, MeshSDF
 from boundary_learn.robot.model import RobotModel, RobotSpec
-from boundary_learn.sampling.parallel import run_shards
+from boundary_learn.sampling.backends import check_backend, map_shards
 
 WORKSPACE_BOX_M = ((-1.0, -1.0, -0.2), (1.0, 1.0, 1.3))
 
@@ -307,9 +307,16 @@ def sample_jsdf(
     *,
     workers: int = 1,
     on_shard: Callable[[int, int], None] | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
-    """Generate (or resume) a JSDF dataset in ``out``; return the summary."""
+    """Generate (or resume) a JSDF dataset in ``out``; return the summary.
+
+    ``backend``/``ray_address``: where the shards are computed (see
+    :func:`~boundary_learn.sampling.backends.map_shards`); the bytes do not depend on it.
+    """
     cfg.validate()
+    check_backend(backend, ray_address)  # before the directory is made
     bodies = list(jsdf_bodies(robot))
     writer = DatasetWriter(
         Path(out),
@@ -326,8 +333,9 @@ def sample_jsdf(
         on_shard(done, total)
     t0 = time.perf_counter()
     new = 0
-    for index, cols in run_shards(generate_jsdf_shard, writer.pending(), init=_init,
-                                  init_args=(robot.spec, cfg), workers=workers):
+    for index, cols in map_shards(generate_jsdf_shard, writer.pending(), init=_init,
+                                  init_args=(robot.spec, cfg), workers=workers,
+                                  backend=backend, address=ray_address):
         writer.write_shard(index, cols)
         new += len(cols["q"])
         done += len(cols["q"])
@@ -348,4 +356,5 @@ def sample_jsdf(
         **counts, "out": str(out), "new_rows": new, "seconds": elapsed,
         "rows_per_second": new / elapsed if new and elapsed > 0 else None,
         "distances_per_second": new * len(bodies) / elapsed if new and elapsed > 0 else None,
+        "backend": backend,
     }

@@ -29,8 +29,8 @@ import numpy as np
 from boundary_learn.dataset.store import DatasetWriter
 from boundary_learn.errors import ConfigError
 from boundary_learn.robot.model import RobotModel, RobotSpec
+from boundary_learn.sampling.backends import check_backend, map_shards
 from boundary_learn.sampling.labeler import Geometry, SelfCollisionLabeler
-from boundary_learn.sampling.parallel import run_shards
 
 Strategy = Literal["uniform", "boundary"]
 
@@ -269,12 +269,18 @@ def sample_self_collision(
     *,
     workers: int = 1,
     on_shard: Callable[[int, int], None] | None = None,
+    backend: str = "local",
+    ray_address: str | None = None,
 ) -> dict[str, Any]:
     """Generate (or resume) a self-collision dataset in ``out``; return the summary.
 
     ``on_shard(rows_done_total, rows_total)`` is called after each shard is written.
+    ``backend`` (``"local"`` process pool or ``"ray"``, with ``ray_address``) decides where the
+    shards are computed (:func:`~boundary_learn.sampling.backends.map_shards`), never what they
+    hold: the dataset is the same bytes either way, and either backend resumes the other's.
     """
     config.validate()
+    check_backend(backend, ray_address)  # before the directory is made
     writer = DatasetWriter(
         Path(out),
         kind="self_collision",
@@ -292,12 +298,14 @@ def sample_self_collision(
         on_shard(done_rows, config.n)
     t0 = time.perf_counter()
     new_rows = 0
-    for index, cols in run_shards(
+    for index, cols in map_shards(
         generate_shard,
         pending,
         init=_init_context,
         init_args=(robot.spec, config),
         workers=workers,
+        backend=backend,
+        address=ray_address,
     ):
         writer.write_shard(index, cols)
         new_rows += len(cols["q"])
@@ -318,4 +326,5 @@ def sample_self_collision(
         "seconds": elapsed,
         "configs_per_second": new_rows / elapsed if elapsed > 0 and new_rows else None,
         "shards": len(manifest["shards"]),
+        "backend": backend,
     }

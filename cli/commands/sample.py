@@ -24,6 +24,31 @@ from boundary_learn_cli._common import (
 
 app = typer.Typer(no_args_is_help=True, help="Generate labelled datasets (resumable).")
 
+BackendOpt = Annotated[
+    str,
+    typer.Option(
+        "--backend",
+        help="Where shards are computed: local (process pool) | ray (Ray tasks; the extra "
+        "boundary-learn[ray]). Same bytes either way; either resumes the other.",
+    ),
+]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        help="--backend ray: cluster to use (auto | HOST:PORT | ray://HOST:10001); default: "
+        "start a local Ray with --workers CPUs.",
+    ),
+]
+
+
+def resolve_backend(backend: str, ray_address: str | None, workers: int) -> tuple[str, int]:
+    """Validated backend (Ray importable) and workers (capped at the cores unless a cluster)."""
+    from boundary_learn.sampling.backends import check_backend
+
+    b = check_backend(backend, ray_address)
+    return b, workers if ray_address is not None else cap_workers(workers)
+
 
 def progress_bar() -> Progress:
     return Progress(
@@ -94,6 +119,8 @@ def self_collision(
     urdf: UrdfOpt = None,
     srdf: SrdfOpt = None,
     force: ForceOpt = False,
+    backend: BackendOpt = "local",
+    ray_address: RayAddressOpt = None,
 ) -> None:
     """Self-collision labels (python-fcl over the URDF meshes), uniform or boundary-focused."""
     from boundary_learn.errors import ConfigError
@@ -114,7 +141,7 @@ def self_collision(
     cfg.validate()
     # A lower bound first (1 joint), so an absurd --n is refused before the robot is even loaded.
     check_disk_space(out, cfg.estimated_bytes(1), force=force, what=f"--n {n:,}")
-    workers = cap_workers(workers)
+    backend, workers = resolve_backend(backend, ray_address, workers)
     m = resolve_robot_for_sampling(robot, urdf, srdf, out)
     check_disk_space(out, cfg.estimated_bytes(m.n_joints), force=force, what=f"--n {n:,}")
     with progress_bar() as bar:
@@ -123,7 +150,8 @@ def self_collision(
         def on_shard(done: int, total: int) -> None:
             bar.update(task, completed=done)
 
-        s = sample_self_collision(m, cfg, out, workers=workers, on_shard=on_shard)
+        s = sample_self_collision(m, cfg, out, workers=workers, on_shard=on_shard,
+                                  backend=backend, ray_address=ray_address)
     print_summary(s)
 
 
@@ -144,6 +172,7 @@ def print_summary(s: dict) -> None:
         console.print(
             f"generated {s['new_rows']} rows in {s['seconds']:.2f} s "
             f"= [bold]{s['configs_per_second']:,.0f} configurations/s[/]"
+            + (" (Ray, start-up included)" if s.get("backend") == "ray" else "")
             + (f" (resumed: {s['resumed_rows']} rows were already there)" if s["resumed_rows"]
                else "")
         )
@@ -169,6 +198,8 @@ def jsdf(
     urdf: UrdfOpt = None,
     srdf: SrdfOpt = None,
     force: ForceOpt = False,
+    backend: BackendOpt = "local",
+    ray_address: RayAddressOpt = None,
 ) -> None:
     """Exact signed distances from 3-D points to every link, as a function of q (JSDF data)."""
     from boundary_learn.sampling.jsdf import JsdfSamplerConfig, sample_jsdf
@@ -178,7 +209,7 @@ def jsdf(
     cfg.validate()
     what = f"--configs {configs:,} × --points-per-config {points_per_config:,}"
     check_disk_space(out, cfg.estimated_bytes(1, 2), force=force, what=what)
-    workers = cap_workers(workers)
+    backend, workers = resolve_backend(backend, ray_address, workers)
     m = resolve_robot_for_sampling(robot, urdf, srdf, out)
     from boundary_learn.sampling.jsdf import jsdf_bodies
 
@@ -188,7 +219,8 @@ def jsdf(
     with progress_bar() as bar:
         task = bar.add_task(f"{m.name} jsdf", total=total)
         s = sample_jsdf(m, cfg, out, workers=workers,
-                        on_shard=lambda done, _t: bar.update(task, completed=done))
+                        on_shard=lambda done, _t: bar.update(task, completed=done),
+                        backend=backend, ray_address=ray_address)
     t = Table("link", *next(iter(s["distance_histogram_per_link"].values())).keys(),
               title="signed distance histogram per link (rows)")
     for link, h in s["distance_histogram_per_link"].items():
@@ -198,6 +230,7 @@ def jsdf(
                   f"{points_per_config} points × {s['links']} links")
     if s["new_rows"]:
         console.print(f"generated {s['new_rows']} rows in {s['seconds']:.1f} s = "
-                      f"[bold]{s['distances_per_second']:,.0f} point-link distances/s[/]")
+                      f"[bold]{s['distances_per_second']:,.0f} point-link distances/s[/]"
+                      + (" (Ray, start-up included)" if s.get("backend") == "ray" else ""))
     else:
         console.print("dataset already complete: nothing to do")
