@@ -37,10 +37,12 @@ Constraints, and who gives way first when they conflict:
 
 Hard rows are scaled to unit norm (same feasible set, better conditioning, a meaningful solver
 tolerance). The ECBF rows stay reachable inside the rate box in normal operation because the
-velocity rows bound how fast any barrier can be approached and the acceleration rows keep the
-light distal joints from building up accelerations the rate box could not unwind; the ECBF poles
-(p = 10 s⁻¹) then ask for torque changes well below 1 N·m/ms. What remains infeasible — a push
-that the rate limit cannot counter at once — is handled by the fallback:
+velocity rows bound how fast any barrier can be approached, the acceleration rows keep the light
+distal joints from building up accelerations the rate box could not unwind, and C2 is squashed
+(s·tanh((Γ − ε)/s)) so a classifier logit that is far above its margin but changing fast does
+not ask for braking; the ECBF poles (p = 10 s⁻¹) then ask for torque changes well below
+1 N·m/ms. What remains infeasible — mostly the first steps of a push that the rate limit cannot
+counter at once (``perturb``: 3 of 10 000 steps) — is handled by the fallback:
 
 0. the R-CBF-QP above;
 1. a slack on every hard row too, penalised per row by its barrier's ``relax_weight``: the
