@@ -21,9 +21,10 @@ __all__ = ["FALLBACK_LEVELS", "StepDiagnostics"]
 #: Fallback levels of :class:`~boundary_learn.control.qp.RCBFQP`, in the order they are tried.
 FALLBACK_LEVELS = {
     0: "R-CBF-QP solved: hard rows kept, soft rows relaxed by their slacks as needed",
-    1: "hard rows relaxed with a very large penalty (hard ECBF conditions could not all hold "
-    "within the torque limits)",
-    2: "safe braking torque τ = Cq̇ + G − H·k_b·q̇, clipped to the torque limits (no QP solution)",
+    1: "hard rows relaxed with very large penalties, velocity rows first (hard conditions could "
+    "not all hold within the torque and torque-rate box); the torque is pulled towards braking",
+    2: "safe braking torque τ = Cq̇ + G − τ_ext − H·k_b·q̇, clipped to the torque and torque-rate "
+    "box (no QP solution)",
 }
 
 
@@ -32,7 +33,8 @@ class StepDiagnostics:
     """Per-step record (units: N·m for torques, each barrier's own units for h and slacks).
 
     Attributes:
-        tau: (n,) commanded torque (always finite and within the torque limits).
+        tau: (n,) commanded torque (always finite, within the torque limits and, when the
+            controller has one, the torque-rate box around the last command).
         tau_ref: (n,) nominal passive torque G + JᵀF + nullspace damping.
         F: (d,) task force of the passive law (N).
         passive: τ == τ_ref to ``passive_tol`` at level 0 ("passive when feasible").
