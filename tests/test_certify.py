@@ -291,3 +291,26 @@ def test_certify_imports_no_torch():
             "print('torch' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert r.stdout.strip() == "False"
+
+
+def test_failed_verification_is_refined_with_full_n():
+    # Rare collisions: a thin sliver of the level set collides for levels below 0.5 (points
+    # with q₀/‖q‖ > 0.99995, 0.3 % of the circle). The 50-point bisection misses it, the N-point
+    # verification finds it, and ε* must still end within the resolution of the true margin.
+    class Toy(Disk):
+        pass
+
+    def truth(q):
+        r = np.linalg.norm(q, axis=1)
+        lev = (q * q).sum(axis=1) - 0.8
+        col = (lev < 0.5) & (q[:, 0] / np.maximum(r, 1e-12) > 0.99995)
+        return ExactLabels(col, np.where(col, -0.01, 0.01))
+
+    c = certify(Toy(), truth, level=0.0, other_levels=[0.3], n=4000, n_search=50, seed=1,
+                n_uniform=0, n_near=0, chunk=1000, resolution=0.02)
+    stages = [t["stage"] for t in c.search]
+    assert c.margin is not None and 0.5 - 1e-6 <= c.margin <= 0.5 + 0.021, c.search
+    assert "verify" in stages and "verify-bisect" in stages
+    assert any(t["stage"] == "verify" and not t["passed"] for t in c.search)
+    assert c.margin_stats is not None and c.margin_stats.n == 4000
+    assert c.margin_stats.colliding == 0

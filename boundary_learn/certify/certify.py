@@ -10,7 +10,8 @@ configuration space:
 * the **certified margin ε\\***: the smallest level tried whose level set has zero colliding
   points among N fresh samples. Search: bracket upwards from a colliding level, bisect with
   ``n_search`` points per level (a level is rejected at its first colliding point), then verify
-  the result on N fresh points — stepping up until a verification passes;
+  the result on N fresh points — stepping up (doubling steps) until a verification passes,
+  then bisecting that last step again with N points per level;
 * **accuracy on independent data** at Γ = L and at ε\\*: fresh uniform configurations and a fresh
   near-boundary set (|d| ≤ ``near_band_m``, built like the boundary sampler: bisection between
   collided and free configurations, Gaussian perturbations), all labelled exactly.
@@ -441,16 +442,32 @@ def _search(run: _Run, main: LevelStats, others: list[LevelStats], n: int,
             hi = mid
         else:
             lo = mid
+    # Verify on n fresh points; on a failure step up (doubling steps) until one passes, then
+    # bisect the last step again with n points per level, so ε* stays within res of a failure.
     step = res
+    last_fail: float | None = None
     for _ in range(max_expand):
         ok, st = probe(hi, n, _TAG_VERIFY, "verify")
         if ok:
-            return hi, st
+            break
         if st.n == 0:
             return None, None
+        last_fail = hi
         hi += step
         step *= 2
-    return None, None
+    else:
+        return None, None
+    best = st
+    if last_fail is not None:
+        lo = last_fail
+        while hi - lo > res:
+            mid = 0.5 * (lo + hi)
+            ok, st = probe(mid, n, _TAG_VERIFY, "verify-bisect")
+            if ok:
+                hi, best = mid, st
+            else:
+                lo = mid
+    return hi, best
 
 
 def _scale(run: _Run, old_margin: Any) -> float:
