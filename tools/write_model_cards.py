@@ -68,7 +68,7 @@ NOTES
 
 def main(notes: str = "") -> None:
     parts = [HEADER.replace("NOTES", notes)]
-    sca = sorted(MODELS.glob("panda_sca*.npz"))
+    sca = [MODELS / n for n in COMMANDS if n.startswith("panda_sca") and (MODELS / n).exists()]
     if sca:
         parts.append("## Certification: the learned level sets against exact geometry\n\n"
                      "`boundary-learn certify MODEL --n 100000 --write` (fresh seeds): points of "
