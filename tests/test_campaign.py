@@ -236,6 +236,29 @@ def test_cli_rerun_of_an_episode_reproduces_it(tmp_path):
 
 
 @needs_models
+@pytest.mark.skipif(not (MODEL_DIR / "panda_sca_wide.npz").is_file(), reason="no wide SCA")
+def test_cli_sca_model_override_is_used_and_recorded(tmp_path):
+    import hashlib
+
+    wide = MODEL_DIR / "panda_sca_wide.npz"
+    out = tmp_path / "camp"
+    r = _cli("campaign", "--episodes", "1", "--duration", "3", "--sca-model", str(wide),
+             "--model-dir", str(MODEL_DIR), "--out", str(out), "--json")
+    assert r.exit_code == 0, r.output
+    sha = hashlib.sha256(wide.read_bytes()).hexdigest()
+    c = json.loads((out / "campaign.json").read_text())
+    assert c["fingerprint"]["model_sha256"]["sca"] == sha
+    assert c["models"]["sca"] == str(wide)
+    assert hashlib.sha256((out / "models" / "panda_sca.npz").read_bytes()).hexdigest() == sha
+    m = json.loads((out / "episode-0000" / "metrics.json").read_text())
+    assert m["model_dir"] == str(out / "models")
+    # the same command with the default SCA model is another campaign
+    r2 = _cli("campaign", "--episodes", "1", "--duration", "3", "--model-dir", str(MODEL_DIR),
+              "--out", str(out), "--json")
+    _assert_user_error(r2, "differs in: model_sha256")
+
+
+@needs_models
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, panda, ur5):
     from boundary_learn.export.modelfile import read_model_file, write_model_file
 
