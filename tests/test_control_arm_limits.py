@@ -202,3 +202,26 @@ def test_squashed_sca_barrier_value_gradient_curvature(dyn: PinocchioDynamics) -
     assert float(b1.curvature[0]) == pytest.approx(d2, rel=1e-3, abs=1e-5)
     with pytest.raises(ValueError):
         SelfCollisionBarrier(sca, squash=-1.0)
+
+
+def test_mass_weighted_null_damping_dissipates_without_task_acceleration(
+        dyn: PinocchioDynamics) -> None:
+    from boundary_learn.control import PassiveDSLaw
+
+    rng = np.random.default_rng(4)
+    plain = PassiveDSLaw(LinearDS(np.array([0.3, 0.1, 0.5]), 5.0), null_damping=0.0,
+                         pinv_damping=0.0)
+    law = PassiveDSLaw(LinearDS(np.array([0.3, 0.1, 0.5]), 5.0), null_damping=0.0,
+                       pinv_damping=0.0, null_damping_rate=5.0)
+    for _ in range(10):
+        s = dyn.compute(HOME + rng.uniform(-0.3, 0.3, 7), rng.uniform(-1, 1, 7))
+        d = law.compute(s).tau_ref - plain.compute(s).tau_ref  # the new term alone
+        assert s.dq @ d <= 1e-12  # dissipative
+        jmi = s.J @ s.mass_inverse
+        lam = np.linalg.inv(jmi @ s.J.T)
+        np.testing.assert_allclose(lam @ jmi @ d, 0.0, atol=1e-8)  # no task acceleration
+        # q̈ = −k_N q̇ in the dynamically consistent nullspace: N q̇ with N = I − H⁻¹JᵀΛJ
+        N = np.eye(7) - s.mass_inverse @ s.J.T @ lam @ s.J
+        np.testing.assert_allclose(s.mass_inverse @ d, -5.0 * N @ s.dq, atol=1e-8)
+    with pytest.raises(ValueError):
+        PassiveDSLaw(LinearDS(np.zeros(3)), null_damping_rate=-1.0)

@@ -66,6 +66,9 @@ class ControllerConfig:
     Passive DS law (Kronander–Billard):
         damping: (λ₁, λ₂, …, λ_d) eigenvalues of D = VΛVᵀ, N·s/m; λ₁ along f(x).
         null_damping: d_N, joint damping applied in the task's nullspace, N·m·s/rad.
+        null_damping_rate: k_N (s⁻¹), mass-weighted nullspace damping −k_N(H − JᵀΛJ)q̇
+            (q̈ = −k_N q̇ in the dynamically consistent nullspace; see
+            :mod:`~boundary_learn.control.passive`); 0 = off.
         basis_min_speed: below this ‖f(x)‖ (m/s) the damping basis is frozen (last one kept).
 
     QP objective, over τ (N·m) and slacks δ:
@@ -113,6 +116,7 @@ class ControllerConfig:
     hard_relax_weight: float = 1e8
     damping: tuple[float, ...] = (80.0, 80.0, 80.0)
     null_damping: float = 2.0
+    null_damping_rate: float = 0.0
     basis_min_speed: float = 1e-6
     objective: Literal["gauss", "task"] = "gauss"
     w_task: float = 1.0
@@ -133,8 +137,10 @@ class ControllerConfig:
             raise ValueError("slack weights (eca_weight, sa_weight) must be > 0")
         if self.hard_relax_weight <= 0 or self.w_task < 0 or self.w_joint <= 0:
             raise ValueError("need hard_relax_weight > 0, w_task >= 0, w_joint > 0")
-        if any(lam < 0 for lam in self.damping) or self.null_damping < 0:
-            raise ValueError("damping eigenvalues and null_damping must be >= 0")
+        if (any(lam < 0 for lam in self.damping) or self.null_damping < 0
+                or self.null_damping_rate < 0):
+            raise ValueError("damping eigenvalues, null_damping and null_damping_rate must be "
+                             ">= 0")
         if self.sa_curvature not in ("exact", "time_difference"):
             raise ValueError(f"sa_curvature must be 'exact' or 'time_difference', got "
                              f"{self.sa_curvature!r}")

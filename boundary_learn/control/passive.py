@@ -13,6 +13,17 @@ a redundant arm), and the nullspace — 4-D for 7 joints and a 3-D task — gets
 With f = −∇P the storage S = ½q̇ᵀHq̇ + λ₁P(x) satisfies Ṡ = −ẋᵀDẋ − d_N q̇ᵀ(I − J⁺J)q̇ + q̇ᵀτ_ext
 ≤ q̇ᵀτ_ext (exactly for μ = 0): the closed loop is passive w.r.t. (τ_ext, q̇).
 
+A kinematic d_N damps a light wrist joint in milliseconds but the heavy shoulder joints over
+seconds (time constant Hᵢᵢ/d_N), so a redundant arm parked at its target can keep drifting
+through its nullspace. The optional mass-weighted term (``null_damping_rate`` k_N, s⁻¹)
+
+    τ_N,H = −k_N (H − JᵀΛJ) q̇,      Λ = (JH⁻¹Jᵀ + μ²I)⁻¹,
+
+gives q̈ = −k_N q̇ in the dynamically consistent nullspace (time constant 1/k_N for every joint).
+H − JᵀΛJ = H^{1/2}(I − Π)H^{1/2} with Π an orthogonal projector is symmetric PSD, so
+q̇ᵀτ_N,H ≤ 0 (it adds −k_N q̇ᵀ(H − JᵀΛJ)q̇ ≤ 0 to Ṡ: still passive), and ΛJH⁻¹τ_N,H = 0 (no task
+acceleration) for μ = 0.
+
 Basis construction (:class:`DampingBasis`): the first basis is a Householder reflection (never NaN:
 its vector u + sign(u₀)e₁ has norm ≥ 1 for every unit u, including f along any axis). Afterwards
 the previous basis is carried along by the minimal rotation taking the old v₁ to the new one, so
@@ -176,6 +187,8 @@ class PassiveDSLaw:
         ds: the motion plan, f(x) = −∇P(x).
         damping: (λ₁, …, λ_d) N·s/m, λ₁ along f.
         null_damping: d_N (N·m·s/rad) in the nullspace of J.
+        null_damping_rate: k_N (s⁻¹) of the mass-weighted nullspace damping
+            −k_N(H − JᵀΛJ)q̇ (see the module docstring); 0 = off.
         pinv_damping: μ (m) of the damped pseudo-inverse.
         min_speed: ‖f‖ below which the damping basis is frozen (m/s).
     """
@@ -187,8 +200,12 @@ class PassiveDSLaw:
         null_damping: float = 2.0,
         pinv_damping: float = 1e-3,
         min_speed: float = 1e-6,
+        null_damping_rate: float = 0.0,
     ) -> None:
         self.ds = ds
+        if not null_damping_rate >= 0.0:
+            raise ValueError(f"null_damping_rate must be >= 0, got {null_damping_rate}")
+        self.null_rate = float(null_damping_rate)
         self.lambdas = np.asarray(damping, dtype=np.float64)
         if np.any(self.lambdas < 0):
             raise ValueError("damping eigenvalues must be >= 0")
@@ -248,6 +265,13 @@ class PassiveDSLaw:
         tau_task = jt @ F
         # −(I − Jᵀ J⁺ᵀ) d_N q̇  (J⁺ᵀJᵀ = I, so J⁺ᵀ tau_null = 0: no task force)
         tau_null = self.null_damping * (jt @ (jpt @ dq) - dq)
+        if self.null_rate > 0.0:
+            # −k_N (H − JᵀΛJ) q̇, Λ = (JH⁻¹Jᵀ)⁻¹: q̈ = −k_N q̇ in the dynamically consistent
+            # nullspace, the same time constant 1/k_N for heavy and light joints; symmetric PSD,
+            # so it only dissipates, and J̄ᵀ = ΛJH⁻¹ maps it to zero task force
+            jmi = J @ state.mass_inverse
+            lam = inv_det(jmi @ jt + self._mu2_eye)[0]
+            tau_null = tau_null - self.null_rate * (state.H @ dq - jt @ (lam @ (J @ dq)))
         tau_ref = state.G + tau_task + tau_null
         return PassiveCommand(f, xdot, F, D, jpt, tau_task, tau_null, tau_ref,
                               damping_factors=None if D is not None else (self._lperp, dl, u))

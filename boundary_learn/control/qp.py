@@ -525,6 +525,7 @@ def build_controller(
         null_damping=cfg.null_damping,
         pinv_damping=cfg.pinv_damping,
         min_speed=cfg.basis_min_speed,
+        null_damping_rate=cfg.null_damping_rate,
     )
     barriers: list[Barrier] = []
     if joint_limits:
