@@ -174,3 +174,87 @@ def run(
     }
     res["collided_fraction"] = float(ours.mean())
     return res
+
+
+def run_backends(
+    robot: RobotModel,
+    *,
+    n: int = 40_000,
+    shard_size: int = 2_000,
+    workers: int = 2,
+    repeats: int = 3,
+    address: str | None = None,
+    seed: int = 0,
+) -> dict[str, Any]:
+    """Dataset-generation throughput, local process pool vs Ray, same shards, same workers.
+
+    The job is ``sample self-collision``'s (uniform q, mesh labels; ``n`` rows in shards of
+    ``shard_size``) without the disk writes, so only where the shards are computed differs.
+    Runs alternate local / Ray ``repeats`` times (medians reported: the machine may be shared).
+    Each timed run builds its workers' contexts (robot model, FCL labeler) as a real command does:
+    the local pool forks its processes, Ray reuses its already started worker processes.
+    Reported apart: ``ray_startup_seconds`` (``ray.init`` of a local Ray with ``workers`` CPUs,
+    or connecting to ``address``) and ``ray_first_call_seconds`` (a warm-up call that starts
+    Ray's worker processes and imports boundary_learn in them). ``identical`` compares the
+    shards of both backends byte for byte (sha256 of every shard).
+    """
+    import hashlib
+    import os
+
+    from boundary_learn.sampling.backends import map_shards, ray_session
+    from boundary_learn.sampling.self_collision import (
+        SelfCollisionSamplerConfig,
+        _init_context,
+        generate_shard,
+    )
+
+    cfg = SelfCollisionSamplerConfig(n=n, shard_size=shard_size, seed=seed)
+    cfg.validate()
+    indices = list(range(cfg.n_shards))
+    args = (robot.spec, cfg)
+
+    def digest(results: dict[int, dict[str, np.ndarray]]) -> str:
+        h = hashlib.sha256()
+        for i in sorted(results):
+            for k in sorted(results[i]):
+                h.update(np.ascontiguousarray(results[i][k]).tobytes())
+        return h.hexdigest()
+
+    load_before = os.getloadavg()
+    times: dict[str, list[float]] = {"local": [], "ray": []}
+    digests: dict[str, set[str]] = {"local": set(), "ray": set()}
+    with ray_session(workers, address) as session:
+        t = time.perf_counter()
+        list(map_shards(generate_shard, indices[: 2 * session.slots], init=_init_context,
+                        init_args=args, workers=workers, backend="ray", address=address))
+        first_call = time.perf_counter() - t
+        for _ in range(repeats):
+            for backend in ("local", "ray"):
+                t = time.perf_counter()
+                res = dict(map_shards(generate_shard, indices, init=_init_context,
+                                      init_args=args, workers=workers, backend=backend,
+                                      address=address))
+                times[backend].append(time.perf_counter() - t)
+                digests[backend].add(digest(res))
+        slots = session.slots
+    med = {b: float(np.median(v)) for b, v in times.items()}
+    overhead = med["ray"] / med["local"] - 1.0
+    return {
+        "job": f"sample self-collision --strategy uniform --geometry mesh, {n} rows in "
+               f"{len(indices)} shards of {shard_size} (no disk writes)",
+        "workers": workers,
+        "ray_cpus": slots,
+        "ray_address": address,
+        "repeats": repeats,
+        "configs_per_second": {b: n / v for b, v in med.items()},
+        "seconds": {b: [round(x, 3) for x in v] for b, v in times.items()},
+        "ray_overhead_fraction": overhead,
+        "ray_overhead_target": 0.15,
+        "meets_target": bool(overhead <= 0.15),
+        "ray_startup_seconds": session.startup_seconds,
+        "ray_first_call_seconds": first_call,
+        "identical": len(digests["local"] | digests["ray"]) == 1,
+        "load_average_1_5_15min": {"before": [round(x, 2) for x in load_before],
+                                   "after": [round(x, 2) for x in os.getloadavg()]},
+        "cpu_count": os.cpu_count(),
+    }

@@ -184,6 +184,22 @@ def _ray_job(key: str, init: Callable[..., Any], init_args: tuple[Any, ...],
     return fn(_RAY_CONTEXT["ctx"], index)
 
 
+def _ray_failure(e: BaseException, index: int) -> Exception:
+    """The user error for a Ray-side failure of shard ``index`` (not an exception of the job)."""
+    first = (str(e).strip().splitlines() or [""])[0]
+    if "No module named" in str(e):
+        return ConfigError(
+            f"a Ray worker could not load the job of shard {index} ({first}): every node of the "
+            "cluster needs the same boundary_learn installation (pip install "
+            "boundary-learn[ray]) and robot assets as the driver"
+        )
+    return WorkerError(
+        f"a Ray worker died before returning shard {index} ({type(e).__name__}: killed, out of "
+        "memory, or a node lost?); finished shards are kept: re-run the same command to resume "
+        "(with fewer --workers if memory is short)"
+    )
+
+
 def _run_ray(
     fn: Callable[[Any, int], Any],
     indices: Sequence[int],
@@ -216,16 +232,13 @@ def _run_ray(
                         result = ray.get(ref)
                     except rex.RayTaskError as e:
                         cause = getattr(e, "cause", None)
+                        if isinstance(cause, rex.RayError):
+                            raise _ray_failure(cause, i) from None
                         if isinstance(cause, Exception):
                             raise cause from _RemoteTraceback(str(e))
                         raise
                     except (rex.RayError, ConnectionError) as e:
-                        raise WorkerError(
-                            f"a Ray worker died before returning shard {i} "
-                            f"({type(e).__name__}: killed, out of memory, or a node lost?); "
-                            "finished shards are kept: re-run the same command to resume "
-                            "(with fewer --workers if memory is short)"
-                        ) from None
+                        raise _ray_failure(e, i) from None
                     del ref
                     yield i, result
         finally:

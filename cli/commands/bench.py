@@ -10,6 +10,7 @@ from rich.table import Table
 
 from boundary_learn.errors import BoundaryLearnError
 from boundary_learn_cli._common import RobotOpt, cap_workers, console, guard, print_json
+from boundary_learn_cli.commands.sample import RayAddressOpt
 
 app = typer.Typer(no_args_is_help=True, help="Benchmarks (ratios against same-run baselines).")
 
@@ -22,18 +23,67 @@ def sampling(
     workers: Annotated[int, typer.Option(min=1, help="Processes (ours) / threads (coal).")] = 2,
     robot: RobotOpt = "panda",
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    backend: Annotated[
+        str,
+        typer.Option("--backend", help="local | ray: with ray, also time dataset generation on "
+                     "the local pool vs Ray (same run, same workers; the overhead ratio)."),
+    ] = "local",
+    ray_address: RayAddressOpt = None,
+    backend_n: Annotated[
+        int, typer.Option(min=100, help="--backend ray: rows of the timed dataset generation.")
+    ] = 40_000,
+    shard_size: Annotated[
+        int, typer.Option(min=10, help="--backend ray: rows per shard (one Ray task each).")
+    ] = 2000,
+    repeats: Annotated[
+        int, typer.Option(min=1, help="--backend ray: alternating local/Ray runs (medians).")
+    ] = 3,
+    backends_only: Annotated[
+        bool, typer.Option("--backends-only", help="--backend ray: skip the labelling "
+                           "comparison (naive fcl, coal); time only local vs Ray.")
+    ] = False,
 ) -> None:
-    """Self-collision labels/s: naive python-fcl loop vs ours vs Pinocchio+coal."""
+    """Self-collision labels/s: naive python-fcl loop vs ours vs Pinocchio+coal (and, with
+    --backend ray, dataset generation on the local process pool vs Ray)."""
     from boundary_learn.bench import sampling as b
     from boundary_learn.robot import load_robot
+    from boundary_learn.sampling.backends import check_backend
 
-    res = b.run(load_robot(robot), n=n, n_naive=n_naive, workers=cap_workers(workers))
+    backend = check_backend(backend, ray_address)
+    if backends_only and backend != "ray":
+        raise BoundaryLearnError("--backends-only needs --backend ray")
+    workers = cap_workers(workers)
+    model = load_robot(robot)
+    res: dict = {}
+    if not backends_only:
+        res = b.run(model, n=n, n_naive=n_naive, workers=workers)
+    if backend == "ray":
+        res["backends"] = b.run_backends(model, n=backend_n, shard_size=shard_size,
+                                         workers=workers, repeats=repeats, address=ray_address)
     if as_json:
         print_json(res)
         return
-    _print_rates(res, "configs_per_second", "configurations / s",
-                 f"self-collision labelling ({robot})")
-    console.print(f"agreement: {res['agreement']}")
+    if not backends_only:
+        _print_rates(res, "configs_per_second", "configurations / s",
+                     f"self-collision labelling ({robot})")
+        console.print(f"agreement: {res['agreement']}")
+    if backend == "ray":
+        _print_backends(res["backends"])
+
+
+def _print_backends(d: dict) -> None:
+    t = Table("backend", "configurations / s", "seconds per run",
+              title=f"dataset generation, {d['workers']} workers: {d['job']}")
+    for k, v in d["configs_per_second"].items():
+        t.add_row(k, f"{v:,.0f}", ", ".join(f"{x:.2f}" for x in d["seconds"][k]))
+    console.print(t)
+    ok = "[green]meets[/]" if d["meets_target"] else "[red]misses[/]"
+    console.print(f"Ray overhead: [bold]{100 * d['ray_overhead_fraction']:+.1f} %[/] ({ok} the "
+                  f"≤ {100 * d['ray_overhead_target']:.0f} % target); Ray start-up "
+                  f"{d['ray_startup_seconds']:.1f} s + first call "
+                  f"{d['ray_first_call_seconds']:.1f} s (not in the throughput); identical "
+                  f"shards: {d['identical']}; load average "
+                  f"before/after: {d['load_average_1_5_15min']}")
 
 
 def _print_rates(res: dict, key: str, unit: str, title: str) -> None:
