@@ -240,6 +240,22 @@ def test_job_module_missing_on_the_workers_is_one_line(tmp_path: Path, monkeypat
     assert "only_on_the_driver" in line and "same boundary_learn installation" in line
 
 
+def test_worker_with_other_robot_files_is_refused(panda) -> None:
+    """A node whose URDF differs from the driver's (another package version) labels nothing."""
+    from boundary_learn.errors import RobotMismatchError
+    from boundary_learn.sampling.self_collision import _init_context, generate_shard
+
+    cfg = SelfCollisionSamplerConfig(n=100, shard_size=50)
+    good = panda.identity()
+    res = dict(map_shards(generate_shard, [0, 1], init=_init_context,
+                          init_args=(panda.spec, cfg, good), workers=2, backend="ray"))
+    assert sorted(res) == [0, 1]
+    bad = {**good, "urdf_sha256": "0" * 64}
+    with pytest.raises(RobotMismatchError, match="same boundary_learn installation"):
+        list(map_shards(generate_shard, [0, 1], init=_init_context,
+                        init_args=(panda.spec, cfg, bad), workers=2, backend="ray"))
+
+
 def test_failing_worker_task_is_the_one_line_cli_error(tmp_path: Path) -> None:
     """A non-watertight mesh found inside the Ray tasks: the same line as the local backend."""
     import trimesh

@@ -151,6 +151,26 @@ def ray_session(workers: int = 1, address: str | None = None) -> Iterator[RaySes
             ray.shutdown()
 
 
+def check_same_robot(robot: Any, expected: dict[str, Any] | None) -> None:
+    """In a worker: raise unless its robot files hash like the driver's (``expected`` is the
+    driver's ``robot.identity()``; None skips the check). On a cluster every node loads the
+    URDF/SRDF from its own disk; a different version would silently change the labels."""
+    if expected is None:
+        return
+    got = robot.identity()
+    for k in ("urdf_sha256", "srdf_sha256"):
+        if got.get(k) != expected.get(k):
+            import socket
+
+            from boundary_learn.errors import RobotMismatchError
+
+            raise RobotMismatchError(
+                f"worker on {socket.gethostname()} loads robot files that differ from the "
+                f"driver's ({k} {str(got.get(k))[:12]}… vs {str(expected.get(k))[:12]}…): every "
+                "node needs the same boundary_learn installation and robot assets"
+            )
+
+
 # ------------------------------------------------------------------------------ Ray worker side
 _RAY_CONTEXT: dict[str, Any] = {"key": None, "ctx": None, "err": None}
 

@@ -30,7 +30,7 @@ from boundary_learn.dataset.store import DatasetWriter, load_dataset
 from boundary_learn.errors import ConfigError
 from boundary_learn.geometry import MeshNotWatertightError, MeshSDF
 from boundary_learn.robot.model import RobotModel, RobotSpec
-from boundary_learn.sampling.backends import check_backend, map_shards
+from boundary_learn.sampling.backends import check_backend, check_same_robot, map_shards
 
 WORKSPACE_BOX_M = ((-1.0, -1.0, -0.2), (1.0, 1.0, 1.3))
 
@@ -209,8 +209,10 @@ class _Ctx:
     body_idx: list[int]
 
 
-def _init(spec: RobotSpec, cfg: JsdfSamplerConfig) -> _Ctx:
+def _init(spec: RobotSpec, cfg: JsdfSamplerConfig,
+          expected_robot: dict[str, Any] | None = None) -> _Ctx:
     robot = RobotModel(spec)
+    check_same_robot(robot, expected_robot)
     bodies = body_geometry(robot)
     return _Ctx(robot, cfg, bodies, [robot.tree.link_index(b.name) for b in bodies])
 
@@ -334,7 +336,8 @@ def sample_jsdf(
     t0 = time.perf_counter()
     new = 0
     for index, cols in map_shards(generate_jsdf_shard, writer.pending(), init=_init,
-                                  init_args=(robot.spec, cfg), workers=workers,
+                                  init_args=(robot.spec, cfg, robot.identity()),
+                                  workers=workers,
                                   backend=backend, address=ray_address):
         writer.write_shard(index, cols)
         new += len(cols["q"])

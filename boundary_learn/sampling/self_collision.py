@@ -29,7 +29,7 @@ import numpy as np
 from boundary_learn.dataset.store import DatasetWriter
 from boundary_learn.errors import ConfigError
 from boundary_learn.robot.model import RobotModel, RobotSpec
-from boundary_learn.sampling.backends import check_backend, map_shards
+from boundary_learn.sampling.backends import check_backend, check_same_robot, map_shards
 from boundary_learn.sampling.labeler import Geometry, SelfCollisionLabeler
 
 Strategy = Literal["uniform", "boundary"]
@@ -143,8 +143,10 @@ class _Context:
     dist: SelfCollisionLabeler | None
 
 
-def _init_context(spec: RobotSpec, config: SelfCollisionSamplerConfig) -> _Context:
+def _init_context(spec: RobotSpec, config: SelfCollisionSamplerConfig,
+                  expected_robot: dict[str, Any] | None = None) -> _Context:
     robot = RobotModel(spec)
+    check_same_robot(robot, expected_robot)
     label = SelfCollisionLabeler(robot, config.geometry)
     need_dist = config.distances or config.strategy == "boundary"
     dist = None
@@ -302,7 +304,7 @@ def sample_self_collision(
         generate_shard,
         pending,
         init=_init_context,
-        init_args=(robot.spec, config),
+        init_args=(robot.spec, config, robot.identity()),
         workers=workers,
         backend=backend,
         address=ray_address,
