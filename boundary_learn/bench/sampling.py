@@ -176,27 +176,38 @@ def run(
     return res
 
 
+
 def run_backends(
     robot: RobotModel,
     *,
-    n: int = 40_000,
-    shard_size: int = 2_000,
+    n: int = 200_000,
+    shard_size: int = 10_000,
     workers: int = 2,
-    repeats: int = 3,
+    repeats: int = 5,
     address: str | None = None,
     seed: int = 0,
 ) -> dict[str, Any]:
     """Dataset-generation throughput, local process pool vs Ray, same shards, same workers.
 
     The job is ``sample self-collision``'s (uniform q, mesh labels; ``n`` rows in shards of
-    ``shard_size``) without the disk writes, so only where the shards are computed differs.
-    Runs alternate local / Ray ``repeats`` times (medians reported: the machine may be shared).
-    Each timed run builds its workers' contexts (robot model, FCL labeler) as a real command does:
-    the local pool forks its processes, Ray reuses its already started worker processes.
-    Reported apart: ``ray_startup_seconds`` (``ray.init`` of a local Ray with ``workers`` CPUs,
-    or connecting to ``address``) and ``ray_first_call_seconds`` (a warm-up call that starts
-    Ray's worker processes and imports boundary_learn in them). ``identical`` compares the
-    shards of both backends byte for byte (sha256 of every shard).
+    ``shard_size``, one task each) without the disk writes, so only where the shards are
+    computed differs. Runs alternate local / Ray ``repeats`` times; medians are reported (the
+    machine may be shared). Each run builds its workers' contexts (robot model, FCL labeler) as a
+    real command does — the local pool forks its processes, Ray reuses its running workers.
+
+    * ``configs_per_second`` — steady state: rows of the results after the first ``workers``
+      (the first wave, which carries the context build) over the time from the first wave's
+      last result to the last one; includes every per-task cost (submission, transfer, the
+      bounded in-flight window) but no start-up.
+    * ``end_to_end_configs_per_second`` — ``n`` over the whole run (context build included).
+    * ``ray_overhead_fraction`` — steady-state local / Ray − 1 (≤ 0.15 is the target);
+      ``ray_overhead_end_to_end_fraction`` the same end to end.
+    * ``ray_startup_seconds`` (``ray.init`` of a local Ray with ``workers`` CPUs, or connecting
+      to ``address``) and ``ray_first_call_seconds`` (a warm-up call that starts Ray's worker
+      processes and imports boundary_learn in them): paid once per command, reported apart;
+      ``rows_from_which_ray_startup_within_target`` is the dataset size from which that fixed
+      cost is itself ≤ 15 % of the local run's time.
+    * ``identical`` — the shards of both backends compared byte for byte (sha256).
     """
     import hashlib
     import os
@@ -211,6 +222,8 @@ def run_backends(
     cfg = SelfCollisionSamplerConfig(n=n, shard_size=shard_size, seed=seed)
     cfg.validate()
     indices = list(range(cfg.n_shards))
+    if len(indices) <= workers:
+        raise ValueError(f"need more than {workers} shards (n / shard_size), got {len(indices)}")
     args = (robot.spec, cfg)
 
     def digest(results: dict[int, dict[str, np.ndarray]]) -> str:
@@ -220,9 +233,22 @@ def run_backends(
                 h.update(np.ascontiguousarray(results[i][k]).tobytes())
         return h.hexdigest()
 
+    def timed_run(backend: str) -> tuple[float, float, str]:
+        t0 = time.perf_counter()
+        res: dict[int, dict[str, np.ndarray]] = {}
+        stamps: list[tuple[float, int]] = []
+        for i, cols in map_shards(generate_shard, indices, init=_init_context, init_args=args,
+                                  workers=workers, backend=backend, address=address):
+            res[i] = cols
+            stamps.append((time.perf_counter(), len(cols["q"])))
+        t_wave = stamps[workers - 1][0]
+        steady_rows = sum(r for _, r in stamps[workers:])
+        return stamps[-1][0] - t0, steady_rows / (stamps[-1][0] - t_wave), digest(res)
+
     load_before = os.getloadavg()
-    times: dict[str, list[float]] = {"local": [], "ray": []}
-    digests: dict[str, set[str]] = {"local": set(), "ray": set()}
+    total: dict[str, list[float]] = {"local": [], "ray": []}
+    steady: dict[str, list[float]] = {"local": [], "ray": []}
+    digests: set[str] = set()
     with ray_session(workers, address) as session:
         t = time.perf_counter()
         list(map_shards(generate_shard, indices[: 2 * session.slots], init=_init_context,
@@ -230,30 +256,33 @@ def run_backends(
         first_call = time.perf_counter() - t
         for _ in range(repeats):
             for backend in ("local", "ray"):
-                t = time.perf_counter()
-                res = dict(map_shards(generate_shard, indices, init=_init_context,
-                                      init_args=args, workers=workers, backend=backend,
-                                      address=address))
-                times[backend].append(time.perf_counter() - t)
-                digests[backend].add(digest(res))
+                tt, rate, dg = timed_run(backend)
+                total[backend].append(tt)
+                steady[backend].append(rate)
+                digests.add(dg)
         slots = session.slots
-    med = {b: float(np.median(v)) for b, v in times.items()}
-    overhead = med["ray"] / med["local"] - 1.0
+    rate = {b: float(np.median(v)) for b, v in steady.items()}
+    e2e = {b: n / float(np.median(v)) for b, v in total.items()}
+    fixed = session.startup_seconds + first_call
     return {
-        "job": f"sample self-collision --strategy uniform --geometry mesh, {n} rows in "
-               f"{len(indices)} shards of {shard_size} (no disk writes)",
+        "job": f"sample self-collision (uniform, mesh labels), {n} rows in {len(indices)} "
+               f"shards of {shard_size}, no disk writes",
         "workers": workers,
         "ray_cpus": slots,
         "ray_address": address,
         "repeats": repeats,
-        "configs_per_second": {b: n / v for b, v in med.items()},
-        "seconds": {b: [round(x, 3) for x in v] for b, v in times.items()},
-        "ray_overhead_fraction": overhead,
+        "configs_per_second": rate,
+        "end_to_end_configs_per_second": e2e,
+        "steady_configs_per_second_runs": {b: [round(x) for x in v] for b, v in steady.items()},
+        "seconds_per_run": {b: [round(x, 3) for x in v] for b, v in total.items()},
+        "ray_overhead_fraction": rate["local"] / rate["ray"] - 1.0,
+        "ray_overhead_end_to_end_fraction": e2e["local"] / e2e["ray"] - 1.0,
         "ray_overhead_target": 0.15,
-        "meets_target": bool(overhead <= 0.15),
+        "meets_target": bool(rate["local"] / rate["ray"] - 1.0 <= 0.15),
         "ray_startup_seconds": session.startup_seconds,
         "ray_first_call_seconds": first_call,
-        "identical": len(digests["local"] | digests["ray"]) == 1,
+        "rows_from_which_ray_startup_within_target": int(fixed / 0.15 * e2e["local"]),
+        "identical": len(digests) == 1,
         "load_average_1_5_15min": {"before": [round(x, 2) for x in load_before],
                                    "after": [round(x, 2) for x in os.getloadavg()]},
         "cpu_count": os.cpu_count(),

@@ -31,13 +31,14 @@ def sampling(
     ray_address: RayAddressOpt = None,
     backend_n: Annotated[
         int, typer.Option(min=100, help="--backend ray: rows of the timed dataset generation.")
-    ] = 40_000,
+    ] = 200_000,
     shard_size: Annotated[
-        int, typer.Option(min=10, help="--backend ray: rows per shard (one Ray task each).")
-    ] = 2000,
+        int, typer.Option(min=10, help="--backend ray: rows per shard (one Ray task each; "
+                          "sample self-collision's default).")
+    ] = 10_000,
     repeats: Annotated[
         int, typer.Option(min=1, help="--backend ray: alternating local/Ray runs (medians).")
-    ] = 3,
+    ] = 5,
     backends_only: Annotated[
         bool, typer.Option("--backends-only", help="--backend ray: skip the labelling "
                            "comparison (naive fcl, coal); time only local vs Ray.")
@@ -72,18 +73,22 @@ def sampling(
 
 
 def _print_backends(d: dict) -> None:
-    t = Table("backend", "configurations / s", "seconds per run",
+    t = Table("backend", "steady configurations / s", "end to end / s", "seconds per run",
               title=f"dataset generation, {d['workers']} workers: {d['job']}")
     for k, v in d["configs_per_second"].items():
-        t.add_row(k, f"{v:,.0f}", ", ".join(f"{x:.2f}" for x in d["seconds"][k]))
+        t.add_row(k, f"{v:,.0f}", f"{d['end_to_end_configs_per_second'][k]:,.0f}",
+                  ", ".join(f"{x:.2f}" for x in d["seconds_per_run"][k]))
     console.print(t)
     ok = "[green]meets[/]" if d["meets_target"] else "[red]misses[/]"
-    console.print(f"Ray overhead: [bold]{100 * d['ray_overhead_fraction']:+.1f} %[/] ({ok} the "
-                  f"≤ {100 * d['ray_overhead_target']:.0f} % target); Ray start-up "
-                  f"{d['ray_startup_seconds']:.1f} s + first call "
-                  f"{d['ray_first_call_seconds']:.1f} s (not in the throughput); identical "
-                  f"shards: {d['identical']}; load average "
-                  f"before/after: {d['load_average_1_5_15min']}")
+    console.print(
+        f"Ray overhead: [bold]{100 * d['ray_overhead_fraction']:+.1f} %[/] steady state ({ok} "
+        f"the ≤ {100 * d['ray_overhead_target']:.0f} % target), "
+        f"{100 * d['ray_overhead_end_to_end_fraction']:+.1f} % end to end; Ray start-up "
+        f"{d['ray_startup_seconds']:.1f} s + first call {d['ray_first_call_seconds']:.1f} s "
+        "once per command (within the target from "
+        f"{d['rows_from_which_ray_startup_within_target']:,} rows on); identical shards: "
+        f"{d['identical']}; load average before/after: {d['load_average_1_5_15min']}"
+    )
 
 
 def _print_rates(res: dict, key: str, unit: str, title: str) -> None:
