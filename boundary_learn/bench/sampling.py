@@ -256,9 +256,9 @@ def run_backends(
         first_call = time.perf_counter() - t
         for _ in range(repeats):
             for backend in ("local", "ray"):
-                tt, rate, dg = timed_run(backend)
+                tt, run_rate, dg = timed_run(backend)
                 total[backend].append(tt)
-                steady[backend].append(rate)
+                steady[backend].append(run_rate)
                 digests.add(dg)
         slots = session.slots
     rate = {b: float(np.median(v)) for b, v in steady.items()}
