@@ -31,6 +31,7 @@ metadata (``refinement``) and ``<out>.refine.json`` record per round what it bou
 
 from __future__ import annotations
 
+import hashlib
 import json
 import time
 from dataclasses import asdict, dataclass, field
@@ -281,17 +282,17 @@ def refine(
     ddir = Path(data_out) if data_out is not None else ddir
     if ddir.resolve() == data.resolve():
         raise ConfigError("the refinement dataset must be a new directory, not --data")
-    work.mkdir(parents=True, exist_ok=True)
     form = m0.form
     clip = cfg.distance_clip_m or float(
         m0.meta.get("training", {}).get("config", {}).get("distance_clip_m", 0.10))
     if form != "distance" and cfg.overestimate_weight != 1.0:
         raise ConfigError("--overestimate-weight applies to distance-form models only")
-    base_sha = read_model_file(model)[0]["meta_sha256"]
+    base_sha = arrays_digest(read_model_file(model)[0])
+    work.mkdir(parents=True, exist_ok=True)
     writer = DatasetWriter(
         ddir, kind="self_collision", robot=robot.identity(),
         config={"generator": "refine", "base_model": model.name,
-                "base_model_meta_sha256": base_sha,
+                "base_model_arrays_sha256": base_sha,
                 "base_data_manifest_sha256": manifest_sha256(data),
                 "visited_rows": len(vis),
                 "refine": cfg.to_dict(),
@@ -361,7 +362,7 @@ def refine(
     final = records[-1]
     meta, arrays = read_model_file(current_path)
     meta["refinement"] = {
-        "base_model": str(model), "base_model_meta_sha256": base_sha,
+        "base_model": str(model), "base_model_arrays_sha256": base_sha,
         "config": cfg.to_dict(), "dataset": str(ddir),
         "dataset_manifest_sha256": manifest_sha256(ddir),
         "rounds": [_short(x) for x in records],
@@ -374,6 +375,13 @@ def refine(
     summary = {"out": str(out), "dataset": str(ddir), "rounds": [_short(x) for x in records]}
     out.with_name(out.stem + ".refine.json").write_text(json.dumps(summary, indent=1))
     return summary
+
+
+def arrays_digest(meta: dict[str, Any]) -> str:
+    """Identity of a model file's numbers (sha256 over its per-array digests). Unlike the
+    metadata digest it survives ``certify --write``, so a resumed refinement still matches."""
+    return hashlib.sha256(json.dumps(meta.get("array_sha256", {}), sort_keys=True).encode()
+                          ).hexdigest()
 
 
 def _model_ok(path: Path) -> bool:
@@ -524,7 +532,7 @@ def _fine_tune(
                       patience=cfg.epochs_per_round + 1, minutes=cfg.minutes_per_round,
                       seed=cfg.seed * 1000 + r, device=cfg.device)
     ckpt_cfg = {"refine_round": r, "refine": cfg.to_dict() | {"minutes_per_round": None},
-                "start_model_meta_sha256": current.meta.get("meta_sha256"),
+                "start_model_arrays_sha256": arrays_digest(current.meta),
                 "refine_data_shards": [s["sha256"] for s in
                                        read_manifest(ddir)["shards"]][: r + 1]}
     t0 = time.perf_counter()
@@ -543,8 +551,9 @@ def _fine_tune(
             "replay_rows": len(q_rep), "val_rows": len(q_va),
             "history": state.history, "device": str(dev), "torch_version": torch.__version__}
     meta = json.loads(json.dumps(current.meta))
-    for k in ("array_sha256", "meta_sha256", "format", "format_version"):
-        meta.pop(k, None)
+    for k in ("array_sha256", "meta_sha256", "format", "format_version", "certification"):
+        meta.pop(k, None)  # the certification (and metrics) of the start model do not carry over
+    meta["metrics"] = {}
     meta["refinement_round"] = info
     meta["toolkit_version"] = __version__
     write_model_file(out, mlp_to_arrays(exported), meta)

@@ -86,7 +86,8 @@ def refine(
                   "uniform acc | near acc", highlight=False)
     for rec in res["rounds"]:
         z, e, t = rec["level_sets"]["zero"], rec["level_sets"]["margin"], rec.get("test", {})
-        p50 = e["distance_percentiles_m"].get("p50", float("nan")) * 100
+        p50v = e.get("distance_percentiles_m", {}).get("p50")
+        p50 = float("nan") if p50v is None else 100 * p50v
         ua = f"{100 * t['uniform_accuracy']:.2f} %" if t else "—"
         na = f"{100 * t['near_boundary_accuracy']:.2f} %" if t else "—"
         console.print(f"{rec['round']} | {rec['margin']:.4g} | {z['colliding']}/{z['n']} | "
