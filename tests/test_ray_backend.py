@@ -317,3 +317,20 @@ def test_backend_option_validation(tmp_path: Path) -> None:
         validate_backend("threads")
     with pytest.raises(ConfigError, match="--backend must be local or ray"):
         map_shards(_raise_config_error, [0], init=_init_none, backend="threads")
+
+
+# ----------------------------------------------------------------------------- bench
+def test_bench_sampling_ray_json() -> None:
+    r = run_cli("bench", "sampling", "--backend", "ray", "--backends-only", "--backend-n", "3000",
+                "--shard-size", "500", "--repeats", "1", "--json")
+    assert r.exit_code == 0, r.output
+    d = json.loads(r.stdout)["backends"]
+    assert d["identical"] is True and d["workers"] == 2 and d["ray_cpus"] == 2
+    assert set(d["configs_per_second"]) == {"local", "ray"}
+    assert all(v > 0 for v in d["configs_per_second"].values())
+    want = d["configs_per_second"]["local"] / d["configs_per_second"]["ray"] - 1
+    assert d["ray_overhead_fraction"] == pytest.approx(want)
+    assert d["meets_target"] == (d["ray_overhead_fraction"] <= 0.15)
+    assert d["ray_startup_seconds"] == 0.0  # this module's Ray was already running
+    r = run_cli("bench", "sampling", "--backends-only")
+    assert_one_line_error(r, "--backends-only|--backend ray")
