@@ -22,6 +22,14 @@ COMMANDS = {
         "--form distance --arch 128,128,64,32 --epochs 60 --batch-size 8192 --lr 5e-3 "
         f"--patience 60 --minutes 55 --seed 0 {TEST} --device cpu",
     ],
+    "panda_sca_refined.npz": [
+        f"boundary-learn refine --model models/panda_sca_distance.npz --data {D}/panda_sca_boundary_500k "
+        f"--out {D}/refine/panda_sca_distance_refined.npz --rounds 4 --per-round 30000 --seed 0 "
+        "--minutes-per-round 3 --epochs-per-round 4 --replay-rows 500000 --certify-n 10000 "
+        f"--overestimate-weight 4 {TEST}",
+        f"cp {D}/refine/panda_sca_distance_refined.npz models/panda_sca_refined.npz",
+        "boundary-learn certify models/panda_sca_refined.npz --n 100000 --seed 11 --write",
+    ],
     "panda_sca_wide.npz": [
         f"boundary-learn train sca --data {D}/panda_sca_boundary --out models/panda_sca_wide.npz "
         "--form classification --arch 128,128,64,32 --epochs 60 --batch-size 8192 --lr 5e-3 "
