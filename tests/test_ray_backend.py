@@ -145,7 +145,7 @@ def test_killed_driver_resumes_identically(panda, tmp_path: Path) -> None:
     byte-identical to an uninterrupted run; the killed run's Ray processes do not linger."""
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "killed"
-    args = ["sample", "self-collision", "--n", "24000", "--shard-size", "600", "--seed", "9",
+    args = ["sample", "self-collision", "--n", "60000", "--shard-size", "1000", "--seed", "9",
             "--workers", "2", "--backend", "ray", "--out", str(out)]
     cmd = [sys.executable, "-m", "boundary_learn", *args]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -179,7 +179,7 @@ def test_killed_driver_resumes_identically(panda, tmp_path: Path) -> None:
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stderr
     assert "resumed" in r.stdout
-    cfg = SelfCollisionSamplerConfig(n=24000, shard_size=600, seed=9)
+    cfg = SelfCollisionSamplerConfig(n=60000, shard_size=1000, seed=9)
     sample_self_collision(panda, cfg, tmp_path / "whole", workers=2)
     assert fingerprint(out) == fingerprint(tmp_path / "whole")
     _gone, alive = psutil.wait_procs(busy, timeout=120)

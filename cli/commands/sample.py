@@ -50,6 +50,14 @@ def resolve_backend(backend: str, ray_address: str | None, workers: int) -> tupl
     return b, workers if ray_address is not None else cap_workers(workers)
 
 
+def announce_backend(backend: str, ray_address: str | None, workers: int) -> None:
+    """One line before a Ray run (its start-up takes seconds with the bar at zero)."""
+    if backend == "ray":
+        where = (f"the Ray cluster at {ray_address}" if ray_address is not None
+                 else f"a local Ray with {workers} CPUs (start-up takes a few seconds)")
+        console.print(f"backend ray: shards run as Ray tasks on {where}")
+
+
 def progress_bar() -> Progress:
     return Progress(
         TextColumn("[bold]{task.description}"),
@@ -144,6 +152,7 @@ def self_collision(
     backend, workers = resolve_backend(backend, ray_address, workers)
     m = resolve_robot_for_sampling(robot, urdf, srdf, out)
     check_disk_space(out, cfg.estimated_bytes(m.n_joints), force=force, what=f"--n {n:,}")
+    announce_backend(backend, ray_address, workers)
     with progress_bar() as bar:
         task = bar.add_task(f"{m.name} {strategy}", total=n)
 
@@ -216,6 +225,7 @@ def jsdf(
     check_disk_space(out, cfg.estimated_bytes(m.n_joints, len(jsdf_bodies(m))), force=force,
                      what=what)
     total = configs * points_per_config
+    announce_backend(backend, ray_address, workers)
     with progress_bar() as bar:
         task = bar.add_task(f"{m.name} jsdf", total=total)
         s = sample_jsdf(m, cfg, out, workers=workers,
