@@ -314,3 +314,4 @@ def test_failed_verification_is_refined_with_full_n():
     assert any(t["stage"] == "verify" and not t["passed"] for t in c.search)
     assert c.margin_stats is not None and c.margin_stats.n == 4000
     assert c.margin_stats.colliding == 0
+    assert c.margin_stats.distance_percentiles_m["p50"] == pytest.approx(0.01)

@@ -391,7 +391,7 @@ def _search(run: _Run, main: LevelStats, others: list[LevelStats], n: int,
     ns = min(n, 20_000) if n_search is None else max(1, int(n_search))
 
     def probe(x: float, m: int, tag: int, stage: str) -> tuple[bool, LevelStats]:
-        st, _ = run.level(x, m, tag, early_stop=True, distances=(stage == "verify"),
+        st, _ = run.level(x, m, tag, early_stop=True, distances=stage.startswith("verify"),
                           what=f"ε* {stage} Γ = {x:.4g}")
         ok = st.colliding == 0 and st.n >= m
         trials.append({"level": x, "n": st.n, "colliding": st.colliding, "passed": ok,
