@@ -209,7 +209,9 @@ def main() -> None:
         "ε* grows with N (rarer colliding points are found): the certification of the shipped "
         "refined model on 100 000 points per level (`boundary-learn certify --n 100000 --seed 11 "
         "--write`, in its metadata and in `README.md`) gives ε* = 3.93 cm, 0 / 100 000 colliding "
-        "(ub95 3.0e-5), true distance p50 / p90 4.21 / 5.53 cm. The same model certifies at "
+        "(ub95 3.0e-5), true distance p50 / p90 4.21 / 5.53 cm; its unrefined base "
+        "`panda_sca_distance.npz`, same seed and N: ε* = 4.43 cm, p50 / p90 4.49 / 6.26 cm (20 000 "
+        "fresh points at that level). The same model certifies at "
         "2.8–4.3 cm on different 10 000-point seeds, so differences of a few mm between rows are "
         "within sampling noise. The structured candidate (per-link JSDF SDFs composed with FK, "
         "smooth-min over allowed pairs) is not measured here.",
