@@ -181,6 +181,8 @@ def test_sa_jl_keeps_manipulability(panda, gt):
 def test_perturb_short_no_hard_violation_and_passive(panda, gt):
     m = _run("perturb", panda, gt, duration=2.0)
     assert m["max_external_force_N"] > 5.0
+    assert 0 <= m["acceleration_reflex_steps_at_push_edges"] <= (
+        m["reflex_steps_by_kind"]["acceleration"])
     assert m["true_min_self_distance_m"] > 0.0 and m["joint_limit_violations"] == 0
     assert m["passivity_min_balance_J"] is not None and m["passivity_min_balance_J"] >= -1e-3
 
@@ -347,6 +349,18 @@ def test_arm_limit_checks_count_every_kind():
                                          "torque": 0, "torque_rate": 1}
     assert m["reflex_steps"] == 3  # steps 2 (vel, acc), 3 (pos, acc), 5 (rate)
     np.testing.assert_allclose(m["_torque_rate_Nm_s"], [0, 0, 0, 0, 0, 500, 4500])
+    np.testing.assert_array_equal(m["_acceleration_excess"],
+                                  [False, False, True, True, False, False, False])
+
+
+def test_after_force_change_marks_the_steps_a_push_edge_reaches():
+    from boundary_learn.simulation.runner import after_force_change
+
+    f = np.zeros((12, 3))
+    f[3:7, 1] = 20.0  # on at step 3, off at step 7
+    np.testing.assert_array_equal(
+        np.flatnonzero(after_force_change(f, 2)), [4, 5, 8, 9])
+    assert not after_force_change(np.ones((5, 3)), 3).any()  # constant force: no edge
 
 
 @needs_models

@@ -16,8 +16,9 @@ Each episode is a :class:`~boundary_learn.simulation.scenarios.Scenario` drawn f
 * **spheres**: 0–2 (``behind_sphere``: at least one) of radius 5–12 cm, centred near the EE's
   straight path to x* so that they are in the way, each kept only if every body of the start
   pose is ``start_sphere_margin_m`` clear of it (exact mesh SDF);
-* **pushes**: 1–3 world-frame forces of 5–30 N on the EE in random directions, all over before
-  the last ``quiet_s`` seconds (so that "settled" can be judged).
+* **pushes**: 1–3 world-frame forces of 5–30 N on the EE in random directions, all over by
+  ``push_window_end_s`` (2.5 s) and before the last ``quiet_s`` seconds (so that "settled" can
+  be judged).
 
 Every episode runs :func:`~boundary_learn.simulation.runner.simulate` (MuJoCo plant, the
 R-CBF-QP at 1 kHz) with C1–C4 on. Its truth comes from exact geometry and per-step checks of the
@@ -111,9 +112,16 @@ class CampaignConfig:
     Attributes:
         episodes: number of episodes (indices 0 … episodes − 1); ≥ 1.
         seed: campaign seed; episode i draws from ``SeedSequence([seed, i])``.
-        duration_s: simulated time per episode (s); ≥ push_start_s + quiet_s + 0.1. The
-            default 5 s leaves ≥ 2.5 s to reach targets ≤ ~1 m away at ``max_speed`` and 1.5 s
-            to recover from the last push before the 1-s "settled" window.
+        duration_s: simulated time per episode (s); ≥ push_start_s + quiet_s + 0.1. Default
+            10 s (pushes still end by ``push_window_end_s`` = 2.5 s, so the episodes are the
+            5-s campaign's with a longer push-free tail). Measured with the 5-s default (seed
+            0, episodes 0–64): only 9/65 settled; in 44 of the 56 others the EE was still moving
+            (> 2 cm/s) in the last second — targets start ~1 m away and the EE averages
+            0.2–0.35 m/s while it slides along spheres, the C4 manipulability floor and joint
+            limits (λ = 20 N·s/m, DS capped at 0.5 m/s; behind a sphere, or at the MI floor for
+            an ``inside_body`` target, the tangential pull is small), the other 12 had arrived
+            but not yet damped their nullspace motion. Rerun for 12 s, 4 of 6 of those episodes
+            came to rest after 6.7–7.1 s (one after 11 s): 5 s cannot show a real arrival.
         model_dir: folder with ``panda_sca.npz`` / ``panda_jsdf.npz``.
         sca_model: SCA model file (overrides ``model_dir``'s), or None.
         jsdf_model: JSDF model file (overrides ``model_dir``'s), or None.
@@ -127,6 +135,7 @@ class CampaignConfig:
         n_pushes: (min, max) number of pushes, inclusive.
         push_length_s: (min, max) length of each push (s).
         push_start_s: earliest push start (s).
+        push_window_end_s: every push ends by min(this, duration_s − quiet_s) (s).
         quiet_s: the last ``quiet_s`` seconds have no push (s); ``settled`` (simulate()'s:
             ‖q̇‖ < 0.05 rad/s on every step of the last second) is judged inside it.
         damping: λ of the passive law, D = λI (N·s/m); the project's perturbation scenarios use
@@ -146,7 +155,7 @@ class CampaignConfig:
 
     episodes: int
     seed: int = 0
-    duration_s: float = 5.0
+    duration_s: float = 10.0
     model_dir: str = "models"
     sca_model: str | None = None
     jsdf_model: str | None = None
@@ -159,6 +168,7 @@ class CampaignConfig:
     n_pushes: tuple[int, int] = (1, 3)
     push_length_s: tuple[float, float] = (0.1, 0.4)
     push_start_s: float = 0.2
+    push_window_end_s: float = 2.5
     quiet_s: float = 2.5
     damping: float = 20.0
     max_speed: float = 0.5
@@ -182,6 +192,9 @@ class CampaignConfig:
             raise ConfigError(f"--duration must be >= {shortest:g} s (pushes from "
                               f"{self.push_start_s:g} s, none in the last {self.quiet_s:g} s), "
                               f"got {self.duration_s:g}")
+        if not self.push_window_end_s > self.push_start_s:
+            raise ConfigError(f"push_window_end_s must be > push_start_s, got "
+                              f"{self.push_window_end_s:g} <= {self.push_start_s:g}")
         if self.workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.log_every < 1:
@@ -395,7 +408,7 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
             spheres.append((c, r))
             clearances.append(clr)
     # pushes: all over before the quiet tail
-    push_end = cfg.duration_s - cfg.quiet_s
+    push_end = min(cfg.push_window_end_s, cfg.duration_s - cfg.quiet_s)
     pulses: list[ForcePulse] = []
     for _ in range(int(rng.integers(cfg.n_pushes[0], cfg.n_pushes[1] + 1))):
         start = float(rng.uniform(min(cfg.push_start_s, push_end), push_end))

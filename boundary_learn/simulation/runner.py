@@ -47,6 +47,10 @@ DT = 1e-3  #: control period (s): 1 kHz
 SETTLED_SPEED = 0.05
 SETTLED_WINDOW_S = 1.0
 _LIMIT_RTOL = 1e-9  #: relative tolerance of the per-step limit checks (round-off)
+#: an acceleration excess this soon (s) after the external force changed counts as "at a push
+#: edge": a force step on the EE accelerates the arm before any torque inside the 1-N·m/ms rate
+#: box can answer it
+PUSH_EDGE_WINDOW_S = 0.01
 
 
 @dataclass
@@ -89,6 +93,17 @@ def initial_configuration(scenario: Scenario, dyn: Any, lower: np.ndarray,
         dq = J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e)
         q = np.clip(q + dq, lo, hi)
     return q
+
+
+def after_force_change(f: np.ndarray, window: int) -> np.ndarray:
+    """(N + 1,) bool: step k follows a change of the external force by 1 … ``window`` steps.
+
+    ``f`` (N + 1, 3) is the force (N) applied from each control step on; it changes at step j
+    when f[j] ≠ f[j − 1], and the new force first shows in the velocity of step j + 1.
+    """
+    n = f.shape[0]
+    edge = np.r_[False, np.any(np.diff(f, axis=0) != 0.0, axis=1)]
+    return np.convolve(edge.astype(float), np.r_[0.0, np.ones(window)])[:n] > 0
 
 
 def arm_limit_checks(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_hold: np.ndarray,
@@ -143,6 +158,7 @@ def arm_limit_checks(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_hold: n
         "reflex_steps": int(reflex.sum()),
         "reflex_steps_by_kind": {k: int(v.sum()) for k, v in kinds.items()},
         "_speed_ratio": speed.max(axis=1),
+        "_acceleration_excess": kinds["acceleration"],
         "_torque_rate_Nm_s": np.r_[0.0, rate_max],
     }
 
@@ -188,8 +204,10 @@ def simulate(
     true_self_collision_steps, true_sphere_penetration_steps, joint_limit_violations (steps),
     and the real-arm limits of :func:`arm_limit_checks` (max_joint_speed_ratio,
     max_joint_acceleration_ratio, max_torque_ratio, max_torque_rate_Nm_s, max_torque_rate_ratio,
-    reflex_steps, reflex_steps_by_kind); settled (‖q̇‖ < 0.05 rad/s on every step of the last
-    second), final_joint_speed_rad_s, arm_limits (the limits used).
+    reflex_steps, reflex_steps_by_kind, acceleration_reflex_steps_at_push_edges: the
+    acceleration ones within ``PUSH_EDGE_WINDOW_S`` after the external force changed);
+    settled (‖q̇‖ < 0.05 rad/s on every step of the last second), final_joint_speed_rad_s,
+    arm_limits (the limits used).
     """
     import dataclasses
 
@@ -259,6 +277,7 @@ def simulate(
     level_all = np.zeros(steps, dtype=int)
     names = [b.name for b in ctrl.barriers]
     min_h = {n: np.inf for n in names}
+    f_all = np.zeros((steps + 1, 3))
     logs: dict[str, list[Any]] = {k: [] for k in (
         "t", "q", "dq", "x", "tau", "f_ext", "mi", "storage", "balance", "passive", "fallback")}
     hlogs: dict[str, list[float]] = {n: [] for n in names}
@@ -275,6 +294,7 @@ def simulate(
         t = k * DT
         t0 = time.perf_counter()
         f = scenario.forces.at(t)
+        f_all[k] = f
         q_now, dq_now = sim.q, sim.dq
         tau_ext = None
         if external_torque_estimate and np.any(f):
@@ -350,6 +370,11 @@ def simulate(
     for key in ("speed_ratio", "torque_rate_Nm_s"):
         per_step = lim.pop(f"_{key}")
         log[f"max_{key}"] = np.maximum.reduceat(per_step, np.r_[0, idx[:-1] + 1])
+    # acceleration excesses into step k that follow a change of the external force within
+    # PUSH_EDGE_WINDOW_S (steps k − w … k − 1 applied the new force)
+    lim["acceleration_reflex_steps_at_push_edges"] = int(
+        after_force_change(f_all, max(1, round(PUSH_EDGE_WINDOW_S / DT)))
+        [lim.pop("_acceleration_excess")].sum())
     win = max(1, round(SETTLED_WINDOW_S / DT))
     settled = bool(np.all(np.linalg.norm(dq_all[-win:], axis=1) < SETTLED_SPEED))
     levels, counts = np.unique(level_all[level_all > 0], return_counts=True)
