@@ -240,6 +240,10 @@ def _one_line_error(r, needle: str) -> None:
 def test_cli_refine_errors(small, tmp_path, panda):
     base = ["--data", str(small / "train"), "--out", str(tmp_path / "x.npz")]
     _one_line_error(_cli("--model", str(small / "bad.npz"), *base, "--rounds", "0"), "rounds")
+    _one_line_error(_cli("--model", str(small / "bad.npz"), *base, "--seed", "-1"), "seed")
+    _one_line_error(_cli("--model", str(small / "bad.npz"), *base, "--device", "tpu"), "device")
+    _one_line_error(_cli("--model", str(small / "bad.npz"), *base, "--lr", "0"), "learning rate")
+    assert not (tmp_path / "x.refine").exists()  # validation comes before any work
     _one_line_error(_cli("--model", str(small / "bad.npz"), "--data", str(tmp_path / "nope"),
                          "--out", str(tmp_path / "x.npz")), "not found")
     _one_line_error(_cli("--model", str(tmp_path / "none.npz"), *base), "not found")

@@ -143,6 +143,12 @@ class RefineConfig:
             raise ConfigError("over-estimate weight must be >= 1")
         if not 0 < self.val_fraction < 0.5:
             raise ConfigError("validation fraction must be in (0, 0.5)")
+        if self.seed < 0:
+            raise ConfigError(f"--seed must be a non-negative integer, got {self.seed}")
+        if self.device not in ("cpu", "cuda", "auto"):
+            raise ConfigError(f"--device must be cpu, cuda or auto, got {self.device!r}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ConfigError("--device cuda: no CUDA device is available (use cpu)")
 
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
