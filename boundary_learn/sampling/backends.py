@@ -48,7 +48,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from boundary_learn.errors import ConfigError, WorkerError
-from boundary_learn.sampling.parallel import run_shards, usable_cores
+from boundary_learn.sampling.parallel import _single_thread_env, run_shards, usable_cores
 
 Backend = Literal["local", "ray"]
 BACKENDS: tuple[str, ...] = ("local", "ray")
@@ -191,8 +191,7 @@ def _ray_job(key: str, init: Callable[..., Any], init_args: tuple[Any, ...],
              fn: Callable[[Any, int], Any], index: int) -> Any:
     """Body of one Ray task: build (or reuse) this worker's context, run ``fn``."""
     if _RAY_CONTEXT["key"] != key:
-        for k, v in _SINGLE_THREAD.items():
-            os.environ.setdefault(k, v)
+        _single_thread_env()
         _RAY_CONTEXT.update(key=None, ctx=None, err=None)
         try:
             _RAY_CONTEXT["ctx"] = init(*init_args)

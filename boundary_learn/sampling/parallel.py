@@ -70,6 +70,13 @@ def _die_with_parent(parent_pid: int) -> None:
 def _single_thread_env() -> None:
     for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(v, "1")
+    # A forked worker inherits BLAS pools already sized by the parent (the variables above only
+    # reach libraries loaded later): size them to one thread now, so W workers use W cores.
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        return
+    threadpool_limits(1)
 
 
 def _worker_init(
