@@ -109,6 +109,25 @@ def test_jsdf_same_bytes_as_local(panda, tmp_path: Path) -> None:
     assert fingerprint(tmp_path / "local") == fingerprint(tmp_path / "ray")
 
 
+@pytest.mark.parametrize("cmd", [
+    ["self-collision", "--n", "400", "--shard-size", "200", "--distances"],
+    ["jsdf", "--configs", "4", "--points-per-config", "20", "--configs-per-shard", "2"],
+])
+def test_cli_backend_ray_same_dataset_as_local(tmp_path: Path, cmd: list[str]) -> None:
+    outs = {}
+    for backend in ("local", "ray"):
+        outs[backend] = tmp_path / backend
+        r = run_cli("sample", *cmd, "--seed", "4", "--workers", "2", "--backend", backend,
+                    "--out", str(outs[backend]))
+        assert r.exit_code == 0, r.output
+        assert ("backend ray:" in r.stdout) == (backend == "ray")
+        assert "generated" in r.stdout
+    assert fingerprint(outs["local"]) == fingerprint(outs["ray"])
+    # Complete: a rerun with either backend has nothing to do.
+    r = run_cli("sample", *cmd, "--seed", "4", "--backend", "ray", "--out", str(outs["local"]))
+    assert r.exit_code == 0 and "already complete" in r.stdout, r.output
+
+
 # ----------------------------------------------------------------------------- resume
 class _Stop(Exception):
     pass
