@@ -374,11 +374,11 @@ def test_report_cli_rejects_negative_campaign_episodes(tmp_path):
 @pytest.mark.slow
 @needs_models
 def test_small_campaign_meets_the_targets(tmp_path):
-    """Issue 11's targets on a fresh seed: 10 episodes of the default 5 s, all constraints,
-    pushes."""
-    from boundary_learn.simulation.campaign import run_campaign
+    """Issue 11's targets on a fresh seed: 10 episodes of the default duration, all
+    constraints, pushes."""
+    from boundary_learn.simulation.campaign import CampaignConfig, run_campaign
 
-    cfg = _cfg(episodes=10, seed=20261215, duration_s=5.0)
+    cfg = _cfg(episodes=10, seed=20261215, duration_s=CampaignConfig(episodes=1).duration_s)
     a = run_campaign(cfg, tmp_path / "camp")["aggregate"]
     assert a["episodes"] == 10
     assert a["true_self_collision_episodes"] == 0, a["worst"]

@@ -28,8 +28,10 @@ def campaign(
         typer.Option("--jsdf-model", help="JSDF model file (overrides --model-dir's)."),
     ] = None,
     duration: Annotated[
-        float, typer.Option("--duration", help="Simulated time per episode (s).")
-    ] = 5.0,
+        float | None,
+        typer.Option("--duration", help="Simulated time per episode (s); default: the "
+                                        "library's CampaignConfig.duration_s."),
+    ] = None,
     workers: Annotated[
         int, typer.Option("--workers", help="Parallel episode processes (capped at the cores).")
     ] = 1,
@@ -45,14 +47,18 @@ def campaign(
 ) -> None:
     """Run (or resume) a randomized safety campaign; write DIR/episode-NNNN/{log.npz,
     metrics.json} and DIR/campaign.json. Rerunning the same command skips finished episodes."""
+    import dataclasses
+
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign, usable_cpus
 
     cfg = CampaignConfig(
-        episodes=episodes, seed=seed, duration_s=duration, model_dir=str(model_dir),
+        episodes=episodes, seed=seed, model_dir=str(model_dir),
         sca_model=str(sca_model) if sca_model is not None else None,
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
         plant=plant, workers=workers,
     )
+    if duration is not None:
+        cfg = dataclasses.replace(cfg, duration_s=float(duration))
     cfg.validate()
     if workers > usable_cpus() and not as_json:
         err_console.print(f"note: --workers {workers} capped at the {usable_cpus()} usable "
