@@ -286,6 +286,14 @@ class Dataset:
             return self.column(name)
         raise AttributeError(f"dataset has no attribute or column {name!r} (columns: {cols})")
 
+    def shard_files(self) -> list[tuple[Path, int]]:
+        """``(path, rows)`` of every shard, in row order (what :func:`load_dataset` opened).
+
+        For readers that stream rows from the shards (e.g. the training's memory-mapped batch
+        sampler) instead of concatenating whole columns with :meth:`column`.
+        """
+        return [(self.path / s["file"], int(s["rows"])) for s in self.manifest["shards"]]
+
     @property
     def link_names(self) -> list[str]:
         return list(self.manifest.get("link_names", []))

@@ -14,13 +14,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch
 from torch import nn
 
 from boundary_learn.errors import ConfigError
+from boundary_learn.training.streaming import epoch_order
 
 
 @dataclass
@@ -63,6 +64,18 @@ class LoopState:
     best_epoch: int = -1
     history: list[dict[str, float]] = field(default_factory=list)
     stopped: str = ""
+
+
+class BatchSource(Protocol):
+    """Rows that are not held as whole tensors (e.g. streamed from memory-mapped shards).
+
+    ``n_rows`` training rows; ``batch(pos)`` returns the batch tuple for a (B,) int64 CPU tensor
+    of row positions (tensors on the training device, first dimension B).
+    """
+
+    n_rows: int
+
+    def batch(self, pos: torch.Tensor) -> tuple[torch.Tensor, ...]: ...
 
 
 def pick_device(name: str) -> torch.device:
@@ -125,7 +138,7 @@ def _load_ckpt(
 def train_loop(
     model: nn.Module,
     loss_fn: Callable[[torch.Tensor, tuple[torch.Tensor, ...]], torch.Tensor],
-    train: tuple[torch.Tensor, ...],
+    train: tuple[torch.Tensor, ...] | BatchSource,
     val_metric: Callable[[nn.Module], dict[str, float]],
     cfg: LoopConfig,
     *,
@@ -136,9 +149,10 @@ def train_loop(
 ) -> LoopState:
     """Train ``model`` in place; returns the final state (the best weights are loaded).
 
-    ``train`` holds tensors whose first dimension is the row; ``loss_fn(model_output_input,
-    batch)`` receives the batch tuple. ``val_metric(model)`` returns a dict containing
-    ``metric_key`` (lower is better).
+    ``train`` holds tensors whose first dimension is the row, or is a :class:`BatchSource` that
+    builds each batch on demand (same permutation, so the same batches as the tensors would give);
+    ``loss_fn(model_output_input, batch)`` receives the batch tuple. ``val_metric(model)``
+    returns a dict containing ``metric_key`` (lower is better).
     """
     cfg.validate()
     torch.manual_seed(cfg.seed)
@@ -148,7 +162,7 @@ def train_loop(
     best = {k: v.detach().clone() for k, v in model.state_dict().items()}
     if checkpoint is not None and checkpoint.is_file():
         state, best = _load_ckpt(checkpoint, model, opt, config_for_ckpt)
-    n = train[0].shape[0]
+    n = train[0].shape[0] if isinstance(train, tuple) else train.n_rows
     t0 = time.perf_counter()
     while state.epoch < cfg.epochs:
         if state.epoch - state.best_epoch > cfg.patience and state.best_epoch >= 0:
@@ -159,13 +173,14 @@ def train_loop(
             1 + np.cos(np.pi * frac)))
         for g in opt.param_groups:
             g["lr"] = lr
-        gen = torch.Generator().manual_seed(cfg.seed * 100_003 + state.epoch)
-        perm = torch.randperm(n, generator=gen).to(dev)
+        perm = epoch_order(n, cfg.seed, state.epoch)
+        if isinstance(train, tuple):
+            perm = perm.to(dev)
         model.train()
         total = 0.0
         for s in range(0, n, cfg.batch_size):
             idx = perm[s : s + cfg.batch_size]
-            batch = tuple(t[idx] for t in train)
+            batch = tuple(t[idx] for t in train) if isinstance(train, tuple) else train.batch(idx)
             opt.zero_grad(set_to_none=True)
             loss = loss_fn(batch[0], batch)
             loss.backward()

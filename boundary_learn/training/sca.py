@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -38,6 +39,7 @@ from boundary_learn.export.modelfile import write_model_file
 from boundary_learn.training.loop import LoopConfig, LoopState, pick_device, train_loop
 from boundary_learn.training.metrics import sca_classification_metrics, sca_report
 from boundary_learn.training.mlp import TanhMLP
+from boundary_learn.training.streaming import SCABatches, ShardedRows
 
 Form = Literal["classification", "distance"]
 
@@ -90,6 +92,9 @@ class SCATrainConfig:
             del d["overestimate_weight"]
         return d
 
+
+VAL_CHUNK = 65536  # rows per validation forward pass
+TEST_CHUNK = 100_000  # rows per test-set chunk
 
 HUBER_DELTA = 0.1  # of the normalised residual (Γ − d) / clip: 1 cm for a 10 cm clip
 
@@ -166,8 +171,14 @@ def train_sca(
     near_test: str | Path | None = None,
     near_band_m: float = 0.02,
     progress: Any = None,
+    stream: bool = True,
 ) -> dict[str, Any]:
     """Train on the dataset ``data``, export to ``out`` (.npz), return metrics.
+
+    ``stream`` (default): batches and the validation split are gathered from the dataset's
+    memory-mapped shards one batch at a time (:mod:`boundary_learn.training.streaming`), so memory
+    does not grow with the dataset; ``stream=False`` copies the split into whole tensors first
+    (the former path; same batches, bit-identical results on CPU).
 
     ``uniform_test`` / ``near_test``: independently generated self-collision datasets (other
     seeds) used for the reported metrics; rows of ``near_test`` with |distance| ≤ ``near_band_m``
@@ -179,38 +190,50 @@ def train_sca(
     ds = load_dataset(data)
     if ds.manifest["kind"] != "self_collision":
         raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset, SCA needs self_collision")
-    q = np.asarray(ds.q, dtype=np.float64)
-    col = np.asarray(ds.collided, dtype=bool)
-    dist = np.asarray(ds.min_distance, dtype=np.float64)
-    if cfg.form == "distance" and not np.all(np.isfinite(dist)):
+    rows = ShardedRows(ds, cfg.max_rows)
+    if cfg.form == "distance" and not all(
+        np.all(np.isfinite(c["min_distance"])) for c in rows.chunks(("min_distance",))
+    ):
         raise ConfigError(
             f"{data} has rows without distances; the distance form needs a dataset sampled with "
             "--distances (or the boundary strategy)"
         )
-    if cfg.max_rows is not None:
-        q, col, dist = q[: cfg.max_rows], col[: cfg.max_rows], dist[: cfg.max_rows]
+    n_rows = len(rows)
+    dof = int(rows.fields["q"]["shape"][0])
     robot = ds.manifest["robot"]
     lower, upper = np.asarray(robot["lower"]), np.asarray(robot["upper"])
-    n_val = max(1, int(len(q) * cfg.val_fraction))
+    n_val = max(1, int(n_rows * cfg.val_fraction))
     rng = np.random.default_rng(cfg.loop.seed)
-    perm = rng.permutation(len(q))
+    perm = rng.permutation(n_rows)
     vi, ti = perm[:n_val], perm[n_val:]
     dev = pick_device(cfg.loop.device)
     n_out = 2 if cfg.form == "classification" else 1
     torch.manual_seed(cfg.loop.seed)
     model = TanhMLP(
-        (q.shape[1], *cfg.hidden, n_out),
+        (dof, *cfg.hidden, n_out),
         in_center=0.5 * (lower + upper),
         in_scale=0.5 * (upper - lower),
         out_scale=cfg.distance_clip_m if cfg.form == "distance" else 1.0,
     ).to(dev)
-    qt = torch.tensor(q[ti], dtype=torch.float32, device=dev)
-    qv = torch.tensor(q[vi], dtype=torch.float32, device=dev)
-    ct = torch.tensor(col[ti], dtype=torch.long, device=dev)
-    cv = col[vi]
     clip = cfg.distance_clip_m
+    train: tuple[torch.Tensor, ...] | SCABatches
+    if stream:
+        train = SCABatches(rows, ti, cfg.form, clip, dev)
+        qv: torch.Tensor | None = None
+        cv = np.asarray(rows.gather(vi, ("collided",))["collided"], dtype=bool)  # (n_val,)
+    else:  # the whole split as tensors (the pre-streaming path; kept for comparison)
+        q = np.asarray(ds.q, dtype=np.float64)[:n_rows]
+        col = np.asarray(ds.collided, dtype=bool)[:n_rows]
+        qt = torch.tensor(q[ti], dtype=torch.float32, device=dev)
+        qv = torch.tensor(q[vi], dtype=torch.float32, device=dev)
+        cv = col[vi]
+        if cfg.form == "classification":
+            train = (qt, torch.tensor(col[ti], dtype=torch.long, device=dev))
+        else:
+            dist = np.asarray(ds.min_distance, dtype=np.float64)[:n_rows]
+            train = (qt, torch.tensor(np.clip(dist[ti], -clip, clip) / clip,
+                                      dtype=torch.float32, device=dev))
     if cfg.form == "classification":
-        train = (qt, ct)
         ce = torch.nn.CrossEntropyLoss()
 
         def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -220,8 +243,6 @@ def train_sca(
             o = m(x)
             return o[:, 0] - o[:, 1]
     else:
-        dt = torch.tensor(np.clip(dist[ti], -clip, clip) / clip, dtype=torch.float32, device=dev)
-        train = (qt, dt)
         w_over = cfg.overestimate_weight
 
         def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
@@ -230,8 +251,16 @@ def train_sca(
         def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
             return m(x)[:, 0]
 
+    def val_chunks() -> Iterator[torch.Tensor]:
+        if qv is not None:
+            yield from (qv[s : s + VAL_CHUNK] for s in range(0, len(qv), VAL_CHUNK))
+        else:
+            for c in rows.chunks(("q",), VAL_CHUNK, rows=vi):
+                yield torch.tensor(np.asarray(c["q"], dtype=np.float64), dtype=torch.float32,
+                                   device=dev)
+
     def val_metric(m: torch.nn.Module) -> dict[str, float]:
-        g = torch.cat([gamma_t(m, qv[s : s + 65536]) for s in range(0, len(qv), 65536)])
+        g = torch.cat([gamma_t(m, x) for x in val_chunks()])
         r = sca_classification_metrics(g.cpu().numpy().astype(np.float64), cv)
         # Early stopping on the validation error rate (FN weighted double: safety first).
         err = (r["false_negatives"] * 2 + r["false_positives"]) / max(len(cv), 1)
@@ -273,6 +302,7 @@ def train_sca(
             "stopped": state.stopped,
             "seconds_this_run": seconds,
             "device": str(dev),
+            "data_access": "streamed from memory-mapped shards" if stream else "in memory",
             "torch_version": torch.__version__,
         },
         "metrics": metrics,
@@ -288,15 +318,23 @@ def evaluate_sca_net(
 ) -> dict[str, Any]:
     """SCA metrics of an exported network on independent test datasets (exact labels)."""
     w = net.net if isinstance(net, SCAModel) else net
-    u = load_dataset(uniform_test)
-    nb = load_dataset(near_test)
-    d = np.asarray(nb.min_distance)
-    if not np.all(np.isfinite(d)):
-        raise ConfigError(f"{near_test} needs distances to select near-boundary rows")
-    sel = np.abs(d) <= near_band_m
-    gu = _gamma(w, np.asarray(u.q))
-    gn = _gamma(w, np.asarray(nb.q)[sel])
-    rep = sca_report(gu, np.asarray(u.collided), gn, np.asarray(nb.collided)[sel])
+    u = ShardedRows(load_dataset(uniform_test))
+    nb = ShardedRows(load_dataset(near_test))
+    # Streamed in chunks from the memory-mapped shards (no whole-column copies).
+    gu_l, cu_l, gn_l, cn_l = [], [], [], []
+    for c in u.chunks(("q", "collided"), TEST_CHUNK):
+        gu_l.append(_gamma(w, np.asarray(c["q"])))
+        cu_l.append(np.asarray(c["collided"], dtype=bool))
+    for c in nb.chunks(("q", "collided", "min_distance"), TEST_CHUNK):
+        d = np.asarray(c["min_distance"])
+        if not np.all(np.isfinite(d)):
+            raise ConfigError(f"{near_test} needs distances to select near-boundary rows")
+        sel = np.abs(d) <= near_band_m
+        gn_l.append(_gamma(w, np.asarray(c["q"])[sel]))
+        cn_l.append(np.asarray(c["collided"], dtype=bool)[sel])
+    gu, gn = np.concatenate([np.empty(0), *gu_l]), np.concatenate([np.empty(0), *gn_l])
+    rep = sca_report(gu, np.concatenate([np.empty(0, bool), *cu_l]), gn,
+                     np.concatenate([np.empty(0, bool), *cn_l]))
     rep["test_sets"] = {
         "uniform": {"path": str(uniform_test), "manifest_sha256": manifest_sha256(uniform_test),
                     "rows": len(gu)},
