@@ -73,6 +73,39 @@ reactions are workless along the surface: ``sca-jl`` settles on the boundary
 fallback). The velocity rows cap the speeds (max |q̇ᵢ|/v_maxᵢ 0.48 instead of ≈ 6), the rate box
 the torque rate (980 N·m/s instead of 10⁵), the acceleration rows the accelerations (0.90 of the
 datasheet instead of 60×).
+
+Settling in the randomized campaign (issue 11; seed 0, 48 episodes, λ = 20 N·s/m, DS capped at
+0.5 m/s, C1–C4 on). With 5-s episodes only 7/48 settled (‖q̇‖ < 0.05 rad/s over the last
+second). Measured causes, in order:
+
+* not a plant/model mismatch: the generated MJCF has no armature, joint damping or friction and
+  fixed fingers, and MuJoCo's gravity and mass matrix equal the Pinocchio model's to 1·10⁻⁴ N·m
+  and 5·10⁻⁶ kg·m² — nothing holds the arm off rest;
+* late arrival (44 of the 56 unsettled episodes among 0–64): the EE was still moving
+  (> 2 cm/s) in the last second. Targets start ≈ 1 m away and the EE averages 0.2–0.35 m/s,
+  much less while it slides along a sphere (C3), the manipulability floor (C4) or with a joint
+  held at its limit (C1): there only the tangential part of the saturated 10-N DS force pulls.
+  The Gauss reactions are along ∇h (workless on the surface), so this is a slow constrained
+  descent of P, not a limit cycle;
+* the other 12 had arrived, their nullspace motion not yet damped (Hᵢᵢ/d_N ≈ 1 s at the
+  shoulder).
+
+Controller changes tried and not kept (6 unsettled episodes, 8 11 13 19 26 50): d_N = 0
+(5 s: closer to x* but final speeds up to 1.7 rad/s, none at rest); the dynamically consistent
+nullspace damping k_N = 10 s⁻¹ with d_N = 0 (rerun for 12 s: 3 of 6 at rest, as with the
+defaults — earlier in two, later in one, more acceleration steps in one; the creep along an
+active constraint is not motion in the task's dynamically consistent nullspace). The fix is
+the campaign's episode length: 10 s, pushes still over by 2.5 s (the same episodes), 36/48
+settled (behind a sphere 16/17, workspace 15/17, inside the body 5/14), every other count
+unchanged (0 collisions, penetrations, position/velocity/torque-rate violations; the same 10
+fallback steps). 10 of the 12 still unsettled sit on the C4 floor (h_SA < 10⁻³ over the whole
+last second, ≈ −4·10⁻⁵ in most) creeping at 0.06–0.52 rad/s; 8 of them have a target inside
+the base column: the arm folds until MI = ε_SA, then slides along that level set towards the
+constrained minimum of P, which takes longer than 10 s (open). The acceleration reflex steps are
+unchanged (178 steps in 29 episodes, none in the push-free tail); 137 of them fall within 10 ms
+after a push starts or ends (a 5–30 N step on the EE accelerates the wrist before any torque
+inside the 1-N·m/ms rate box can answer), the rest in inspected episodes while braking for a
+sphere (C3 is weighted above the acceleration rows on purpose).
 """
 
 from __future__ import annotations
