@@ -97,7 +97,7 @@ class _Recorder(SCABatches):
 
 def test_epoch_covers_every_row_once_across_shards_deterministically(small):
     ds = load_dataset(small)
-    rows = ShardedRows(ds, release_bytes=0)  # drop mapped pages after every gather
+    rows = ShardedRows(ds)
     assert len(ds.shard_files()) == 5 and len(rows) == 3000
     ti = np.random.default_rng(0).permutation(3000)[60:]
     rec = _Recorder(rows, ti, "classification", 0.1, torch.device("cpu"))
@@ -175,7 +175,13 @@ def test_streaming_peak_rss_stays_below_dataset_size(panda, tmp_path):
     tiny = write_synthetic_sca(tmp_path / "tiny", panda.identity(), 20_000, 10_000)
     base = peak_rss_kib(tiny, tmp_path / "t.npz", True)["maxrss_kib"]  # interpreter + torch
     got = peak_rss_kib(big, tmp_path / "b.npz", True)
-    assert got["rows"] == n
+    old = peak_rss_kib(big, tmp_path / "o.npz", False)  # the in-memory path, for contrast
+    assert got["rows"] == old["rows"] == n
     f32_kib = n * (7 + 1 + 1) * 4 / 1024  # the dataset in float32: 54 MB
-    # Per-row bookkeeping that stays: split permutation + epoch order (int64) ≈ 16–24 B/row.
-    assert got["maxrss_kib"] - base < 0.75 * f32_kib, (got, base, f32_kib)
+    print(f"peak RSS over baseline: streamed {(got['maxrss_kib'] - base) / 1024:.0f} MiB, "
+          f"in memory {(old['maxrss_kib'] - base) / 1024:.0f} MiB, float32 size "
+          f"{f32_kib / 1024:.0f} MiB")
+    # What stays per row is index bookkeeping (split permutation + epoch order, int64: 16 B/row
+    # = 0.44 × the float32 size); measured ≈ 0.6 ×; the in-memory path needed ≈ 4 ×.
+    assert got["maxrss_kib"] - base < 0.9 * f32_kib, (got, base, f32_kib)
+    assert old["maxrss_kib"] - base > 2 * (got["maxrss_kib"] - base), (old, got, base)

@@ -3,10 +3,12 @@
 :class:`ShardedRows` maps every shard file of a dataset read-only (its own ``mmap``) and gathers
 arbitrary global rows — a batch of a random permutation that spans all shards — into small numpy
 arrays, one batch at a time. Pages of a file mapping that the process has touched count towards
-its resident set (RSS) until they are unmapped, so after gathering about ``release_bytes`` worth of
-pages the mappings are told to drop them (``madvise(MADV_DONTNEED)``; the data stays in the
-kernel's page cache, a later access re-faults it cheaply). Peak RSS therefore stays bounded by
-the batch size and that budget, not by the dataset's size.
+its resident set (RSS) until they are unmapped, and one fault maps far more than the 4 KiB page
+it needs (the kernel's fault-around and large page-cache folios: measured, one batch of 4096
+random rows of a 5 M-row set mapped the whole 310 MB file). So right after gathering a batch's
+rows from a shard, that shard's mapping is told to drop its pages (``madvise(MADV_DONTNEED)``;
+the data stays in the kernel's page cache, the next access re-faults it cheaply). Peak RSS from
+the data is therefore bounded by one shard's file, not by the dataset's size.
 
 :class:`SCABatches` is the training loop's batch source for the SCA trainer: it turns a tensor of
 positions in the training split into the same float32/long tensors the in-memory path made by
@@ -23,8 +25,6 @@ import numpy as np
 import torch
 
 from boundary_learn.dataset.store import Dataset
-
-PAGE = mmap.PAGESIZE
 
 
 def _map_npy(path: Path) -> tuple[mmap.mmap, np.ndarray]:
@@ -53,12 +53,11 @@ class ShardedRows:
     Args:
         ds: an opened dataset (:func:`~boundary_learn.dataset.load_dataset`).
         n_rows: use only the first ``n_rows`` rows (None: all).
-        release_bytes: after gathering rows that may have touched this many bytes of pages,
-            drop the mapped pages from the resident set (0: after every gather).
+        release: drop a shard's mapped pages from the resident set right after each gather
+            from it (default; False keeps them mapped, as a plain ``np.load(mmap_mode="r")``).
     """
 
-    def __init__(self, ds: Dataset, n_rows: int | None = None,
-                 release_bytes: int = 64 << 20) -> None:
+    def __init__(self, ds: Dataset, n_rows: int | None = None, release: bool = True) -> None:
         self._maps: list[mmap.mmap] = []
         self._arrays: list[np.ndarray] = []
         rows = []
@@ -72,27 +71,18 @@ class ShardedRows:
         self.offsets = np.concatenate([[0], np.cumsum(rows, dtype=np.int64)])
         total = int(self.offsets[-1])
         self.n = total if n_rows is None else min(int(n_rows), total)
-        self.release_bytes = int(release_bytes)
-        self._touched = 0
+        self.release_pages = bool(release) and hasattr(mmap, "MADV_DONTNEED")
         self.releases = 0
         self.fields = {f["name"]: f for f in ds.manifest["fields"]}
 
     def __len__(self) -> int:
         return self.n
 
-    def release(self) -> None:
-        """Drop the pages touched so far from this process's resident set (data stays cached)."""
-        if hasattr(mmap, "MADV_DONTNEED"):
-            for mm in self._maps:
-                if len(mm) > 1:
-                    mm.madvise(mmap.MADV_DONTNEED)
-        self._touched = 0
-        self.releases += 1
-
-    def _account(self, nbytes: int) -> None:
-        self._touched += nbytes
-        if self._touched >= self.release_bytes:
-            self.release()
+    def _release(self, k: int) -> None:
+        """Drop shard ``k``'s mapped pages from this process's resident set (data stays cached)."""
+        if self.release_pages and len(self._maps[k]) > 1:
+            self._maps[k].madvise(mmap.MADV_DONTNEED)
+            self.releases += 1
 
     def gather(self, idx: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarray]:
         """Rows ``idx`` (global row numbers < ``len(self)``, any order, repeats allowed) of the
@@ -113,9 +103,7 @@ class ShardedRows:
             local = sidx[a:b] - self.offsets[k]
             for n in names:
                 out[n][order[a:b]] = arr[n][local]
-        # Each row touches at most ceil(itemsize / PAGE) + 1 pages.
-        item = self._arrays[0].dtype.itemsize if self._arrays else 0
-        self._account(len(idx) * PAGE * (-(-item // PAGE) + 1))
+            self._release(k)
         return out
 
     def chunks(self, names: Sequence[str], chunk: int = 65536,
