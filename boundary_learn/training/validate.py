@@ -75,9 +75,18 @@ def open_training_data(data: Path, kind: str) -> Dataset:
 
 
 def check_sca_classes(ds: Dataset, max_rows: int | None, form: str) -> None:
-    """Refuse a self-collision dataset whose (first ``max_rows``) rows are all of one class."""
-    col = np.asarray(ds.collided)[:max_rows]
-    n, c = len(col), int(col.sum())
+    """Refuse a self-collision dataset whose (first ``max_rows``) rows are all of one class.
+
+    Reads the columns in chunks from the memory-mapped shards (nothing dataset-sized stays)."""
+    from boundary_learn.training.streaming import ShardedRows
+
+    rows = ShardedRows(ds, max_rows)
+    n, c, finite = len(rows), 0, True
+    names = ("collided", "min_distance") if form == "distance" else ("collided",)
+    for ch in rows.chunks(names, 1 << 20):
+        c += int(np.count_nonzero(ch["collided"]))
+        if form == "distance":
+            finite = finite and bool(np.all(np.isfinite(ch["min_distance"])))
     if form == "classification" and (c == 0 or c == n):
         which = "collided" if c == n else "free"
         hint = (
@@ -90,8 +99,7 @@ def check_sca_classes(ds: Dataset, max_rows: int | None, form: str) -> None:
             f"classifier cannot learn a boundary from one class; {hint}"
         )
     if form == "distance":
-        d = np.asarray(ds.min_distance)[:max_rows]
-        if not np.all(np.isfinite(d)):
+        if not finite:
             raise ConfigError(
                 f"--data {ds.path} has rows without distances; the distance form needs a dataset "
                 "sampled with --distances (or the boundary strategy)"
@@ -146,10 +154,16 @@ def check_sca_test_sets(
         check_test_set(uniform_test, option="--uniform-test", kind="self_collision", train=train)
         nt = check_test_set(near_test, option="--near-test", kind="self_collision",
                             train=train, need_distances=True)
-        d = np.asarray(nt.min_distance)
-        if not np.all(np.isfinite(d)):
+        from boundary_learn.training.streaming import ShardedRows
+
+        finite, near = True, False
+        for ch in ShardedRows(nt).chunks(("min_distance",), 1 << 20):
+            d = ch["min_distance"]
+            finite = finite and bool(np.all(np.isfinite(d)))
+            near = near or bool(np.any(np.abs(d) <= near_band_m))
+        if not finite:
             raise ConfigError(f"--near-test {near_test} has rows without distances")
-        if not np.any(np.abs(d) <= near_band_m):
+        if not near:
             raise ConfigError(
                 f"--near-test {near_test} has no rows within {near_band_m} m of the boundary; "
                 "the near-boundary metrics would be empty (sample it with --strategy boundary)"
