@@ -7,6 +7,7 @@ monkeypatching ``torch.cuda.is_available`` (nothing is run on CUDA).
 from __future__ import annotations
 
 import json
+import mmap
 import subprocess
 import sys
 import textwrap
@@ -181,7 +182,34 @@ def test_streaming_peak_rss_stays_below_dataset_size(panda, tmp_path):
     print(f"peak RSS over baseline: streamed {(got['maxrss_kib'] - base) / 1024:.0f} MiB, "
           f"in memory {(old['maxrss_kib'] - base) / 1024:.0f} MiB, float32 size "
           f"{f32_kib / 1024:.0f} MiB")
-    # What stays per row is index bookkeeping (split permutation + epoch order, int64: 16 B/row
-    # = 0.44 × the float32 size); measured ≈ 0.6 ×; the in-memory path needed ≈ 4 ×.
-    assert got["maxrss_kib"] - base < 0.9 * f32_kib, (got, base, f32_kib)
-    assert old["maxrss_kib"] - base > 2 * (got["maxrss_kib"] - base), (old, got, base)
+    # What grows with the rows is index bookkeeping (split permutation + epoch order, int64:
+    # 16 B/row = 0.44 × the float32 size) and, fixed, the 65 536-row validation forward pass
+    # (≈ 50 MB). Measured: 5 M rows +130 MB over the small run (0.79 × their float32 size), 1.5 M
+    # rows no measurable excess; the in-memory path +217 MB at 1.5 M rows.
+    bound = 0.5 * f32_kib + 64 * 1024
+    assert got["maxrss_kib"] - base < bound, (got, base, f32_kib)
+    assert old["maxrss_kib"] - base > bound, (old, base)  # the bound tells the two paths apart
+
+
+def _rss_file_kib() -> int:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("RssFile:"):
+            return int(line.split()[1])
+    raise AssertionError("no RssFile")
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").is_file() or not hasattr(mmap, "MADV_DONTNEED"),
+                    reason="needs Linux /proc and madvise")
+def test_gathered_pages_leave_the_resident_set(panda, tmp_path):
+    """Random rows of a 300 k-row (19.5 MB) set: kept mappings grow the resident set by most of
+    the file, released ones by at most about one 30 k-row (2 MB) shard."""
+    ds = load_dataset(write_synthetic_sca(tmp_path / "r", panda.identity(), 300_000, 30_000))
+    idx = np.random.default_rng(1).permutation(300_000)[:4096]
+    grew = {}
+    for release in (True, False):
+        rows = ShardedRows(ds, release=release)
+        before = _rss_file_kib()
+        rows.gather(idx, ("q", "collided"))
+        grew[release] = _rss_file_kib() - before
+    assert grew[False] > 8 * 1024, grew
+    assert grew[True] < 4 * 1024, grew
