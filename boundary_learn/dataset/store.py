@@ -294,6 +294,11 @@ class Dataset:
         """
         return [(self.path / s["file"], int(s["rows"])) for s in self.manifest["shards"]]
 
+    def shard_arrays(self) -> list[np.ndarray]:
+        """The opened shards, in row order: read-only structured ``np.memmap`` arrays (one per
+        shard file; nothing is read until rows are indexed)."""
+        return list(self._shards)
+
     @property
     def link_names(self) -> list[str]:
         return list(self.manifest.get("link_names", []))

@@ -1,6 +1,6 @@
 """Training rows streamed from a dataset's memory-mapped shards (no whole-column copies).
 
-:class:`ShardedRows` maps every shard file of a dataset read-only (its own ``mmap``) and gathers
+:class:`ShardedRows` reads a dataset's memory-mapped shard files (read-only) and gathers
 arbitrary global rows — a batch of a random permutation that spans all shards — into small numpy
 arrays, one batch at a time. Pages of a file mapping that the process has touched count towards
 its resident set (RSS) until they are unmapped, and one fault maps far more than the 4 KiB page
@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import mmap
 from collections.abc import Iterator, Sequence
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -27,28 +26,17 @@ import torch
 from boundary_learn.dataset.store import Dataset
 
 
-def _map_npy(path: Path) -> tuple[mmap.mmap, np.ndarray]:
-    """Read-only mapping of a ``.npy`` file and the structured array view into it."""
-    with open(path, "rb") as f:
-        version = np.lib.format.read_magic(f)
-        if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
-        elif version == (2, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
-        else:
-            raise ValueError(f"{path}: unsupported .npy format version {version}")
-        offset = f.tell()
-        if fortran or len(shape) != 1:
-            raise ValueError(f"{path}: expected a 1-D structured array")
-        if shape[0] == 0:
-            return mmap.mmap(-1, 1), np.empty(0, dtype=dtype)
-        mm = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-    arr = np.frombuffer(mm, dtype=dtype, count=int(shape[0]), offset=offset)
-    return mm, arr
+def _mapping(arr: np.ndarray) -> mmap.mmap | None:
+    """The ``mmap`` behind a shard opened with ``np.load(mmap_mode="r")`` (None if not mapped)."""
+    while arr is not None and not isinstance(arr, np.memmap):
+        arr = arr.base  # type: ignore[assignment]
+    mm = getattr(arr, "_mmap", None)
+    return mm if isinstance(mm, mmap.mmap) else None
 
 
 class ShardedRows:
-    """Random row access across the shards of a dataset, through read-only memory maps.
+    """Random row access across the shards of a dataset, through its read-only memory maps
+    (the ones :func:`~boundary_learn.dataset.load_dataset` opened: no further file handles).
 
     Args:
         ds: an opened dataset (:func:`~boundary_learn.dataset.load_dataset`).
@@ -58,16 +46,9 @@ class ShardedRows:
     """
 
     def __init__(self, ds: Dataset, n_rows: int | None = None, release: bool = True) -> None:
-        self._maps: list[mmap.mmap] = []
-        self._arrays: list[np.ndarray] = []
-        rows = []
-        for path, r in ds.shard_files():
-            mm, arr = _map_npy(path)
-            if len(arr) != r:
-                raise ValueError(f"{path}: {len(arr)} rows, the manifest says {r}")
-            self._maps.append(mm)
-            self._arrays.append(arr)
-            rows.append(r)
+        self._arrays = ds.shard_arrays()
+        self._maps = [_mapping(a) for a in self._arrays]
+        rows = [len(a) for a in self._arrays]
         self.offsets = np.concatenate([[0], np.cumsum(rows, dtype=np.int64)])
         total = int(self.offsets[-1])
         self.n = total if n_rows is None else min(int(n_rows), total)
@@ -80,8 +61,9 @@ class ShardedRows:
 
     def _release(self, k: int) -> None:
         """Drop shard ``k``'s mapped pages from this process's resident set (data stays cached)."""
-        if self.release_pages and len(self._maps[k]) > 1:
-            self._maps[k].madvise(mmap.MADV_DONTNEED)
+        mm = self._maps[k]
+        if self.release_pages and mm is not None:
+            mm.madvise(mmap.MADV_DONTNEED)
             self.releases += 1
 
     def gather(self, idx: np.ndarray, names: Sequence[str]) -> dict[str, np.ndarray]:
