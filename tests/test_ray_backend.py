@@ -353,3 +353,41 @@ def test_bench_sampling_ray_json() -> None:
     assert d["ray_startup_seconds"] == 0.0  # this module's Ray was already running
     r = run_cli("bench", "sampling", "--backends-only")
     assert_one_line_error(r, "--backends-only|--backend ray")
+
+
+# ------------------------------------------------------------------ certification labelling
+def test_certify_labels_on_ray_equal_local(panda: RobotModel) -> None:
+    """Issue 14: the labelling of certification runs on Ray with the same labels."""
+    from boundary_learn.certify import ExactLabeler
+
+    q = panda.sample_uniform(np.random.default_rng(3), 900)
+    local = ExactLabeler(panda, workers=1, chunk=200)(q)
+    remote_lab = ExactLabeler(panda, workers=2, chunk=200, backend="ray")
+    remote = remote_lab(q)
+    remote_lab.close()
+    assert ray.is_initialized()  # the module's Ray was reused, not shut down
+    np.testing.assert_array_equal(remote.collided, local.collided)
+    np.testing.assert_array_equal(remote.distance, local.distance)
+    assert local.collided.any() and not local.collided.all()
+
+
+def test_certify_cli_backend_ray_same_result(tmp_path: Path) -> None:
+    model = Path(__file__).resolve().parents[1] / "models" / "panda_sca_paper_arch.npz"
+    args = ["certify", str(model), "--n", "300", "--n-search", "300", "--n-uniform", "5000",
+            "--n-near", "0", "--seed", "5", "--json"]
+    a = run_cli(*args)
+    b = run_cli(*args, "--backend", "ray", "--workers", "2")
+    assert a.exit_code == 0 and b.exit_code == 0, (a.output, b.output)
+    da, db = json.loads(a.stdout), json.loads(b.stdout)
+    assert db["config"]["labelling_backend"] == "ray"
+    def timeless(d: Any) -> Any:
+        if isinstance(d, dict):
+            return {k: timeless(v) for k, v in d.items() if k != "seconds"}
+        if isinstance(d, list):
+            return [timeless(v) for v in d]
+        return d
+
+    for key in ("margin", "level_set", "accuracy", "search"):
+        assert timeless(da[key]) == timeless(db[key]), key
+    bad = run_cli("certify", str(model), "--ray-address", "auto")
+    assert_one_line_error(bad, "needs --backend ray")

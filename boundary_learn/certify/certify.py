@@ -283,6 +283,8 @@ def certify(
     n_near: int = 20_000,
     near_band_m: float = 0.02,
     workers: int = 1,
+    backend: str = "local",
+    ray_address: str | None = None,
     tol: float = 1e-6,
     spread: bool = True,
     max_expand: int = 12,
@@ -307,6 +309,9 @@ def certify(
         chunk: points per sampling/labelling chunk; n_uniform, n_near: sizes of the independent
             uniform and near-boundary (|d| ≤ ``near_band_m`` m) test sets (0 skips them).
         workers: labelling processes (robot labels only).
+        backend, ray_address: where robot labels are computed: ``"local"`` (process pool) or
+            ``"ray"`` (Ray tasks on the cluster at ``ray_address``, or a private local Ray);
+            the labels, and so the certification, are the same.
         tol: |Γ − L| tolerance of level-set points (model units).
         progress: optional ``progress(stage, done, total)`` callback.
     """
@@ -322,7 +327,8 @@ def certify(
         raise ConfigError("other levels must be finite numbers")
     lo = np.asarray(evaluator.lower if lower is None else lower, dtype=np.float64)
     hi = np.asarray(evaluator.upper if upper is None else upper, dtype=np.float64)
-    labeler = as_labeler(robot_or_labeler, workers=workers)
+    labeler = as_labeler(robot_or_labeler, workers=workers, backend=backend,
+                         address=ray_address)
     kw = {"spread": spread, "tol": tol, "max_iter": 30}
     run = _Run(evaluator, labeler, lo, hi, seed, min(chunk, n), kw, progress)
     old_margin = getattr(evaluator, "metrics", {}).get("zero_fnr_margin")
@@ -372,9 +378,12 @@ def certify(
                  "arrays_sha256": model_digest(meta)}
         if getattr(evaluator, "path", None) is not None:
             model["file"] = Path(evaluator.path).name
+    if labeler is not robot_or_labeler and hasattr(labeler, "close"):
+        labeler.close()  # a Ray session this call opened (an exception leaves it to atexit)
     config = {"level": lev0, "n": n, "seed": seed, "n_search": n_search or min(n, 20_000),
               "resolution": resolution, "chunk": run.chunk, "tol": tol, "spread": spread,
               "n_uniform": n_uniform, "n_near": n_near, "near_band_m": near_band_m,
+              "labelling_backend": backend,
               "labels": {"collided": "mesh BVH (python-fcl)",
                          "distance": "convex hulls, signed (m)"},
               "confidence_bound": "one-sided 95 % Clopper–Pearson"}

@@ -8,6 +8,8 @@ optionally with a cheaper ``labeler.collided(q)``.
 
 from __future__ import annotations
 
+import atexit
+import contextlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,35 +63,62 @@ class ExactLabeler:
 
     Args:
         robot: a :class:`~boundary_learn.robot.RobotModel`.
-        workers: processes for large batches (via :mod:`boundary_learn.sampling.parallel`).
+        workers: processes for large batches (local backend), or the local Ray's CPUs.
         chunk: configurations per worker job.
+        backend: ``"local"`` (process pool) or ``"ray"`` (Ray tasks, via
+            :func:`boundary_learn.sampling.backends.map_shards`; the labels are the same).
+        address: Ray cluster address (``None``: a private local Ray with ``workers`` CPUs).
     """
 
-    def __init__(self, robot: Any, *, workers: int = 1, chunk: int = 2000) -> None:
+    def __init__(self, robot: Any, *, workers: int = 1, chunk: int = 2000,
+                 backend: str = "local", address: str | None = None) -> None:
+        from boundary_learn.sampling.backends import validate_backend
         from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
         self.robot = robot
         self.workers = max(1, int(workers))
         self.chunk = max(1, int(chunk))
+        self.backend = validate_backend(backend, address)
+        self.address = address
+        self._ray: contextlib.ExitStack | None = None
         self._mesh = SelfCollisionLabeler(robot, "mesh")
         self._convex = SelfCollisionLabeler(robot, "convex")
 
     def _parallel(self, q: np.ndarray, distance: bool) -> dict[str, np.ndarray] | None:
-        if self.workers <= 1 or len(q) < 2 * self.chunk:
+        remote = self.backend == "ray"
+        if (self.workers <= 1 and not remote) or len(q) < 2 * self.chunk:
             return None
-        from boundary_learn.sampling.parallel import run_shards
+        from boundary_learn.sampling.backends import map_shards
 
+        if remote and self._ray is None:
+            self._connect_ray()
         n_jobs = -(-len(q) // self.chunk)
         parts: dict[int, dict[str, np.ndarray]] = {}
-        for i, res in run_shards(
+        for i, res in map_shards(
             _worker_job, list(range(n_jobs)), init=_worker_init,
             init_args=(self.robot.spec, dict(self.robot.disabled_pairs), q, self.chunk,
                        distance),
-            workers=self.workers,
+            workers=self.workers, backend=self.backend, address=self.address,
         ):
             parts[i] = res
         keys = parts[0].keys()
         return {k: np.concatenate([parts[i][k] for i in range(n_jobs)]) for k in keys}
+
+    def _connect_ray(self) -> None:
+        """Connect once (Ray's start-up takes seconds): the session stays open until
+        :meth:`close` or interpreter exit, so every labelling batch reuses it."""
+        from boundary_learn.sampling.backends import ray_session
+
+        stack = contextlib.ExitStack()
+        stack.enter_context(ray_session(self.workers, self.address))
+        self._ray = stack
+        atexit.register(self.close)
+
+    def close(self) -> None:
+        """Leave the Ray session this labeler opened (a private local Ray is shut down)."""
+        if self._ray is not None:
+            stack, self._ray = self._ray, None
+            stack.close()
 
     def collided(self, q: np.ndarray) -> np.ndarray:
         """(B,) bool mesh-BVH collision labels."""
@@ -137,21 +166,28 @@ class _CallableLabeler:
         return self(q).collided
 
 
-def as_labeler(robot_or_labeler: Any, *, workers: int = 1) -> Any:
-    """Labeler (``__call__(q) -> ExactLabels``, ``collided(q)``) from a robot or a callable."""
+def as_labeler(robot_or_labeler: Any, *, workers: int = 1, backend: str = "local",
+               address: str | None = None) -> Any:
+    """Labeler (``__call__(q) -> ExactLabels``, ``collided(q)``) from a robot or a callable
+    (``backend``/``address``: where a robot's large batches are labelled, see
+    :class:`ExactLabeler`)."""
     if isinstance(robot_or_labeler, (ExactLabeler, _CallableLabeler)):
         return robot_or_labeler
     if hasattr(robot_or_labeler, "urdf_sha256") and hasattr(robot_or_labeler, "geometry"):
-        return ExactLabeler(robot_or_labeler, workers=workers)
+        return ExactLabeler(robot_or_labeler, workers=workers, backend=backend,
+                            address=address)
     if callable(robot_or_labeler):
         return _CallableLabeler(robot_or_labeler)
     raise TypeError(f"expected a RobotModel or a labeler callable, got {type(robot_or_labeler)}")
 
 
-def label_exact(robot_or_labeler: Any, q: np.ndarray, *, workers: int = 1) -> ExactLabels:
+def label_exact(robot_or_labeler: Any, q: np.ndarray, *, workers: int = 1,
+                backend: str = "local", address: str | None = None) -> ExactLabels:
     """Exact labels of ``q`` (B, n) rad: mesh-BVH ``collided`` and convex signed ``distance`` (m).
 
     ``robot_or_labeler``: a RobotModel (labelled with python-fcl, ``workers`` processes for large
-    batches) or a callable ``q -> ExactLabels | (collided, distance)``.
+    batches, or Ray tasks with ``backend="ray"``) or a callable
+    ``q -> ExactLabels | (collided, distance)``.
     """
-    return as_labeler(robot_or_labeler, workers=workers)(np.atleast_2d(q))
+    return as_labeler(robot_or_labeler, workers=workers, backend=backend,
+                      address=address)(np.atleast_2d(q))

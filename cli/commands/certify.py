@@ -10,6 +10,7 @@ import typer
 
 from boundary_learn.errors import ConfigError
 from boundary_learn_cli._common import RobotOpt, console, err_console, guard, print_json
+from boundary_learn_cli.commands.sample import BackendOpt, RayAddressOpt, resolve_backend
 
 
 def _cm(x: float | None) -> str:
@@ -38,6 +39,8 @@ def certify(
         bool, typer.Option("--no-search", help="Do not search the certified margin ε*.")
     ] = False,
     workers: Annotated[int, typer.Option("--workers", help="Labelling processes.")] = 1,
+    backend: BackendOpt = "local",
+    ray_address: RayAddressOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     write: Annotated[
         bool, typer.Option("--write", help="Store the result in the model file's metadata.")
@@ -62,6 +65,7 @@ def certify(
         raise ConfigError("--n-uniform and --n-near must be >= 0")
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    backend, workers = resolve_backend(backend, ray_address, workers)
     rob = load_robot(robot)
     ev = load_model(model, robot=rob)
     if getattr(ev, "kind", "") != "sca":
@@ -84,7 +88,8 @@ def certify(
 
         cert = run_certify(ev, rob, level=level, n=n, seed=seed, n_search=n_search,
                            search=not no_search, n_uniform=n_uniform, n_near=n_near,
-                           workers=workers, progress=progress)
+                           workers=workers, backend=backend, ray_address=ray_address,
+                           progress=progress)
     if write:
         write_certification(model, cert)
     d = cert.to_dict()
