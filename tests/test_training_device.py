@@ -158,7 +158,11 @@ RSS_SCRIPT = textwrap.dedent("""
     data, out, stream = sys.argv[1], sys.argv[2], sys.argv[3] == "1"
     cfg = SCATrainConfig(hidden=(16,), loop=LoopConfig(epochs=1, batch_size=8192, device="cpu"))
     r = train_sca(data, out, cfg, stream=stream)
-    print(json.dumps({"maxrss_kib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,
+    # VmHWM, not ru_maxrss: Linux carries the parent's ru_maxrss over fork + exec, so a child
+    # of a big pytest process would report the parent's peak; VmHWM belongs to this image.
+    hwm = [ln for ln in open("/proc/self/status") if ln.startswith("VmHWM:")]
+    kib = int(hwm[0].split()[1]) if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"maxrss_kib": kib,
                       "rows": r["training"]["train_rows"] + r["training"]["val_rows"]}))
 """)
 
