@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import inspect
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -95,6 +95,28 @@ def ecbf_rows(
     M = grad @ state.mass_inverse
     rhs = k1 * h + k2 * hdot + curvature - M @ state.bias
     return -M, rhs, hdot
+
+
+def symmetric_joint_rows(
+    limit: np.ndarray | Sequence[float], margin: float, joint_names: Sequence[str] | None,
+    what: str, suffix: str,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[str, ...]]:
+    """The ±eⱼ rows of a per-joint symmetric bound |zⱼ| ≤ margin·limitⱼ (z = q̇ or q̈).
+
+    Returns (limit (n,) validated copy, gradients (2n, n) = [−I; I], bounds (2n,) with ``inf``
+    limits replaced by 1e6) and the row names ``"<joint>:+<suffix>"``, ``"<joint>:-<suffix>"``.
+    ``what`` names the quantity in the error for a bad ``limit`` or ``margin``.
+    """
+    lim = np.asarray(limit, dtype=np.float64).copy()
+    if lim.ndim != 1 or np.any(~(lim > 0)):
+        raise ValueError(f"{what} must be an (n,) vector of positive limits, got {limit}")
+    if not 0.0 < margin <= 1.0:
+        raise ValueError(f"margin must be in (0, 1], got {margin}")
+    n = lim.shape[0]
+    bound = np.where(np.isfinite(lim), margin * lim, 1e6)
+    names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
+    rows = tuple(f"{j}:+{suffix}" for j in names) + tuple(f"{j}:-{suffix}" for j in names)
+    return lim, np.vstack((-np.eye(n), np.eye(n))), np.concatenate((bound, bound)), rows
 
 
 class Barrier(ABC):

@@ -21,7 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.constraints.base import Barrier, BarrierValue, symmetric_joint_rows
 from boundary_learn.control.state import RobotState
 
 __all__ = ["JointAccelerationLimit"]
@@ -49,19 +49,9 @@ class JointAccelerationLimit(Barrier):
         name: str = "joint_acceleration",
     ) -> None:
         super().__init__(name, 1.0, 0.0, soft=True, slack_weight=slack_weight)
-        a = np.asarray(a_max, dtype=np.float64).copy()
-        if a.ndim != 1 or np.any(~(a > 0)):
-            raise ValueError(f"a_max must be an (n,) vector of positive limits, got {a_max}")
-        if not 0.0 < margin <= 1.0:
-            raise ValueError(f"margin must be in (0, 1], got {margin}")
-        self.a_max = a
-        n = a.shape[0]
-        bound = np.where(np.isfinite(a), margin * a, 1e6)
-        names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
-        self._rows = tuple(f"{j}:+a" for j in names) + tuple(f"{j}:-a" for j in names)
-        self._grad = np.vstack((-np.eye(n), np.eye(n)))
-        self._h = np.concatenate((bound, bound))
-        self._zeros = np.zeros(2 * n)
+        self.a_max, self._grad, self._h, self._rows = symmetric_joint_rows(
+            a_max, margin, joint_names, "a_max", "a")
+        self._zeros = np.zeros(self._h.shape[0])
 
     @property
     def row_names(self) -> tuple[str, ...]:

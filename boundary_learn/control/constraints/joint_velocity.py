@@ -27,7 +27,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.constraints.base import Barrier, BarrierValue, symmetric_joint_rows
 from boundary_learn.control.state import RobotState
 
 __all__ = ["JointVelocityBarrier"]
@@ -60,21 +60,11 @@ class JointVelocityBarrier(Barrier):
         name: str = "joint_velocity",
     ) -> None:
         super().__init__(name, k, 0.0, soft=False, relax_weight=relax_weight)
-        v = np.asarray(v_max, dtype=np.float64).copy()
-        if v.ndim != 1 or np.any(~(v > 0)):
-            raise ValueError(f"v_max must be an (n,) vector of positive limits, got {v_max}")
-        if not 0.0 < margin <= 1.0:
-            raise ValueError(f"margin must be in (0, 1], got {margin}")
-        self.v_max = v
+        self.v_max, self._grad, self._bound, self._rows = symmetric_joint_rows(
+            v_max, margin, joint_names, "v_max", "v")
         self.margin = float(margin)
         self.k = float(k)
-        n = v.shape[0]
-        bound = np.where(np.isfinite(v), margin * v, 1e6)
-        names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
-        self._rows = tuple(f"{j}:+v" for j in names) + tuple(f"{j}:-v" for j in names)
-        self._grad = np.vstack((-np.eye(n), np.eye(n)))
-        self._bound = np.concatenate((bound, bound))
-        self._zeros = np.zeros(2 * n)
+        self._zeros = np.zeros(self._bound.shape[0])
 
     @property
     def row_names(self) -> tuple[str, ...]:
