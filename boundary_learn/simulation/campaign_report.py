@@ -14,6 +14,8 @@ from typing import Any
 
 import numpy as np
 
+from boundary_learn.simulation.report import _fmt
+
 __all__ = ["TARGETS", "campaign_markdown", "campaign_section", "compare_markdown",
            "plot_campaign"]
 
@@ -87,12 +89,6 @@ def plot_campaign(campaign: dict[str, Any], out_png: str | Path) -> Path:
     return p
 
 
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    return str(v)
 
 
 def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,

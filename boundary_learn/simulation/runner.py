@@ -392,14 +392,14 @@ def simulate(
         "x_star_m": list(scenario.x_star),
         "final_position_m": x.tolist(),
         "final_position_error_m": float(np.linalg.norm(x - np.asarray(scenario.x_star))),
-        "true_min_self_distance_m": float(sd.min()),
+        "true_min_self_distance_m": float(sd_all.min()),  # minima over every 1-ms step
         "true_self_collision_steps": int((sd_all < 0).sum()),
         "true_sphere_penetration_steps": int((clear_all.reshape(steps + 1, -1) < 0).any(axis=1)
                                              .sum()) if scenario.obstacles else 0,
         "true_min_obstacle_clearance_m": None,
         "true_min_obstacle_centre_distance_m": None,
         "true_min_obstacle_clearance_per_link_m": {},
-        "min_joint_limit_margin_rad": float(jm.min()),
+        "min_joint_limit_margin_rad": float(jm_all.min()),
         "joint_limit_violations": int((jm_all < 0).any(axis=1).sum()),
         "min_manipulability": float(min_mi),
         "final_manipulability": float(log["mi"][-1]),
@@ -428,10 +428,10 @@ def simulate(
     }
     if scenario.obstacles:
         log["obstacle_clearance"] = clear.min(axis=2)  # (B, K)
-        metrics["true_min_obstacle_clearance_m"] = float(clear.min())
+        metrics["true_min_obstacle_clearance_m"] = float(clear_all.min())
         radius = np.array([r for _, r in scenario.obstacles])
         metrics["true_min_obstacle_centre_distance_m"] = float(
-            (clear + radius[None, :, None]).min())
+            (clear_all + radius[None, :, None]).min())
         metrics["true_min_obstacle_clearance_per_link_m"] = {
-            b: float(clear[:, :, i].min()) for i, b in enumerate(gt.body_names)}
+            b: float(clear_all[:, :, i].min()) for i, b in enumerate(gt.body_names)}
     return SimulationResult(scenario, metrics, log)
