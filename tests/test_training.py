@@ -67,6 +67,20 @@ def test_checkpoint_resume_equals_uninterrupted(sca_data, tmp_path):
                   SCATrainConfig(hidden=(16,), loop=LoopConfig(epochs=6, device="cpu")))
 
 
+def test_corrupted_checkpoint_is_named_and_kept(sca_data, tmp_path):
+    """Library path (the CLI checks beforehand): a damaged checkpoint is one ConfigError naming
+    the file, not a BadZipFile, and the file is left as it was."""
+    import hashlib
+
+    ckpt = tmp_path / "m.npz.ckpt.npz"
+    ckpt.write_bytes(b"PK\x03\x04 not really a zip file")
+    before = hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    with pytest.raises(ConfigError, match=r"checkpoint .*m\.npz\.ckpt\.npz is unreadable"):
+        train_sca(sca_data / "train", tmp_path / "m.npz", _cfg(epochs=1))
+    assert hashlib.sha256(ckpt.read_bytes()).hexdigest() == before
+    assert not (tmp_path / "m.npz").exists()
+
+
 def test_distance_form_needs_distances(panda, tmp_path):
     sample_self_collision(panda, SelfCollisionSamplerConfig(n=500, shard_size=500), tmp_path / "d")
     with pytest.raises(ConfigError, match="distances"):

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from boundary_learn.robot.srdf import atomic_write_text
 from boundary_learn.simulation.runner import SimulationResult
 
 __all__ = ["write_run"]
@@ -33,11 +35,15 @@ def write_run(result: SimulationResult, out_dir: str | Path, *, plots: bool = Tr
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    np.savez_compressed(out / "log.npz", **result.log)  # type: ignore[arg-type]
+    # atomic: a crash (or a reader) never sees a half-written log or metrics file; metrics.json
+    # is written last, so its presence means the run's files are complete
+    tmp = out / ".log.tmp.npz"
+    np.savez_compressed(tmp, **result.log)  # type: ignore[arg-type]
+    os.replace(tmp, out / "log.npz")
     metrics = dict(result.metrics)
     files = {"log": "log.npz"}
     if plots:
         files.update(plot_runs([result], out))
     metrics["files"] = files
-    (out / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2) + "\n")
+    atomic_write_text(out / "metrics.json", json.dumps(_jsonable(metrics), indent=2) + "\n")
     return metrics

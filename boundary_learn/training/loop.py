@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,9 +112,16 @@ def _save_ckpt(
 def _load_ckpt(
     path: Path, model: nn.Module, opt: torch.optim.Optimizer, config: dict[str, Any]
 ) -> tuple[LoopState, dict[str, torch.Tensor]]:
-    with np.load(path, allow_pickle=False) as z:
-        data = {k: z[k] for k in z.files}
-    meta = json.loads(bytes(data["meta"]).decode())
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        meta = json.loads(bytes(data["meta"]).decode())
+        _ = meta["config"]  # a checkpoint without its config is not ours
+    except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as e:
+        raise ConfigError(
+            f"checkpoint {path} is unreadable or not a boundary-learn checkpoint "
+            f"({type(e).__name__}: {e}); delete it to start the training over"
+        ) from None
     if meta["config"] != json.loads(json.dumps(config)):
         raise ConfigError(
             f"checkpoint {path} was made with a different training configuration or data; "
