@@ -59,6 +59,7 @@ from typing import Any
 import numpy as np
 
 from boundary_learn.errors import BoundaryLearnError, ConfigError
+from boundary_learn.robot.assets import sha256_file
 from boundary_learn.simulation.models import MODEL_FILES, ModelNotFoundError
 from boundary_learn.simulation.scenarios import CONSTRAINTS, ForcePulse, ForceSchedule, Scenario
 
@@ -601,26 +602,18 @@ def _config_model_dir(config: CampaignConfig) -> Path:
     if p["sca"].parent == p["jsdf"].parent and p["sca"].name == MODEL_FILES["sca"] \
             and p["jsdf"].name == MODEL_FILES["jsdf"]:
         return p["sca"].parent
-    h = hashlib.sha256((_sha256(p["sca"]) + _sha256(p["jsdf"])).encode()).hexdigest()[:16]
+    h = hashlib.sha256((sha256_file(p["sca"]) + sha256_file(p["jsdf"])).encode()).hexdigest()[:16]
     d = Path(os.environ.get("TMPDIR", "/tmp")) / f"boundary_learn_campaign_models_{h}"
     _copy_models(p, d)
     return d
 
 
 # --------------------------------------------------------------------------- the campaign
-def _sha256(p: Path) -> str:
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _copy_models(paths: dict[str, Path], dst: Path) -> None:
     dst.mkdir(parents=True, exist_ok=True)
     for which, p in paths.items():
         target = dst / MODEL_FILES[which]
-        if target.is_file() and _sha256(target) == _sha256(p):
+        if target.is_file() and sha256_file(target) == sha256_file(p):
             continue
         tmp = dst / f".{MODEL_FILES[which]}.{os.getpid()}.tmp"
         shutil.copyfile(p, tmp)
@@ -792,7 +785,7 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
     config.validate()
     out = Path(out)
     paths = _check_models(config)
-    sha = {k: _sha256(p) for k, p in paths.items()}
+    sha = {k: sha256_file(p) for k, p in paths.items()}
     fp = config.fingerprint(sha)
     _prepare_out(out, fp, force)
     _copy_models(paths, out / "models")
