@@ -117,7 +117,6 @@ from dataclasses import dataclass, field
 from functools import cached_property
 
 import numpy as np
-from scipy.linalg import block_diag
 
 from boundary_learn.control.config import ControllerConfig
 from boundary_learn.control.constraints.base import Barrier, Constraint
@@ -236,8 +235,14 @@ class _Layout:
             else:
                 soft_w_l.append(w)
                 blocks.append(np.eye(c))
-        self.slack_map = block_diag(*blocks) if blocks else np.zeros((0, 0))
-        ns = self.ns = int(self.slack_map.shape[1])
+        ns = sum(bl.shape[1] for bl in blocks)
+        self.ns = ns
+        self.slack_map = np.zeros((ms, ns))
+        r0 = c0_ = 0
+        for bl in blocks:
+            self.slack_map[r0:r0 + bl.shape[0], c0_:c0_ + bl.shape[1]] = bl
+            r0 += bl.shape[0]
+            c0_ += bl.shape[1]
         soft_w = np.concatenate(soft_w_l) if ns else np.zeros(0)
         nz0, nz1 = n + ns, n + ns + mh
         # level 0: z = [τ, δ_soft]
