@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import sys
 import sysconfig
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from boundary_learn.errors import MeshNotFoundError, RobotModelError
@@ -80,57 +79,3 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
-
-
-@dataclass(frozen=True)
-class RobotPreset:
-    """A bundled robot: where its URDF/SRDF are and which joints are locked.
-
-    Attributes:
-        name: preset name used by ``--robot``.
-        urdf: URDF path relative to the example-robot-data root.
-        srdf: SRDF path relative to the root, or ``None`` (allowed pairs are then computed).
-        locked_joints: joints held fixed (rad or m), e.g. the Panda fingers, closed.
-        end_effector: frame used as the task-space point (controller, manipulability).
-        description: one line for ``robot info``.
-    """
-
-    name: str
-    urdf: str
-    srdf: str | None
-    locked_joints: dict[str, float] = field(default_factory=dict)
-    end_effector: str | None = None
-    description: str = ""
-
-
-PRESETS: dict[str, RobotPreset] = {
-    "panda": RobotPreset(
-        name="panda",
-        urdf="robots/panda_description/urdf/panda.urdf",
-        srdf="robots/panda_description/srdf/panda.srdf",
-        locked_joints={"panda_finger_joint1": 0.0, "panda_finger_joint2": 0.0},
-        end_effector="panda_hand_tcp",
-        description="Franka Emika Panda, 7 DoF, fingers fixed closed (example-robot-data)",
-    ),
-    "ur5": RobotPreset(
-        name="ur5",
-        urdf="robots/ur_description/urdf/ur5_robot.urdf",
-        srdf="robots/ur_description/srdf/ur5.srdf",
-        end_effector="tool0",
-        description="Universal Robots UR5, 6 DoF (example-robot-data)",
-    ),
-}
-
-
-def preset_paths(name: str) -> tuple[RobotPreset, Path, Path | None]:
-    """Return (preset, urdf path, srdf path or None) for a bundled robot name."""
-    if name not in PRESETS:
-        raise RobotModelError(
-            f"unknown robot {name!r}; bundled robots: {', '.join(sorted(PRESETS))} "
-            "(or pass --urdf PATH [--srdf PATH])"
-        )
-    preset = PRESETS[name]
-    root = example_robot_data_root()
-    urdf = root / preset.urdf
-    srdf = root / preset.srdf if preset.srdf else None
-    return preset, urdf, srdf

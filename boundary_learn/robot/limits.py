@@ -13,10 +13,10 @@ field                     unit (revolute)         source
 ========================  =====================  ============================================
 
 Prismatic joints use m, m/s, N. A limit that is not known is ``inf`` (never checked). The
-bundled table :data:`KNOWN_ARM_LIMITS` has the vendors' published numbers;
-:meth:`ArmLimits.for_robot` takes the table's row when the robot's name is in it and
-otherwise the URDF's ``velocity`` and ``effort`` attributes (acceleration, jerk and
-torque rate unknown → ``inf``).
+bundled robot profiles hold the vendors' published numbers;
+:meth:`ArmLimits.for_robot` takes the robot's profile ``[limits]`` (e.g.
+``boundary_learn/robot/profiles/panda.toml``) over the URDF's ``velocity`` and ``effort``
+attributes (acceleration, jerk and torque rate unknown → ``inf``).
 
 Franka Emika Panda (manufacturer's datasheet, libfranka ``kMaxTorqueRate``):
 velocity 2.175 (j1–4) / 2.61 (j5–7) rad/s, acceleration 15, 7.5, 10, 12.5, 15, 20, 20 rad/s²,
@@ -34,7 +34,7 @@ import numpy as np
 if TYPE_CHECKING:
     from boundary_learn.robot.model import RobotModel
 
-__all__ = ["KNOWN_ARM_LIMITS", "ArmLimits"]
+__all__ = ["ArmLimits"]
 
 
 @dataclass(frozen=True)
@@ -76,21 +76,30 @@ class ArmLimits:
 
     @classmethod
     def for_robot(cls, robot: RobotModel) -> ArmLimits:
-        """The table's row for ``robot.name`` if there is one (joint names must match), else
-        the URDF's ``velocity``/``effort`` with acceleration, jerk and torque rate unknown."""
+        """The robot's limits from its bundled profile (``robot.name``; joint names must match),
+        else :meth:`from_urdf`. For a profile file use
+        :meth:`boundary_learn.robot.profile.RobotProfile.arm_limits`."""
+        from boundary_learn.robot.profile import RobotProfile, bundled_profiles
+
+        if robot.name in bundled_profiles():
+            prof = RobotProfile.bundled(robot.name)
+            try:
+                lim = prof.arm_limits(robot)
+            except Exception:  # another arm under a bundled name: fall back to its URDF
+                return cls.from_urdf(robot)
+            if lim.joint_names == tuple(robot.joint_names):
+                return lim
+        return cls.from_urdf(robot)
+
+    @classmethod
+    def from_urdf(cls, robot: RobotModel) -> ArmLimits:
+        """The URDF's ``velocity``/``effort`` (acceleration, jerk and torque rate unknown)."""
         names = tuple(robot.joint_names)
-        row = KNOWN_ARM_LIMITS.get(robot.name)
-        if row is not None and tuple(row["joint_names"]) == names:
-            return cls(**row)
         n = len(names)
         inf = np.full(n, np.inf)
         vel = np.where(np.asarray(robot.velocity) > 0, robot.velocity, np.inf)
         eff = np.where(np.asarray(robot.effort) > 0, robot.effort, np.inf)
         return cls(names, vel, inf, inf, eff, inf, source=f"URDF {robot.urdf_path.name}")
-
-    @classmethod
-    def panda(cls) -> ArmLimits:
-        return cls(**KNOWN_ARM_LIMITS["panda"])
 
     def to_dict(self) -> dict[str, Any]:
         def enc(a: np.ndarray) -> list[float | None]:
@@ -105,19 +114,3 @@ class ArmLimits:
             "torque_rate_Nm_s": enc(self.torque_rate),
             "source": self.source,
         }
-
-
-_PANDA_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-
-#: Vendors' published limits, by robot name (the name :class:`RobotModel` gives the robot).
-KNOWN_ARM_LIMITS: dict[str, dict[str, Any]] = {
-    "panda": {
-        "joint_names": _PANDA_JOINTS,
-        "velocity": np.array([2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]),
-        "acceleration": np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]),
-        "jerk": np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0]),
-        "torque": np.array([87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0]),
-        "torque_rate": np.full(7, 1000.0),
-        "source": "Franka Emika Panda datasheet; libfranka kMaxTorqueRate",
-    },
-}

@@ -24,7 +24,7 @@ import numpy as np
 import trimesh
 
 from boundary_learn.errors import RobotModelError, SrdfError
-from boundary_learn.robot.assets import preset_paths, require_file, resolve_uri, sha256_file
+from boundary_learn.robot.assets import require_file, resolve_uri, sha256_file
 from boundary_learn.robot.kinematics import FIXED, PRISMATIC, REVOLUTE, KinematicTree
 from boundary_learn.robot.srdf import DisabledPair, pair_key, read_srdf
 
@@ -149,22 +149,19 @@ class RobotModel:
             for key, why in self._rigid_contacts().items():
                 self.disabled_pairs[key] = "Always"
                 self.auto_disabled_pairs[key] = why
+            for key, why in self._constant_distance_pairs().items():
+                self.disabled_pairs[key] = "Never"
+                self.auto_disabled_pairs[key] = why
         self.end_effector = spec.end_effector or self._default_end_effector()
 
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_preset(cls, name: str) -> RobotModel:
-        """A bundled robot (``panda``, ``ur5``) from the example-robot-data package."""
-        preset, urdf, srdf = preset_paths(name)
-        return cls(
-            RobotSpec(
-                urdf=str(urdf),
-                srdf=str(srdf) if srdf else None,
-                name=preset.name,
-                locked_joints=dict(preset.locked_joints),
-                end_effector=preset.end_effector,
-            )
-        )
+        """A bundled robot (``panda``, ``ur5``, …): its profile's URDF/SRDF, locked joints and
+        end effector (``boundary_learn/robot/profiles/<name>.toml``)."""
+        from boundary_learn.robot.profile import RobotProfile
+
+        return RobotProfile.bundled(name).robot()
 
     @classmethod
     def from_urdf(
@@ -400,6 +397,58 @@ class RobotModel:
                     break
         return out
 
+    def _constant_distance_pairs(
+        self, n_samples: int = 24, tol_m: float = 1e-3, seed: int = 0
+    ) -> dict[tuple[str, str], str]:
+        """Allowed pairs whose (convex-hull) distance is the same, and positive, in every one of
+        ``n_samples`` uniform configurations (range < ``tol_m``).
+
+        Such a pair cannot collide (e.g. the UR5's 1-cm ``ee_link`` box sits on the wrist-3 axis,
+        2.0 cm from ``wrist_2_link`` whatever q is), but it would be the closest pair in most
+        configurations and make every signed-distance label (and the boundary sampler's near
+        band) a constant. MoveIt's setup assistant disables these as "Never"; the SRDF does not
+        list them.
+        """
+        import fcl
+
+        from boundary_learn.geometry.fcl_shapes import fcl_convex
+
+        cand = [p for p in self.all_pairs if p not in self.disabled_pairs]
+        if not cand or self.n_joints == 0:
+            return {}
+        rng = np.random.default_rng(seed)
+        span = self.upper - self.lower
+        q = self.lower + rng.random((n_samples, self.n_joints)) * np.where(
+            np.isfinite(span), span, 2 * np.pi)
+        q = np.where(np.isfinite(self.lower), q, rng.uniform(-np.pi, np.pi, q.shape))
+        idx = [self.tree.link_index(n) for n in self.collision_links]
+        poses = self.tree.forward(q, idx)
+        li = {n: i for i, n in enumerate(self.collision_links)}
+        shapes = {n: [fcl_convex(p) for p in self.geometry[n].pieces] for n in self.collision_links}
+        dmin = {p: np.inf for p in cand}
+        dmax = {p: -np.inf for p in cand}
+        req = fcl.DistanceRequest(enable_signed_distance=True)
+        for k in range(n_samples):
+            objs = {n: [fcl.CollisionObject(sh, fcl.Transform(poses[k, li[n]][:3, :3],
+                                                               poses[k, li[n]][:3, 3]))
+                        for sh in shapes[n]] for n in self.collision_links}
+            for p in cand:
+                if p not in dmin:
+                    continue
+                d = min(fcl.distance(oa, ob, req, fcl.DistanceResult())
+                        for oa in objs[p[0]] for ob in objs[p[1]])
+                dmin[p] = min(dmin[p], d)
+                dmax[p] = max(dmax[p], d)
+                if dmax[p] - dmin[p] >= tol_m or dmin[p] <= 0:
+                    del dmin[p]
+        return {
+            p: (f"distance {100 * dmin[p]:.1f} cm in every one of {n_samples} random "
+                "configurations (the links cannot approach each other): never in collision, and "
+                "as the closest pair it would make every distance label a constant; the SRDF "
+                "does not list the pair")
+            for p in dmin
+        }
+
     def _default_end_effector(self) -> str:
         # Deepest link whose pose depends on the last actuated joint.
         last_q = len(self.joint_names) - 1
@@ -573,21 +622,15 @@ def load_robot(
     urdf: str | Path | None = None,
     srdf: str | Path | None = None,
     locked_joints: dict[str, float] | None = None,
+    profile: str | Path | None = None,
 ) -> RobotModel:
-    """The CLI's way to get a robot: a bundled preset, or ``--urdf`` (+ ``--srdf``)."""
-    if urdf is not None:
+    """The CLI's way to get a robot: ``--profile FILE``, ``--urdf`` (+ ``--srdf``) or a bundled
+    profile name (see :func:`boundary_learn.robot.profile.resolve_profile`)."""
+    from boundary_learn.robot.profile import resolve_profile
+
+    if urdf is not None and locked_joints:
         return RobotModel.from_urdf(urdf, srdf, locked_joints=locked_joints)
-    if robot is None:
-        raise RobotModelError("give a bundled robot name (--robot) or a URDF path (--urdf)")
-    model = RobotModel.from_preset(robot)
-    if srdf is not None:
-        return RobotModel(
-            RobotSpec(
-                urdf=model.spec.urdf,
-                srdf=str(srdf),
-                name=model.name,
-                locked_joints=model.spec.locked_joints,
-                end_effector=model.spec.end_effector,
-            )
-        )
-    return model
+    if robot is None and urdf is None and profile is None:
+        raise RobotModelError("give a bundled robot name (--robot), a profile (--profile) or a "
+                              "URDF path (--urdf)")
+    return resolve_profile(robot, profile=profile, urdf=urdf, srdf=srdf).robot()

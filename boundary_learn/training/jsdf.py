@@ -82,10 +82,10 @@ class JsdfTrainConfig:
 
 def _robot_from_manifest(ds: Any) -> RobotModel:
     """Rebuild the robot a dataset was made for (bundled preset or URDF by hash)."""
-    from boundary_learn.robot.assets import PRESETS
+    from boundary_learn.robot.profile import bundled_profiles
 
     ident = ds.manifest["robot"]
-    if ident["name"] in PRESETS:
+    if ident["name"] in bundled_profiles():
         r = RobotModel.from_preset(ident["name"])
         if r.urdf_sha256 == ident["urdf_sha256"]:
             return r

@@ -1,0 +1,504 @@
+"""Robot profiles: one TOML file per robot holding every robot-specific fact the toolkit uses.
+
+A profile is to boundary_learn what a robot config file is to cuRobo: the URDF/SRDF, the joints
+held fixed, the task frame, the home pose, the physical limits of the real arm, the JSDF bodies,
+the model file names and the geometry of the paper's experiments on that arm. Nothing
+robot-specific lives outside a profile: the Panda and the UR5 ship as
+``boundary_learn/robot/profiles/{panda,ur5}.toml``; ``boundary-learn robot init --urdf X`` writes
+one for a new arm (:meth:`RobotProfile.from_urdf` + :meth:`RobotProfile.save`).
+
+File format (TOML; units rad, m, s, N·m; every key but ``name`` and ``urdf`` optional)::
+
+    name = "ur5"
+    description = "..."
+    urdf = "erd:robots/ur_description/urdf/ur5_robot.urdf"  # erd: = example-robot-data
+    srdf = "erd:robots/ur_description/srdf/ur5.srdf"        # or a path relative to this file
+    end_effector = "tool0"
+    home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]    # rad, in q order
+    [locked_joints]            # joint → fixed value (rad or m), removed from q
+    [limits]                   # velocity, acceleration, jerk, torque, torque_rate: (n,) lists;
+                               # missing → URDF velocity/effort, others unknown (never checked)
+    [models]                   # sca, sca_distance, jsdf, sca_control, jsdf_control file names
+    [jsdf] sphere_links = [...]  # bodies of the analytic sphere JSDF (tests, benchmarks)
+    [scenarios.NAME]           # x_star, x0, q0, obstacles = [[cx, cy, cz, r], ...], sa_floor
+    [campaign]                 # reach_m, base_column_radius_m, sa_floor
+
+Resolution of the CLI's robot options (:func:`resolve_profile`): ``--profile FILE`` >
+``--urdf X [--srdf Y]`` (a profile built from the URDF alone, defaults everywhere) >
+``--robot NAME`` (a bundled profile). ``--srdf`` with ``--robot``/``--profile`` replaces that
+profile's SRDF.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from boundary_learn.errors import ConfigError, RobotModelError
+
+if TYPE_CHECKING:
+    from boundary_learn.robot.limits import ArmLimits
+    from boundary_learn.robot.model import RobotModel
+
+__all__ = [
+    "BUNDLED_DIR",
+    "LIMIT_FIELDS",
+    "MODEL_KINDS",
+    "SCENARIO_KEYS",
+    "RobotProfile",
+    "bundled_profiles",
+    "resolve_profile",
+]
+
+#: Folder of the bundled profiles.
+BUNDLED_DIR = Path(__file__).resolve().parent / "profiles"
+
+#: Limit fields of ``[limits]`` (units: rad/s, rad/s², rad/s³, N·m, N·m/s for revolute joints).
+LIMIT_FIELDS = ("velocity", "acceleration", "jerk", "torque", "torque_rate")
+
+#: Model kinds of ``[models]``: the classification SCA (paper), the distance-form SCA (m), the
+#: JSDF, and the smaller SCA/JSDF the real-time controller benchmarks use.
+MODEL_KINDS = ("sca", "sca_distance", "jsdf", "sca_control", "jsdf_control")
+
+#: Keys a ``[scenarios.NAME]`` table may set.
+SCENARIO_KEYS = ("x_star", "x0", "q0", "obstacles", "sa_floor", "eca_links", "damping",
+                 "max_speed", "ds_gain")
+
+_TOP_KEYS = {"name", "description", "urdf", "srdf", "end_effector", "home", "locked_joints",
+             "limits", "models", "jsdf", "scenarios", "campaign", "package_dirs"}
+
+_ERD = "erd:"
+
+
+def bundled_profiles() -> list[str]:
+    """Names of the bundled profiles (``--robot`` values)."""
+    return sorted(p.stem for p in BUNDLED_DIR.glob("*.toml"))
+
+
+def _floats(v: Any, what: str) -> tuple[float, ...]:
+    if not isinstance(v, list | tuple) or not all(isinstance(x, int | float) for x in v):
+        raise ConfigError(f"{what} must be a list of numbers, got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+def _vec3(v: Any, what: str) -> tuple[float, float, float]:
+    t = _floats(v, what)
+    if len(t) != 3:
+        raise ConfigError(f"{what} must have 3 numbers (x, y, z in m), got {len(t)}")
+    return (t[0], t[1], t[2])
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """One robot's facts (see the module docstring for the file format).
+
+    Attributes:
+        name: profile name (``--robot`` value; also the ``RobotModel`` name written into every
+            dataset and model file).
+        urdf: URDF location as written in the file (``erd:...``, absolute, or relative to
+            ``source``'s folder); :attr:`urdf_path` resolves it.
+        srdf: SRDF location (same rules), or None (all collision-link pairs checked except the
+            automatically disabled ones).
+        description: one line for ``robot info``.
+        end_effector: task-space frame (default: the last link moved by the last joint).
+        home: (n,) home/retract pose in q order (rad or m); None → the middle of the joint
+            range (clipped to ±π for unlimited joints).
+        locked_joints: joint → fixed value (rad or m); those joints are not in q.
+        package_dirs: ``package://NAME`` → folder, for URDFs outside example-robot-data.
+        limits: overrides of the arm's physical limits, field → (n,) tuple (see
+            :data:`LIMIT_FIELDS`) plus ``source`` (free text). Missing fields: the URDF's
+            velocity/effort; acceleration, jerk and torque rate unknown (inf, never checked).
+        models: model kind → file name inside a model folder (default ``<name>_<kind>.npz``,
+            ``sca_control``/``jsdf_control`` default to ``sca``/``jsdf``).
+        sphere_links: bodies of the analytic sphere JSDF (tests and benchmarks); None → every
+            collision link that moves.
+        scenarios: scenario name → overrides (keys of :data:`SCENARIO_KEYS`): the paper's
+            experiments placed for this arm. A scenario without an entry uses
+            :meth:`default_scenario_geometry`.
+        campaign: randomized-campaign parameters for this arm (``reach_m``,
+            ``base_column_radius_m``, ``sa_floor``).
+        source: the file the profile was read from (None: built in memory).
+    """
+
+    name: str
+    urdf: str
+    srdf: str | None = None
+    description: str = ""
+    end_effector: str | None = None
+    home: tuple[float, ...] | None = None
+    locked_joints: Mapping[str, float] = field(default_factory=dict)
+    package_dirs: Mapping[str, str] = field(default_factory=dict)
+    limits: Mapping[str, Any] = field(default_factory=dict)
+    models: Mapping[str, str] = field(default_factory=dict)
+    sphere_links: tuple[str, ...] | None = None
+    scenarios: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    campaign: Mapping[str, Any] = field(default_factory=dict)
+    source: Path | None = None
+
+    # ------------------------------------------------------------------ reading
+    @classmethod
+    def bundled(cls, name: str) -> RobotProfile:
+        """The bundled profile ``name`` (``panda``, ``ur5``, …)."""
+        path = BUNDLED_DIR / f"{name}.toml"
+        if not path.is_file():
+            raise RobotModelError(
+                f"unknown robot {name!r}; bundled robots: {', '.join(bundled_profiles())} "
+                "(or pass --profile FILE, or --urdf PATH [--srdf PATH])"
+            )
+        return cls.load(path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> RobotProfile:
+        """Read a profile file (TOML). Raises :class:`ConfigError` naming the file and key."""
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"robot profile {p} not found (write one with `boundary-learn "
+                              "robot init --urdf X --out FILE`)")
+        try:
+            data = tomllib.loads(p.read_text())
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise ConfigError(f"robot profile {p} is not valid TOML: {e}") from None
+        try:
+            return cls.from_dict(data, source=p.resolve())
+        except ConfigError as e:
+            raise ConfigError(f"robot profile {p}: {e}") from None
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: Path | None = None) -> RobotProfile:
+        """Build (and validate) a profile from the parsed TOML tables."""
+        unknown = set(data) - _TOP_KEYS
+        if unknown:
+            raise ConfigError(f"unknown key(s) {sorted(unknown)}; known: {sorted(_TOP_KEYS)}")
+        for key in ("name", "urdf"):
+            if not isinstance(data.get(key), str) or not data[key]:
+                raise ConfigError(f"'{key}' (a string) is required")
+        home = data.get("home")
+        limits = dict(data.get("limits", {}))
+        for k, v in limits.items():
+            if k == "source":
+                if not isinstance(v, str):
+                    raise ConfigError("limits.source must be a string")
+                continue
+            if k not in LIMIT_FIELDS:
+                raise ConfigError(f"unknown limit {k!r}; known: {', '.join(LIMIT_FIELDS)}")
+            vals = _floats(v, f"limits.{k}")
+            if any(not (x > 0) for x in vals):
+                raise ConfigError(f"limits.{k} must be > 0 (omit a limit that is unknown)")
+            limits[k] = vals
+        models = dict(data.get("models", {}))
+        for k, v in models.items():
+            if k not in MODEL_KINDS:
+                raise ConfigError(f"unknown model kind {k!r}; known: {', '.join(MODEL_KINDS)}")
+            if not isinstance(v, str) or "/" in v or not v.endswith(".npz"):
+                raise ConfigError(f"models.{k} must be a file name ending in .npz, got {v!r}")
+        scen: dict[str, dict[str, Any]] = {}
+        for sname, table in dict(data.get("scenarios", {})).items():
+            if not isinstance(table, Mapping):
+                raise ConfigError(f"scenarios.{sname} must be a table")
+            scen[sname] = _check_scenario(sname, table)
+        jsdf = dict(data.get("jsdf", {}))
+        sphere_links = jsdf.get("sphere_links")
+        if sphere_links is not None and (
+                not isinstance(sphere_links, list)
+                or not all(isinstance(x, str) for x in sphere_links)):
+            raise ConfigError("jsdf.sphere_links must be a list of link names")
+        locked = data.get("locked_joints", {})
+        if not isinstance(locked, Mapping):
+            raise ConfigError("locked_joints must be a table joint = value")
+        return cls(
+            name=str(data["name"]),
+            urdf=str(data["urdf"]),
+            srdf=data.get("srdf") or None,
+            description=str(data.get("description", "")),
+            end_effector=data.get("end_effector") or None,
+            home=_floats(home, "home") if home is not None else None,
+            locked_joints={str(k): float(v) for k, v in locked.items()},
+            package_dirs={str(k): str(v) for k, v in dict(data.get("package_dirs", {})).items()},
+            limits=limits,
+            models=models,
+            sphere_links=tuple(sphere_links) if sphere_links is not None else None,
+            scenarios=scen,
+            campaign=dict(data.get("campaign", {})),
+            source=source,
+        )
+
+    @classmethod
+    def from_urdf(cls, urdf: str | Path, srdf: str | Path | None = None, *,
+                  name: str | None = None, end_effector: str | None = None,
+                  locked_joints: Mapping[str, float] | None = None) -> RobotProfile:
+        """A profile for any URDF: defaults everywhere (``robot init`` fills in the rest)."""
+        from boundary_learn.robot.model import RobotModel
+
+        u = Path(urdf).resolve()
+        if not u.is_file():
+            raise RobotModelError(f"URDF file not found: {urdf}")
+        model = RobotModel.from_urdf(u, Path(srdf).resolve() if srdf else None,
+                                     locked_joints=dict(locked_joints or {}), name=name,
+                                     end_effector=end_effector)
+        return cls(name=model.name, urdf=str(u), srdf=str(Path(srdf).resolve()) if srdf else None,
+                   description=f"{model.name} from {u.name} ({model.n_joints} joints)",
+                   end_effector=end_effector, locked_joints=dict(locked_joints or {}))
+
+    # ------------------------------------------------------------------ paths
+    def _resolve(self, loc: str) -> Path:
+        if loc.startswith(_ERD):
+            from boundary_learn.robot.assets import example_robot_data_root
+
+            return example_robot_data_root() / loc[len(_ERD):]
+        p = Path(loc).expanduser()
+        if not p.is_absolute() and self.source is not None:
+            p = self.source.parent / p
+        return p
+
+    @property
+    def urdf_path(self) -> Path:
+        """The URDF file (resolved)."""
+        return self._resolve(self.urdf)
+
+    @property
+    def srdf_path(self) -> Path | None:
+        """The SRDF file (resolved), or None."""
+        return self._resolve(self.srdf) if self.srdf else None
+
+    def with_srdf(self, srdf: str | Path | None) -> RobotProfile:
+        """This profile with another SRDF (``--srdf``)."""
+        return dataclasses.replace(self, srdf=str(Path(srdf).resolve()) if srdf else None)
+
+    # ------------------------------------------------------------------ the robot
+    def spec(self) -> Any:
+        """The :class:`~boundary_learn.robot.model.RobotSpec` of this profile."""
+        from boundary_learn.robot.model import RobotSpec
+
+        srdf = self.srdf_path
+        return RobotSpec(
+            urdf=str(self.urdf_path),
+            srdf=str(srdf) if srdf else None,
+            name=self.name,
+            locked_joints=dict(self.locked_joints),
+            end_effector=self.end_effector,
+            package_dirs={k: str(self._resolve(v)) for k, v in self.package_dirs.items()},
+        )
+
+    def robot(self) -> RobotModel:
+        """The :class:`~boundary_learn.robot.model.RobotModel` (read from the URDF/SRDF)."""
+        from boundary_learn.robot.model import RobotModel
+
+        srdf = self.srdf_path
+        if srdf is not None and not srdf.is_file():
+            raise RobotModelError(f"SRDF file not found: {srdf} (profile {self.name})")
+        return RobotModel(self.spec())
+
+    def arm_limits(self, robot: RobotModel | None = None) -> ArmLimits:
+        """The arm's physical limits: the profile's ``[limits]`` over the URDF's defaults."""
+        from boundary_learn.robot.limits import ArmLimits
+
+        robot = robot or self.robot()
+        base = ArmLimits.from_urdf(robot)
+        n = robot.n_joints
+        vals: dict[str, Any] = {}
+        for f in LIMIT_FIELDS:
+            v = self.limits.get(f)
+            if v is None:
+                vals[f] = getattr(base, f)
+                continue
+            if len(v) != n:
+                raise ConfigError(
+                    f"profile {self.name}: limits.{f} has {len(v)} values, the robot has {n} "
+                    f"joints ({', '.join(robot.joint_names)})"
+                )
+            vals[f] = np.asarray(v, dtype=np.float64)
+        src = str(self.limits.get("source") or base.source)
+        return ArmLimits(tuple(robot.joint_names), source=src, **vals)
+
+    def home_q(self, robot: RobotModel | None = None) -> np.ndarray:
+        """(n,) home pose (rad or m), checked against the joint count and limits."""
+        robot = robot or self.robot()
+        n = robot.n_joints
+        if self.home is None:
+            lo = np.where(np.isfinite(robot.lower), robot.lower, -math.pi)
+            hi = np.where(np.isfinite(robot.upper), robot.upper, math.pi)
+            return 0.5 * (lo + hi)
+        q = np.asarray(self.home, dtype=np.float64)
+        if q.shape != (n,):
+            raise ConfigError(
+                f"profile {self.name}: home has {q.size} values, the robot has {n} joints "
+                f"({', '.join(robot.joint_names)})"
+            )
+        if np.any(q < robot.lower - 1e-9) or np.any(q > robot.upper + 1e-9):
+            raise ConfigError(f"profile {self.name}: home {list(q)} is outside the joint limits")
+        return q
+
+    def model_file(self, kind: str) -> str:
+        """The file name of model ``kind`` (see :data:`MODEL_KINDS`) in a model folder."""
+        if kind not in MODEL_KINDS:
+            raise ConfigError(f"unknown model kind {kind!r}; known: {', '.join(MODEL_KINDS)}")
+        if kind in self.models:
+            return self.models[kind]
+        if kind == "sca_control":
+            return self.model_file("sca")
+        if kind == "jsdf_control":
+            return self.model_file("jsdf")
+        return f"{self.name}_{kind}.npz"
+
+    def model_path(self, kind: str, model_dir: str | Path) -> Path:
+        """``model_dir / model_file(kind)``."""
+        return Path(model_dir) / self.model_file(kind)
+
+    def scenario_overrides(self, scenario: str) -> dict[str, Any]:
+        """The profile's ``[scenarios.<scenario>]`` table (empty if none)."""
+        return dict(self.scenarios.get(scenario, {}))
+
+    def campaign_value(self, key: str, default: Any) -> Any:
+        return self.campaign.get(key, default)
+
+    # ------------------------------------------------------------------ identity / writing
+    def to_dict(self) -> dict[str, Any]:
+        """The TOML tables (what :meth:`save` writes)."""
+        d: dict[str, Any] = {"name": self.name}
+        if self.description:
+            d["description"] = self.description
+        d["urdf"] = self.urdf
+        if self.srdf:
+            d["srdf"] = self.srdf
+        if self.end_effector:
+            d["end_effector"] = self.end_effector
+        if self.home is not None:
+            d["home"] = list(self.home)
+        if self.locked_joints:
+            d["locked_joints"] = dict(self.locked_joints)
+        if self.package_dirs:
+            d["package_dirs"] = dict(self.package_dirs)
+        if self.limits:
+            d["limits"] = {k: (list(v) if not isinstance(v, str) else v)
+                           for k, v in self.limits.items()}
+        if self.models:
+            d["models"] = dict(self.models)
+        if self.sphere_links is not None:
+            d["jsdf"] = {"sphere_links": list(self.sphere_links)}
+        if self.scenarios:
+            d["scenarios"] = {k: dict(v) for k, v in self.scenarios.items()}
+        if self.campaign:
+            d["campaign"] = dict(self.campaign)
+        return d
+
+    def sha256(self) -> str:
+        """Digest of the profile's content (not of the file's formatting)."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+    def to_toml(self) -> str:
+        """The profile as TOML text (round-trips through :meth:`load`)."""
+        return _dump_toml(self.to_dict(), header=(
+            f"# Robot profile: {self.name} (boundary_learn; see boundary_learn/robot/profile.py)\n"
+            "# Units: rad, m, s, N·m. 'erd:' paths are inside example-robot-data; relative paths\n"
+            "# are relative to this file's folder.\n"))
+
+    def save(self, path: str | Path, *, force: bool = False) -> Path:
+        """Write the profile (atomically; refuses to overwrite unless ``force``)."""
+        from boundary_learn.errors import OutputExistsError
+
+        p = Path(path)
+        if p.exists() and not force:
+            raise OutputExistsError(f"{p} already exists; pass --force to replace it")
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_name(f".{p.name}.tmp")
+        tmp.write_text(self.to_toml())
+        tmp.replace(p)
+        return p
+
+
+def _check_scenario(name: str, table: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in table.items():
+        if k not in SCENARIO_KEYS:
+            raise ConfigError(f"scenarios.{name}: unknown key {k!r}; known: "
+                              f"{', '.join(SCENARIO_KEYS)}")
+        w = f"scenarios.{name}.{k}"
+        if k in ("x_star", "x0"):
+            out[k] = _vec3(v, w)
+        elif k == "q0":
+            out[k] = _floats(v, w)
+        elif k == "obstacles":
+            if not isinstance(v, list):
+                raise ConfigError(f"{w} must be a list of [cx, cy, cz, r] (m)")
+            obs = []
+            for o in v:
+                t = _floats(o, w)
+                if len(t) != 4 or not t[3] > 0:
+                    raise ConfigError(f"{w}: each obstacle is [cx, cy, cz, r] with r > 0 (m)")
+                obs.append(((t[0], t[1], t[2]), t[3]))
+            out[k] = tuple(obs)
+        elif k == "eca_links":
+            if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+                raise ConfigError(f"{w} must be a list of link names")
+            out[k] = tuple(v)
+        else:
+            if not isinstance(v, int | float) or not v > 0:
+                raise ConfigError(f"{w} must be a number > 0")
+            out[k] = float(v)
+    return out
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"cannot write {v} to TOML (omit unknown limits)")
+        return repr(float(v)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ConfigError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("-", "").replace("_", "").isalnum() else json.dumps(k)
+
+
+def _dump_toml(d: Mapping[str, Any], header: str = "") -> str:
+    lines = [header] if header else []
+
+    def table(prefix: str, t: Mapping[str, Any]) -> None:
+        scalars = {k: v for k, v in t.items() if not isinstance(v, Mapping)}
+        subs = {k: v for k, v in t.items() if isinstance(v, Mapping)}
+        if prefix and (scalars or not subs):
+            lines.append(f"\n[{prefix}]")
+        for k, v in scalars.items():
+            if isinstance(v, tuple) and v and isinstance(v[0], tuple):  # obstacles
+                v = [[*c, r] for c, r in v]
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        for k, v in subs.items():
+            table(f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k), v)
+
+    table("", d)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def resolve_profile(robot: str | None = None, *, profile: str | Path | None = None,
+                    urdf: str | Path | None = None,
+                    srdf: str | Path | None = None) -> RobotProfile:
+    """The CLI's robot options → a profile: ``--profile`` > ``--urdf`` > ``--robot`` (default
+    ``panda``); ``--srdf`` replaces the chosen profile's SRDF."""
+    if profile is not None and urdf is not None:
+        raise ConfigError("give --profile or --urdf, not both (a profile names its URDF)")
+    if profile is not None:
+        p = RobotProfile.load(profile)
+    elif urdf is not None:
+        return RobotProfile.from_urdf(urdf, srdf)
+    else:
+        p = RobotProfile.bundled(robot or "panda")
+    return p.with_srdf(srdf) if srdf is not None else p
+
+
+def _is_sequence(v: Any) -> bool:
+    return isinstance(v, Sequence) and not isinstance(v, str)
