@@ -1,4 +1,9 @@
-"""Find and load the learned boundary models a scenario needs (with clear errors)."""
+"""Find and load the learned boundary models a scenario needs (with clear errors).
+
+File names come from the robot's profile (``[models]`` of its TOML file,
+:meth:`~boundary_learn.robot.profile.RobotProfile.model_file`); ``--sca-model FILE`` /
+``--jsdf-model FILE`` name a file directly instead.
+"""
 
 from __future__ import annotations
 
@@ -9,17 +14,14 @@ from boundary_learn.errors import BoundaryLearnError
 
 if TYPE_CHECKING:
     from boundary_learn.robot.model import RobotModel
+    from boundary_learn.robot.profile import RobotProfile
 
-__all__ = ["DEFAULT_MODEL_DIR", "MODEL_FILES", "SCA_FORMS", "ModelNotFoundError", "load_models"]
+__all__ = ["DEFAULT_MODEL_DIR", "SCA_FORMS", "ModelNotFoundError", "load_models", "model_path"]
 
 #: Default folder of the shipped models (relative to the working directory).
 DEFAULT_MODEL_DIR = Path("models")
 
-#: File names inside a model folder (classification-form SCA, the paper's).
-MODEL_FILES = {"sca": "panda_sca.npz", "sca_distance": "panda_sca_distance.npz",
-               "jsdf": "panda_jsdf.npz"}
-
-#: SCA forms → model-file key.
+#: SCA forms → model kind (:data:`boundary_learn.robot.profile.MODEL_KINDS`).
 SCA_FORMS = {"classification": "sca", "distance": "sca_distance"}
 
 
@@ -27,17 +29,30 @@ class ModelNotFoundError(BoundaryLearnError):
     """A model file a scenario needs is not in the model folder."""
 
 
-def model_path(model_dir: str | Path, which: str) -> Path:
-    """Path of the ``which`` (``"sca"`` | ``"jsdf"``) model file in ``model_dir``."""
-    return Path(model_dir) / MODEL_FILES[which]
+def model_path(model_dir: str | Path, which: str, profile: RobotProfile,
+               override: str | Path | None = None) -> Path:
+    """Path of model ``which`` (``"sca"`` | ``"sca_distance"`` | ``"jsdf"``): ``override`` if
+    given, else ``model_dir / profile.model_file(which)``."""
+    if override is not None:
+        return Path(override)
+    return profile.model_path(which, model_dir)
 
 
 def load_models(model_dir: str | Path, robot: RobotModel, *, sca: bool, jsdf: bool,
-                sca_form: str = "classification") -> tuple[Any, Any]:
-    """(SCA evaluator or None, JSDF evaluator or None) from ``model_dir``.
+                profile: RobotProfile, sca_form: str = "classification",
+                sca_model: str | Path | None = None,
+                jsdf_model: str | Path | None = None) -> tuple[Any, Any]:
+    """(SCA evaluator or None, JSDF evaluator or None) for ``robot``.
 
-    ``sca_form``: ``"classification"`` (the paper's, ``panda_sca.npz``) or ``"distance"``
-    (metres, ``panda_sca_distance.npz``).
+    Args:
+        model_dir: folder holding the models under the profile's file names.
+        robot: the robot the models must have been trained for (URDF/SRDF identity checked).
+        sca, jsdf: which models are needed.
+        profile: the robot's profile (file names).
+        sca_form: ``"classification"`` (the paper's, kind ``sca``) or ``"distance"`` (metres,
+            kind ``sca_distance``).
+        sca_model, jsdf_model: explicit files (``--sca-model``/``--jsdf-model``), instead of
+            ``model_dir``'s.
 
     Raises :class:`ModelNotFoundError` for a missing file and
     :class:`~boundary_learn.errors.RobotMismatchError` for a model made for another robot.
@@ -48,19 +63,22 @@ def load_models(model_dir: str | Path, robot: RobotModel, *, sca: bool, jsdf: bo
     if sca_form not in SCA_FORMS:
         raise ConfigError(f"unknown SCA form {sca_form!r}; choose one of {', '.join(SCA_FORMS)}")
     out: list[Any] = []
-    for which, need in ((SCA_FORMS[sca_form], sca), ("jsdf", jsdf)):
+    for which, need, override, opt in ((SCA_FORMS[sca_form], sca, sca_model, "--sca-model"),
+                                       ("jsdf", jsdf, jsdf_model, "--jsdf-model")):
         if not need:
             out.append(None)
             continue
-        p = model_path(model_dir, which)
+        p = model_path(model_dir, which, profile, override)
+        kind = which.split("_")[0]
         if not p.is_file():
+            hint = (f"check {opt}" if override is not None else
+                    f"train and export it, or pass --model-dir with a folder holding "
+                    f"{profile.model_file(which)} (or {opt} FILE)")
             raise ModelNotFoundError(
-                f"model file {p} not found (needed for the {which.split('_')[0].upper()} "
-                "constraint); train and "
-                f"export it, or pass --model-dir with a folder holding {MODEL_FILES[which]}"
+                f"model file {p} not found (needed for the {kind.upper()} constraint on "
+                f"{profile.name}); {hint}"
             )
         m = load_model(p, robot=robot, joint_names=list(robot.joint_names))
-        kind = which.split("_")[0]
         if getattr(m, "kind", kind) != kind:
             raise ConfigError(f"{p} holds a {m.kind!r} model, expected {kind!r}")
         out.append(m)

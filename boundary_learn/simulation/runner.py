@@ -8,8 +8,8 @@ no saturation) we accumulate  Σ Fₑₓₜ,ₖᵀ(xₖ₊₁ − xₖ) − (S(e
 piecewise-constant force) and report its minimum over all runs and times.
 
 What a real arm would refuse (checked on EVERY 1-ms control step, not only the decimated log),
-against :meth:`boundary_learn.robot.limits.ArmLimits.for_robot` (the Franka's published table,
-else the URDF's ``velocity``/``effort``):
+against the robot profile's limits (:meth:`boundary_learn.robot.profile.RobotProfile.arm_limits`:
+the ``[limits]`` table, e.g. the Franka's published one, over the URDF's ``velocity``/``effort``):
 
 * position: q outside [q⁻, q⁺] (URDF limits, rad);
 * velocity: |q̇ᵢ| > v_maxᵢ (rad/s);
@@ -22,6 +22,11 @@ else the URDF's ``velocity``/``effort``):
 
 A step is a *reflex step* when any of these is exceeded (relative tolerance 1e-9 for round-off).
 Exact-geometry self distance and sphere clearance are evaluated on every control step too.
+
+:func:`simulate` runs in four phases, each its own function: :func:`build_run` (robot, profile,
+models, controller, plant, initial state), :func:`run_steps` (the 1-kHz loop: state, QP,
+passivity balance, log), :func:`step_checks` (exact geometry and the arm's limits on every
+recorded step) and :func:`run_metrics` (``metrics.json``).
 """
 
 from __future__ import annotations
@@ -29,17 +34,23 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from boundary_learn.simulation.ds import SaturatedLinearDS
 from boundary_learn.simulation.ground_truth import GroundTruth
-from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, load_models
+from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, SCA_FORMS, load_models, model_path
 from boundary_learn.simulation.plant import make_plant
 from boundary_learn.simulation.scenarios import CONSTRAINTS, Scenario
 
-__all__ = ["SimulationResult", "arm_limit_checks", "initial_configuration", "simulate"]
+if TYPE_CHECKING:
+    from boundary_learn.robot.model import RobotModel
+    from boundary_learn.robot.profile import RobotProfile
+
+__all__ = ["RunSetup", "SimulationResult", "StepRecord", "arm_limit_checks", "build_run",
+           "initial_configuration", "profile_for", "run_metrics", "run_steps", "simulate",
+           "step_checks"]
 
 DT = 1e-3  #: control period (s): 1 kHz
 
@@ -163,52 +174,84 @@ def arm_limit_checks(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_hold: n
     }
 
 
-def simulate(
+def profile_for(robot: RobotModel | None = None, profile: RobotProfile | str | None = None,
+                scenario: Scenario | None = None) -> tuple[RobotModel, RobotProfile]:
+    """(robot, profile) of a run: ``profile`` (a profile or a bundled name) if given; else the
+    bundled profile named like ``robot`` (or, without a robot, like the scenario's
+    ``robot``; the CLI default without either); a robot with no bundled profile gets a bare
+    profile (URDF limits, default model names ``<name>_<kind>.npz``)."""
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.robot.profile import RobotProfile, bundled_profiles, resolve_profile
+
+    if isinstance(profile, str):
+        profile = RobotProfile.bundled(profile)
+    if profile is None:
+        name = robot.name if robot is not None else (scenario.robot if scenario else "")
+        if name in bundled_profiles():
+            profile = RobotProfile.bundled(name)
+        elif robot is not None:
+            profile = RobotProfile(name=robot.name, urdf=str(robot.urdf_path))
+        elif name:
+            raise ConfigError(f"scenario {scenario.name if scenario else ''!r} was placed on "
+                              f"robot {name!r}, which is not bundled: pass its profile")
+        else:
+            profile = resolve_profile()
+    return (robot or profile.robot()), profile
+
+
+@dataclass
+class RunSetup:
+    """Everything :func:`build_run` builds before the first control step.
+
+    Attributes:
+        scenario: what is run. robot, profile: the arm and its profile.
+        limits: the arm's physical limits (:class:`~boundary_learn.robot.limits.ArmLimits`).
+        gt: exact-geometry ground truth. cfg: the controller configuration actually used.
+        dyn: Pinocchio dynamics (the controller's model). ds: the speed-capped linear DS.
+        ctrl: the R-CBF-QP controller. sim: the plant, reset to ``q0``. q0: (n,) start (rad).
+        sca, jsdf: the learned models (None when the scenario does not use them).
+        model_dir, sca_form: where the models came from (for the metrics).
+        model_files: {kind: path} of the model files used.
+    """
+
+    scenario: Scenario
+    robot: Any
+    profile: Any
+    limits: Any
+    gt: GroundTruth
+    cfg: Any
+    dyn: Any
+    ds: SaturatedLinearDS
+    ctrl: Any
+    sim: Any
+    q0: np.ndarray
+    sca: Any
+    jsdf: Any
+    model_dir: Path
+    sca_form: str
+    model_files: dict[str, str]
+    arm_limits_in_controller: bool
+    external_torque_estimate: bool
+
+
+def build_run(
     scenario: Scenario,
     *,
     model_dir: str | Path = DEFAULT_MODEL_DIR,
     plant: str = "mujoco",
-    log_every: int = 10,
     config: Any = None,
     robot: Any = None,
+    profile: Any = None,
     external_torque_estimate: bool = True,
     sca_form: str = "classification",
+    sca_model: str | Path | None = None,
+    jsdf_model: str | Path | None = None,
     ground_truth: GroundTruth | None = None,
     arm_limits: bool = True,
-) -> SimulationResult:
-    """Simulate ``scenario`` and measure it.
-
-    Args:
-        scenario: what to run (use ``scenario.without_constraints()`` for the comparison run).
-        model_dir: folder with ``panda_sca.npz`` / ``panda_jsdf.npz`` (only the needed ones).
-        plant: ``"mujoco"`` or ``"pinocchio"``.
-        log_every: log (and check ground truth) every this many control steps (10 → 10 ms).
-        config: a :class:`~boundary_learn.control.ControllerConfig` (default: the package's,
-            with ε_SA = ``scenario.sa_floor``).
-        external_torque_estimate: give the controller τ_ext = JᵀF_ext (what a Panda's external
-            torque estimate provides) for its ECBF rows; False: the controller assumes τ_ext = 0.
-        sca_form: ``"classification"`` (paper) or ``"distance"`` SCA model file.
-        robot, ground_truth: reuse already built objects (speed).
-        arm_limits: give the controller the arm's joint-velocity and torque-rate limits
-            (:class:`~boundary_learn.robot.limits.ArmLimits`) as QP constraints; False: only
-            joint positions and torques (the controller before issue 11, for comparisons).
-            The plant checks every limit either way.
-
-    Metrics (units in the key names): steps, duration_s, final_position_error_m,
-    true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
-    and obstacles; None without obstacles), true_min_obstacle_centre_distance_m, per_link
-    clearance, min_joint_limit_margin_rad, min_manipulability, min_h (per constraint, over all
-    control steps), qp_fallback_steps, fallback_steps_by_level ({"1": n, "2": n}),
-    passivity_min_balance_J, passive_fraction, control_step_median_us (Pinocchio state + QP
-    step), qp_step_median_us; checked on every control step (not only the log):
-    true_self_collision_steps, true_sphere_penetration_steps, joint_limit_violations (steps),
-    and the real-arm limits of :func:`arm_limit_checks` (max_joint_speed_ratio,
-    max_joint_acceleration_ratio, max_torque_ratio, max_torque_rate_Nm_s, max_torque_rate_ratio,
-    reflex_steps, reflex_steps_by_kind, acceleration_reflex_steps_at_push_edges: the
-    acceleration ones within ``PUSH_EDGE_WINDOW_S`` after the external force changed);
-    settled (‖q̇‖ < 0.05 rad/s on every step of the last second), final_joint_speed_rad_s,
-    arm_limits (the limits used).
-    """
+) -> RunSetup:
+    """Phase 1 of :func:`simulate`: models, controller, plant and initial state (arguments as
+    there). The controller's ε_SA is ``scenario.sa_floor``; without ``config`` its damping is
+    ``scenario.damping`` and ε_SCA the SCA model's zero-false-negative margin."""
     import dataclasses
 
     from boundary_learn.control import (
@@ -216,22 +259,29 @@ def simulate(
         PinocchioDynamics,
         TorqueLimits,
         build_controller,
-        manipulability,
     )
-    from boundary_learn.robot import RobotModel
-    from boundary_learn.robot.limits import ArmLimits
+    from boundary_learn.errors import ConfigError
 
-    robot = robot or RobotModel.from_preset("panda")
-    limits = ArmLimits.for_robot(robot)
-    gt = ground_truth or GroundTruth(robot)
+    robot, prof = profile_for(robot, profile, scenario)
+    limits = prof.arm_limits(robot)
     cons = scenario.constraints
     unknown = set(cons) - set(CONSTRAINTS)
     if unknown:
-        from boundary_learn.errors import ConfigError
-
         raise ConfigError(f"unknown constraints {sorted(unknown)}")
-    sca, jsdf = load_models(model_dir, robot, sca="self_collision" in cons,
-                            jsdf="external_collision" in cons, sca_form=sca_form)
+    if len(scenario.q0) != robot.n_joints:
+        raise ConfigError(
+            f"scenario {scenario.name}: q0 has {len(scenario.q0)} values, robot {robot.name} "
+            f"has {robot.n_joints} joints (place the scenario with get_scenario(name, profile))")
+    gt = ground_truth or GroundTruth(robot)
+    need_sca, need_jsdf = "self_collision" in cons, "external_collision" in cons
+    sca, jsdf = load_models(model_dir, robot, sca=need_sca, jsdf=need_jsdf, profile=prof,
+                            sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model)
+    files = {}
+    if need_sca:
+        kind = SCA_FORMS[sca_form]
+        files[kind] = str(model_path(model_dir, kind, prof, sca_model))
+    if need_jsdf:
+        files["jsdf"] = str(model_path(model_dir, "jsdf", prof, jsdf_model))
     cfg = config or ControllerConfig()
     cfg = dataclasses.replace(cfg, eps_sa=scenario.sa_floor, dt=DT)
     if config is None:
@@ -266,10 +316,53 @@ def simulate(
     sim = make_plant(plant, robot, scenario.obstacles, dt=DT)
     q0 = initial_configuration(scenario, dyn, lower, upper)
     sim.reset(q0)
-    lam1 = float(cfg.damping[0])
+    return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ds, ctrl, sim, q0, sca, jsdf,
+                    Path(model_dir), sca_form, files, arm_limits, external_torque_estimate)
 
+
+@dataclass
+class StepRecord:
+    """What :func:`run_steps` recorded.
+
+    Attributes:
+        q, dq: (N + 1, n) state at every control step (rad, rad/s). tau: (N, n) commands (N·m).
+        level: (N,) QP fallback level per step. f: (N + 1, 3) external force applied from each
+            step on (N). tau_hold: (n,) gravity held before the first command (N·m).
+        log: the decimated log (see :class:`SimulationResult`), before the checks' columns.
+        min_h: per barrier, min of h over all steps (inf: never evaluated).
+        fallback_steps: steps with a fallback. step_us, qp_us: per-step times (µs).
+        min_mi: min manipulability (m³). min_balance: min passivity balance (J; inf: none).
+        n_passive: passive steps. x: (3,) final EE position (m).
+    """
+
+    q: np.ndarray
+    dq: np.ndarray
+    tau: np.ndarray
+    level: np.ndarray
+    f: np.ndarray
+    tau_hold: np.ndarray
+    log: dict[str, np.ndarray]
+    min_h: dict[str, float]
+    fallback_steps: int
+    step_us: list[float]
+    qp_us: list[float]
+    min_mi: float
+    min_balance: float
+    n_passive: int
+    x: np.ndarray
+
+
+def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
+    """Phase 2 of :func:`simulate`: the 1-kHz loop. Each step reads the plant's state, computes
+    the Pinocchio state (with τ_ext = JᵀF when ``external_torque_estimate``), the QP's torque,
+    the storage S = ½q̇ᵀHq̇ + λ₁P(x) and the passivity balance (module docstring), logs every
+    ``log_every``-th step (and the last), and steps the plant with (τ, F_ext)."""
+    from boundary_learn.control import manipulability
+
+    scenario, ctrl, dyn, sim, ds = setup.scenario, setup.ctrl, setup.dyn, setup.sim, setup.ds
+    lam1 = float(setup.cfg.damping[0])
     steps = round(scenario.duration_s / DT)
-    n_j = len(q0)
+    n_j = len(setup.q0)
     # every control step's state and command, for the per-step limit and geometry checks
     q_all = np.empty((steps + 1, n_j))
     dq_all = np.empty((steps + 1, n_j))
@@ -290,6 +383,7 @@ def simulate(
     prev: tuple[float, np.ndarray, np.ndarray, bool] | None = None  # S, x, F, passive
     n_passive = 0
     x = np.zeros(3)
+    tau_hold = np.zeros(n_j)
     for k in range(steps + 1):
         t = k * DT
         t0 = time.perf_counter()
@@ -297,7 +391,7 @@ def simulate(
         f_all[k] = f
         q_now, dq_now = sim.q, sim.dq
         tau_ext = None
-        if external_torque_estimate and np.any(f):
+        if setup.external_torque_estimate and np.any(f):
             tau_ext = dyn.frame_jacobian(q_now)[:3].T @ f
         st = dyn.compute(q_now, dq_now, tau_ext=tau_ext, t=t)
         final = k == steps
@@ -356,15 +450,30 @@ def simulate(
     log = {k: np.asarray(v) for k, v in logs.items()}
     for n_, v in hlogs.items():
         log[f"h_{n_}"] = np.asarray(v)
+    return StepRecord(q_all, dq_all, tau_all, level_all, f_all, tau_hold, log, min_h,
+                      fallback_steps, step_us, qp_us, float(min_mi), float(min_balance),
+                      n_passive, x)
+
+
+def step_checks(setup: RunSetup, rec: StepRecord, log_every: int = 10) -> dict[str, Any]:
+    """Phase 3 of :func:`simulate`: exact geometry and the arm's limits on EVERY recorded
+    control step; adds the decimated columns (``self_distance``, ``joint_margin``,
+    ``obstacle_clearance``, ``max_speed_ratio``, ``max_torque_rate_Nm_s``) to ``rec.log``.
+
+    Returns the arrays ``self_distance`` (N + 1,) m, ``obstacle_clearance`` (N + 1, K, B) m,
+    ``joint_margins`` (N + 1, n) rad, and ``limits``: :func:`arm_limit_checks`'s metrics plus
+    ``acceleration_reflex_steps_at_push_edges`` and ``settled``.
+    """
+    scenario, robot, log = setup.scenario, setup.robot, rec.log
+    steps = rec.tau.shape[0]
     # exact geometry on every control step; the log keeps every log_every-th value
     idx = np.unique(np.r_[np.arange(0, steps + 1, log_every), steps])
-    sd_all = gt.self_distance(q_all)
-    clear_all = gt.obstacle_clearance(q_all, scenario.obstacles)  # (steps + 1, K, L)
-    jm_all = gt.joint_margins(q_all)
-    sd, clear, jm = sd_all[idx], clear_all[idx], jm_all[idx]
-    log["self_distance"] = sd
-    log["joint_margin"] = jm.min(axis=1)
-    lim = arm_limit_checks(q_all, dq_all, tau_all, tau_hold, limits,
+    sd_all = setup.gt.self_distance(rec.q)
+    clear_all = setup.gt.obstacle_clearance(rec.q, scenario.obstacles)  # (steps + 1, K, L)
+    jm_all = setup.gt.joint_margins(rec.q)
+    log["self_distance"] = sd_all[idx]
+    log["joint_margin"] = jm_all[idx].min(axis=1)
+    lim = arm_limit_checks(rec.q, rec.dq, rec.tau, rec.tau_hold, setup.limits,
                            np.asarray(robot.lower, float), np.asarray(robot.upper, float), DT)
     # per-log-sample maxima over the control steps since the previous sample
     for key in ("speed_ratio", "torque_rate_Nm_s"):
@@ -373,18 +482,36 @@ def simulate(
     # acceleration excesses into step k that follow a change of the external force within
     # PUSH_EDGE_WINDOW_S (steps k − w … k − 1 applied the new force)
     lim["acceleration_reflex_steps_at_push_edges"] = int(
-        after_force_change(f_all, max(1, round(PUSH_EDGE_WINDOW_S / DT)))
+        after_force_change(rec.f, max(1, round(PUSH_EDGE_WINDOW_S / DT)))
         [lim.pop("_acceleration_excess")].sum())
     win = max(1, round(SETTLED_WINDOW_S / DT))
-    settled = bool(np.all(np.linalg.norm(dq_all[-win:], axis=1) < SETTLED_SPEED))
-    levels, counts = np.unique(level_all[level_all > 0], return_counts=True)
+    lim["settled"] = bool(np.all(np.linalg.norm(rec.dq[-win:], axis=1) < SETTLED_SPEED))
+    if scenario.obstacles:
+        log["obstacle_clearance"] = clear_all[idx].min(axis=2)  # (B, K)
+    return {"self_distance": sd_all, "obstacle_clearance": clear_all, "joint_margins": jm_all,
+            "limits": lim}
+
+
+def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
+                log_every: int = 10) -> dict[str, Any]:
+    """Phase 4 of :func:`simulate`: the ``metrics.json`` content (keys listed there)."""
+    scenario, cfg, log = setup.scenario, setup.cfg, rec.log
+    steps = rec.tau.shape[0]
+    sd_all, clear_all, jm_all = (checks["self_distance"], checks["obstacle_clearance"],
+                                 checks["joint_margins"])
+    lim = dict(checks["limits"])
+    settled = lim.pop("settled")
+    levels, counts = np.unique(rec.level[rec.level > 0], return_counts=True)
+    x = rec.x
     metrics: dict[str, Any] = {
         "scenario": scenario.name,
+        "robot": setup.profile.name,
         "constrained": scenario.constrained,
-        "constraints": sorted(cons),
-        "plant": sim.name,
-        "model_dir": str(model_dir),
-        "sca_form": sca_form if sca is not None else None,
+        "constraints": sorted(scenario.constraints),
+        "plant": setup.sim.name,
+        "model_dir": str(setup.model_dir),
+        "model_files": dict(setup.model_files),
+        "sca_form": setup.sca_form if setup.sca is not None else None,
         "steps": steps,
         "duration_s": scenario.duration_s,
         "control_rate_hz": 1.0 / DT,
@@ -401,37 +528,102 @@ def simulate(
         "true_min_obstacle_clearance_per_link_m": {},
         "min_joint_limit_margin_rad": float(jm_all.min()),
         "joint_limit_violations": int((jm_all < 0).any(axis=1).sum()),
-        "min_manipulability": float(min_mi),
+        "min_manipulability": float(rec.min_mi),
         "final_manipulability": float(log["mi"][-1]),
-        "min_h": {n_: (float(v) if np.isfinite(v) else None) for n_, v in min_h.items()},
-        "qp_fallback_steps": fallback_steps,
+        "min_h": {n_: (float(v) if np.isfinite(v) else None) for n_, v in rec.min_h.items()},
+        "qp_fallback_steps": rec.fallback_steps,
         "fallback_steps_by_level": {str(int(lv)): int(c) for lv, c in
                                     zip(levels, counts, strict=True)},
         **lim,
         "settled": settled,
-        "final_joint_speed_rad_s": float(np.linalg.norm(dq_all[-1])),
-        "arm_limits": limits.to_dict(),
-        "arm_limits_in_controller": arm_limits,
+        "final_joint_speed_rad_s": float(np.linalg.norm(rec.dq[-1])),
+        "arm_limits": setup.limits.to_dict(),
+        "arm_limits_in_controller": setup.arm_limits_in_controller,
         "qp_objective": cfg.objective,
-        "passive_fraction": n_passive / max(steps, 1),
-        "passivity_min_balance_J": float(min_balance) if np.isfinite(min_balance) else None,
+        "passive_fraction": rec.n_passive / max(steps, 1),
+        "passivity_min_balance_J": (float(rec.min_balance) if np.isfinite(rec.min_balance)
+                                    else None),
         "max_external_force_N": float(max((np.linalg.norm(v) for v in log["f_ext"]),
                                           default=0.0)),
-        "control_step_median_us": float(np.median(step_us)) if step_us else None,
-        "qp_step_median_us": float(np.median(qp_us)) if qp_us else None,
-        "solver": ctrl.solver_name,
-        "external_torque_estimate": external_torque_estimate,
+        "control_step_median_us": float(np.median(rec.step_us)) if rec.step_us else None,
+        "qp_step_median_us": float(np.median(rec.qp_us)) if rec.qp_us else None,
+        "solver": setup.ctrl.solver_name,
+        "external_torque_estimate": setup.external_torque_estimate,
         "damping_Ns_per_m": list(cfg.damping),
         "max_speed_m_s": scenario.max_speed,
         "eps": {"joint_limits": cfg.eps_jl, "self_collision": cfg.eps_sca,
                 "external_collision": cfg.eps_eca, "singularity": cfg.eps_sa},
+        "obstacles": [{"centre_m": list(c), "radius_m": r} for c, r in scenario.obstacles],
     }
     if scenario.obstacles:
-        log["obstacle_clearance"] = clear.min(axis=2)  # (B, K)
         metrics["true_min_obstacle_clearance_m"] = float(clear_all.min())
         radius = np.array([r for _, r in scenario.obstacles])
         metrics["true_min_obstacle_centre_distance_m"] = float(
             (clear_all + radius[None, :, None]).min())
         metrics["true_min_obstacle_clearance_per_link_m"] = {
-            b: float(clear_all[:, :, i].min()) for i, b in enumerate(gt.body_names)}
-    return SimulationResult(scenario, metrics, log)
+            b: float(clear_all[:, :, i].min()) for i, b in enumerate(setup.gt.body_names)}
+    return metrics
+
+
+def simulate(
+    scenario: Scenario,
+    *,
+    model_dir: str | Path = DEFAULT_MODEL_DIR,
+    plant: str = "mujoco",
+    log_every: int = 10,
+    config: Any = None,
+    robot: Any = None,
+    profile: Any = None,
+    external_torque_estimate: bool = True,
+    sca_form: str = "classification",
+    sca_model: str | Path | None = None,
+    jsdf_model: str | Path | None = None,
+    ground_truth: GroundTruth | None = None,
+    arm_limits: bool = True,
+) -> SimulationResult:
+    """Simulate ``scenario`` and measure it.
+
+    Args:
+        scenario: what to run (from :func:`~boundary_learn.simulation.scenarios.get_scenario`;
+            ``scenario.without_constraints()`` for the comparison run).
+        model_dir: folder with the profile's model files (``[models]``; only the needed ones).
+        plant: ``"mujoco"`` or ``"pinocchio"``.
+        log_every: log every this many control steps (10 → 10 ms); the checks use every step.
+        config: a :class:`~boundary_learn.control.ControllerConfig` (default: the package's,
+            with ε_SA = ``scenario.sa_floor``).
+        robot: the :class:`~boundary_learn.robot.model.RobotModel` (built from the profile when
+            not given; reuse one for speed).
+        profile: the robot's :class:`~boundary_learn.robot.profile.RobotProfile` or a bundled
+            name (limits, model file names); see :func:`profile_for` for the default.
+        external_torque_estimate: give the controller τ_ext = JᵀF_ext (what an arm's external
+            torque estimate provides) for its ECBF rows; False: the controller assumes τ_ext = 0.
+        sca_form: ``"classification"`` (paper) or ``"distance"`` SCA model file.
+        sca_model, jsdf_model: model files to use instead of ``model_dir``'s.
+        ground_truth: reuse an already built :class:`GroundTruth` (speed).
+        arm_limits: give the controller the arm's joint-velocity and torque-rate limits
+            (:class:`~boundary_learn.robot.limits.ArmLimits`) as QP constraints; False: only
+            joint positions and torques (the controller before issue 11, for comparisons).
+            The plant checks every limit either way.
+
+    Metrics (units in the key names): robot, steps, duration_s, final_position_error_m,
+    true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
+    and obstacles; None without obstacles), true_min_obstacle_centre_distance_m, per_link
+    clearance, obstacles, min_joint_limit_margin_rad, min_manipulability, min_h (per constraint,
+    over all control steps), qp_fallback_steps, fallback_steps_by_level ({"1": n, "2": n}),
+    passivity_min_balance_J, passive_fraction, control_step_median_us (Pinocchio state + QP
+    step), qp_step_median_us; checked on every control step (not only the log):
+    true_self_collision_steps, true_sphere_penetration_steps, joint_limit_violations (steps),
+    and the real-arm limits of :func:`arm_limit_checks` (max_joint_speed_ratio,
+    max_joint_acceleration_ratio, max_torque_ratio, max_torque_rate_Nm_s, max_torque_rate_ratio,
+    reflex_steps, reflex_steps_by_kind, acceleration_reflex_steps_at_push_edges: the
+    acceleration ones within ``PUSH_EDGE_WINDOW_S`` after the external force changed);
+    settled (‖q̇‖ < 0.05 rad/s on every step of the last second), final_joint_speed_rad_s,
+    arm_limits (the limits used), model_files.
+    """
+    setup = build_run(scenario, model_dir=model_dir, plant=plant, config=config, robot=robot,
+                      profile=profile, external_torque_estimate=external_torque_estimate,
+                      sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model,
+                      ground_truth=ground_truth, arm_limits=arm_limits)
+    rec = run_steps(setup, log_every)
+    checks = step_checks(setup, rec, log_every)
+    return SimulationResult(scenario, run_metrics(setup, rec, checks, log_every), rec.log)

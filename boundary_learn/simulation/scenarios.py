@@ -1,8 +1,15 @@
 """The paper's simulated experiments (section V-A) and a random-perturbation run, as data.
 
+A scenario is a *type* (this module: what it shows, its constraints, durations, force schedule,
+damping) placed on a robot by that robot's profile (``[scenarios.<name>]`` of
+``boundary_learn/robot/profiles/<robot>.toml``: attractor x*, start x0/q0, spheres, C4 floor, …;
+:meth:`~boundary_learn.robot.profile.RobotProfile.scenario_overrides`). q0 defaults to the
+profile's home pose. A profile without a table for a scenario gets
+:func:`default_scenario_geometry` (derived from the arm's home pose and reach).
+
 Every scenario names its constraints; ``without_constraints()`` drops the scenario's *featured*
 constraints (C2 self-collision, C3 external collision, C4 singularity) and keeps C1 joint limits
-(a real Panda has joint stops; the paper's "without SCA" comparisons keep JL too).
+(a real arm has joint stops; the paper's "without SCA" comparisons keep JL too).
 
 Units: m, s, N, rad. The DS is the paper's f(x) = 2P(x − x*) with P = −25·I, i.e. K = 50 s⁻¹.
 """
@@ -12,27 +19,32 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from boundary_learn.errors import ConfigError
 
+if TYPE_CHECKING:
+    from boundary_learn.robot.model import RobotModel
+    from boundary_learn.robot.profile import RobotProfile
+
 __all__ = [
     "CONSTRAINTS",
-    "PANDA_HOME",
-    "SCENARIOS",
+    "SCENARIO_NAMES",
+    "SCENARIO_TYPES",
     "ForcePulse",
     "ForceSchedule",
     "Scenario",
+    "ScenarioType",
+    "default_scenario_geometry",
     "get_scenario",
     "random_pushes",
+    "scenarios_for",
 ]
 
 #: Constraint names, as the controller's barriers are called.
 CONSTRAINTS = ("joint_limits", "self_collision", "external_collision", "singularity")
-
-#: Panda "ready" pose (rad); EE at ≈ [0.307, 0, 0.59] m.
-PANDA_HOME = (0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398)
 
 
 @dataclass(frozen=True)
@@ -101,14 +113,15 @@ class Scenario:
         obstacles: ((centre (3,) m, radius m), …) spheres.
         forces: external force schedule on the EE.
         constraints: the controller's constraints (subset of :data:`CONSTRAINTS`).
-        q0: (7,) initial joint positions (rad); or ``x0`` to solve for them by IK from home.
+        q0: (n,) initial joint positions (rad; the profile's home pose unless its table sets
+            ``q0``); or ``x0`` to solve for them by IK from q0.
         x0: optional EE position (m) to start at (IK from ``q0``).
         eca_links: links constrained by C3 (None = all JSDF links).
-        sa_floor: C4's MI floor ε_SA (m³). The Panda's home pose has MI ≈ 0.080 m³ (3×7
-            position Jacobian), below the paper's 0.1, so ``sa-jl`` starts from a pose with
-            MI > 0.1 and ``all``/``perturb`` (which start at home) use 0.05.
+        sa_floor: C4's MI floor ε_SA (m³), from the profile (the paper: 0.1 on the Panda; an
+            arm's MI scales with the cube of its size, so every arm has its own).
         quick_duration_s: duration used by the quick report.
         constrained: False for the "--no-constraints" variant.
+        robot: name of the profile the geometry came from ("" for a hand-made scenario).
     """
 
     name: str
@@ -121,12 +134,13 @@ class Scenario:
     obstacles: tuple[tuple[tuple[float, float, float], float], ...] = ()
     forces: ForceSchedule = field(default_factory=ForceSchedule)
     constraints: frozenset[str] = frozenset({"joint_limits"})
-    q0: tuple[float, ...] = PANDA_HOME
+    q0: tuple[float, ...] = ()
     x0: tuple[float, float, float] | None = None
     eca_links: tuple[str, ...] | None = None
     sa_floor: float = 0.1
     quick_duration_s: float = 1.0
     constrained: bool = True
+    robot: str = ""
 
     @property
     def featured(self) -> frozenset[str]:
@@ -151,82 +165,195 @@ class Scenario:
         return f"{self.name} ({'with' if self.constrained else 'without'} constraints)"
 
 
-def _obs(c: Sequence[float], r: float) -> tuple[tuple[float, float, float], float]:
-    return ((float(c[0]), float(c[1]), float(c[2])), float(r))
+@dataclass(frozen=True)
+class ScenarioType:
+    """What a scenario shows, independent of the robot it runs on.
+
+    Attributes:
+        name: CLI name (``--scenario``).
+        description: one line.
+        duration_s, quick_duration_s: simulated time of the full / quick report (s).
+        constraints: the controller's constraints (subset of :data:`CONSTRAINTS`).
+        forces: external force schedule on the EE (world frame, N).
+        damping: λ (N·s/m) of the passive law unless the profile sets ``damping``.
+        sa_floor: C4's MI floor (m³) unless the profile sets ``sa_floor``.
+        needs: the geometry keys the scenario cannot run without (``x_star``; ``obstacles``
+            for the sphere scenarios).
+    """
+
+    name: str
+    description: str
+    duration_s: float
+    quick_duration_s: float
+    constraints: frozenset[str]
+    forces: ForceSchedule = field(default_factory=ForceSchedule)
+    damping: float = 80.0
+    sa_floor: float = 0.1
+    needs: tuple[str, ...] = ("x_star",)
 
 
-SCENARIOS: dict[str, Scenario] = {
-    s.name: s
-    for s in (
-        Scenario(
-            name="sca-jl",
-            description="SCA + JL: attractor inside the robot; without C2 the links collide",
-            duration_s=10.0,
-            x_star=(0.0, 0.0, 0.3),
-            constraints=frozenset({"joint_limits", "self_collision"}),
-            quick_duration_s=2.0,
-        ),
-        Scenario(
-            name="eca-jl",
-            description="ECA + JL: ball on the way to x*, keep >= 10 cm from its centre",
-            duration_s=1.5,
-            x_star=(-0.25, -0.35, 0.5),
-            obstacles=(_obs((0.35, -0.15, 0.7), 0.10),),
-            constraints=frozenset({"joint_limits", "external_collision"}),
-            quick_duration_s=1.5,
-        ),
-        Scenario(
-            name="eca-perturbed",
-            description="ECA + JL under F_ext = [0, -10, 0] N for the first 0.8 s",
-            duration_s=2.0,
-            x_star=(0.7, 0.0, 0.5),
-            x0=(0.7, 0.0, 0.5),
-            obstacles=(_obs((0.25, -0.25, 0.6), 0.10),),
-            forces=ForceSchedule((ForcePulse(0.0, 0.8, (0.0, -10.0, 0.0)),)),
-            damping=10.0,
-            constraints=frozenset({"joint_limits", "external_collision"}),
-            quick_duration_s=1.2,
-        ),
-        Scenario(
-            name="sa-jl",
-            description="SA + JL: x* behind the robot; MI kept >= 0.1 (paper: ~0.11)",
-            duration_s=5.0,
-            x_star=(-0.6, 0.0, 0.4),
-            x0=(0.5, 0.0, 0.4),
-            constraints=frozenset({"joint_limits", "singularity"}),
-            quick_duration_s=2.0,
-        ),
-        Scenario(
-            name="all",
-            description="All constraints (R-CBF-QP): self-collision zone next to a sphere",
-            duration_s=5.0,
-            x_star=(0.0, -0.5, 0.3),
-            obstacles=(_obs((0.25, -0.25, 0.3), 0.10),),
-            constraints=frozenset(CONSTRAINTS),
-            sa_floor=0.05,
-            quick_duration_s=2.0,
-        ),
-        Scenario(
-            name="perturb",
-            description="All constraints, random bounded pushes (<= 60 N) on the EE",
-            duration_s=10.0,
-            x_star=(0.0, -0.5, 0.3),
-            obstacles=(_obs((0.25, -0.25, 0.3), 0.10),),
-            forces=random_pushes(10.0, max_force=60.0, seed=0),
-            damping=20.0,
-            sa_floor=0.05,
-            constraints=frozenset(CONSTRAINTS),
-            quick_duration_s=3.0,
-        ),
+_JL_SC = frozenset({"joint_limits", "self_collision"})
+_JL_EC = frozenset({"joint_limits", "external_collision"})
+_JL_SA = frozenset({"joint_limits", "singularity"})
+
+#: The scenario types, in report order.
+SCENARIO_TYPES: dict[str, ScenarioType] = {
+    t.name: t
+    for t in (
+        ScenarioType("sca-jl", "SCA + JL: attractor inside the robot; without C2 the links "
+                     "collide", 10.0, 2.0, _JL_SC),
+        ScenarioType("eca-jl", "ECA + JL: ball on the way to x*, keep >= its radius from its "
+                     "centre", 1.5, 1.5, _JL_EC, needs=("x_star", "obstacles")),
+        ScenarioType("eca-perturbed", "ECA + JL under F_ext = [0, -10, 0] N for the first "
+                     "0.8 s", 2.0, 1.2, _JL_EC,
+                     forces=ForceSchedule((ForcePulse(0.0, 0.8, (0.0, -10.0, 0.0)),)),
+                     damping=10.0, needs=("x_star", "obstacles")),
+        ScenarioType("sa-jl", "SA + JL: x* drives the arm towards a singularity; MI kept >= "
+                     "the C4 floor", 5.0, 2.0, _JL_SA),
+        ScenarioType("all", "All constraints (R-CBF-QP): self-collision zone next to a sphere",
+                     5.0, 2.0, frozenset(CONSTRAINTS), needs=("x_star", "obstacles")),
+        ScenarioType("perturb", "All constraints, random bounded pushes (<= 60 N) on the EE",
+                     10.0, 3.0, frozenset(CONSTRAINTS),
+                     forces=random_pushes(10.0, max_force=60.0, seed=0), damping=20.0,
+                     needs=("x_star", "obstacles")),
     )
 }
 
+#: Scenario names (``--scenario`` values), in report order.
+SCENARIO_NAMES = tuple(SCENARIO_TYPES)
 
-def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name`` or a :class:`ConfigError` listing the known ones."""
+#: Radius (m) of the spheres of :func:`default_scenario_geometry` (the paper's 10 cm ball).
+DEFAULT_SPHERE_RADIUS_M = 0.10
+
+
+def _profile(profile: RobotProfile | str | None) -> RobotProfile:
+    from boundary_learn.robot.profile import RobotProfile, resolve_profile
+
+    if isinstance(profile, RobotProfile):
+        return profile
+    return resolve_profile(profile)
+
+
+def default_scenario_geometry(name: str, robot: RobotModel,
+                              home: Sequence[float]) -> dict[str, Any]:
+    """A plausible geometry for scenario ``name`` on an arm whose profile has no
+    ``[scenarios.<name>]`` table (e.g. one written by ``robot init``), from its home pose alone.
+
+    With p = (pₓ, p_y, p_z) the EE position at ``home`` (m, base frame), ρ = ‖(pₓ, p_y)‖ its
+    horizontal distance from the base axis and R_z(φ) the rotation about the base z axis:
+
+    * ``sca-jl``: x* = (0, 0, p_z/2), on the base axis (inside the robot's base column);
+    * ``eca-jl``, ``all``, ``perturb``: x* = R_z(−90°)·p (a quarter turn around the base) and a
+      sphere of radius 0.1 m centred 6 cm above the midpoint of the chord from p to x*;
+    * ``eca-perturbed``: x₀ = x* = p and a sphere 0.2 m beside the EE in −y (the push's
+      direction), raised 5 cm;
+    * ``sa-jl``: x₀ = p and x* = (−pₓ, −p_y, p_z) (through the base axis: the arm must fold
+      over its base, where the position Jacobian loses rank).
+
+    C4's floor (``sa-jl``, ``all``, ``perturb``) is half the manipulability √det(J Jᵀ) (m³, 3×n
+    position Jacobian) at home. The claims of the report are not guaranteed for this geometry:
+    write the profile's ``[scenarios.<name>]`` table for a checked setup.
+    """
+    from boundary_learn.control import PinocchioDynamics, manipulability
+
+    if name not in SCENARIO_TYPES:
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_TYPES)}")
+    q = np.asarray(home, dtype=float)
+    p = np.asarray(robot.fk(q, [robot.end_effector])[0][:3, 3], dtype=float)
+
+    def v3(v: np.ndarray) -> tuple[float, float, float]:
+        return (float(v[0]), float(v[1]), float(v[2]))
+
+    rz = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # R_z(−90°)
+    out: dict[str, Any] = {}
+    if name == "sca-jl":
+        out["x_star"] = (0.0, 0.0, float(p[2]) / 2.0)
+    elif name == "eca-perturbed":
+        out["x_star"] = out["x0"] = v3(p)
+        out["obstacles"] = ((v3(p + np.array([0.0, -0.2, 0.05])), DEFAULT_SPHERE_RADIUS_M),)
+    elif name == "sa-jl":
+        out["x0"] = v3(p)
+        out["x_star"] = (-float(p[0]), -float(p[1]), float(p[2]))
+    else:  # eca-jl, all, perturb
+        x_star = rz @ p
+        centre = 0.5 * (p + x_star) + np.array([0.0, 0.0, 0.06])
+        out["x_star"] = v3(x_star)
+        out["obstacles"] = ((v3(centre), DEFAULT_SPHERE_RADIUS_M),)
+    if SCENARIO_TYPES[name].constraints >= {"singularity"}:
+        dyn = PinocchioDynamics.from_robot(robot, second_order=False)
+        out["sa_floor"] = 0.5 * float(manipulability(dyn.frame_jacobian(q)[:3]))
+    return out
+
+
+def get_scenario(name: str, profile: RobotProfile | str | None = None, *,
+                 robot: RobotModel | None = None) -> Scenario:
+    """Scenario ``name`` placed on a robot.
+
+    Args:
+        name: one of :data:`SCENARIO_NAMES`.
+        profile: a :class:`~boundary_learn.robot.profile.RobotProfile`, a bundled robot name,
+            or None (the CLI's default robot, see
+            :func:`~boundary_learn.robot.profile.resolve_profile`).
+        robot: the profile's :class:`~boundary_learn.robot.model.RobotModel` (built from the
+            profile when not given).
+
+    The geometry is the profile's ``[scenarios.<name>]`` table; without one,
+    :func:`default_scenario_geometry`. q0 defaults to the profile's home pose.
+
+    Raises :class:`ConfigError` for an unknown name and for a table that does not fit the robot.
+    """
     try:
-        return SCENARIOS[name]
+        typ = SCENARIO_TYPES[name]
     except KeyError:
         raise ConfigError(
-            f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}"
+            f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_TYPES)}"
         ) from None
+    prof = _profile(profile)
+    robot = robot or prof.robot()
+    home = prof.home_q(robot)
+    geo = prof.scenario_overrides(name)
+    if not geo:
+        geo = default_scenario_geometry(name, robot, home)
+    missing = [k for k in typ.needs if k not in geo]
+    if missing:
+        raise ConfigError(f"profile {prof.name}: [scenarios.{name}] has no "
+                          f"{' or '.join(missing)} (the {name} scenario needs "
+                          f"{', '.join(typ.needs)}); add {', '.join(missing)} to that table")
+    q0 = tuple(float(v) for v in geo.get("q0", home))
+    if len(q0) != robot.n_joints:
+        raise ConfigError(f"profile {prof.name}: scenarios.{name}.q0 has {len(q0)} values, the "
+                          f"robot has {robot.n_joints} joints ({', '.join(robot.joint_names)})")
+    if "eca_links" in geo:
+        unknown = sorted(set(geo["eca_links"]) - set(robot.collision_links))
+        if unknown:
+            raise ConfigError(f"profile {prof.name}: scenarios.{name}.eca_links names links "
+                              f"that are not collision links: {', '.join(unknown)}")
+    kw: dict[str, Any] = {k: geo[k] for k in ("ds_gain", "max_speed", "x0", "eca_links")
+                          if k in geo}
+    return Scenario(
+        name=typ.name,
+        description=typ.description,
+        duration_s=typ.duration_s,
+        x_star=tuple(float(v) for v in geo["x_star"]),  # type: ignore[arg-type]
+        damping=float(geo.get("damping", typ.damping)),
+        obstacles=tuple(_obs(c, r) for c, r in geo.get("obstacles", ())),
+        forces=typ.forces,
+        constraints=typ.constraints,
+        q0=q0,
+        sa_floor=float(geo.get("sa_floor", typ.sa_floor)),
+        quick_duration_s=typ.quick_duration_s,
+        robot=prof.name,
+        **kw,
+    )
+
+
+def scenarios_for(profile: RobotProfile | str | None = None, *,
+                  robot: RobotModel | None = None) -> dict[str, Scenario]:
+    """Every scenario type placed on ``profile``'s robot (see :func:`get_scenario`)."""
+    prof = _profile(profile)
+    robot = robot or prof.robot()
+    return {n: get_scenario(n, prof, robot=robot) for n in SCENARIO_TYPES}
+
+
+def _obs(c: Sequence[float], r: float) -> tuple[tuple[float, float, float], float]:
+    return ((float(c[0]), float(c[1]), float(c[2])), float(r))
