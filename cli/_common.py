@@ -239,16 +239,136 @@ def check_writable_dir(folder: Path) -> None:
 ForceOpt = Annotated[
     bool, typer.Option("--force", help="Replace existing outputs / skip the disk-space check.")
 ]
+def _bundled_names() -> str:
+    from boundary_learn.robot.profile import bundled_profiles
+
+    return ", ".join(bundled_profiles())
+
+
 RobotOpt = Annotated[
-    str, typer.Option("--robot", help="Bundled robot (panda, ur5); ignored with --urdf.")
+    str | None,
+    typer.Option(
+        "--robot",
+        help=f"Bundled robot profile: {_bundled_names()} (default panda, or the robot a given "
+        "model/dataset was made for). One of --robot, --profile, --urdf.",
+    ),
+]
+ProfileOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--profile",
+        help="Robot profile file (TOML: URDF/SRDF, limits, home, model names; write one with "
+        "`boundary-learn robot init --urdf X --out FILE`).",
+    ),
 ]
 UrdfOpt = Annotated[
-    Path | None, typer.Option("--urdf", help="URDF file of another robot (meshes resolved).")
+    Path | None,
+    typer.Option("--urdf", help="URDF file of another robot (meshes resolved); defaults for "
+                 "everything a profile would set."),
 ]
 SrdfOpt = Annotated[
     Path | None,
-    typer.Option("--srdf", help="SRDF with disable_collisions (default: bundled or computed)."),
+    typer.Option("--srdf", help="SRDF with disable_collisions; replaces the profile's (default: "
+                 "the profile's, or pairs computed from the geometry)."),
 ]
+
+
+def robot_options_given(robot: str | None, profile: Path | None, urdf: Path | None) -> bool:
+    """Whether any of --robot / --profile / --urdf was given."""
+    return robot is not None or profile is not None or urdf is not None
+
+
+def _check_robot_options(robot: str | None, profile: Path | None, urdf: Path | None) -> None:
+    given = [f"{o} {v}" for o, v in (("--robot", robot), ("--profile", profile), ("--urdf", urdf))
+             if v is not None]
+    if len(given) > 1:
+        raise ConfigError(
+            f"give one of --robot NAME, --profile FILE or --urdf PATH [--srdf PATH], not "
+            f"{' and '.join(given)} (a profile names its URDF; bundled: {_bundled_names()})"
+        )
+
+
+def profile_from_options(robot: str | None, profile: Path | None, urdf: Path | None,
+                         srdf: Path | None, *, default: str = "panda") -> Any:
+    """The :class:`~boundary_learn.robot.profile.RobotProfile` the robot options name, without
+    reading the robot (``--urdf``: a profile with defaults everywhere; the URDF is read later)."""
+    from boundary_learn.robot.profile import RobotProfile, resolve_profile
+
+    _check_robot_options(robot, profile, urdf)
+    if srdf is not None and not Path(srdf).is_file():
+        from boundary_learn.errors import SrdfError
+
+        raise SrdfError(f"SRDF file not found: {srdf}")
+    if urdf is not None:
+        u = Path(urdf)
+        if not u.is_file():
+            from boundary_learn.errors import RobotModelError
+
+            raise RobotModelError(f"URDF file not found: {urdf}")
+        u = u.resolve()
+        return RobotProfile(name=_urdf_robot_name(u), urdf=str(u),
+                            srdf=str(Path(srdf).resolve()) if srdf else None,
+                            description=f"from {u.name} (--urdf, defaults everywhere)")
+    return resolve_profile(robot or default, profile=profile, srdf=srdf)
+
+
+def _urdf_robot_name(urdf: Path) -> str:
+    """``<robot name=...>`` of a URDF (the file stem if it cannot be read; the full parse that
+    follows reports what is wrong with it)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        name = ET.parse(urdf).getroot().get("name")
+    except (ET.ParseError, OSError, UnicodeDecodeError):
+        name = None
+    return name or urdf.stem
+
+
+def robot_from_options(robot: str | None, profile: Path | None, urdf: Path | None,
+                       srdf: Path | None, *, default: str = "panda") -> tuple[Any, Any]:
+    """``(RobotProfile, RobotModel)`` for the CLI's robot options.
+
+    Precedence and rules (see :func:`boundary_learn.robot.profile.resolve_profile`): at most one
+    of ``--robot NAME`` (a bundled profile), ``--profile FILE`` and ``--urdf PATH`` (a profile
+    with defaults everywhere); ``--srdf`` replaces the chosen profile's SRDF; none given → the
+    bundled profile ``default``. Conflicting options, an unknown robot, a missing or malformed
+    file → a :class:`~boundary_learn.errors.BoundaryLearnError` (one line, exit code 2).
+    """
+    prof = profile_from_options(robot, profile, urdf, srdf, default=default)
+    return prof, prof.robot()
+
+
+def robot_for_artifact(stored: dict[str, Any], robot: str | None, profile: Path | None,
+                       urdf: Path | None, srdf: Path | None, *, what: str,
+                       dataset_dir: Path | None = None,
+                       check: Callable[[Any], None] | None = None) -> tuple[Any, Any]:
+    """``(RobotProfile, RobotModel)`` for a command that reads a model or dataset made for the
+    robot ``stored`` (its ``identity()``): the robot options when given, else the bundled profile
+    of the stored robot's name; then checked against ``stored`` (URDF hash, joint order), or by
+    ``check(model)`` when given (a model file's own check).
+
+    ``dataset_dir``: a dataset sampled from a URDF without SRDF keeps the pairs it computed in
+    ``DIR/robot.srdf``; a profile without SRDF uses that file (same allowed pairs)."""
+    from boundary_learn.dataset import check_robot
+    from boundary_learn.robot.profile import bundled_profiles
+
+    name = str(stored.get("name"))
+    if not robot_options_given(robot, profile, urdf):
+        if name not in bundled_profiles():
+            raise ConfigError(
+                f"{what} was made for robot {name!r}, which is not a bundled robot "
+                f"({_bundled_names()}); pass its --profile FILE or --urdf PATH [--srdf PATH]"
+            )
+        robot = name
+    prof = profile_from_options(robot, profile, urdf, srdf)
+    if prof.srdf is None and dataset_dir is not None and (dataset_dir / "robot.srdf").is_file():
+        prof = prof.with_srdf(dataset_dir / "robot.srdf")
+    model = prof.robot()
+    if check is not None:
+        check(model)
+    else:
+        check_robot(stored, model.identity(), what=what)
+    return prof, model
 
 
 def print_json(obj: Any) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from boundary_learn._version import __version__
-from boundary_learn.dataset import load_dataset
+from boundary_learn.dataset import check_robot, load_dataset
 from boundary_learn.errors import ConfigError
 from boundary_learn.export.evaluators import mlp_to_arrays
 from boundary_learn.export.jsdf import MonolithicJSDF, StructuredJSDF, structured_arrays
@@ -90,8 +90,9 @@ def _robot_from_manifest(ds: Any) -> RobotModel:
         if r.urdf_sha256 == ident["urdf_sha256"]:
             return r
     raise ConfigError(
-        f"dataset robot {ident['name']!r} is not a bundled robot with the same URDF; "
-        "pass its URDF through the Python API (train_jsdf(..., robot=RobotModel.from_urdf(...)))"
+        f"dataset robot {ident['name']!r} is not a bundled robot with the same URDF; pass the "
+        "robot: `train jsdf --profile FILE` or `--urdf PATH [--srdf PATH]` (Python: "
+        "train_jsdf(..., robot=RobotProfile.load(FILE).robot()))"
     )
 
 
@@ -125,7 +126,10 @@ def train_jsdf(
     ds = load_dataset(data)
     if ds.manifest["kind"] != "jsdf":
         raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset, JSDF training needs jsdf")
-    robot = robot or _robot_from_manifest(ds)
+    if robot is None:
+        robot = _robot_from_manifest(ds)
+    else:
+        check_robot(ds.manifest["robot"], robot.identity(), what=f"dataset {data}")
     links = ds.link_names
     q = np.asarray(ds.q)
     x = np.asarray(ds.points)

@@ -9,7 +9,18 @@ import typer
 from rich.table import Table
 
 from boundary_learn.errors import BoundaryLearnError
-from boundary_learn_cli._common import RobotOpt, cap_workers, console, guard, print_json
+from boundary_learn_cli._common import (
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    cap_workers,
+    console,
+    guard,
+    print_json,
+    profile_from_options,
+    robot_from_options,
+)
 from boundary_learn_cli.commands.sample import RayAddressOpt
 
 app = typer.Typer(no_args_is_help=True, help="Benchmarks (ratios against same-run baselines).")
@@ -21,7 +32,10 @@ def sampling(
     n: Annotated[int, typer.Option(min=100, help="Configurations for ours and coal.")] = 20_000,
     n_naive: Annotated[int, typer.Option(min=10, help="Configurations for the naive loop.")] = 2000,
     workers: Annotated[int, typer.Option(min=1, help="Processes (ours) / threads (coal).")] = 2,
-    robot: RobotOpt = "panda",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     backend: Annotated[
         str,
@@ -47,14 +61,13 @@ def sampling(
     """Self-collision labels/s: naive python-fcl loop vs ours vs Pinocchio+coal (and, with
     --backend ray, dataset generation on the local process pool vs Ray)."""
     from boundary_learn.bench import sampling as b
-    from boundary_learn.robot import load_robot
     from boundary_learn.sampling.backends import check_backend
 
     backend = check_backend(backend, ray_address)
     if backends_only and backend != "ray":
         raise BoundaryLearnError("--backends-only needs --backend ray")
     workers = cap_workers(workers)
-    model = load_robot(robot)
+    _, model = robot_from_options(robot, profile, urdf, srdf)
     res: dict = {}
     if not backends_only:
         res = b.run(model, n=n, n_naive=n_naive, workers=workers)
@@ -66,7 +79,7 @@ def sampling(
         return
     if not backends_only:
         _print_rates(res, "configs_per_second", "configurations / s",
-                     f"self-collision labelling ({robot})")
+                     f"self-collision labelling ({model.name})")
         console.print(f"agreement: {res['agreement']}")
     if backend == "ray":
         _print_backends(res["backends"])
@@ -105,19 +118,35 @@ def _print_rates(res: dict, key: str, unit: str, title: str) -> None:
 @guard
 def evaluator(
     sca_model: Annotated[
-        str, typer.Option("--sca", help="SCA model file.")
-    ] = "models/panda_sca.npz",
+        Path | None, typer.Option("--sca", help="SCA model file (default: the robot profile's "
+                                  "sca file in --model-dir).")
+    ] = None,
     jsdf_model: Annotated[
-        str, typer.Option("--jsdf", help="JSDF model file.")
-    ] = "models/panda_jsdf.npz",
+        Path | None, typer.Option("--jsdf", help="JSDF model file (default: the robot "
+                                  "profile's jsdf file in --model-dir).")
+    ] = None,
+    model_dir: Annotated[
+        Path, typer.Option("--model-dir", help="Folder of the profile's model files.")
+    ] = Path("models"),
     batch: Annotated[int, typer.Option(min=10, help="Batch size.")] = 10_000,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Value+gradient+Hessian: closed-form numpy vs torch autograd (single q and batch)."""
     from boundary_learn.bench import evaluator as b
     from boundary_learn.export import load_model
 
+    prof = profile_from_options(robot, profile, urdf, srdf)
+    sca_model = sca_model or prof.model_path("sca", model_dir)
+    jsdf_model = jsdf_model or prof.model_path("jsdf", model_dir)
     sca, jsdf_m = load_model(sca_model), load_model(jsdf_model)
+    if robot is not None or profile is not None or urdf is not None:
+        rob = prof.robot()
+        sca.check_robot(rob)
+        jsdf_m.check_robot(rob)
     if sca.kind != "sca" or jsdf_m.kind != "jsdf":
         raise BoundaryLearnError(
             f"--sca {sca_model} is a {sca.kind} model and --jsdf {jsdf_model} a {jsdf_m.kind} "
@@ -215,20 +244,22 @@ def jsdf(
     n_points: Annotated[int, typer.Option(min=1000, help="Points per link (ours).")] = 50_000,
     n_baseline: Annotated[int, typer.Option(min=100, help="Points per link (baselines).")] = 2000,
     workers: Annotated[int, typer.Option(min=1, help="Processes for the dataset timing.")] = 2,
-    robot: RobotOpt = "panda",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Signed point-link distances/s: ours vs trimesh vs python-fcl, plus dataset throughput."""
     from boundary_learn.bench import jsdf as b
-    from boundary_learn.robot import load_robot
 
-    res = b.run(load_robot(robot), n_points=n_points, n_baseline=n_baseline,
-                workers=cap_workers(workers))
+    _, model = robot_from_options(robot, profile, urdf, srdf)
+    res = b.run(model, n_points=n_points, n_baseline=n_baseline, workers=cap_workers(workers))
     if as_json:
         print_json(res)
         return
     _print_rates(res, "point_link_distances_per_second", "point-link distances / s",
-                 f"signed distances ({robot})")
+                 f"signed distances ({model.name})")
     d = res["dataset"]
     console.print(f"dataset generation ({d['workers']} workers): "
                   f"{d['point_link_distances_per_second']:,.0f} distances/s → 5000 × 1000 × "

@@ -9,7 +9,17 @@ from typing import Annotated, Any
 import typer
 
 from boundary_learn.errors import ConfigError
-from boundary_learn_cli._common import RobotOpt, console, err_console, guard, print_json
+from boundary_learn_cli._common import (
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    console,
+    err_console,
+    guard,
+    print_json,
+    robot_for_artifact,
+)
 from boundary_learn_cli.commands.sample import BackendOpt, RayAddressOpt, resolve_backend
 
 
@@ -45,7 +55,10 @@ def certify(
     write: Annotated[
         bool, typer.Option("--write", help="Store the result in the model file's metadata.")
     ] = False,
-    robot: RobotOpt = "panda",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
 ) -> None:
     """Sample the learned level set {Γ = L}, label it with exact geometry (mesh BVH collision,
     convex signed distance) and search the certified margin ε* (smallest level with zero
@@ -53,7 +66,6 @@ def certify(
     from boundary_learn.certify import certify as run_certify
     from boundary_learn.certify import write_certification
     from boundary_learn.export import load_model
-    from boundary_learn.robot import load_robot
 
     if level is not None and not math.isfinite(level):
         raise ConfigError(f"--level must be a finite number, got {level}")
@@ -66,13 +78,15 @@ def certify(
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
     backend, workers = resolve_backend(backend, ray_address, workers)
-    rob = load_robot(robot)
-    ev = load_model(model, robot=rob)
+    ev = load_model(model)
     if getattr(ev, "kind", "") != "sca":
         raise ConfigError(
             f"{model} is a {getattr(ev, 'kind', '?').upper()} model; certify needs a "
             "self-collision (SCA) model"
         )
+    # The robot the model names (bundled), or the one the options give; checked against it.
+    _, rob = robot_for_artifact(ev.meta["robot"], robot, profile, urdf, srdf,
+                                what=f"model {model}", check=ev.check_robot)
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 

@@ -9,7 +9,17 @@ import typer
 
 from boundary_learn.dataset import load_dataset
 from boundary_learn.dataset.store import verify_counts
-from boundary_learn_cli._common import console, guard, print_json
+from boundary_learn_cli._common import (
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    console,
+    guard,
+    print_json,
+    robot_for_artifact,
+    robot_options_given,
+)
 
 app = typer.Typer(no_args_is_help=True, help="Inspect and verify dataset directories.")
 
@@ -18,18 +28,18 @@ app = typer.Typer(no_args_is_help=True, help="Inspect and verify dataset directo
 @guard
 def info(
     path: Annotated[Path, typer.Argument(help="Dataset directory.")],
-    robot: Annotated[
-        str | None, typer.Option(help="Check the dataset was made for this bundled robot.")
-    ] = None,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
-    """Verify checksums, the manifest's counts against the shards (and the robot); summarise."""
-    rm = None
-    if robot:
-        from boundary_learn.robot import load_robot
-
-        rm = load_robot(robot)
-    ds = load_dataset(path, robot=rm)
+    """Verify checksums, the manifest's counts against the shards (and, given --robot, --profile
+    or --urdf, that the dataset was made for that robot); summarise."""
+    ds = load_dataset(path)
+    if robot_options_given(robot, profile, urdf) or srdf is not None:
+        robot_for_artifact(ds.manifest["robot"], robot, profile, urdf, srdf,
+                           what=f"dataset {path}", dataset_dir=path)
     verify_counts(ds)
     m = ds.manifest
     if as_json:

@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from boundary_learn_cli._common import console, guard
+from boundary_learn_cli._common import (
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    console,
+    guard,
+    robot_for_artifact,
+)
 
 
 @guard
@@ -55,10 +63,15 @@ def refine(
                                                   "directory (default: <out>.refine-data).")
                         ] = None,
     device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "cpu",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     force: Annotated[bool, typer.Option("--force", help="Overwrite --out.")] = False,
 ) -> None:
     """Sample the model's level sets Γ = 0 and Γ = ε*, label exactly, append, fine-tune, repeat."""
     from boundary_learn.errors import ConfigError
+    from boundary_learn.export import load_model
     from boundary_learn.training.refine import RefineConfig
     from boundary_learn.training.refine import refine as run_refine
 
@@ -79,7 +92,14 @@ def refine(
                        lr=lr, replay_rows=replay_rows, new_repeat=new_repeat,
                        certify_n=certify_n, exploit_fraction=exploit,
                        overestimate_weight=overestimate_weight, device=device)
-    res = run_refine(model, data, out, cfg, visited=list(visited or []),
+    cfg.validate()  # every option checked before the robot is read
+    m0 = load_model(model, check_limits="ignore")
+    if getattr(m0, "kind", "") != "sca":
+        raise ConfigError(f"{model} is a {getattr(m0, 'kind', '?').upper()} model; refine needs "
+                          "a self-collision (SCA) model")
+    _, rob = robot_for_artifact(m0.meta["robot"], robot, profile, urdf, srdf,
+                                what=f"model {model}", dataset_dir=data, check=m0.check_robot)
+    res = run_refine(model, data, out, cfg, robot=rob, visited=list(visited or []),
                      uniform_test=uniform_test, near_test=near_test, data_out=data_out,
                      force=force, progress=lambda s: console.print(s, highlight=False))
     console.print("round | ε* | colliding at Γ=0 | colliding at ε* | p50 d at ε* (cm) | "

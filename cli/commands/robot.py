@@ -1,15 +1,19 @@
-"""``boundary-learn robot info | pairs``."""
+"""``boundary-learn robot info | pairs | init``."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
-from boundary_learn.robot import load_robot, write_srdf
+from boundary_learn.errors import ConfigError
+from boundary_learn.robot import write_srdf
 from boundary_learn_cli._common import (
+    ForceOpt,
+    ProfileOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
@@ -17,23 +21,52 @@ from boundary_learn_cli._common import (
     console,
     guard,
     print_json,
+    refuse_existing_file,
+    robot_from_options,
 )
 
-app = typer.Typer(no_args_is_help=True, help="Inspect a robot model and its allowed link pairs.")
+app = typer.Typer(no_args_is_help=True,
+                  help="Inspect a robot (profile, joints, limits, allowed link pairs); write a "
+                  "profile for a new arm (robot init).")
+
+
+def _fmt(x: float) -> str:
+    return f"{x:g}" if math.isfinite(x) else "—"
+
+
+def profile_facts(prof: Any, m: Any) -> dict[str, Any]:
+    """The profile's facts as resolved for robot ``m``: home (rad), limits, EE, model files."""
+    from boundary_learn.robot.profile import MODEL_KINDS
+
+    return {
+        "name": prof.name,
+        "source": str(prof.source) if prof.source else None,
+        "description": prof.description,
+        "end_effector": m.end_effector,
+        "home": prof.home_q(m).tolist(),
+        "home_is_default": prof.home is None,
+        "limits": prof.arm_limits(m).to_dict(),
+        "models": {k: prof.model_file(k) for k in MODEL_KINDS},
+        "sphere_links": list(prof.sphere_links) if prof.sphere_links is not None else None,
+        "scenarios": sorted(prof.scenarios),
+        "sha256": prof.sha256(),
+    }
 
 
 @app.command("info")
 @guard
 def info(
-    robot: RobotOpt = "panda",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
     srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
-    """Joints (order, limits), collision links, disabled and allowed pairs."""
+    """Profile (home, limits, end effector, model files), joints, collision links, pairs."""
     from boundary_learn.robot.pairs import always_colliding_pairs
 
-    m = load_robot(robot, urdf=urdf, srdf=srdf)
+    prof, m = robot_from_options(robot, profile, urdf, srdf)
+    facts = profile_facts(prof, m)
     always = always_colliding_pairs(m)
     if as_json:
         print_json(
@@ -43,6 +76,7 @@ def info(
                 "srdf": str(m.srdf_path) if m.srdf_path else None,
                 "effort": m.effort.tolist(),
                 "velocity": m.velocity.tolist(),
+                "continuous_joints": continuous_joints(m),
                 "collision_links": m.collision_links,
                 "allowed_pairs": [list(p) for p in m.allowed_pairs],
                 "disabled_pairs": {f"{a} {b}": r for (a, b), r in m.disabled_pairs.items()},
@@ -52,23 +86,39 @@ def info(
                 "always_colliding_allowed_pairs": {f"{a} {b}": f for (a, b), f in
                                                    always.items()},
                 "end_effector": m.end_effector,
+                "profile": facts,
             }
         )
         return
-    console.print(f"[bold]{m.name}[/]  URDF {m.urdf_path}  (sha256 {m.urdf_sha256[:16]}…)")
-    console.print(f"SRDF {m.srdf_path or '(none: all pairs checked)'}")
-    t = Table("#", "joint", "lower", "upper", "effort", "velocity", title="actuated joints")
+    src = facts["source"] or "(built from --urdf: defaults everywhere)"
+    console.print(f"[bold]{m.name}[/]  profile {src}", highlight=False)
+    if prof.description:
+        console.print(prof.description, highlight=False)
+    console.print(f"URDF {m.urdf_path}  (sha256 {m.urdf_sha256[:16]}…)", highlight=False)
+    console.print(f"SRDF {m.srdf_path or '(none: all pairs checked)'}", highlight=False)
+    lim = prof.arm_limits(m)
+    home = facts["home"]
+    cont = set(continuous_joints(m))
+    t = Table("#", "joint", "lower", "upper", "home", "velocity", "accel.", "jerk", "torque",
+              "torque rate", title="actuated joints (rad, rad/s, rad/s², rad/s³, N·m, N·m/s)")
     for i, n in enumerate(m.joint_names):
         t.add_row(
-            str(i), n, f"{m.lower[i]:+.4f}", f"{m.upper[i]:+.4f}",
-            f"{m.effort[i]:g}", f"{m.velocity[i]:g}",
+            str(i), n + (" (continuous)" if n in cont else ""), f"{m.lower[i]:+.4f}",
+            f"{m.upper[i]:+.4f}", f"{home[i]:+.4f}", _fmt(lim.velocity[i]),
+            _fmt(lim.acceleration[i]), _fmt(lim.jerk[i]), _fmt(lim.torque[i]),
+            _fmt(lim.torque_rate[i]),
         )
     console.print(t)
+    console.print(f"limits source: {lim.source} (— = unknown, not checked)"
+                  + ("; home: middle of the joint range (the profile sets none)"
+                     if facts["home_is_default"] else ""), highlight=False)
     if m.spec.locked_joints:
-        console.print(f"locked joints: {m.spec.locked_joints}")
-    lt = Table("link", "pieces", "triangles", "source", title="collision links")
+        console.print(f"locked joints: {m.spec.locked_joints}", highlight=False)
+    lt = Table("link", "pieces", "triangles", "watertight", "source", title="collision links")
     for n, g in m.geometry.items():
-        lt.add_row(n, str(len(g.pieces)), str(len(g.mesh.faces)), Path(g.sources[0]).name)
+        closed = all(p.is_watertight for p in g.pieces)
+        lt.add_row(n, str(len(g.pieces)), str(len(g.mesh.faces)), "yes" if closed else "[red]no[/]",
+                   Path(g.sources[0]).name)
     console.print(lt)
     console.print(
         f"pairs: {len(m.all_pairs)} total, {len(m.disabled_pairs)} disabled, "
@@ -82,14 +132,22 @@ def info(
         console.print(f"[yellow]warning[/]: allowed pair {a} — {b} is in contact in "
                       f"{100 * f:.0f} % of random configurations; disable it in the SRDF "
                       "(sampling disables it automatically)", highlight=False)
-    console.print(f"end effector: {m.end_effector}")
+    console.print(f"end effector: {m.end_effector}", highlight=False)
+    console.print("model files (in --model-dir): " + ", ".join(
+        f"{k} {v}" for k, v in facts["models"].items()), highlight=False)
+    if facts["sphere_links"] is not None:
+        console.print(f"JSDF sphere bodies: {', '.join(facts['sphere_links'])}", highlight=False)
+    if facts["scenarios"]:
+        console.print(f"scenarios placed for this arm: {', '.join(facts['scenarios'])}",
+                      highlight=False)
 
 
 @app.command("pairs")
 @guard
 def pairs(
     out: Annotated[Path, typer.Option("--out", help="SRDF file to write.")],
-    robot: RobotOpt = "panda",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
     samples: Annotated[
         int, typer.Option("--samples", min=1, help="Random configurations ('Never' test).")
@@ -97,8 +155,8 @@ def pairs(
     seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
     force: Annotated[bool, typer.Option("--force", help="Overwrite an existing file.")] = False,
 ) -> None:
-    """Compute disabled pairs MoveIt-style (Adjacent, Default, Always, Never) → SRDF."""
-    from boundary_learn.errors import ConfigError
+    """Compute disabled pairs MoveIt-style (Adjacent, Default, Always, Never) → SRDF (the robot's
+    own SRDF, if any, is ignored)."""
     from boundary_learn.robot.pairs import compute_disabled_pairs
 
     if out.is_dir():
@@ -108,7 +166,7 @@ def pairs(
     if seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
     check_writable_dir(out.parent)
-    m = load_robot(robot, urdf=urdf)
+    _, m = robot_from_options(robot, profile, urdf, None)
     with console.status(f"checking {len(m.all_pairs)} pairs in {samples} configurations…"):
         rep = compute_disabled_pairs(m, n_samples=samples, seed=seed)
     write_srdf(
@@ -122,3 +180,216 @@ def pairs(
         f"wrote {out}: {len(rep.disabled)} disabled pairs {rep.reasons()}, "
         f"{n_allowed} pairs left to check"
     )
+
+
+# ------------------------------------------------------------------------------------ init
+def continuous_joints(m: Any) -> list[str]:
+    """Actuated joints of type ``continuous`` in the URDF (no position limit: the toolkit samples
+    and trains them on [-π, π])."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(m.urdf_path).getroot()
+    except (ET.ParseError, OSError):  # pragma: no cover - the model was read from it
+        return []
+    cont = {j.get("name") for j in root.iter("joint") if j.get("type") == "continuous"}
+    return [n for n in m.joint_names if n in cont]
+
+
+def moving_collision_links(m: Any) -> list[str]:
+    """Collision links whose pose depends on q (an actuated or mimic joint on the path to the
+    root): the bodies of the analytic sphere JSDF."""
+    tree = m.tree
+    moving = []
+    for name in m.collision_links:
+        i = tree.link_index(name)
+        moves = False
+        while i > 0:
+            if tree.q_index[i] >= 0 or tree.mimic_index[i] >= 0:
+                moves = True
+                break
+            i = int(tree.parent[i])
+        if moves:
+            moving.append(name)
+    return moving
+
+
+def _location(path: Path, profile_dir: Path) -> str:
+    """How the profile names ``path``: ``erd:…`` inside example-robot-data, relative inside the
+    profile's folder, else absolute."""
+    from boundary_learn.errors import RobotModelError
+    from boundary_learn.robot.assets import example_robot_data_root
+
+    p = path.resolve()
+    try:
+        return "erd:" + str(p.relative_to(example_robot_data_root().resolve()))
+    except (ValueError, RobotModelError):
+        pass
+    try:
+        return str(p.relative_to(profile_dir.resolve()))
+    except ValueError:
+        return str(p)
+
+
+def _parse_locks(locks: list[str] | None) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for s in locks or []:
+        name, sep, val = s.partition("=")
+        try:
+            v = float(val)
+        except ValueError:
+            v = math.nan
+        if not sep or not name or not math.isfinite(v):
+            raise ConfigError(f"--lock must be JOINT=VALUE (rad or m), got {s!r}")
+        out[name.strip()] = v
+    return out
+
+
+def _urdf_limits(m: Any) -> tuple[dict[str, Any], list[str]]:
+    """``[limits]`` from the URDF's ``<limit velocity effort>`` (a field only when every joint
+    has a positive finite value) and notes on what is unknown."""
+    limits: dict[str, Any] = {}
+    notes = []
+    for field_, arr, attr in (("velocity", m.velocity, "velocity"),
+                              ("torque", m.effort, "effort")):
+        ok = [bool(math.isfinite(float(x)) and x > 0) for x in arr]
+        if all(ok):
+            limits[field_] = tuple(round(float(x), 6) for x in arr)
+        else:
+            bad = [n for n, g in zip(m.joint_names, ok, strict=True) if not g]
+            notes.append(f"{field_}: the URDF gives no positive <limit {attr}> for "
+                         f"{', '.join(bad)}: unknown (not checked); add limits.{field_}")
+    fields = " and ".join(k for k in ("velocity", "torque") if k in limits) or "none"
+    limits["source"] = (f"URDF {m.urdf_path.name} <limit velocity/effort> ({fields}); "
+                        "acceleration, jerk and torque rate unknown (not checked): replace with "
+                        "the vendor's datasheet values")
+    return limits, notes
+
+
+@app.command("init")
+@guard
+def init(
+    urdf: Annotated[Path, typer.Option("--urdf", help="The robot's URDF (meshes resolved).")],
+    out: Annotated[Path, typer.Option("--out", help="Profile file to write (.toml).")],
+    srdf: Annotated[
+        Path | None,
+        typer.Option("--srdf", help="SRDF with disable_collisions (default: computed "
+                     "MoveIt-style and written beside --out as <stem>.srdf)."),
+    ] = None,
+    name: Annotated[
+        str | None, typer.Option("--name", help="Robot name (default: the URDF's).")
+    ] = None,
+    end_effector: Annotated[
+        str | None,
+        typer.Option("--end-effector", help="Task frame (default: the last link moved by the "
+                     "last joint)."),
+    ] = None,
+    lock: Annotated[
+        list[str] | None,
+        typer.Option("--lock", help="JOINT=VALUE: hold a joint fixed (rad or m; repeatable), "
+                     "e.g. gripper fingers."),
+    ] = None,
+    samples: Annotated[
+        int, typer.Option("--samples", min=1, help="Random configurations for the computed "
+                          "pairs (no --srdf).")
+    ] = 10_000,
+    seed: Annotated[int, typer.Option(help="Random seed of the computed pairs.")] = 0,
+    force: ForceOpt = False,
+) -> None:
+    """Write a robot profile for a new arm: URDF limits, home = middle of the joint range, end
+    effector, JSDF bodies, model file names, the allowed pairs; prints the intake report."""
+    from boundary_learn.errors import RobotModelError
+    from boundary_learn.robot.model import RobotModel
+    from boundary_learn.robot.pairs import compute_disabled_pairs
+    from boundary_learn.robot.profile import RobotProfile
+
+    if out.suffix != ".toml":
+        raise ConfigError(f"--out must name a .toml file, got {out}")
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
+    refuse_existing_file(out, force, "profile")
+    gen_srdf = out.with_suffix(".srdf") if srdf is None else None
+    if gen_srdf is not None:
+        refuse_existing_file(gen_srdf, force, "SRDF")
+    if srdf is not None and not srdf.is_file():
+        raise RobotModelError(f"SRDF file not found: {srdf}")
+    if not urdf.is_file():
+        raise RobotModelError(f"URDF file not found: {urdf}")
+    check_writable_dir(out.parent)
+    locks = _parse_locks(lock)
+    m = RobotModel.from_urdf(urdf.resolve(), srdf.resolve() if srdf else None,
+                             locked_joints=locks, name=name, end_effector=end_effector)
+    if m.end_effector not in m.tree.link_names:
+        raise ConfigError(f"--end-effector {m.end_effector!r} is not a link of {urdf.name} "
+                          f"(links: {', '.join(m.tree.link_names[-6:])}, …)")
+    rep = None
+    if gen_srdf is not None:
+        with console.status(f"computing allowed pairs: {len(m.all_pairs)} pairs in {samples} "
+                            "configurations…"):
+            rep = compute_disabled_pairs(m, n_samples=samples, seed=seed)
+        write_srdf(gen_srdf, m.name, rep.disabled,
+                   comment=f"generated by boundary-learn robot init: {samples} samples, "
+                   f"seed {seed}")
+        m = m.with_disabled_pairs(rep.disabled)
+    limits, limit_notes = _urdf_limits(m)
+    srdf_file = gen_srdf if gen_srdf is not None else srdf
+    base = RobotProfile(name=m.name, urdf=str(m.urdf_path))
+    models = {k: f"{m.name}_{k}.npz" for k in ("sca", "sca_distance", "jsdf")}
+    models |= {"sca_control": models["sca"], "jsdf_control": models["jsdf"]}
+    prof = RobotProfile(
+        name=m.name,
+        description=f"{m.name}, {m.n_joints} DoF, from {m.urdf_path.name} (boundary-learn robot "
+        "init: URDF limits, home = middle of the joint range)",
+        urdf=_location(m.urdf_path, out.parent),
+        srdf=_location(srdf_file, out.parent) if srdf_file is not None else None,
+        end_effector=m.end_effector,
+        home=tuple(round(float(x), 6) for x in base.home_q(m)),
+        locked_joints=locks,
+        limits=limits,
+        models=models,
+        sphere_links=tuple(moving_collision_links(m)),
+    )
+    prof.save(out, force=force)
+    back = RobotProfile.load(out)
+    if back.to_dict() != prof.to_dict():  # pragma: no cover - a writer bug, not user input
+        raise RuntimeError(f"{out} does not read back as written")
+    _intake_report(m, prof, out, rep, gen_srdf, limit_notes)
+
+
+def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None,
+                   limit_notes: list[str]) -> None:
+    console.print(f"wrote [bold]{out}[/]: robot {m.name}, {m.n_joints} joints "
+                  f"({', '.join(m.joint_names)}), end effector {m.end_effector}", highlight=False)
+    if rep is not None:
+        n_allowed = len(m.all_pairs) - len(rep.disabled)
+        console.print(f"wrote {gen_srdf}: {len(rep.disabled)} disabled pairs {rep.reasons()} "
+                      f"({rep.n_samples} configurations), {n_allowed} of {len(m.all_pairs)} "
+                      "pairs left to check", highlight=False)
+        for d in rep.disabled:
+            if d.reason == "Always":
+                f = rep.contact_fraction.get(d.key, 1.0)
+                console.print(f"  disabled (Always): {d.link1} — {d.link2}: in contact in "
+                              f"{100 * f:.0f} % of the configurations", highlight=False)
+    for (a, b), why in m.auto_disabled_pairs.items():
+        console.print(f"[yellow]disabled automatically[/]: {a} — {b}: {why}", highlight=False)
+    cont = continuous_joints(m)
+    if cont:
+        console.print(f"continuous joints (no position limit; sampled and trained on [-π, π]): "
+                      f"{', '.join(cont)}", highlight=False)
+    open_meshes = [f"{n} ({Path(src).name})" for n, g in m.geometry.items()
+                   for p, src in zip(g.pieces, g.sources, strict=True) if not p.is_watertight]
+    if open_meshes:
+        console.print(f"[yellow]collision meshes not watertight[/] (after repair): "
+                      f"{', '.join(open_meshes)}: collision sampling works; exact signed "
+                      "distances (JSDF) need closed meshes: repair the files or use unsigned "
+                      "distances", highlight=False)
+    else:
+        console.print("collision meshes: all watertight", highlight=False)
+    for note in limit_notes:
+        console.print(f"[yellow]limits[/]: {note}", highlight=False)
+    console.print(f"home (middle of the joint range): {list(prof.home)}", highlight=False)
+    console.print(f"JSDF sphere bodies: {', '.join(prof.sphere_links or ())}", highlight=False)
+    console.print("model files: " + ", ".join(sorted(set(prof.models.values()))),
+                  highlight=False)
+    console.print(f"next: boundary-learn robot info --profile {out}; boundary-learn sample "
+                  f"self-collision --profile {out} --out DIR", highlight=False)

@@ -10,11 +10,17 @@ import typer
 from boundary_learn.errors import ConfigError
 from boundary_learn_cli._common import (
     ForceOpt,
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
     check_writable_dir,
     console,
     guard,
     print_json,
     refuse_existing_file,
+    robot_for_artifact,
+    robot_options_given,
 )
 
 app = typer.Typer(no_args_is_help=True, help="Train Tanh MLP boundary models; export to numpy.")
@@ -73,9 +79,14 @@ def sca(
         Path | None, typer.Option(help="Independent dataset for the near-boundary test set.")
     ] = None,
     device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     force: ForceOpt = False,
 ) -> None:
-    """Train the self-collision boundary Γ_SCA(q) and export it."""
+    """Train the self-collision boundary Γ_SCA(q) and export it (the robot options, when given,
+    must name the robot the dataset was made for)."""
     from boundary_learn.training import validate as val
     from boundary_learn.training.loop import LoopConfig
     from boundary_learn.training.sca import SCATrainConfig, describe, train_sca
@@ -89,6 +100,9 @@ def sca(
     check_writable_dir(out.parent)
     device = val.check_device(device)
     ds = val.open_training_data(data, "self_collision")
+    if robot_options_given(robot, profile, urdf) or srdf is not None:
+        robot_for_artifact(ds.manifest["robot"], robot, profile, urdf, srdf,
+                           what=f"--data {data}", dataset_dir=data)
     if form not in ("classification", "distance"):
         raise ConfigError(f"--form must be classification or distance, got {form!r}")
     val.check_sca_classes(ds, max_rows, form)
@@ -129,9 +143,14 @@ def jsdf(
         Path | None, typer.Option(help="Independent JSDF test dataset (other configurations).")
     ] = None,
     device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     force: ForceOpt = False,
 ) -> None:
-    """Train the joint-space SDF Γᵢ(q, x) for every link and export it."""
+    """Train the joint-space SDF Γᵢ(q, x) for every link and export it (the structured form needs
+    the robot's kinematics: --robot/--profile/--urdf, default the dataset's bundled robot)."""
     from boundary_learn.training import validate as val
     from boundary_learn.training.jsdf import JsdfTrainConfig, train_jsdf
     from boundary_learn.training.loop import LoopConfig
@@ -148,6 +167,8 @@ def jsdf(
     if test is not None:
         val.check_test_set(test, option="--test", kind="jsdf", train=ds)
     val.check_checkpoint(out.with_name(out.name + ".ckpt.npz"))
+    _, rob = robot_for_artifact(ds.manifest["robot"], robot, profile, urdf, srdf,
+                                what=f"--data {data}", dataset_dir=data)
 
     cfg = JsdfTrainConfig(
         form=form,  # type: ignore[arg-type]
@@ -156,7 +177,7 @@ def jsdf(
         loop=LoopConfig(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
                         minutes=minutes, seed=seed, device=device),
     )
-    r = train_jsdf(data, out, cfg, test=test, progress=epoch_printer())
+    r = train_jsdf(data, out, cfg, test=test, robot=rob, progress=epoch_printer())
     mt = r["metrics"]
     console.print(f"wrote {r['out']}")
     for link, v in mt["per_link"].items():
@@ -171,9 +192,14 @@ def evaluate(
     model: Annotated[Path, typer.Argument(help="Model file (.npz).")],
     data: Annotated[Path, typer.Option("--data", help="Dataset with exact labels.")],
     near_band: Annotated[float, typer.Option(help="SCA: near-boundary |d| (m).")] = 0.02,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
-    """Metrics of a model file on any dataset of its robot (exact-geometry labels)."""
+    """Metrics of a model file on any dataset of its robot (exact-geometry labels); the robot
+    options, when given, must name the robot of both."""
     import numpy as np
 
     from boundary_learn.dataset import check_robot, load_dataset
@@ -186,6 +212,9 @@ def evaluate(
     m = load_model(model)
     ds = load_dataset(data)
     check_robot(ds.manifest["robot"], m.meta["robot"], what=f"dataset {data}")
+    if robot_options_given(robot, profile, urdf) or srdf is not None:
+        robot_for_artifact(m.meta["robot"], robot, profile, urdf, srdf, what=f"model {model}",
+                           dataset_dir=data, check=m.check_robot)
     res: dict[str, Any] = {"model": str(model), "data": str(data), "rows": len(ds)}
     if m.kind == "sca":
         if ds.manifest["kind"] != "self_collision":
