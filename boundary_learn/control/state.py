@@ -200,8 +200,14 @@ class PinocchioDynamics:
     finite differences of Pinocchio's Jacobian in the tests). The (n, 3, n) kinematic Hessian is not
     formed; :meth:`RobotState.kinematic_hessian` builds it on request.
 
+    q is the nv-vector of joint angles/positions (rad / m) in every method. Continuous joints
+    (Pinocchio's (cos θ, sin θ), nq = 2, nv = 1) are converted by
+    :class:`~boundary_learn.robot.pinocchio_model.ConfigurationMap` before each Pinocchio call;
+    their ``lower``/``upper`` are [−π, π] (the range RobotModel samples and the learned models
+    cover; the joint itself is unbounded).
+
     Args:
-        model: a ``pinocchio.Model`` with nq == nv (revolute/prismatic joints).
+        model: a ``pinocchio.Model`` of revolute, prismatic and continuous joints.
         ee_frame: name of the task frame (its origin is x).
         second_order: also compute dJ, Jdot, Jddot (needed by the singularity constraint).
     """
@@ -210,8 +216,11 @@ class PinocchioDynamics:
         import pinocchio as pin
 
         self._pin = pin
+        self._cfg: Any = None  # q ↔ Pinocchio configuration map, only when nq != nv
         if model.nq != model.nv:
-            raise ValueError("PinocchioDynamics needs nq == nv (no free-flyer/spherical joints)")
+            from boundary_learn.robot.pinocchio_model import ConfigurationMap
+
+            self._cfg = ConfigurationMap(model)
         if not model.existFrame(ee_frame):
             raise ValueError(f"frame {ee_frame!r} not in the Pinocchio model")
         self.model = model
@@ -221,10 +230,18 @@ class PinocchioDynamics:
         self.second_order = second_order
         self.n = int(model.nv)
         self.joint_names = tuple(model.names[i] for i in range(1, model.njoints))
-        self.lower = np.array(model.lowerPositionLimit, dtype=float)
-        self.upper = np.array(model.upperPositionLimit, dtype=float)
+        if self._cfg is None:
+            self.lower = np.array(model.lowerPositionLimit, dtype=float)
+            self.upper = np.array(model.upperPositionLimit, dtype=float)
+        else:
+            self.lower, self.upper = self._cfg.limits(model)
         self.effort = np.array(model.effortLimit, dtype=float)
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+    def pin_q(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio's configuration (nq,) of q (nv,): q itself unless there are continuous
+        joints, whose angle θ becomes (cos θ, sin θ)."""
+        return q if self._cfg is None else self._cfg.to_pinocchio(q)
 
     @classmethod
     def from_robot(cls, robot: RobotModel, *, second_order: bool = True) -> PinocchioDynamics:
@@ -255,13 +272,14 @@ class PinocchioDynamics:
         m, d = self.model, self.data
         q = as_vector("q", q, self.n)
         dq = as_vector("dq", dq, self.n)
-        pin.computeAllTerms(m, d, q, dq)
+        qp = q if self._cfg is None else self._cfg.to_pinocchio(q)
+        pin.computeAllTerms(m, d, qp, dq)
         fid = self.frame_id
         if self.second_order:
-            pin.computeJointJacobiansTimeVariation(m, d, q, dq)
+            pin.computeJointJacobiansTimeVariation(m, d, qp, dq)
         pin.updateFramePlacement(m, d, fid)
         H = _sym_upper(d.M)
-        minv = _sym_upper(pin.computeMinverse(m, d, q))
+        minv = _sym_upper(pin.computeMinverse(m, d, qp))
         J6 = pin.getFrameJacobian(m, d, fid, self._lwa)
         Jv, Jw = J6[:3], J6[3:]
         jdot = jddot = None
@@ -288,13 +306,13 @@ class PinocchioDynamics:
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q̈ = H⁻¹(τ − C q̇ − G) by the articulated-body algorithm (for simulating a plant)."""
-        return np.array(self._pin.aba(self.model, self.data, q, dq, tau))
+        return np.array(self._pin.aba(self.model, self.data, self.pin_q(q), dq, tau))
 
     def frame_jacobian(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
         """(6, n) world-aligned Jacobian of ``frame`` (default: the task frame) at q."""
         pin = self._pin
         fid = self.frame_id if frame is None else self.model.getFrameId(frame)
-        pin.computeJointJacobians(self.model, self.data, q)
+        pin.computeJointJacobians(self.model, self.data, self.pin_q(q))
         pin.updateFramePlacements(self.model, self.data)
         return np.array(pin.getFrameJacobian(self.model, self.data, fid, self._lwa))
 
@@ -302,5 +320,5 @@ class PinocchioDynamics:
         """(3,) world position of ``frame``'s origin (m) at q."""
         pin = self._pin
         fid = self.frame_id if frame is None else self.model.getFrameId(frame)
-        pin.framesForwardKinematics(self.model, self.data, q)
+        pin.framesForwardKinematics(self.model, self.data, self.pin_q(q))
         return np.array(self.data.oMf[fid].translation)

@@ -62,7 +62,7 @@ from scipy.spatial import cKDTree
 
 from boundary_learn.errors import RobotModelError
 
-__all__ = ["MeshNotWatertightError", "MeshSDF", "signed_distance"]
+__all__ = ["MeshNotWatertightError", "MeshSDF", "signed_distance", "signed_distance_problem"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -681,6 +681,24 @@ def signed_distance(vertices: ArrayLike, faces: ArrayLike, points: ArrayLike) ->
     Builds a :class:`MeshSDF` on every call; keep the object to query one mesh repeatedly.
     """
     return MeshSDF(vertices, faces, signed=True)(points)
+
+
+def signed_distance_problem(vertices: ArrayLike, faces: ArrayLike) -> str | None:
+    """Why :class:`MeshSDF` would refuse ``signed=True`` for this mesh (one line), or None.
+
+    The same checks as the constructor (degenerate faces, watertight and consistently oriented)
+    without building the distance structures, so a caller can choose a substitute first.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        return f"not a triangle mesh (vertices {v.shape}, faces {f.shape})"
+    try:
+        _check_degenerate(v, f)
+        _check_watertight(f)
+    except ValueError as e:
+        return str(e).split(" Pass signed=False")[0].split("; remove them first")[0]
+    return None
 
 
 # ---------------------------------------------------------------------- validation helpers

@@ -607,12 +607,42 @@ def _parse_urdf(path: Path) -> Any:
 
 
 def _load_mesh(path: Path) -> trimesh.Trimesh:
+    """Read a collision mesh (any format trimesh reads: STL, OBJ, DAE, ...), metres as stored.
+
+    A mesh that is not watertight is repaired where that needs no guessing
+    (:func:`repair_mesh`); a mesh that stays open is returned as repaired (the collision
+    checkers take triangle soups; the signed-distance stage substitutes its convex hull).
+    """
     try:
         m = trimesh.load(str(path), force="mesh", process=True)
     except Exception as e:
         raise RobotModelError(f"could not read mesh {path}: {e}") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         raise RobotModelError(f"mesh {path} has no triangles")
+    if not m.is_watertight:
+        m = repair_mesh(m)
+    return m
+
+
+def repair_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """A repaired copy of ``mesh`` (same surface; units unchanged).
+
+    Steps, in order: merge vertices at the same position whatever their normals or texture
+    coordinates (exporters such as COLLADA's split vertices per face normal, which leaves every
+    edge open), drop degenerate and duplicate faces, fill holes bounded by one triangle or quad,
+    make the winding consistent and the normals point outwards. Non-manifold meshes (an edge
+    shared by three or more faces) stay not watertight.
+    """
+    m = mesh.copy()
+    m.merge_vertices(merge_tex=True, merge_norm=True)
+    m.update_faces(m.nondegenerate_faces())
+    m.update_faces(m.unique_faces())
+    m.remove_unreferenced_vertices()
+    if not m.is_watertight:
+        trimesh.repair.fill_holes(m)
+    trimesh.repair.fix_winding(m)
+    if m.is_watertight:
+        trimesh.repair.fix_inversion(m)
     return m
 
 

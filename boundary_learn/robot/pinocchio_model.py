@@ -5,17 +5,95 @@ rigid-body dynamics of the controller.
 :class:`~boundary_learn.robot.RobotModel` (reduced model, e.g. Panda fingers closed), loads the
 collision geometry with coal and keeps only the allowed pairs (the SRDF's ``disable_collisions``
 removed). ``convex=True`` replaces every mesh by its convex hull (GJK/EPA, signed distances).
+
+Continuous joints: Pinocchio represents a URDF ``continuous`` joint by the unit complex number
+(cos θ, sin θ) (nq = 2, nv = 1; ``JointModelRUB*``), while q everywhere else in the toolkit holds
+the angle θ (rad). :class:`ConfigurationMap` converts q (n = nv angles/positions) ↔ Pinocchio's
+configuration (nq); velocities, accelerations and torques are nv-vectors in both.
 """
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from boundary_learn.robot.model import RobotModel
+from boundary_learn.errors import RobotModelError
+
+if TYPE_CHECKING:
+    from boundary_learn.robot.model import RobotModel
+
+
+class ConfigurationMap:
+    """q (nv,) ↔ Pinocchio configuration (nq,) for a model of 1-DoF joints.
+
+    Revolute/prismatic joints copy their coordinate; continuous joints (nq = 2, nv = 1) map
+    θ ↦ (cos θ, sin θ) and back by θ = atan2(sin, cos) ∈ (−π, π]. Other multi-coordinate joints
+    (free-flyer, spherical, planar) are refused. Batched: q of shape (..., nv).
+
+    Attributes:
+        nq, nv: sizes of the two vectors.
+        continuous: (nv,) bool, True for the continuous joints' velocity indices.
+        identity: True when nq == nv (no continuous joint; both maps copy).
+    """
+
+    def __init__(self, model: Any) -> None:
+        plain_q, plain_v, cont_q, cont_v = [], [], [], []
+        for i in range(1, model.njoints):
+            j = model.joints[i]
+            if j.nq == j.nv == 1:
+                plain_q.append(j.idx_q)
+                plain_v.append(j.idx_v)
+            elif j.nq == 2 and j.nv == 1:
+                cont_q.append(j.idx_q)
+                cont_v.append(j.idx_v)
+            else:
+                raise RobotModelError(
+                    f"joint {model.names[i]!r} ({j.shortname()}, nq={j.nq}, nv={j.nv}) is not "
+                    "supported: only revolute, prismatic and continuous joints are (lock it or "
+                    "make it fixed in the URDF)"
+                )
+        self.nq, self.nv = int(model.nq), int(model.nv)
+        self._pq, self._pv = np.array(plain_q, dtype=np.intp), np.array(plain_v, dtype=np.intp)
+        self._cq, self._cv = np.array(cont_q, dtype=np.intp), np.array(cont_v, dtype=np.intp)
+        self.continuous = np.zeros(self.nv, dtype=bool)
+        self.continuous[self._cv] = True
+        self.identity = not cont_q
+
+    def to_pinocchio(self, q: Any) -> np.ndarray:
+        """(..., nq) Pinocchio configuration of q (..., nv) (rad / m)."""
+        q = np.asarray(q, dtype=np.float64)
+        if self.identity:
+            return q
+        out = np.empty((*q.shape[:-1], self.nq))
+        out[..., self._pq] = q[..., self._pv]
+        th = q[..., self._cv]
+        out[..., self._cq] = np.cos(th)
+        out[..., self._cq + 1] = np.sin(th)
+        return out
+
+    def from_pinocchio(self, qp: Any) -> np.ndarray:
+        """(..., nv) q of a Pinocchio configuration (..., nq); continuous angles in (−π, π]."""
+        qp = np.asarray(qp, dtype=np.float64)
+        if self.identity:
+            return qp
+        out = np.empty((*qp.shape[:-1], self.nv))
+        out[..., self._pv] = qp[..., self._pq]
+        out[..., self._cv] = np.arctan2(qp[..., self._cq + 1], qp[..., self._cq])
+        return out
+
+    def limits(self, model: Any, continuous_range: tuple[float, float] = (-np.pi, np.pi)
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """(nv,) lower, upper position limits: the URDF's for revolute/prismatic joints,
+        ``continuous_range`` (rad) for continuous ones (Pinocchio stores ±1.01 on cos/sin)."""
+        lo = np.empty(self.nv)
+        hi = np.empty(self.nv)
+        lo[self._pv] = np.asarray(model.lowerPositionLimit)[self._pq]
+        hi[self._pv] = np.asarray(model.upperPositionLimit)[self._pq]
+        lo[self._cv], hi[self._cv] = continuous_range
+        return lo, hi
 
 
 @dataclass
@@ -24,6 +102,7 @@ class PinocchioRobot:
 
     Attributes:
         model, data: reduced kinematic/dynamic model (q order equals ``RobotModel.joint_names``).
+        config: q ↔ Pinocchio configuration map (continuous joints: cos/sin).
         geom_model, geom_data: collision geometry with the allowed pairs only.
         pair_links: (link_a, link_b) of each collision pair, in ``geom_model`` pair order.
     """
@@ -33,6 +112,7 @@ class PinocchioRobot:
     geom_model: Any
     geom_data: Any
     pair_links: list[tuple[str, str]]
+    config: ConfigurationMap
 
 
 def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobot:
@@ -57,7 +137,11 @@ def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobo
         if full.existJointName(name):
             jid = full.getJointId(name)
             lock_ids.append(jid)
-            qref[full.joints[jid].idx_q] = val
+            jnt = full.joints[jid]
+            if jnt.nq == 2 and jnt.nv == 1:  # continuous: (cos, sin)
+                qref[jnt.idx_q : jnt.idx_q + 2] = np.cos(val), np.sin(val)
+            else:
+                qref[jnt.idx_q] = val
     if lock_ids:
         model, gmodel = pin.buildReducedModel(full, gfull, lock_ids, qref)
     else:
@@ -84,7 +168,8 @@ def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobo
     for cp in gmodel.collisionPairs:
         a, b = sorted((link_of[cp.first], link_of[cp.second]))
         pair_links.append((a, b))
-    return PinocchioRobot(model, model.createData(), gmodel, pin.GeometryData(gmodel), pair_links)
+    return PinocchioRobot(model, model.createData(), gmodel, pin.GeometryData(gmodel), pair_links,
+                          ConfigurationMap(model))
 
 
 def pinocchio_collided(pr: PinocchioRobot, q: np.ndarray) -> np.ndarray:
@@ -92,7 +177,7 @@ def pinocchio_collided(pr: PinocchioRobot, q: np.ndarray) -> np.ndarray:
     import pinocchio as pin
 
     out = np.zeros(len(q), dtype=bool)
-    for k, qk in enumerate(np.asarray(q, dtype=np.float64)):
+    for k, qk in enumerate(pr.config.to_pinocchio(np.asarray(q, dtype=np.float64))):
         out[k] = pin.computeCollisions(pr.model, pr.data, pr.geom_model, pr.geom_data, qk, True)
     return out
 
@@ -102,7 +187,7 @@ def pinocchio_min_distance(pr: PinocchioRobot, q: np.ndarray) -> np.ndarray:
     import pinocchio as pin
 
     out = np.empty(len(q))
-    for k, qk in enumerate(np.asarray(q, dtype=np.float64)):
+    for k, qk in enumerate(pr.config.to_pinocchio(np.asarray(q, dtype=np.float64))):
         pin.computeDistances(pr.model, pr.data, pr.geom_model, pr.geom_data, qk)
         out[k] = min(r.min_distance for r in pr.geom_data.distanceResults)
     return out
@@ -114,6 +199,7 @@ def pinocchio_collided_parallel(pr: PinocchioRobot, q: np.ndarray, threads: int 
 
     pool = pin.GeometryPool(pr.model, pr.geom_model, threads)
     res = pin.computeCollisionsInParallel(
-        threads, pool, np.ascontiguousarray(np.asarray(q, dtype=np.float64).T), True
+        threads, pool,
+        np.ascontiguousarray(pr.config.to_pinocchio(np.asarray(q, dtype=np.float64)).T), True
     )
     return np.asarray(res, dtype=bool)

@@ -8,6 +8,13 @@ Bodies: every collision link, except that links attached by a *locked* joint (th
 fixed closed) are merged into their parent body (the hand); the distance to a merged body is the
 minimum over its pieces (exact outside; inside, the depth in the deepest piece).
 
+Meshes: a piece that is not watertight even after :func:`~boundary_learn.robot.model.repair_mesh`
+(e.g. a non-manifold COLLADA export) has no inside, so its convex hull stands in for it in the
+signed distance, with one warning naming the link and the file (:func:`jsdf_geometry_notes`;
+recorded in the dataset manifest). ``JsdfSamplerConfig(unsigned=True)`` keeps every mesh as it
+is and labels |d| (m, ≥ 0) instead; its ``inside`` share of points is then drawn uniformly in the
+body's bounding box (there is no inside to test).
+
 Query points, per configuration and per body (fractions configurable, recorded):
 ``inside`` the body; ``near`` the surface (|d| ≤ ``near_band_m``, denser close to it: offsets
 along the surface normal with |offset| = band · u², u uniform); ``box`` in the body's bounding box
@@ -18,6 +25,7 @@ the joint range widened by ``joint_margin`` (a fraction of the range).
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -28,7 +36,7 @@ import trimesh
 
 from boundary_learn.dataset.store import DatasetWriter, load_dataset
 from boundary_learn.errors import ConfigError
-from boundary_learn.geometry import MeshNotWatertightError, MeshSDF
+from boundary_learn.geometry import MeshNotWatertightError, MeshSDF, signed_distance_problem
 from boundary_learn.robot.model import RobotModel, RobotSpec
 from boundary_learn.sampling.backends import check_backend, check_same_robot, map_shards
 
@@ -49,6 +57,9 @@ class JsdfSamplerConfig:
         near_band_m: half-width of the near-surface band (m).
         box_margin_m: inflation of each body's bounding box (m).
         workspace_box_m: (low, high) corners of the far-point box (m, world frame).
+        unsigned: label the unsigned distance |d| (m) to the meshes as they are, instead of the
+            signed distance (open meshes replaced by their convex hull). Recorded in the
+            manifest only when True (datasets made before the option are signed).
     """
 
     configs: int = 5000
@@ -65,6 +76,7 @@ class JsdfSamplerConfig:
     workspace_box_m: tuple[tuple[float, float, float], tuple[float, float, float]] = (
         WORKSPACE_BOX_M
     )
+    unsigned: bool = False
 
     def validate(self) -> None:
         if self.configs <= 0:
@@ -106,6 +118,8 @@ class JsdfSamplerConfig:
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["workspace_box_m"] = [list(c) for c in self.workspace_box_m]
+        if not self.unsigned:
+            del d["unsigned"]  # the default, as in manifests written before the option
         return d
 
 
@@ -156,37 +170,92 @@ class BodyGeometry:
 
 def body_pieces(robot: RobotModel) -> dict[str, list[trimesh.Trimesh]]:
     """Body name → its collision pieces in the body frame (merged links re-expressed)."""
-    out: dict[str, list[trimesh.Trimesh]] = {}
+    return {owner: [p for _, _, p in items] for owner, items in _body_items(robot).items()}
+
+
+def _body_items(robot: RobotModel) -> dict[str, list[tuple[str, str, trimesh.Trimesh]]]:
+    """Body name → (link, source, piece in the body frame) for every collision piece."""
+    out: dict[str, list[tuple[str, str, trimesh.Trimesh]]] = {}
     zero = np.zeros(robot.n_joints)
     for owner, members in jsdf_bodies(robot).items():
         t_owner_inv = np.linalg.inv(robot.fk(zero, [owner])[0])
         out[owner] = [
-            piece.copy().apply_transform(t_owner_inv @ robot.fk(zero, [mname])[0])
+            (mname, src, piece.copy().apply_transform(t_owner_inv @ robot.fk(zero, [mname])[0]))
             for mname in members
-            for piece in robot.geometry[mname].pieces
+            for piece, src in zip(robot.geometry[mname].pieces, robot.geometry[mname].sources,
+                                  strict=True)
         ]
     return out
 
 
-def body_geometry(robot: RobotModel, n_threads: int = 1,
-                  n_surface: int = 20_000) -> list[BodyGeometry]:
-    """Geometry of every JSDF body, in the body frame (pieces of merged links re-expressed)."""
+def _hull_note(link: str, source: str, why: str) -> str:
+    return (f"link {link}: collision mesh {source} is not watertight after repair ({why}); "
+            "its convex hull is used for the signed distance (JSDF) — pass unsigned=True "
+            "(sample jsdf --unsigned) for the unsigned distance to the mesh itself")
+
+
+def sdf_pieces(robot: RobotModel, *, signed: bool = True
+               ) -> tuple[dict[str, list[trimesh.Trimesh]], list[str]]:
+    """Body name → the meshes its distance is computed to (body frame), and one note per
+    substitution: with ``signed``, a piece :class:`MeshSDF` cannot sign (open or non-manifold
+    after repair) is replaced by its convex hull."""
+    out: dict[str, list[trimesh.Trimesh]] = {}
+    notes: list[str] = []
+    for owner, items in _body_items(robot).items():
+        meshes = []
+        for link, src, piece in items:
+            why = signed_distance_problem(piece.vertices, piece.faces) if signed else None
+            if why is not None:
+                piece = piece.convex_hull
+                why = why.removeprefix("mesh is not watertight: ").split(";")[0].split(" (")[0]
+                notes.append(_hull_note(link, src, why))
+            meshes.append(piece)
+        out[owner] = meshes
+    return out, notes
+
+
+def jsdf_geometry_notes(robot: RobotModel, *, signed: bool = True) -> list[str]:
+    """The substitutions :func:`sdf_pieces` makes (one line each; empty for closed meshes)."""
+    return sdf_pieces(robot, signed=signed)[1]
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(notes: list[str]) -> None:
+    """One warning line per note, once per process."""
+    for n in notes:
+        if n not in _WARNED:
+            _WARNED.add(n)
+            warnings.warn(n, stacklevel=3)
+
+
+def body_geometry(robot: RobotModel, n_threads: int = 1, n_surface: int = 20_000, *,
+                  signed: bool = True, warn: bool = True) -> list[BodyGeometry]:
+    """Geometry of every JSDF body, in the body frame (pieces of merged links re-expressed).
+
+    ``signed=False``: unsigned distances (m, ≥ 0) to the meshes as they are. ``warn``: one
+    warning line per convex-hull substitution (once per process; see :func:`sdf_pieces`).
+    """
     out = []
     members = jsdf_bodies(robot)
-    for owner, meshes in body_pieces(robot).items():
+    pieces, notes = sdf_pieces(robot, signed=signed)
+    if warn:
+        _warn_once(notes)
+    for owner, meshes in pieces.items():
         merged = trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
         assert isinstance(merged, trimesh.Trimesh)
         rng = np.random.default_rng(0)
         pts, fidx = trimesh.sample.sample_surface(merged, n_surface, seed=rng)
         try:
-            sdfs = [MeshSDF.from_trimesh(m, n_threads=n_threads) for m in meshes]
-        except MeshNotWatertightError as e:
+            sdfs = [MeshSDF.from_trimesh(m, signed=signed, n_threads=n_threads) for m in meshes]
+        except ValueError as e:  # MeshNotWatertightError, degenerate (e.g. flat) pieces
             srcs = [src for n in members[owner] for src in robot.geometry[n].sources]
             raise MeshNotWatertightError(
-                f"JSDF body {owner} (collision geometry {', '.join(srcs)}): {e}".split(
-                    " Pass signed=False")[0]
-                + " Repair the mesh file (e.g. trimesh: merge_vertices(), fill_holes(), "
-                "fix_normals()) or give the link a closed collision mesh."
+                f"JSDF body {owner} (collision geometry {', '.join(srcs)}): "
+                + str(e).split(" Pass signed=False")[0]
+                + " Repair the mesh file or give the link a closed collision mesh, or use the "
+                "unsigned distance (unsigned=True, sample jsdf --unsigned)."
             ) from None
         out.append(BodyGeometry(
             name=owner,
@@ -213,7 +282,7 @@ def _init(spec: RobotSpec, cfg: JsdfSamplerConfig,
           expected_robot: dict[str, Any] | None = None) -> _Ctx:
     robot = RobotModel(spec)
     check_same_robot(robot, expected_robot)
-    bodies = body_geometry(robot)
+    bodies = body_geometry(robot, signed=not cfg.unsigned, warn=False)
     return _Ctx(robot, cfg, bodies, [robot.tree.link_index(b.name) for b in bodies])
 
 
@@ -227,7 +296,9 @@ def _local_points(cfg: JsdfSamplerConfig, b: BodyGeometry, n_in: int, n_near: in
                   rng: np.random.Generator) -> np.ndarray:
     """(n_in + n_near + n_box, 3) points in the body frame: inside, near-surface, box."""
     parts = []
-    if n_in:
+    if n_in and not b.pieces[0].signed:  # unsigned: no inside to test, uniform in the box
+        parts.append(rng.uniform(b.box_lo, b.box_hi, size=(n_in, 3)))
+    elif n_in:
         got: list[np.ndarray] = []
         have = 0
         while have < n_in:
@@ -289,12 +360,13 @@ def generate_jsdf_shard(ctx: _Ctx, index: int) -> dict[str, np.ndarray]:
     }
 
 
-def jsdf_fields(robot: RobotModel, n_bodies: int) -> list[dict[str, Any]]:
+def jsdf_fields(robot: RobotModel, n_bodies: int, *, signed: bool = True
+                ) -> list[dict[str, Any]]:
     return [
         {"name": "q", "dtype": "<f8", "shape": [robot.n_joints], "unit": "rad"},
         {"name": "points", "dtype": "<f8", "shape": [3], "unit": "m (world frame)"},
         {"name": "distances", "dtype": "<f8", "shape": [n_bodies],
-         "unit": "m (signed, negative inside)"},
+         "unit": "m (signed, negative inside)" if signed else "m (unsigned, >= 0)"},
     ]
 
 
@@ -320,15 +392,19 @@ def sample_jsdf(
     cfg.validate()
     check_backend(backend, ray_address)  # before the directory is made
     bodies = list(jsdf_bodies(robot))
+    notes = jsdf_geometry_notes(robot, signed=not cfg.unsigned)
+    _warn_once(notes)
     writer = DatasetWriter(
         Path(out),
         kind="jsdf",
         robot=robot.identity(),
         config={"sampler": cfg.to_dict(), "bodies": jsdf_bodies(robot)},
-        fields=jsdf_fields(robot, len(bodies)),
+        fields=jsdf_fields(robot, len(bodies), signed=not cfg.unsigned),
         n_shards=cfg.n_shards,
     )
     writer.manifest["link_names"] = bodies
+    if notes:
+        writer.manifest["geometry_notes"] = notes
     total = cfg.configs * cfg.points_per_config
     done = sum(s["rows"] for s in writer.manifest["shards"])
     if on_shard:

@@ -2,10 +2,14 @@
 
 Steps (all automatic, nothing hand-edited):
 
-1. rewrite the URDF: visual elements removed, ``package://`` mesh URIs replaced with absolute STL
-   paths (as resolved by :class:`~boundary_learn.robot.RobotModel`), locked joints (the Panda's
-   fingers) turned into ``fixed`` joints at their locked value 0, ``<dynamics>`` damping removed
-   unless asked for (the controller's Pinocchio model has none);
+1. rewrite the URDF: visual elements removed, ``package://`` mesh URIs replaced with absolute
+   paths (as resolved by :class:`~boundary_learn.robot.RobotModel`); meshes MuJoCo cannot decode
+   (anything but STL, OBJ, MSH: e.g. COLLADA ``.dae``) converted once to binary STL in a cache
+   folder (:func:`mesh_cache_dir`; file name = the source's SHA-256, so an edited source makes a
+   new file and an unchanged one is reused); locked joints (the Panda's fingers) turned into
+   ``fixed`` joints at their locked value 0, ``<dynamics>`` damping removed unless asked for (the
+   controller's Pinocchio model has none). Continuous joints stay continuous: MuJoCo makes them
+   hinges without a range (``limited="false"``);
 2. compile it with MuJoCo's URDF importer (``fusestatic="false"`` so every URDF link stays a body
    with its own name, ``discardvisual="true"``) and save the MJCF;
 3. post-process the MJCF: SRDF ``disable_collisions`` pairs as ``<contact><exclude>``, sphere
@@ -33,7 +37,14 @@ from boundary_learn.errors import RobotModelError
 if TYPE_CHECKING:
     from boundary_learn.robot.model import RobotModel
 
-__all__ = ["MjcfOptions", "build_mjcf", "load_mujoco_model"]
+__all__ = ["MUJOCO_MESH_SUFFIXES", "MjcfOptions", "build_mjcf", "load_mujoco_model",
+           "mesh_cache_dir", "mujoco_mesh_file"]
+
+#: Mesh file types MuJoCo decodes itself; others are converted (:func:`mujoco_mesh_file`).
+MUJOCO_MESH_SUFFIXES = (".stl", ".obj", ".msh")
+
+#: Bumped when the conversion changes (part of the cache file name).
+_CONVERTER_VERSION = "1"
 
 
 @dataclass(frozen=True)
@@ -65,6 +76,59 @@ def _resolve(robot: RobotModel, fn: str) -> str:
     return str(require_file(path, f"mesh {fn!r}").resolve())
 
 
+def mesh_cache_dir() -> Path:
+    """Folder of converted meshes: ``$XDG_CACHE_HOME/boundary_learn/meshes`` (default
+    ``~/.cache/boundary_learn/meshes``)."""
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "boundary_learn" / "meshes"
+
+
+def mujoco_mesh_file(path: str | Path, cache_dir: str | Path | None = None) -> Path:
+    """A mesh file MuJoCo can read with the same surface as ``path``.
+
+    STL/OBJ/MSH files are returned as they are. Any other format trimesh reads (COLLADA, PLY,
+    GLB, …) is converted once — read and repaired as the
+    :class:`~boundary_learn.robot.RobotModel` reads it, written as binary STL (same units) to
+    ``cache_dir/<sha256 of the source>-v<N>.stl`` — and the cached file is returned on later
+    calls without reading the source mesh again.
+    """
+    src = Path(path)
+    if src.suffix.lower() in MUJOCO_MESH_SUFFIXES:
+        return src
+    from boundary_learn.robot.assets import sha256_file
+
+    folder = Path(cache_dir) if cache_dir is not None else mesh_cache_dir()
+    dst = folder / f"{sha256_file(src)}-v{_CONVERTER_VERSION}.stl"
+    if dst.is_file():
+        return dst
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RobotModelError(
+            f"cannot create the mesh cache folder {folder} ({e.strerror}); set XDG_CACHE_HOME "
+            f"to a writable folder (MuJoCo cannot read {src.name} and it must be converted)"
+        ) from None
+    _convert_mesh(src, dst)
+    return dst
+
+
+def _convert_mesh(src: Path, dst: Path) -> None:
+    """Write ``src`` (read and repaired like the RobotModel's meshes) as binary STL to ``dst``
+    (atomically: a temporary file renamed)."""
+    from boundary_learn.robot.model import _load_mesh
+
+    data = _load_mesh(src).export(file_type="stl")
+    assert isinstance(data, bytes)  # binary STL
+    fd, tmp = tempfile.mkstemp(suffix=".stl.tmp", dir=dst.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, dst)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
 def _rewrite_urdf(robot: RobotModel, options: MjcfOptions) -> str:
     root = ET.parse(robot.urdf_path).getroot()
     for link in root.findall("link"):
@@ -73,7 +137,7 @@ def _rewrite_urdf(robot: RobotModel, options: MjcfOptions) -> str:
     for m in root.iter("mesh"):
         fn = m.get("filename", "")
         if fn:
-            m.set("filename", _resolve(robot, fn))
+            m.set("filename", str(mujoco_mesh_file(_resolve(robot, fn))))
     locked = dict(robot.spec.locked_joints)
     for j in root.findall("joint"):
         name = j.get("name", "")
