@@ -149,6 +149,9 @@ class RobotModel:
             for key, why in self._rigid_contacts().items():
                 self.disabled_pairs[key] = "Always"
                 self.auto_disabled_pairs[key] = why
+            for key, why in self._always_contact_pairs().items():
+                self.disabled_pairs[key] = "Always"
+                self.auto_disabled_pairs[key] = why
             for key, why in self._constant_distance_pairs().items():
                 self.disabled_pairs[key] = "Never"
                 self.auto_disabled_pairs[key] = why
@@ -396,6 +399,55 @@ class RobotModel:
                     )
                     break
         return out
+
+    def _always_contact_pairs(self, n_samples: int = 24, seed: int = 0
+                              ) -> dict[tuple[str, str], str]:
+        """Allowed pairs whose meshes are in contact in every one of ``n_samples`` uniform
+        configurations (e.g. the Kinova's joint rings, overlapping around the joint axis
+        whatever the angle): they would label every configuration "collided".
+
+        Each sample is checked with the convex hulls first (no hull contact ⇒ no mesh contact)
+        and the meshes (BVH) only where the hulls touch; a pair leaves at its first free sample.
+        """
+        import fcl
+
+        from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
+
+        alive = [p for p in self.all_pairs if p not in self.disabled_pairs]
+        if not alive or self.n_joints == 0:
+            return {}
+        rng = np.random.default_rng([seed, 1])
+        q = self.sample_uniform(rng, n_samples)
+        idx = [self.tree.link_index(n) for n in self.collision_links]
+        poses = self.tree.forward(q, idx)
+        li = {n: i for i, n in enumerate(self.collision_links)}
+        hulls: dict[str, list[Any]] = {}
+        bvhs: dict[str, Any] = {}
+
+        def touch(a: str, b: str, k: int, mesh: bool) -> bool:
+            def objs(n: str) -> list[Any]:
+                t = fcl.Transform(poses[k, li[n]][:3, :3], poses[k, li[n]][:3, 3])
+                if mesh:
+                    if n not in bvhs:
+                        bvhs[n] = fcl_bvh(self.geometry[n].mesh)
+                    return [fcl.CollisionObject(bvhs[n], t)]
+                if n not in hulls:
+                    hulls[n] = [fcl_convex(p) for p in self.geometry[n].pieces]
+                return [fcl.CollisionObject(sh, t) for sh in hulls[n]]
+
+            return any(fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+                       for oa in objs(a) for ob in objs(b))
+
+        for k in range(n_samples):
+            alive = [(a, b) for a, b in alive if touch(a, b, k, False) and touch(a, b, k, True)]
+            if not alive:
+                return {}
+        return {
+            p: (f"meshes in contact in every one of {n_samples} random configurations (e.g. "
+                "overlapping joint housings): it would label every configuration collided; the "
+                "SRDF does not list the pair")
+            for p in alive
+        }
 
     def _constant_distance_pairs(
         self, n_samples: int = 24, tol_m: float = 1e-3, seed: int = 0
