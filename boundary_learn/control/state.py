@@ -252,13 +252,6 @@ class PinocchioDynamics:
         ee = robot.end_effector
         return cls(pr.model, ee, second_order=second_order)
 
-    @classmethod
-    def panda(cls, *, second_order: bool = True) -> PinocchioDynamics:
-        """The bundled Franka Panda (fingers locked), task frame ``panda_hand_tcp``."""
-        from boundary_learn.robot import RobotModel
-
-        return cls.from_robot(RobotModel.from_preset("panda"), second_order=second_order)
-
     def compute(
         self,
         q: Any,
