@@ -13,6 +13,7 @@ Each episode is a :class:`~boundary_learn.simulation.scenarios.Scenario` drawn f
 * **target** x* of one of :data:`TARGET_KINDS`: ``inside_body`` (a point in the robot's base
   column: unreachable, the arm must hold at the self-collision boundary), ``behind_sphere``
   (beyond a sphere placed between the EE and the target) or ``workspace`` (anywhere reachable);
+  the robot's geometry comes from its profile's ``[campaign]`` table (:class:`CampaignGeometry`);
 * **spheres**: 0–2 (``behind_sphere``: at least one) of radius 5–12 cm, centred near the EE's
   straight path to x* so that they are in the way, each kept only if every body of the start
   pose is ``start_sphere_margin_m`` clear of it (exact mesh SDF);
@@ -60,13 +61,14 @@ import numpy as np
 
 from boundary_learn.errors import BoundaryLearnError, ConfigError
 from boundary_learn.robot.assets import sha256_file
-from boundary_learn.simulation.models import MODEL_FILES, ModelNotFoundError
+from boundary_learn.simulation.models import ModelNotFoundError
 from boundary_learn.simulation.scenarios import CONSTRAINTS, ForcePulse, ForceSchedule, Scenario
 
 __all__ = [
     "AGGREGATE_KEYS",
     "TARGET_KINDS",
     "CampaignConfig",
+    "CampaignGeometry",
     "CampaignMismatchError",
     "Episode",
     "aggregate",
@@ -123,7 +125,11 @@ class CampaignConfig:
             an ``inside_body`` target, the tangential pull is small), the other 12 had arrived
             but not yet damped their nullspace motion. Rerun for 12 s, 4 of 6 of those episodes
             came to rest after 6.7–7.1 s (one after 11 s): 5 s cannot show a real arrival.
-        model_dir: folder with ``panda_sca.npz`` / ``panda_jsdf.npz``.
+        robot: bundled robot name (``--robot``); ``profile`` / ``urdf`` take precedence
+            (:func:`~boundary_learn.robot.profile.resolve_profile`).
+        profile: robot profile file (``--profile``), or None.
+        urdf, srdf: URDF (and SRDF) of an arm without a profile (``--urdf``/``--srdf``).
+        model_dir: folder with the profile's SCA and JSDF files (``[models]``).
         sca_model: SCA model file (overrides ``model_dir``'s), or None.
         jsdf_model: JSDF model file (overrides ``model_dir``'s), or None.
         plant: ``"mujoco"`` or ``"pinocchio"``.
@@ -143,7 +149,8 @@ class CampaignConfig:
             20 so that pushes of tens of N move the EE by centimetres.
         max_speed: cap on the DS speed ‖f(x)‖ (m/s).
         ds_gain: K of f(x) = −K(x − x*) (s⁻¹).
-        sa_floor: C4 manipulability floor ε_SA (m³).
+        sa_floor: C4 manipulability floor ε_SA (m³); None: the profile's ``[campaign]``
+            ``sa_floor`` (0.05 if it has none).
         start_self_margin_m: minimum exact self distance of the start pose (m).
         start_joint_margin_rad: start poses lie this far inside the joint limits (rad).
         start_sphere_margin_m: minimum exact clearance of every body to every sphere at the
@@ -157,6 +164,10 @@ class CampaignConfig:
     episodes: int
     seed: int = 0
     duration_s: float = 10.0
+    robot: str = "panda"
+    profile: str | None = None
+    urdf: str | None = None
+    srdf: str | None = None
     model_dir: str = "models"
     sca_model: str | None = None
     jsdf_model: str | None = None
@@ -174,7 +185,7 @@ class CampaignConfig:
     damping: float = 20.0
     max_speed: float = 0.5
     ds_gain: float = 50.0
-    sa_floor: float = 0.05
+    sa_floor: float | None = None
     start_self_margin_m: float = 0.03
     start_joint_margin_rad: float = 0.15
     start_sphere_margin_m: float = 0.05
@@ -209,11 +220,23 @@ class CampaignConfig:
                 raise ConfigError(f"{name} must be (min, max) with 0 <= min <= max, got "
                                   f"{(lo, hi)}")
 
+    def robot_profile(self) -> Any:
+        """The robot's :class:`~boundary_learn.robot.profile.RobotProfile` (``profile`` >
+        ``urdf`` > ``robot``)."""
+        return _profile(self.robot, self.profile, self.urdf, self.srdf)
+
+    def floor(self) -> float:
+        """C4's MI floor ε_SA (m³): ``sa_floor``, else the profile's."""
+        if self.sa_floor is not None:
+            return float(self.sa_floor)
+        return float(self.robot_profile().campaign_value("sa_floor", 0.05))
+
     def model_paths(self) -> dict[str, Path]:
         """{"sca": path, "jsdf": path} of the model files the episodes use."""
+        prof = self.robot_profile()
         d = Path(self.model_dir)
-        return {"sca": Path(self.sca_model) if self.sca_model else d / MODEL_FILES["sca"],
-                "jsdf": Path(self.jsdf_model) if self.jsdf_model else d / MODEL_FILES["jsdf"]}
+        return {"sca": Path(self.sca_model) if self.sca_model else prof.model_path("sca", d),
+                "jsdf": Path(self.jsdf_model) if self.jsdf_model else prof.model_path("jsdf", d)}
 
     def to_dict(self) -> dict[str, Any]:
         return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
@@ -224,8 +247,13 @@ class CampaignConfig:
         ``episodes``, ``workers`` and the model paths (their contents count, by sha256), and
         the package's source code (a changed controller must not be mixed into old episodes)."""
         d = self.to_dict()
-        for k in ("episodes", "workers", "model_dir", "sca_model", "jsdf_model"):
+        for k in ("episodes", "workers", "model_dir", "sca_model", "jsdf_model", "profile",
+                  "urdf", "srdf"):
             d.pop(k)
+        prof = self.robot_profile()
+        d["robot"] = prof.name
+        d["profile_sha256"] = prof.sha256()
+        d["sa_floor"] = self.floor()
         from boundary_learn._version import __version__
 
         d["model_sha256"] = dict(model_sha256)
@@ -274,9 +302,65 @@ class Episode:
 
 
 # --------------------------------------------------------------------------- per-process tools
+@functools.lru_cache(maxsize=8)
+def _profile(robot: str, profile: str | None, urdf: str | None, srdf: str | None) -> Any:
+    from boundary_learn.robot.profile import resolve_profile
+
+    return resolve_profile(robot, profile=profile, urdf=urdf, srdf=srdf)
+
+
+@dataclass(frozen=True)
+class CampaignGeometry:
+    """Where a campaign on one arm draws its targets (m, base frame), from the profile's
+    ``[campaign]`` table.
+
+    Attributes:
+        shoulder: (3,) centre of the workspace shell: the origin of the link the second joint
+            moves, at the home pose (Panda: panda_link2 at z = 0.333 m).
+        reach_m: the arm's reach from the shoulder (``reach_m``; default: the largest
+            shoulder–EE distance over 2 000 seeded uniform configurations).
+        target_distance_m: (min, max) shoulder distance of ``workspace`` targets, (0.3/0.85,
+            0.75/0.85)·reach (Panda: 0.3–0.75 m).
+        min_target_z_m: lowest target height (``min_target_z_m``, default 0.1 m).
+        base_column_radius_m: half-width of the square of ``inside_body`` targets around the
+            base axis (``base_column_radius_m``, default 0.1 m).
+        base_column_top_m: top of the ``inside_body`` targets (``base_column_top_m``; default
+            shoulder height + 0.25·reach).
+    """
+
+    shoulder: tuple[float, float, float]
+    reach_m: float
+    target_distance_m: tuple[float, float]
+    min_target_z_m: float
+    base_column_radius_m: float
+    base_column_top_m: float
+
+    @classmethod
+    def of(cls, profile: Any, robot: Any) -> CampaignGeometry:
+        """The geometry of ``profile``'s arm (``robot`` is its RobotModel)."""
+        tree = robot.tree
+        link = tree.link_names[int(np.flatnonzero(np.asarray(tree.q_index) ==
+                                                  min(1, robot.n_joints - 1))[0])]
+        home = profile.home_q(robot)
+        sh = np.asarray(robot.fk(home, [link])[0][:3, 3], dtype=float)
+        reach = profile.campaign_value("reach_m", None)
+        if reach is None:
+            q = robot.sample_uniform(np.random.default_rng(0), 2000)
+            ee = robot.fk(q, [robot.end_effector])[:, 0, :3, 3]
+            reach = float(np.linalg.norm(ee - sh, axis=1).max())
+        reach = float(reach)
+        top = profile.campaign_value("base_column_top_m", float(sh[2]) + 0.25 * reach)
+        return cls((float(sh[0]), float(sh[1]), float(sh[2])), reach,
+                   (reach * (0.3 / 0.85), reach * (0.75 / 0.85)),
+                   float(profile.campaign_value("min_target_z_m", 0.1)),
+                   float(profile.campaign_value("base_column_radius_m", 0.1)), float(top))
+
+
 @dataclass
 class _Tools:
     robot: Any
+    profile: Any
+    geometry: CampaignGeometry
     gt: Any
     dyn: Any
     limits: Any
@@ -285,26 +369,26 @@ class _Tools:
     runner_has_step_checks: bool | None = None
 
 
-_TOOLS: dict[str, _Tools] = {}
+_TOOLS: dict[tuple[str, str], _Tools] = {}
 
 
-def _tools(model_dir: Path | None) -> _Tools:
-    """Robot, exact geometry, dynamics and the SCA model, built once per process."""
-    key = str(model_dir)
+def _tools(config: CampaignConfig, model_dir: Path | None) -> _Tools:
+    """Robot, profile, exact geometry, dynamics and the SCA model, built once per process."""
+    prof = config.robot_profile()
+    key = (prof.sha256(), str(model_dir))
     if key not in _TOOLS:
         from boundary_learn.control import PinocchioDynamics
-        from boundary_learn.robot import RobotModel
-        from boundary_learn.robot.limits import ArmLimits
         from boundary_learn.simulation.ground_truth import GroundTruth
 
-        robot = RobotModel.from_preset("panda")
+        robot = prof.robot()
         sca = None
         if model_dir is not None:
             from boundary_learn.simulation.models import load_models
 
-            sca, _ = load_models(model_dir, robot, sca=True, jsdf=False)
-        _TOOLS[key] = _Tools(robot, GroundTruth(robot), PinocchioDynamics.from_robot(robot),
-                             ArmLimits.for_robot(robot), sca, model_dir)
+            sca, _ = load_models(model_dir, robot, sca=True, jsdf=False, profile=prof)
+        _TOOLS[key] = _Tools(robot, prof, CampaignGeometry.of(prof, robot), GroundTruth(robot),
+                             PinocchioDynamics.from_robot(robot), prof.arm_limits(robot), sca,
+                             model_dir)
     return _TOOLS[key]
 
 
@@ -314,12 +398,13 @@ def _unit(rng: np.random.Generator) -> np.ndarray:
     return np.asarray(v / np.linalg.norm(v))
 
 
-def _workspace_point(rng: np.random.Generator) -> np.ndarray:
-    """A point the Panda can reach: 0.3–0.75 m from the shoulder (z = 0.333 m), z ≥ 0.1 m."""
-    shoulder = np.array([0.0, 0.0, 0.333])
+def _workspace_point(rng: np.random.Generator, geo: CampaignGeometry) -> np.ndarray:
+    """A point the arm can reach: ``geo.target_distance_m`` from the shoulder, z ≥
+    ``geo.min_target_z_m`` (Panda: 0.3–0.75 m from z = 0.333 m, z ≥ 0.1 m)."""
+    shoulder = np.asarray(geo.shoulder, dtype=float)
     while True:
-        p = shoulder + _unit(rng) * rng.uniform(0.3, 0.75)
-        if p[2] >= 0.1:
+        p = shoulder + _unit(rng) * rng.uniform(*geo.target_distance_m)
+        if p[2] >= geo.min_target_z_m:
             return p
 
 
@@ -333,7 +418,7 @@ def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
     for draws in range(1, 100_001):
         q = rng.uniform(lo, hi)
         mi = manipulability(tools.dyn.frame_jacobian(q)[:3])
-        if mi < cfg.sa_floor + cfg.start_mi_margin:
+        if mi < cfg.floor() + cfg.start_mi_margin:
             continue
         sd = float(tools.gt.self_distance(q)[0])
         if sd <= cfg.start_self_margin_m:
@@ -361,11 +446,12 @@ def make_episode(config: CampaignConfig, index: int, *, model_dir: str | Path | 
     """
     config.validate()
     mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
-    return _draw(config, index, _tools(mdir if config.start_in_safe_set else None))
+    return _draw(config, index, _tools(config, mdir if config.start_in_safe_set else None))
 
 
 def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+    geo = tools.geometry
     kind = TARGET_KINDS[int(rng.integers(len(TARGET_KINDS)))]
     q0, sd0, mi0, draws = _sample_start(cfg, tools, rng)
     x0 = np.asarray(tools.dyn.frame_position(q0), dtype=float)
@@ -377,13 +463,14 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
     x_star: np.ndarray | None = None
     for _ in range(200):  # target (and the first sphere for behind_sphere)
         if kind == "inside_body":
-            x_star = np.array([rng.uniform(-0.12, 0.12), rng.uniform(-0.12, 0.12),
-                               rng.uniform(0.1, 0.55)])
+            b = geo.base_column_radius_m
+            x_star = np.array([rng.uniform(-b, b), rng.uniform(-b, b),
+                               rng.uniform(geo.min_target_z_m, geo.base_column_top_m)])
         elif kind == "workspace":
-            x_star = _workspace_point(rng)
+            x_star = _workspace_point(rng, geo)
         else:
             r = float(rng.uniform(*cfg.sphere_radius_m))
-            d = _workspace_point(rng) - x0
+            d = _workspace_point(rng, geo) - x0
             d /= max(float(np.linalg.norm(d)), 1e-9)
             c = x0 + d * (r + rng.uniform(0.08, 0.25))
             clr = _sphere_ok(c, r, q0, cfg, tools)
@@ -432,8 +519,9 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
         forces=ForceSchedule(tuple(pulses)),
         constraints=frozenset(CONSTRAINTS),
         q0=tuple(float(v) for v in q0),
-        sa_floor=cfg.sa_floor,
+        sa_floor=cfg.floor(),
         quick_duration_s=float(cfg.duration_s),
+        robot=tools.profile.name,
     )
     return Episode(index, cfg.seed, kind, sc, sd0,
                    float(min(clearances)) if clearances else None, float(mi0), draws)
@@ -445,9 +533,12 @@ def _runner_has_step_checks(tools: _Tools, plant: str) -> bool:
     if tools.runner_has_step_checks is None:
         from boundary_learn.simulation.runner import simulate
 
+        x = tools.dyn.frame_position(tools.profile.home_q(tools.robot))
         probe = Scenario(name="probe", description="", duration_s=0.002,
-                         x_star=(0.3, 0.0, 0.5))
-        m = simulate(probe, plant=plant, robot=tools.robot, ground_truth=tools.gt).metrics
+                         x_star=(float(x[0]), float(x[1]), float(x[2])),
+                         q0=tuple(float(v) for v in tools.profile.home_q(tools.robot)))
+        m = simulate(probe, plant=plant, robot=tools.robot, profile=tools.profile,
+                     ground_truth=tools.gt).metrics
         tools.runner_has_step_checks = all(k in m for k in STEP_METRIC_KEYS)
     return bool(tools.runner_has_step_checks)
 
@@ -565,12 +656,12 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     t0 = time.perf_counter()
     config.validate()
     mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
-    tools = _tools(mdir if config.start_in_safe_set else None)
+    tools = _tools(config, mdir if config.start_in_safe_set else None)
     ep = _draw(config, index, tools)
     step_checks = _runner_has_step_checks(tools, config.plant)
     res = simulate(ep.scenario, model_dir=mdir, plant=config.plant,
                    log_every=config.log_every if step_checks else 1,
-                   robot=tools.robot, ground_truth=tools.gt)
+                   robot=tools.robot, profile=tools.profile, ground_truth=tools.gt)
     metrics = dict(res.metrics)
     log = res.log
     if step_checks:
@@ -599,34 +690,36 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
 def _config_model_dir(config: CampaignConfig) -> Path:
     """A folder holding the config's SCA and JSDF files under their standard names."""
     p = config.model_paths()
-    if p["sca"].parent == p["jsdf"].parent and p["sca"].name == MODEL_FILES["sca"] \
-            and p["jsdf"].name == MODEL_FILES["jsdf"]:
+    prof = config.robot_profile()
+    if p["sca"].parent == p["jsdf"].parent and p["sca"].name == prof.model_file("sca") \
+            and p["jsdf"].name == prof.model_file("jsdf"):
         return p["sca"].parent
     h = hashlib.sha256((sha256_file(p["sca"]) + sha256_file(p["jsdf"])).encode()).hexdigest()[:16]
     d = Path(os.environ.get("TMPDIR", "/tmp")) / f"boundary_learn_campaign_models_{h}"
-    _copy_models(p, d)
+    _copy_models(p, d, prof)
     return d
 
 
 # --------------------------------------------------------------------------- the campaign
-def _copy_models(paths: dict[str, Path], dst: Path) -> None:
+def _copy_models(paths: dict[str, Path], dst: Path, profile: Any) -> None:
+    """Copy the model files into ``dst`` under the profile's file names."""
     dst.mkdir(parents=True, exist_ok=True)
     for which, p in paths.items():
-        target = dst / MODEL_FILES[which]
+        name = profile.model_file(which)
+        target = dst / name
         if target.is_file() and sha256_file(target) == sha256_file(p):
             continue
-        tmp = dst / f".{MODEL_FILES[which]}.{os.getpid()}.tmp"
+        tmp = dst / f".{name}.{os.getpid()}.tmp"
         shutil.copyfile(p, tmp)
         os.replace(tmp, target)
 
 
 def _check_models(config: CampaignConfig) -> dict[str, Path]:
-    """The model files, checked to exist and to be the Panda's (user errors otherwise)."""
+    """The model files, checked to exist and to be the robot's (user errors otherwise)."""
     from boundary_learn import load_model
-    from boundary_learn.robot import RobotModel
 
     paths = config.model_paths()
-    robot = RobotModel.from_preset("panda")
+    robot = config.robot_profile().robot()
     for which, p in paths.items():
         if not p.is_file():
             hint = (f"--{which}-model" if getattr(config, f"{which}_model") else "--model-dir")
@@ -788,7 +881,7 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
     sha = {k: sha256_file(p) for k, p in paths.items()}
     fp = config.fingerprint(sha)
     _prepare_out(out, fp, force)
-    _copy_models(paths, out / "models")
+    _copy_models(paths, out / "models", config.robot_profile())
     model_dir = out / "models"
     t0 = time.perf_counter()
     header = {"config": config.to_dict(), "fingerprint": fp, "status": "running",
@@ -818,11 +911,10 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
     summaries = [_summary(json.loads((episode_dir(out, i) / "metrics.json").read_text()))
                  for i in range(config.episodes)]
     agg = aggregate(summaries)
-    from boundary_learn.robot import RobotModel
-    from boundary_learn.robot.limits import ArmLimits
-
-    limits = ArmLimits.for_robot(RobotModel.from_preset("panda")).to_dict()
+    prof = config.robot_profile()
+    limits = prof.arm_limits().to_dict()
     result = dict(header, status="finished", seed=config.seed, aggregate=agg, arm_limits=limits,
+                  robot=prof.name,
                   episodes=summaries, workers_used=workers, ran_episodes=len(todo),
                   runtime_s=time.perf_counter() - t0,
                   truth_source=sorted({json.loads((episode_dir(out, i) / "metrics.json")

@@ -127,16 +127,19 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
         e = w.get(key)
         worst.append(f"| {label} | {_fmt(e['value']) if e else '–'} | "
                      f"{e['episode'] if e else '–'} |")
-    other = (f"Also: {a['reflex_episodes']}/{n} episodes with a step a real Franka would stop "
+    arm = campaign.get("robot") or cfg.get("robot") or "the arm"
+    other = (f"Also: {a['reflex_episodes']}/{n} episodes with a step the real {arm} would stop "
              f"on (any limit; by kind: "
              + ", ".join(f"{k} {v}" for k, v in (a.get('reflex_episodes_by_kind') or {}).items())
              + f"), {a['acceleration_limit_violation_episodes']}/{n} over the joint "
              f"acceleration limits, {a['torque_limit_violation_episodes']}/{n} over the torque "
              f"limits, {a['fallback_episodes']}/{n} with a QP fallback step.")
-    cmd = (f"boundary-learn campaign --episodes {n} --seed {campaign['seed']} "
+    robot_opt = (f"--profile {cfg['profile']}" if cfg.get("profile") else
+                 f"--urdf {cfg['urdf']}" if cfg.get("urdf") else f"--robot {arm}")
+    cmd = (f"boundary-learn campaign {robot_opt} --episodes {n} --seed {campaign['seed']} "
            f"--duration {cfg['duration_s']:g} --model-dir {cfg['model_dir']} --out DIR")
     lines = [
-        "## Randomized safety campaign",
+        f"## Randomized safety campaign ({arm})",
         "",
         f"{n} seeded episodes of {cfg['duration_s']:g} s (seed {campaign['seed']}), every "
         "constraint on (joint limits, self-collision, external collision, singularity, and the "
@@ -149,7 +152,7 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
         f"{100 * cfg['sphere_radius_m'][0]:g}–{100 * cfg['sphere_radius_m'][1]:g} cm, "
         f"{cfg['n_pushes'][0]}–{cfg['n_pushes'][1]} pushes of "
         f"{cfg['push_force_N'][0]:g}–{cfg['push_force_N'][1]:g} N on the EE (none in the "
-        f"last {cfg['quiet_s']:g} s). Truth: exact geometry and the Franka's published limits, "
+        f"last {cfg['quiet_s']:g} s). Truth: exact geometry and the arm's limits (its profile), "
         f"checked on every 1-ms step ({', '.join(campaign.get('truth_source') or ['–'])}). "
         f"Every episode reruns from (seed, index): `{cmd}`.",
         "",
@@ -168,16 +171,24 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
 def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Path = "models",
                      plant: str = "mujoco", quick: bool = False, seed: int = 0,
                      rel_prefix: str = "campaign/", force: bool = False,
-                     progress: Callable[[str], None] | None = None) -> str:
+                     progress: Callable[[str], None] | None = None, profile: Any = None,
+                     sca_model: str | Path | None = None,
+                     jsdf_model: str | Path | None = None) -> str:
     """Run (or resume) a campaign of ``episodes`` into ``out_dir`` and return its section.
 
     ``quick``: 3-s episodes instead of the default 5 s. ``progress`` gets one line per
     finished episode. ``force``: replace a different campaign found in ``out_dir``.
+    ``profile``: the robot's profile (bundled name or
+    :class:`~boundary_learn.robot.profile.RobotProfile`; a profile read from a file is passed
+    on by its path; default: the CLI's default robot). ``sca_model``/``jsdf_model``: model
+    files instead of ``model_dir``'s.
     """
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign
 
     cfg = CampaignConfig(episodes=int(episodes), seed=seed, model_dir=str(model_dir),
-                         plant=plant)
+                         plant=plant, **_robot_fields(profile),
+                         sca_model=str(sca_model) if sca_model is not None else None,
+                         jsdf_model=str(jsdf_model) if jsdf_model is not None else None)
     if quick:
         import dataclasses
 
@@ -190,6 +201,25 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
 
     result = run_campaign(cfg, out_dir, progress=tick, force=force)
     return campaign_markdown(result, out_dir, rel_prefix)
+
+
+def _robot_fields(profile: Any) -> dict[str, Any]:
+    """CampaignConfig's robot fields for a profile (name, file or URDF)."""
+    from boundary_learn.robot.profile import BUNDLED_DIR, RobotProfile
+
+    if profile is None or isinstance(profile, str):
+        return {"robot": profile or "panda"}
+    if not isinstance(profile, RobotProfile):
+        raise TypeError(f"profile must be a RobotProfile or a name, got {type(profile)}")
+    if profile.source is not None and profile.source.parent == BUNDLED_DIR:
+        return {"robot": profile.name, "srdf": None if profile.srdf == RobotProfile.bundled(
+            profile.name).srdf else str(profile.srdf_path)}
+    if profile.source is not None:
+        return {"profile": str(profile.source),
+                "srdf": None if profile.srdf == RobotProfile.load(profile.source).srdf
+                else str(profile.srdf_path)}
+    return {"urdf": str(profile.urdf_path),
+            "srdf": str(profile.srdf_path) if profile.srdf_path else None}
 
 
 def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
@@ -221,7 +251,7 @@ def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
             return f"{a[key]}/{a['episodes']}"
         rows.append((f"{label} (target {wanted})", cell))
     rows += [
-        ("episodes a real Franka would stop (any limit)",
+        ("episodes the real arm would stop (any limit)",
          lambda c: f"{c['aggregate']['reflex_episodes']}/{c['aggregate']['episodes']}"),
         ("joint-acceleration limit exceeded",
          lambda c: f"{c['aggregate']['acceleration_limit_violation_episodes']}/"

@@ -1,5 +1,6 @@
-"""``report``: every scenario with and without its constraints, one Markdown page with the
-paper's claims, our numbers and pass/fail, and the figures (relative PNG links)."""
+"""``report``: every scenario with and without its constraints on one robot (its profile places
+the scenarios), one Markdown page with the paper's claims, our numbers and pass/fail, and the
+figures (relative PNG links)."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ from typing import Any
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR
 from boundary_learn.simulation.output import _jsonable, write_run
 from boundary_learn.simulation.runner import SimulationResult, simulate
-from boundary_learn.simulation.scenarios import SCENARIOS
+from boundary_learn.simulation.scenarios import scenarios_for
 
 __all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "write_report"]
 
@@ -44,9 +45,18 @@ def _cm(v: float | None) -> str:
     return "n/a" if v is None else f"{100 * v:.2f} cm"
 
 
+def _radius(m: dict[str, Any]) -> float:
+    """Smallest sphere radius (m) of a run (its metrics' ``obstacles``; 0.1 m, the paper's
+    ball, for metrics written before they listed them)."""
+    radii = [float(o["radius_m"]) for o in m.get("obstacles") or []]
+    return min(radii) if radii else 0.10
+
+
 def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[Claim]:
     """The paper's claims for scenario ``name`` against the with (``on``) / without (``off``)
-    constraint metrics."""
+    constraint metrics. Robot-independent: the sphere radius r and C4's floor ε_SA come from
+    the metrics (the profile's geometry); on the Panda r = 0.1 m and ε_SA = 0.1 m³ as in the
+    paper."""
     tol = CLAIM_TOLERANCES
     out: list[Claim] = []
 
@@ -61,17 +71,19 @@ def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[
     elif name in ("eca-jl", "eca-perturbed"):
         c_on, c_off = (on["true_min_obstacle_centre_distance_m"],
                        off["true_min_obstacle_centre_distance_m"])
-        add(f"with C3 every link keeps ≥ 10 cm from the ball centre (tol "
+        r = _radius(on)
+        add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (tol "
             f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
-            c_on >= 0.10 - tol["eca_clearance_m"])
+            c_on >= r - tol["eca_clearance_m"])
         add("the unconstrained run comes closer", f"min {_cm(c_off)} (vs {_cm(c_on)})",
             c_off < c_on)
     elif name == "sa-jl":
-        add(f"with C4 MI stays ≥ 0.1 (paper ≈ 0.11; tol {tol['mi_floor_m3']})",
-            f"min {on['min_manipulability']:.4f}",
-            on["min_manipulability"] >= 0.1 - tol["mi_floor_m3"])
-        add("without C4 MI falls below 0.1", f"min {off['min_manipulability']:.4f}",
-            off["min_manipulability"] < 0.1)
+        floor = float(on["eps"]["singularity"])
+        add(f"with C4 MI stays ≥ ε_SA = {floor:g} (paper, Panda: 0.1, ≈ 0.11 reached; tol "
+            f"{tol['mi_floor_m3']})", f"min {on['min_manipulability']:.4f}",
+            on["min_manipulability"] >= floor - tol["mi_floor_m3"])
+        add(f"without C4 MI falls below {floor:g}", f"min {off['min_manipulability']:.4f}",
+            off["min_manipulability"] < floor)
     elif name == "all":
         add(f"converges near x* (≤ {100 * tol['convergence_m']:.0f} cm)",
             _cm(on["final_position_error_m"]),
@@ -110,7 +122,7 @@ _METRIC_ROWS = (
     ("max_joint_speed_ratio", "max |q̇ᵢ| / v_maxᵢ (every step)"),
     ("max_joint_acceleration_ratio", "max |q̈ᵢ| / a_maxᵢ (every step)"),
     ("max_torque_rate_Nm_s", "max |τ̇ᵢ| (N·m/s, every step)"),
-    ("reflex_steps", "steps a real Franka would refuse"),
+    ("reflex_steps", "steps the real arm would refuse"),
     ("settled", "settled (‖q̇‖ < 0.05 rad/s over the last second)"),
     ("passive_fraction", "fraction of passive steps"),
     ("passivity_min_balance_J", "min passivity balance (J)"),
@@ -129,39 +141,47 @@ def _fmt(v: Any) -> str:
 def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
                  quick: bool = False, *, plant: str = "mujoco",
                  progress: Callable[[str], None] | None = None,
-                 campaign_episodes: int = 0) -> dict[str, Any]:
+                 campaign_episodes: int = 0, profile: Any = None, robot: Any = None,
+                 sca_model: str | Path | None = None,
+                 jsdf_model: str | Path | None = None) -> dict[str, Any]:
     """Run every scenario with and without constraints, write ``out/report.md`` (+ per-run
     ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
 
     Args:
-        out: output folder. model_dir: folder of the trained models.
+        out: output folder. model_dir: folder of the trained models (the profile's names).
         quick: use each scenario's ``quick_duration_s`` (the whole report in about a minute).
         plant: ``"mujoco"`` or ``"pinocchio"``.
         progress: called with one line per finished run.
         campaign_episodes: > 0 adds a randomized safety campaign of that many episodes
             (``out/campaign/``, see :mod:`.campaign_report`) as the report's last section.
+        profile: the robot's :class:`~boundary_learn.robot.profile.RobotProfile` or a bundled
+            name (default: the CLI's default robot); it places the scenarios.
+        robot: its RobotModel (built from the profile when not given).
+        sca_model, jsdf_model: model files instead of ``model_dir``'s.
 
     Returns:
-        {"report": path, "claims": [...], "passed": n, "failed": n, "runtime_s": s,
-        "runs": {scenario: {"with": metrics, "without": metrics}}}.
+        {"report": path, "robot": name, "claims": [...], "passed": n, "failed": n,
+        "runtime_s": s, "runs": {scenario: {"with": metrics, "without": metrics}}}.
     """
-    from boundary_learn.robot import RobotModel
     from boundary_learn.simulation.ground_truth import GroundTruth
     from boundary_learn.simulation.plots import plot_runs
+    from boundary_learn.simulation.runner import profile_for
 
     t0 = time.perf_counter()
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
-    robot = RobotModel.from_preset("panda")
+    robot, prof = profile_for(robot, profile)
+    scenarios = scenarios_for(prof, robot=robot)
     gt = GroundTruth(robot)
     claims: list[Claim] = []
     runs: dict[str, dict[str, Any]] = {}
     sections: list[str] = []
-    for name, base in SCENARIOS.items():
+    for name, base in scenarios.items():
         sc = base.with_duration(base.quick_duration_s) if quick else base
         res: dict[str, SimulationResult] = {}
         for key, s in (("with", sc), ("without", sc.without_constraints())):
-            r = simulate(s, model_dir=model_dir, plant=plant, robot=robot, ground_truth=gt)
+            r = simulate(s, model_dir=model_dir, plant=plant, robot=robot, profile=prof,
+                         ground_truth=gt, sca_model=sca_model, jsdf_model=jsdf_model)
             r.metrics = write_run(r, outp / name / key, plots=False)
             res[key] = r
             if progress:
@@ -173,6 +193,9 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
         claims += cl
         lines = [f"## `{name}` — {sc.description}", "",
                  f"Duration {sc.duration_s:g} s, x* = {list(sc.x_star)} m, "
+                 + (f"x₀ = {list(sc.x0)} m (IK from home), " if sc.x0 is not None else "")
+                 + (f"ε_SA = {sc.sa_floor:g} m³, " if "singularity" in sc.constraints else "")
+                 + f"damping λ = {sc.damping:g} N·s/m, "
                  f"constraints: {', '.join(sorted(sc.constraints))}; without: joint limits "
                  f"only. Obstacles: {[(list(c), r) for c, r in sc.obstacles] or 'none'}.", "",
                  "| metric | with constraints | without |", "|---|---|---|"]
@@ -192,19 +215,25 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
 
         sections.append(campaign_section(outp / "campaign", campaign_episodes,
                                          model_dir=model_dir, plant=plant, quick=quick,
-                                         progress=progress, force=True))
+                                         progress=progress, force=True, profile=prof,
+                                         sca_model=sca_model, jsdf_model=jsdf_model))
     runtime = time.perf_counter() - t0
     n_pass = sum(c.passed for c in claims)
+    limits = prof.arm_limits(robot)
+    models = ", ".join(f"`{Path(p).name}`" for p in sorted({
+        f for r in runs.values() for m in r.values() for f in m["model_files"].values()}))
     head = [
-        "# Constrained passive interaction control — simulated experiments",
+        f"# Constrained passive interaction control — simulated experiments on {prof.name}",
         "",
-        f"Plant: {plant}; controller: R-CBF-QP at 1 kHz on the Pinocchio model; models from "
-        f"`{model_dir}`; {'quick' if quick else 'full'} durations; "
+        f"Robot: {prof.name} ({prof.description or robot.n_joints}), {robot.n_joints} joints; "
+        f"scenario geometry from its profile's `[scenarios.*]` tables. "
+        f"Plant: {plant}; controller: R-CBF-QP at 1 kHz on the Pinocchio model; models "
+        f"{models or 'none'} from `{model_dir}`; {'quick' if quick else 'full'} durations; "
         f"{n_pass}/{len(claims)} claims pass; wall time {runtime:.0f} s.",
         "",
         "Ground truth is exact geometry (convex collision meshes, mesh SDFs), never the learned "
         "models. The DS is the paper's f = −50(x − x*) capped at "
-        f"{next(iter(SCENARIOS.values())).max_speed} m/s (see `boundary_learn/simulation/ds.py`); "
+        f"{next(iter(scenarios.values())).max_speed} m/s (see `boundary_learn/simulation/ds.py`); "
         "the controller gets the external torque estimate JᵀF_ext.",
         "",
         "| scenario | paper's claim | ours | result |",
@@ -216,27 +245,30 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
         "## Notes: where this differs from the paper's setup",
         "",
         "- **DS speed cap.** The paper's f = −50(x − x*) asks for 20 m/s at 0.4 m from x*; with "
-        "the Panda's torque limits every step then saturates and hard ECBF rows become "
-        "infeasible (joint limits were violated in that setting). The cap keeps f conservative "
-        "(Huber potential), so the passivity argument holds. `--max-speed inf` runs the "
-        "paper's DS.",
+        "an arm's torque limits every step then saturates and hard ECBF rows become "
+        "infeasible (joint limits were violated in that setting on the Panda). The cap keeps f "
+        "conservative (Huber potential), so the passivity argument holds. `--max-speed inf` "
+        "runs the paper's DS.",
         "- **Damping.** λ = 80 N·s/m (D = λI) except `eca-perturbed` (10) and `perturb` (20): "
         "with λK = 4000 N/m a 10 N push moves the EE by 2.5 mm, so the paper's perturbation "
         "would not reach the ball.",
-        "- **Obstacles** are spheres of radius 10 cm; C3 constrains every JSDF link (the paper: "
-        "link7 only in `all`). \"≥ 10 cm\" is measured from the ball centre to the exact link "
-        "meshes.",
-        "- **Initial poses** are not given in the paper: the Panda ready pose (MI ≈ 0.080 m³), "
-        "except `eca-perturbed` (IK to x* = [0.7, 0, 0.5]) and `sa-jl` (IK to [0.5, 0, 0.4], "
-        "MI > 0.1). `all`/`perturb` start at the ready pose and use an MI floor of 0.05.",
+        "- **Obstacles** are spheres (radii in each section); C3 constrains every JSDF link (the "
+        "paper: link7 only in `all`). \"≥ r\" is measured from the ball centre to the exact "
+        "link meshes.",
+        f"- **Initial poses** are not given in the paper: the profile's home pose "
+        f"{[round(float(v), 4) for v in prof.home_q(robot)]} rad (MI "
+        f"{_home_mi(robot, prof):.3f} m³), or IK from it to the x₀ of a section. C4's floor "
+        "ε_SA is the profile's (paper, Panda: 0.1 in `sa-jl`; `all`/`perturb` there start at "
+        "the ready pose, MI ≈ 0.080, and use 0.05).",
         "- **SCA margin.** C2 uses h = Γ − m with m the model's zero-false-negative margin.",
-        "- **External torque.** The controller's ECBF rows use τ_ext = JᵀF_ext (a Panda's "
+        "- **External torque.** The controller's ECBF rows use τ_ext = JᵀF_ext (an arm's "
         "external-torque estimate); the passive law does not.",
-        "- **Limits of the real arm.** The controller has the Franka's joint-velocity limits "
-        "(first-order CBF rows at 0.9·v_max, hard), its torque rate (a box |τₖ − τₖ₋₁| ≤ "
-        "0.98 N·m per 1-ms step around the last command, never relaxed) and its datasheet joint "
-        "accelerations (soft rows at 0.9·a_max); the plant checks position, velocity, "
-        "acceleration, torque and torque rate on every 1-ms step (`reflex_steps`). The QP "
+        f"- **Limits of the real arm** ({limits.source}). The controller has the arm's "
+        "joint-velocity limits (first-order CBF rows at 0.9·v_max, hard), its torque rate (a "
+        "box |τₖ − τₖ₋₁| ≤ 0.98·τ̇_max·Δt around the last command, never relaxed) and its joint "
+        "accelerations where known (soft rows at 0.9·a_max); the plant checks position, "
+        "velocity, acceleration, torque and torque rate on every 1-ms step (`reflex_steps`; "
+        "unknown limits are not checked). The QP "
         "objective is Gauss's ‖τ − τ_ref‖²_{H⁻¹} instead of the paper's task-force metric, so "
         "constraint reactions are along ∇h and do no work along a constraint surface (see "
         "`boundary_learn/control/qp.py`).",
@@ -248,6 +280,7 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
     (outp / "report.md").write_text(text)
     summary = {
         "report": str(outp / "report.md"),
+        "robot": prof.name,
         "claims": [c.__dict__ for c in claims],
         "passed": n_pass,
         "failed": len(claims) - n_pass,
@@ -257,3 +290,11 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
     }
     (outp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     return summary
+
+
+def _home_mi(robot: Any, profile: Any) -> float:
+    """Manipulability √det(J Jᵀ) (m³, position Jacobian) at the profile's home pose."""
+    from boundary_learn.control import PinocchioDynamics, manipulability
+
+    dyn = PinocchioDynamics.from_robot(robot, second_order=False)
+    return float(manipulability(dyn.frame_jacobian(profile.home_q(robot))[:3]))

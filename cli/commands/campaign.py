@@ -8,7 +8,17 @@ from typing import Annotated, Any
 
 import typer
 
-from boundary_learn_cli._common import console, err_console, guard, print_json
+from boundary_learn_cli._common import (
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    console,
+    err_console,
+    guard,
+    print_json,
+    profile_from_options,
+)
 
 
 @guard
@@ -17,8 +27,13 @@ def campaign(
     out: Annotated[Path, typer.Option("--out", help="Campaign folder (created; resumable).")],
     seed: Annotated[int, typer.Option("--seed", help="Campaign seed; episode i draws from "
                                                      "numpy's SeedSequence of (seed, i).")] = 0,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     model_dir: Annotated[
-        Path, typer.Option("--model-dir", help="Folder with panda_sca.npz / panda_jsdf.npz.")
+        Path, typer.Option("--model-dir", help="Folder with the robot's SCA and JSDF files (its "
+                                               "profile's [models] names).")
     ] = Path("models"),
     sca_model: Annotated[
         Path | None, typer.Option("--sca-model", help="SCA model file (overrides --model-dir's).")
@@ -51,8 +66,12 @@ def campaign(
 
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign, usable_cpus
 
+    prof = profile_from_options(robot, profile, urdf, srdf)  # checks the options and files
     cfg = CampaignConfig(
-        episodes=episodes, seed=seed, model_dir=str(model_dir),
+        episodes=episodes, seed=seed, model_dir=str(model_dir), robot=prof.name,
+        profile=str(profile) if profile is not None else None,
+        urdf=str(urdf) if urdf is not None else None,
+        srdf=str(srdf) if srdf is not None else None,
         sca_model=str(sca_model) if sca_model is not None else None,
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
         plant=plant, workers=workers,
@@ -109,7 +128,8 @@ def campaign(
 
     n = a["episodes"]
     lines = [
-        f"{n} episodes ({result['ran_episodes']} run now, {result['runtime_s']:.0f} s), "
+        f"{prof.name}: {n} episodes ({result['ran_episodes']} run now, "
+        f"{result['runtime_s']:.0f} s), "
         f"seed {seed}: {out / 'campaign.json'}",
         f"  self-collision episodes      {a['true_self_collision_episodes']}/{n}",
         f"  sphere penetration episodes  {a['sphere_penetration_episodes']}/{n}",

@@ -9,14 +9,26 @@ import typer
 
 from boundary_learn_cli._common import (
     ForceOpt,
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
     check_writable_dir,
     console,
     guard,
     refuse_nonempty_dir,
+    robot_from_options,
 )
 
 ModelDirOpt = Annotated[
-    Path, typer.Option("--model-dir", help="Folder with panda_sca.npz / panda_jsdf.npz.")
+    Path, typer.Option("--model-dir", help="Folder with the robot's model files (the profile's "
+                                           "[models] names, e.g. panda_sca.npz / ur5_jsdf.npz).")
+]
+ScaModelOpt = Annotated[
+    Path | None, typer.Option("--sca-model", help="SCA model file (instead of --model-dir's).")
+]
+JsdfModelOpt = Annotated[
+    Path | None, typer.Option("--jsdf-model", help="JSDF model file (instead of --model-dir's).")
 ]
 PlantOpt = Annotated[str, typer.Option("--plant", help="mujoco (default) | pinocchio (ABA).")]
 
@@ -32,6 +44,12 @@ def simulate(
         bool, typer.Option("--no-constraints", help="Drop the scenario's C2/C3/C4 (keep JL).")
     ] = False,
     model_dir: ModelDirOpt = Path("models"),
+    sca_model: ScaModelOpt = None,
+    jsdf_model: JsdfModelOpt = None,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     duration: Annotated[
         float | None, typer.Option("--duration", help="Override the duration (s).")
     ] = None,
@@ -49,7 +67,8 @@ def simulate(
     ] = False,
     force: ForceOpt = False,
 ) -> None:
-    """Simulate one of the paper's experiments; write metrics.json, log.npz and figures."""
+    """Simulate one of the paper's experiments on a robot (geometry from its profile's
+    [scenarios.*] tables); write metrics.json, log.npz and figures."""
     if gif:
         import os
 
@@ -59,7 +78,8 @@ def simulate(
     from boundary_learn.simulation.runner import simulate as run_scenario
     from boundary_learn.simulation.scenarios import get_scenario
 
-    sc = get_scenario(scenario)
+    prof, rob = robot_from_options(robot, profile, urdf, srdf)
+    sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
     if duration is not None:
         if not duration > 0:
@@ -74,12 +94,14 @@ def simulate(
     if no_constraints:
         sc = sc.without_constraints()
     check_writable_dir(out)
-    r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form)
+    r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form, robot=rob,
+                     profile=prof, sca_model=sca_model, jsdf_model=jsdf_model)
     m = write_run(r, out, plots=not no_plots)
     clr = m["true_min_obstacle_clearance_m"]
     bal = m["passivity_min_balance_J"]
     console.print(
-        f"{sc.label()}: {m['steps']} steps, final error {m['final_position_error_m']:.4f} m, "
+        f"{prof.name} {sc.label()}: {m['steps']} steps, "
+        f"final error {m['final_position_error_m']:.4f} m, "
         f"min self distance {m['true_min_self_distance_m']:.4f} m, "
         + (f"min obstacle clearance {clr:.4f} m, " if clr is not None else "")
         + f"min JL margin {m['min_joint_limit_margin_rad']:.3f} rad, "
@@ -88,10 +110,9 @@ def simulate(
         highlight=False,
     )
     if gif:
-        from boundary_learn.robot import RobotModel
         from boundary_learn.simulation.render import render_gif
 
-        render_gif(r, RobotModel.from_preset("panda"), out / "run.gif")
+        render_gif(r, rob, out / "run.gif")
         console.print(f"wrote {out / 'run.gif'}", highlight=False)
     console.print(f"wrote {out / 'metrics.json'}", highlight=False)
 
@@ -100,6 +121,12 @@ def simulate(
 def report(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("report_out"),
     model_dir: ModelDirOpt = Path("models"),
+    sca_model: ScaModelOpt = None,
+    jsdf_model: JsdfModelOpt = None,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     quick: Annotated[bool, typer.Option("--quick", help="Short durations (about a minute).")] = (
         False
     ),
@@ -109,19 +136,22 @@ def report(
         "--campaign-episodes", help="Add a randomized safety campaign of N episodes (0: none).",
     )] = 0,
 ) -> None:
-    """Run every scenario with and without constraints; write report.md (claims vs ours)."""
+    """Run every scenario with and without constraints on a robot; write report.md (the paper's
+    claims vs ours)."""
     from boundary_learn.errors import ConfigError
     from boundary_learn.simulation.report import write_report
 
     if campaign_episodes < 0:
         raise ConfigError(f"--campaign-episodes must be >= 0, got {campaign_episodes}")
+    prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
     check_writable_dir(out)
 
     s = write_report(out, model_dir, quick, plant=plant,
                      progress=lambda line: console.print(line, highlight=False),
-                     campaign_episodes=campaign_episodes)
-    console.print(f"{s['passed']}/{s['passed'] + s['failed']} claims pass "
+                     campaign_episodes=campaign_episodes, profile=prof, robot=rob,
+                     sca_model=sca_model, jsdf_model=jsdf_model)
+    console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
         for c in s["claims"]:
