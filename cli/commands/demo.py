@@ -1,10 +1,12 @@
-"""``boundary-learn demo``: the quick end-to-end job on the bundled Franka (``make demo``).
+"""``boundary-learn demo``: the quick end-to-end job on one robot (default: the bundled Franka
+Panda, ``make demo``; ``--robot ur5``, ``--profile FILE`` or ``--urdf X`` for another arm).
 
-1. the whole path on a small scale: sample Panda self-collision data (uniform and
+1. the whole path on a small scale: sample the arm's self-collision data (uniform and
    boundary-focused, exact FCL labels) → train a small SCA network → export → evaluate the
    exported numpy model on independent test data;
-2. the paper's simulated experiments with the shipped models (``models/``), each with and
-   without its constraints, summarised in ``report.md`` with plots.
+2. the paper's simulated experiments (placed on the arm by its profile) with the shipped models
+   (``models/``, the profile's file names), each with and without its constraints, summarised
+   in ``report.md`` with plots.
 """
 
 from __future__ import annotations
@@ -16,7 +18,17 @@ from typing import Annotated, Any
 
 import typer
 
-from boundary_learn_cli._common import cap_workers, check_writable_dir, console, guard
+from boundary_learn_cli._common import (
+    ProfileOpt,
+    RobotOpt,
+    SrdfOpt,
+    UrdfOpt,
+    cap_workers,
+    check_writable_dir,
+    console,
+    guard,
+    robot_from_options,
+)
 
 
 @guard
@@ -28,10 +40,13 @@ def demo(
         "models"
     ),
     skip_simulation: Annotated[bool, typer.Option(help="Only the data/training part.")] = False,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
 ) -> None:
     """Small sample → train → export run, then the paper's experiments and a report."""
     from boundary_learn.errors import ConfigError
-    from boundary_learn.robot import RobotModel
     from boundary_learn.sampling import SelfCollisionSamplerConfig, sample_self_collision
     from boundary_learn.sampling.self_collision import Strategy
     from boundary_learn.training.loop import LoopConfig
@@ -40,8 +55,9 @@ def demo(
 
     if n < 1000:
         raise ConfigError(f"--n must be >= 1000 configurations for the demo, got {n}")
+    prof, rob = robot_from_options(robot, profile, urdf, srdf)
     if not skip_simulation:
-        for name in ("panda_sca.npz", "panda_jsdf.npz"):
+        for name in (prof.model_file("sca"), prof.model_file("jsdf")):
             if not (model_dir / name).is_file():
                 raise ConfigError(
                     f"--model-dir {model_dir} has no {name} (needed for the simulations); "
@@ -50,10 +66,9 @@ def demo(
     workers = cap_workers(workers)
     t0 = time.perf_counter()
     check_writable_dir(out)
-    robot = RobotModel.from_preset("panda")
-    console.rule(f"[bold]boundary-learn demo[/] — {robot.name}, {robot.n_joints} joints, "
-                 f"{len(robot.allowed_pairs)} allowed pairs")
-    report: dict[str, Any] = {"robot": robot.identity()}
+    console.rule(f"[bold]boundary-learn demo[/] — {rob.name}, {rob.n_joints} joints, "
+                 f"{len(rob.allowed_pairs)} allowed pairs")
+    report: dict[str, Any] = {"robot": rob.identity()}
     data = out / "data"
     seeds = {"uniform": 1, "boundary": 0, "boundary_test": 2}
     for name, seed in seeds.items():
@@ -63,10 +78,10 @@ def demo(
             shard_size=max(1000, n // 4), distances=True,
         )
         console.print(f"\n[bold]{name}[/] self-collision dataset → {data / name}")
-        s = sample_self_collision(robot, cfg, data / name, workers=workers)
+        s = sample_self_collision(rob, cfg, data / name, workers=workers)
         print_summary(s)
         report[name] = s
-    _plot(data, out)
+    _plot(data, out, rob.name)
     console.print("\n[bold]train[/] a small SCA network (paper architecture, ~1 min) → export")
     tcfg = SCATrainConfig(loop=LoopConfig(epochs=40, batch_size=512, lr=3e-3, minutes=1.0,
                                           device="cpu"))
@@ -78,7 +93,8 @@ def demo(
         from boundary_learn.simulation.report import write_report
 
         console.print(f"\n[bold]simulations[/] of the paper's experiments with {model_dir}/")
-        report["simulation"] = write_report(out / "simulation", model_dir, quick=True)
+        report["simulation"] = write_report(out / "simulation", model_dir, quick=True,
+                                            profile=prof, robot=rob)
     from boundary_learn.robot.srdf import atomic_write_text
 
     atomic_write_text(out / "report.json", json.dumps(report, indent=2, default=str))
@@ -87,7 +103,7 @@ def demo(
                   + ("" if skip_simulation else f", {out / 'simulation' / 'report.md'}"))
 
 
-def _plot(data: Path, out: Path) -> None:
+def _plot(data: Path, out: Path, robot_name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -105,7 +121,7 @@ def _plot(data: Path, out: Path) -> None:
     ax.axvline(0, color="k", lw=0.8)
     ax.set_xlabel("signed minimum self distance over allowed pairs [cm] (clipped to [-5, 20])")
     ax.set_ylabel("configurations")
-    ax.set_title("Panda self-collision datasets: exact FCL labels")
+    ax.set_title(f"{robot_name} self-collision datasets: exact FCL labels")
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / "distance_histogram.png", dpi=120)
