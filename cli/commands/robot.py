@@ -370,21 +370,28 @@ def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None
                 f = rep.contact_fraction.get(d.key, 1.0)
                 console.print(f"  disabled (Always): {d.link1} — {d.link2}: in contact in "
                               f"{100 * f:.0f} % of the configurations", highlight=False)
-    for (a, b), why in m.auto_disabled_pairs.items():
-        console.print(f"[yellow]disabled automatically[/]: {a} — {b}: {why}", highlight=False)
+    in_srdf = {d.key: d.reason for d in rep.disabled} if rep is not None else {}
+    for key, why in m.auto_disabled_pairs.items():
+        where = (f" (in the written SRDF as {in_srdf[key]})" if key in in_srdf
+                 else " (disabled on every load)")
+        console.print(f"[yellow]disabled automatically[/]: {key[0]} — {key[1]}: {why}{where}",
+                      highlight=False)
     cont = continuous_joints(m)
     if cont:
         console.print(f"continuous joints (no position limit; sampled and trained on [-π, π]): "
                       f"{', '.join(cont)}", highlight=False)
+    from boundary_learn.sampling.jsdf import jsdf_geometry_notes
+
     open_meshes = [f"{n} ({Path(src).name})" for n, g in m.geometry.items()
                    for p, src in zip(g.pieces, g.sources, strict=True) if not p.is_watertight]
     if open_meshes:
-        console.print(f"[yellow]collision meshes not watertight[/] (after repair): "
-                      f"{', '.join(open_meshes)}: collision sampling works; exact signed "
-                      "distances (JSDF) need closed meshes: repair the files or use unsigned "
-                      "distances", highlight=False)
+        console.print(f"[yellow]collision meshes not watertight after repair[/]: "
+                      f"{', '.join(open_meshes)} (collision sampling is unaffected)",
+                      highlight=False)
+        for note in jsdf_geometry_notes(m):
+            console.print(f"  JSDF: {note}", highlight=False)
     else:
-        console.print("collision meshes: all watertight", highlight=False)
+        console.print("collision meshes: all watertight (after repair)", highlight=False)
     for note in limit_notes:
         console.print(f"[yellow]limits[/]: {note}", highlight=False)
     console.print(f"home (middle of the joint range): {list(prof.home)}", highlight=False)

@@ -211,6 +211,12 @@ def jsdf(
     joint_margin: Annotated[float, typer.Option(help="Widen joint ranges by this fraction.")] = (
         0.05
     ),
+    unsigned: Annotated[
+        bool,
+        typer.Option("--unsigned", help="Label the unsigned distance |d| (m) to the meshes as "
+                     "they are (default: signed; a mesh that stays open after repair is replaced "
+                     "by its convex hull, with a warning naming the link)."),
+    ] = False,
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
@@ -223,7 +229,8 @@ def jsdf(
     from boundary_learn.sampling.jsdf import JsdfSamplerConfig, sample_jsdf
 
     cfg = JsdfSamplerConfig(configs=configs, points_per_config=points_per_config, seed=seed,
-                            configs_per_shard=configs_per_shard, joint_margin=joint_margin)
+                            configs_per_shard=configs_per_shard, joint_margin=joint_margin,
+                            unsigned=unsigned)
     cfg.validate()
     what = f"--configs {configs:,} × --points-per-config {points_per_config:,}"
     check_disk_space(out, cfg.estimated_bytes(1, 2), force=force, what=what)
@@ -246,7 +253,8 @@ def jsdf(
         t.add_row(link, *(str(v) for v in h.values()))
     console.print(t)
     console.print(f"[bold]{s['out']}[/]: {s['rows']} rows = {s['configs']} configurations × "
-                  f"{points_per_config} points × {s['links']} links")
+                  f"{points_per_config} points × {s['links']} links"
+                  + (" (unsigned distances)" if unsigned else ""))
     if s["new_rows"]:
         console.print(f"generated {s['new_rows']} rows in {s['seconds']:.1f} s = "
                       f"[bold]{s['distances_per_second']:,.0f} point-link distances/s[/]"
