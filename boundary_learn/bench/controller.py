@@ -1,25 +1,32 @@
 """``bench controller``: one full R-CBF-QP control step, ours vs the same QP in CVXPY.
 
-Scenario (Panda, 1 kHz, Pinocchio ABA as the plant): from the home pose the DS
-f = −5(x − x*), x* = [0.4, −0.3, 0.4] m, drives the end effector past a sphere obstacle
-(c = [0.45, −0.15, 0.45] m, r = 5 cm), so constraints switch between active and inactive along the
-run. All of C1–C4 are in the QP at every step: joint limits; self-collision (SCA value, gradient
-and Hessian); external collision for the 9 JSDF links and the obstacle (value, gradient, Hessian
-per link); manipulability (closed-form gradient, exact curvature); and the limits of the real
-arm from :meth:`ArmLimits.panda` — joint-velocity CBF rows (14, hard), joint-acceleration rows (14,
-soft) and the torque box intersected with the torque-rate box around the last command. The
+Scenario (any robot profile, default the Panda; 1 kHz, Pinocchio ABA as the plant): from the
+profile's home pose the DS f = −5(x − x*) drives the end effector past a sphere obstacle
+(r = 5 cm), so constraints switch between active and inactive along the run. x* and the obstacle
+centre are placed relative to the end effector at home, x_h: x* = x_h + (0.093, −0.3, −0.087) m,
+c = x_h + (0.143, −0.15, −0.037) m (on the Panda, x_h = [0.307, 0, 0.487] m: x* ≈ [0.4, −0.3,
+0.4], c ≈ [0.45, −0.15, 0.45]). The controller is :func:`~boundary_learn.control.controller_for`
+of the profile, so all of C1–C4 are in the QP at every step: joint limits; self-collision (SCA
+value, gradient and curvature); external collision for every JSDF link and the obstacle;
+manipulability (closed-form gradient, exact curvature); and the limits of the real arm from
+``profile.arm_limits()`` — joint-velocity CBF rows (hard), joint-acceleration rows (soft, where
+the profile knows them) and the torque box intersected with the torque-rate box around the last
+command. The
 objective is the controller's default (Gauss: (τ − τ_ref)ᵀH⁻¹(τ − τ_ref)); the CVXPY baseline
 solves the same QP (same objective via a Cholesky factor of its torque block, same rows, same
 box for the recorded step).
 
-The SCA and JSDF evaluators are trained model files. The headline numbers use the *control*
-models — ``models/panda_sca_paper_arch.npz`` (the paper's 7-80-50-30-10 Tanh SCA net) and
-``models/panda_jsdf_compact.npz`` (structured JSDF, 9 links × 3-32-32-32-1) — and the same run
-also times the loop with the large models (``panda_sca.npz`` 7-256-256-128-64, the most accurate
-SCA; ``panda_jsdf.npz`` 9 × 3-64-64-64-1, no more accurate than the compact JSDF) and with full
-Hessians instead of the directional curvature, so the cost of model size and of the Hessian is
-measured, not assumed (``variants``). When a file is missing or does not load, the analytic
-stand-ins of :mod:`boundary_learn.control.analytic` are used and the result says so
+The SCA and JSDF evaluators are trained model files named by the profile. The headline numbers
+use the *control* models (``[models] sca_control``, ``jsdf_control``; Panda:
+``models/panda_sca_paper_arch.npz``, the paper's 7-80-50-30-10 Tanh SCA net, and
+``models/panda_jsdf_compact.npz``, structured JSDF 9 links × 3-32-32-32-1) — and the same run
+also times the loop with the large models (``sca``, ``jsdf``; Panda: ``panda_sca.npz``
+7-256-256-128-64, the most accurate SCA; ``panda_jsdf.npz`` 9 × 3-64-64-64-1, no more accurate
+than the compact JSDF) and with full Hessians instead of the directional curvature
+(:func:`~boundary_learn.control.directional_from_hessian`), so the cost of model size and of the
+Hessian is measured, not assumed (``variants``). When a file is missing, does not load or was
+made for another robot, the analytic stand-ins of :mod:`boundary_learn.control.analytic` are used
+(a random Tanh MLP, spheres on the profile's ``sphere_links``) and the result says so
 (``evaluators``).
 
 Curvature: an ECBF needs q̇ᵀ∇²h q̇ only. The exported evaluators compute it exactly by second-order
@@ -52,7 +59,7 @@ import gc
 import os
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -63,28 +70,32 @@ from boundary_learn.control import (
     QPProblem,
     SphereJSDF,
     TanhMLPSCA,
-    panda_controller,
+    controller_for,
+    directional_from_hessian,
 )
-from boundary_learn.robot.limits import ArmLimits
+from boundary_learn.robot.profile import RobotProfile
+
+if TYPE_CHECKING:
+    from boundary_learn.robot.model import RobotModel
 
 __all__ = ["run"]
 
-PANDA_HOME = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
-X_STAR = np.array([0.4, -0.3, 0.4])
-OBSTACLE = (np.array([0.45, -0.15, 0.45]), 0.05)
+#: x* and the obstacle centre relative to the end effector at the home pose (m), and its radius.
+X_STAR_OFFSET = np.array([0.093, -0.3, -0.087])
+OBSTACLE_OFFSET = np.array([0.143, -0.15, -0.037])
+OBSTACLE_RADIUS = 0.05
 TARGET_MEDIAN_US = 300.0
 TARGET_RATIO = 20.0
 
 _MODELS = Path(__file__).resolve().parents[2] / "models"
-#: (SCA, JSDF) model files of the two model sets timed by the benchmark.
-CONTROL_MODELS = ("panda_sca_paper_arch.npz", "panda_jsdf_compact.npz")
-LARGE_MODELS = ("panda_sca.npz", "panda_jsdf.npz")
 
 
 def _load_evaluators(
-    dyn: PinocchioDynamics, sca_path: Path | None, jsdf_path: Path | None
+    profile: RobotProfile, robot: RobotModel, dyn: PinocchioDynamics, home: np.ndarray,
+    sca_path: Path | None, jsdf_path: Path | None, *, large: bool = False,
 ) -> tuple[Any, Any, dict[str, str]]:
-    """Trained models when available, else analytic stand-ins; plus a description of each."""
+    """Trained models when available (default: the profile's control models, or with ``large``
+    its ``sca``/``jsdf`` models), else analytic stand-ins; plus a description of each."""
     desc: dict[str, str] = {}
     loader = None
     try:
@@ -95,12 +106,12 @@ def _load_evaluators(
         loader = None
     sca: Any = None
     jsdf: Any = None
-    defaults = dict(zip(("sca", "jsdf"), CONTROL_MODELS, strict=True))
+    defaults = {k: profile.model_file(k if large else f"{k}_control") for k in ("sca", "jsdf")}
     for kind, path in (("sca", sca_path), ("jsdf", jsdf_path)):
         p = path if path is not None else _MODELS / defaults[kind]
         if loader is not None and p.exists():
             try:
-                model = loader(str(p))
+                model = loader(str(p), robot=robot)
                 if kind == "sca":
                     sca = model
                 else:
@@ -111,25 +122,14 @@ def _load_evaluators(
         elif not p.exists():
             desc[kind] = f"analytic stand-in ({p.name} not found)"
     if sca is None:
-        sca = TanhMLPSCA.random(dyn.joint_names, seed=0, value_at=PANDA_HOME, value=1.0)
-        desc["sca"] = desc.get("sca", "analytic stand-in") + ": random Tanh MLP 7-80-50-30-10-2"
+        sca = TanhMLPSCA.random(dyn.joint_names, seed=0, value_at=home, value=1.0)
+        desc["sca"] = (desc.get("sca", "analytic stand-in")
+                       + f": random Tanh MLP {dyn.n}-80-50-30-10-2")
     if jsdf is None:
-        jsdf = SphereJSDF(dyn.model, radii=0.08)
+        jsdf = SphereJSDF.for_profile(profile, dyn.model, robot=robot, radii=0.08)
         desc["jsdf"] = (desc.get("jsdf", "analytic stand-in")
-                        + ": one sphere per link (9 links), Pinocchio FK")
+                        + f": one sphere per link ({len(jsdf.link_names)} links), Pinocchio FK")
     return sca, jsdf, desc
-
-
-class _HessianOnly:
-    """An evaluator seen without its ``evaluate_directional`` (forces the full-Hessian path)."""
-
-    def __init__(self, inner: Any) -> None:
-        self._inner = inner
-        self.joint_names = inner.joint_names
-        self.n_joints = len(inner.joint_names)
-        if hasattr(inner, "link_names"):
-            self.link_names = inner.link_names
-        self.evaluate = inner.evaluate
 
 
 class _CvxpyQP:
@@ -283,8 +283,13 @@ def run(
     jsdf_path: Path | None = None,
     variants: bool = True,
     seed: int = 0,
+    profile: RobotProfile | str = "panda",
+    robot: RobotModel | None = None,
 ) -> dict[str, Any]:
     """Run the benchmark (see the module docstring); return timings (µs), ratios, agreement.
+
+    ``profile``: the robot (a :class:`RobotProfile` or a bundled name); ``robot``: its already
+    built model (default ``profile.robot()``).
 
     Keys: ``step_median_us``, ``step_p99_us`` (ours, full step, control models unless
     ``sca_path``/``jsdf_path`` are given), ``cvxpy_rebuild`` / ``cvxpy`` (same, per step),
@@ -297,17 +302,18 @@ def run(
     if iterations < 1 or cvxpy_iterations < 1 or cvxpy_rebuild_iterations < 1:
         raise ValueError("iterations, cvxpy_iterations and cvxpy_rebuild_iterations must be >= 1")
     rng = np.random.default_rng(seed)
-    dyn0 = PinocchioDynamics.panda()
-    sca, jsdf, desc = _load_evaluators(dyn0, sca_path, jsdf_path)
+    prof = RobotProfile.bundled(profile) if isinstance(profile, str) else profile
+    robot = robot or prof.robot()
+    dyn0 = PinocchioDynamics.from_robot(robot)
+    home = prof.home_q(robot)
+    sca, jsdf, desc = _load_evaluators(prof, robot, dyn0, home, sca_path, jsdf_path)
     cfg = ControllerConfig()
-    ds = LinearDS(X_STAR, 5.0)
-    limits = ArmLimits.panda()
-    dyn, qp = panda_controller(
-        ds, config=cfg, sca=sca, jsdf=jsdf, obstacles=[OBSTACLE], solver=solver,
-        velocity_limits=limits.velocity, torque_rate_limits=limits.torque_rate,
-        acceleration_limits=limits.acceleration,
-    )
-    q0 = PANDA_HOME + 0.01 * rng.standard_normal(7)
+    x_home = dyn0.compute(home, np.zeros(dyn0.n)).x
+    ds = LinearDS(x_home + X_STAR_OFFSET, 5.0)
+    obstacle = (x_home + OBSTACLE_OFFSET, OBSTACLE_RADIUS)
+    dyn, qp = controller_for(prof, ds, robot=robot, config=cfg, sca=sca, jsdf=jsdf,
+                             obstacles=[obstacle], solver=solver)
+    q0 = home + 0.01 * rng.standard_normal(dyn.n)
     n_shadow = max(cvxpy_iterations, cvxpy_rebuild_iterations)
     gc_was = gc.isenabled()
     gc.collect()
@@ -350,19 +356,16 @@ def run(
         # 3) the same loop with other evaluators (same run, same machine state)
         if variants:
             n_var = max(iterations // 2, 1)
-            sca_l, jsdf_l, desc_l = _load_evaluators(
-                dyn0, _MODELS / LARGE_MODELS[0], _MODELS / LARGE_MODELS[1])
+            sca_l, jsdf_l, desc_l = _load_evaluators(prof, robot, dyn0, home, None, None,
+                                                     large=True)
+            hess = directional_from_hessian
             for name, (s_ev, j_ev, d_ev) in {
                 "large_models": (sca_l, jsdf_l, desc_l),
-                "headline_models_full_hessians": (_HessianOnly(sca), _HessianOnly(jsdf), desc),
-                "large_models_full_hessians": (_HessianOnly(sca_l), _HessianOnly(jsdf_l),
-                                                  desc_l),
+                "headline_models_full_hessians": (hess(sca), hess(jsdf), desc),
+                "large_models_full_hessians": (hess(sca_l), hess(jsdf_l), desc_l),
             }.items():
-                dyn_v, qp_v = panda_controller(ds, config=cfg, sca=s_ev, jsdf=j_ev,
-                                               obstacles=[OBSTACLE], solver=solver,
-                                               velocity_limits=limits.velocity,
-                                               torque_rate_limits=limits.torque_rate,
-                                               acceleration_limits=limits.acceleration)
+                dyn_v, qp_v = controller_for(prof, ds, robot=robot, config=cfg, sca=s_ev,
+                                             jsdf=j_ev, obstacles=[obstacle], solver=solver)
                 lv = _closed_loop(dyn_v, qp_v, q0, n_var, warmup)
                 st = _stats(lv["step"])
                 variant_res[name] = {
@@ -389,7 +392,7 @@ def run(
     for v in variant_res.values():
         v["vs_headline"] = v["step_median_us"] / med
     res: dict[str, Any] = {
-        "robot": "panda",
+        "robot": prof.name,
         "iterations": iterations,
         "cvxpy_compared_on": "steps ours solved at fallback level 0 (same QP); "
         f"{loop['not_level0']} steps with a fallback were not given to CVXPY",

@@ -4,38 +4,61 @@ Pipeline of one control step (state in, τ out)::
 
     RobotState (q, q̇, H, C q̇ + G, G, x, J, ∂J/∂q, …)        state.py (PinocchioDynamics fills it)
       → PassiveDSLaw: f(x), F = −D(ẋ − f), τ_ref             ds.py, passive.py
-      → Barrier.compute_qp_inequalities: ECBF rows G τ ≤ h     constraints/ (C1–C4, torque limits)
+      → Barrier.evaluate → ecbf_rows: ECBF rows G τ ≤ h      constraints/ (registry, C1–C4, …)
       → RCBFQP: objective, slacks, solve, fallback             qp.py (+ qp_daqp / qp_quadprog)
       → τ, StepDiagnostics                                     diagnostics.py
 
-Only numpy (and, where used, Pinocchio and a QP back-end) are imported; never torch.
+A controller is assembled from registered constraint names (:func:`build_controller`,
+:data:`CONSTRAINTS`, :func:`register_constraint`; see ``docs/constraints.md``), for a robot
+profile with :func:`controller_for`. Only numpy (and, where used, Pinocchio and a QP back-end)
+are imported; never torch.
 """
 
-from collections.abc import Sequence
-
-import numpy as np
-
-from boundary_learn.control.analytic import SphereJSDF, TanhMLPSCA
+from boundary_learn.control.analytic import TanhMLPSCA
 from boundary_learn.control.config import ControllerConfig
 from boundary_learn.control.constraints import (
-    PANDA_TORQUE_LIMITS,
+    CONSTRAINTS,
     Barrier,
     BarrierValue,
     Constraint,
+    ConstraintConfig,
+    ConstraintConfigError,
+    ConstraintContext,
+    ConstraintEntry,
     ExternalCollisionBarrier,
+    ExternalCollisionConfig,
+    JointAccelerationConfig,
     JointAccelerationLimit,
     JointLimitBarrier,
+    JointLimitsConfig,
     JointVelocityBarrier,
+    JointVelocityConfig,
     SelfCollisionBarrier,
+    SelfCollisionConfig,
     SingularityBarrier,
+    SingularityConfig,
     SphereObstacle,
     TorqueLimits,
+    TorqueRateConfig,
     TorqueRateLimit,
+    config_from_controller,
+    ecbf_rows,
     manipulability,
+    param,
+    register_constraint,
 )
 from boundary_learn.control.diagnostics import FALLBACK_LEVELS, StepDiagnostics
 from boundary_learn.control.ds import ConservativeDS, LinearDS
-from boundary_learn.control.interfaces import JSDFEvaluator, SCAEvaluator
+from boundary_learn.control.factory import build_controller, controller_for, legacy_constraints
+from boundary_learn.control.interfaces import (
+    HessianDirectional,
+    JSDFEvaluator,
+    JSDFHessianEvaluator,
+    SCAEvaluator,
+    SCAHessianEvaluator,
+    as_directional,
+    directional_from_hessian,
+)
 from boundary_learn.control.passive import (
     DampingBasis,
     PassiveCommand,
@@ -43,26 +66,37 @@ from boundary_learn.control.passive import (
     damping_matrix,
     householder_basis,
 )
-from boundary_learn.control.qp import RCBFQP, QPProblem, build_controller
+from boundary_learn.control.qp import RCBFQP, QPProblem
 from boundary_learn.control.qp_solvers import QPResult, QPSolver, available_solvers, make_solver
+from boundary_learn.control.sphere_jsdf import SphereJSDF
 from boundary_learn.control.state import InvalidStateError, PinocchioDynamics, RobotState
 
 __all__ = [
+    "CONSTRAINTS",
     "FALLBACK_LEVELS",
-    "PANDA_TORQUE_LIMITS",
     "RCBFQP",
     "Barrier",
     "BarrierValue",
     "ConservativeDS",
     "Constraint",
+    "ConstraintConfig",
+    "ConstraintConfigError",
+    "ConstraintContext",
+    "ConstraintEntry",
     "ControllerConfig",
     "DampingBasis",
     "ExternalCollisionBarrier",
+    "ExternalCollisionConfig",
+    "HessianDirectional",
     "InvalidStateError",
     "JSDFEvaluator",
+    "JSDFHessianEvaluator",
+    "JointAccelerationConfig",
     "JointAccelerationLimit",
     "JointLimitBarrier",
+    "JointLimitsConfig",
     "JointVelocityBarrier",
+    "JointVelocityConfig",
     "LinearDS",
     "PassiveCommand",
     "PassiveDSLaw",
@@ -72,59 +106,30 @@ __all__ = [
     "QPSolver",
     "RobotState",
     "SCAEvaluator",
+    "SCAHessianEvaluator",
     "SelfCollisionBarrier",
+    "SelfCollisionConfig",
     "SingularityBarrier",
+    "SingularityConfig",
     "SphereJSDF",
     "SphereObstacle",
     "StepDiagnostics",
     "TanhMLPSCA",
     "TorqueLimits",
+    "TorqueRateConfig",
     "TorqueRateLimit",
+    "as_directional",
     "available_solvers",
     "build_controller",
+    "config_from_controller",
+    "controller_for",
     "damping_matrix",
+    "directional_from_hessian",
+    "ecbf_rows",
     "householder_basis",
+    "legacy_constraints",
     "make_solver",
     "manipulability",
-    "panda_controller",
+    "param",
+    "register_constraint",
 ]
-
-
-def panda_controller(
-    ds: ConservativeDS,
-    *,
-    config: ControllerConfig | None = None,
-    sca: SCAEvaluator | None = None,
-    jsdf: JSDFEvaluator | None = None,
-    obstacles: Sequence[SphereObstacle] = (),
-    eca_links: Sequence[str] | None = None,
-    singularity: bool = True,
-    solver: str = "auto",
-    velocity_limits: Sequence[float] | np.ndarray | None = None,
-    torque_rate_limits: Sequence[float] | np.ndarray | None = None,
-    acceleration_limits: Sequence[float] | np.ndarray | None = None,
-) -> tuple[PinocchioDynamics, RCBFQP]:
-    """The bundled Panda: its :class:`PinocchioDynamics` and an :class:`RCBFQP` with C1 (URDF
-    joint limits), C2/C3 if evaluators are given, C4, and the Panda torque limits; the joint
-    velocity CBF, torque-rate box and soft acceleration rows when their limits are given
-    (rad/s, N·m/s, rad/s² — e.g.
-    ``boundary_learn.robot.limits.ArmLimits.panda()``)."""
-    dyn = PinocchioDynamics.panda()
-    qp = build_controller(
-        ds,
-        lower=dyn.lower,
-        upper=dyn.upper,
-        torque_limits=TorqueLimits.panda(),
-        config=config,
-        joint_names=dyn.joint_names,
-        sca=sca,
-        jsdf=jsdf,
-        obstacles=obstacles,
-        eca_links=eca_links,
-        singularity=singularity,
-        solver=solver,
-        velocity_limits=velocity_limits,
-        torque_rate_limits=torque_rate_limits,
-        acceleration_limits=acceleration_limits,
-    )
-    return dyn, qp

@@ -9,7 +9,8 @@ For tests, benchmarks and demos before (or without) trained models; torch-free.
   Γᵢ(q, x) = ‖x − pᵢ(q)‖ − ρᵢ: distance from x to a sphere (centre pᵢ fixed in link i's frame,
   radius ρᵢ) on each of a profile's ``sphere_links``, exact ∂/∂q, ∂²/∂q² and q̇ᵀ∂²/∂q²q̇.
 
-Hessian of a Tanh MLP (closed form, no autodiff): with pre-activations a_k = W_k z_{k−1} + b_k,
+Hessian of a Tanh MLP (closed form, no autodiff; computed by the package's one Tanh-MLP core,
+:mod:`boundary_learn.export.tanh_core`): with pre-activations a_k = W_k z_{k−1} + b_k,
 z_k = tanh(a_k), A_k = ∂a_k/∂q and adjoints λ_k = ∂Γ/∂z_k,
 
     ∇Γ = A_1ᵀ(σ'_1 ⊙ λ_1),     ∇²Γ = Σ_k A_kᵀ diag(λ_k ⊙ σ''(a_k)) A_k,
@@ -26,7 +27,12 @@ from typing import Any
 import numpy as np
 
 from boundary_learn.control.sphere_jsdf import SphereJSDF
-from boundary_learn.export.mlp import DirectionalMLP, MLPWeights
+from boundary_learn.export.tanh_core import (
+    DirectionalMLP,
+    MLPWeights,
+    mlp_evaluate,
+    mlp_evaluate_single,
+)
 
 __all__ = ["SphereJSDF", "TanhMLPSCA"]
 
@@ -55,7 +61,7 @@ class TanhMLPSCA:
         self._joint_names = tuple(joint_names)
         if self.W[0].shape[1] != len(self._joint_names):
             raise ValueError("first layer width does not match the number of joints")
-        self._directional: DirectionalMLP | None = None
+        self._net: tuple[float, MLPWeights, DirectionalMLP] | None = None
 
     @property
     def joint_names(self) -> tuple[str, ...]:
@@ -84,71 +90,41 @@ class TanhMLPSCA:
         if value_at is not None:
             v0 = float(m.evaluate(np.asarray(value_at, dtype=float))[0])
             m.b_out += value - v0
-            m._directional = None
         return m
 
+    @property
+    def net(self) -> MLPWeights:
+        """The network as one-output :class:`~boundary_learn.export.tanh_core.MLPWeights`
+        (output row w_out = row 0 − row 1 of the two-logit layer). Rebuilt when ``b_out`` has
+        been shifted (as :meth:`random` does)."""
+        return self._kernels()[0]
+
+    def _kernels(self) -> tuple[MLPWeights, DirectionalMLP]:
+        cached = self._net
+        if cached is None or cached[0] != self.b_out:
+            net = MLPWeights((*self.W, self.w_out[None]), (*self.b, np.array([self.b_out])))
+            cached = self._net = (self.b_out, net, DirectionalMLP(net))
+        return cached[1], cached[2]
+
     def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray]:
-        """q (n,) → (Γ, ∇Γ (n,), ∇²Γ (n, n)); Q (B, n) → (B,), (B, n), (B, n, n)."""
+        """q (n,) → (Γ, ∇Γ (n,), ∇²Γ (n, n)); Q (B, n) → (B,), (B, n), (B, n, n).
+
+        Closed form by :mod:`boundary_learn.export.tanh_core` (single q:
+        :func:`~boundary_learn.export.tanh_core.mlp_evaluate_single`; batch: the adjoint form of
+        :func:`~boundary_learn.export.tanh_core.mlp_evaluate`).
+        """
         q = np.asarray(q, dtype=np.float64)
+        net = self._kernels()[0]
         if q.ndim == 1:
-            return self._single(q)
-        return self._batch(q)
+            return mlp_evaluate_single(net, q)
+        v, g, h = mlp_evaluate(net, q, order=2)
+        assert g is not None and h is not None
+        return v[:, 0], g[:, 0], h[:, 0]
 
     def evaluate_directional(
         self, q: np.ndarray, dq: np.ndarray
     ) -> tuple[float, np.ndarray, float]:
-        """(Γ, ∇Γ (n,), q̇ᵀ∇²Γq̇) at q (n,) along q̇ (n,), without forming the Hessian."""
-        if self._directional is None:  # built here: b_out may be shifted after construction
-            net = MLPWeights((*tuple(self.W), self.w_out[None]),
-                             (*tuple(self.b), np.array([self.b_out])))
-            self._directional = DirectionalMLP(net)
-        return self._directional(np.asarray(q, dtype=np.float64), np.asarray(dq, dtype=np.float64))
-
-    def _single(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-        # forward: z_k, σ'_k and the pre-activation Jacobians A_k = ∂a_k/∂q
-        z = q
-        jac: np.ndarray | None = None
-        zs, s1s, As = [], [], []
-        for W, b in zip(self.W, self.b, strict=True):
-            A = W if jac is None else W @ jac
-            z = np.tanh(W @ z + b)
-            s1 = 1.0 - z * z
-            zs.append(z)
-            s1s.append(s1)
-            As.append(A)
-            jac = s1[:, None] * A
-        # reverse: μ_k = ∂Γ/∂a_k = λ_k σ'_k; σ''_k = −2 z_k σ'_k, so λ_k σ''_k = −2 z_k μ_k
-        lam = self.w_out
-        cs = []
-        g = lam
-        for k in range(len(self.W) - 1, -1, -1):
-            mu = lam * s1s[k]
-            cs.append(zs[k] * mu)
-            lam = mu @ self.W[k]
-            g = lam
-        A_all = np.concatenate(As)  # rows in layer order 0..L−1
-        c_all = np.concatenate(cs[::-1])
-        H = (A_all.T @ (c_all[:, None] * A_all)) * -2.0
-        return float(zs[-1] @ self.w_out + self.b_out), g, H
-
-    def _batch(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        z = Q
-        jac: np.ndarray | None = None
-        zs, s1s, As = [], [], []
-        for W, b in zip(self.W, self.b, strict=True):
-            A = np.broadcast_to(W, (Q.shape[0], *W.shape)) if jac is None else W @ jac
-            z = np.tanh(z @ W.T + b)
-            s1 = 1.0 - z * z
-            zs.append(z)
-            s1s.append(s1)
-            As.append(A)
-            jac = s1[..., None] * A
-        lam: np.ndarray = np.broadcast_to(self.w_out, z.shape)
-        H = np.zeros((Q.shape[0], Q.shape[1], Q.shape[1]))
-        g = lam
-        for k in range(len(self.W) - 1, -1, -1):
-            mu = lam * s1s[k]
-            H += np.swapaxes(As[k], -1, -2) @ ((-2.0 * zs[k] * mu)[..., None] * As[k])
-            lam = mu @ self.W[k]
-            g = lam
-        return zs[-1] @ self.w_out + self.b_out, g, H
+        """(Γ, ∇Γ (n,), q̇ᵀ∇²Γq̇) at q (n,) along q̇ (n,), without forming the Hessian
+        (:class:`~boundary_learn.export.tanh_core.DirectionalMLP`)."""
+        return self._kernels()[1](np.asarray(q, dtype=np.float64),
+                                  np.asarray(dq, dtype=np.float64))

@@ -1,5 +1,12 @@
 """Every gain, margin and weight of the controller, in one documented dataclass.
 
+The fields of a registered constraint (``k1_jl``, ``eps_sca``, ``eca_weight``, …) are flat here
+for the callers that ``dataclasses.replace`` them; each constraint's own config dataclass
+(:mod:`boundary_learn.control.constraints.registry`) is built from them in one place,
+:func:`~boundary_learn.control.constraints.registry.config_from_controller`, which also checks
+them. A constraint ControllerConfig does not know takes its config from
+``build_controller(constraint_configs=...)``.
+
 Units: SI throughout (m, rad, s, N, N·m). The exponential CBF of a constraint h(q) with relative
 degree 2 is
 
@@ -16,8 +23,6 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
-
-import numpy as np
 
 __all__ = ["ControllerConfig"]
 
@@ -130,24 +135,22 @@ class ControllerConfig:
     solver_primal_tol: float = 1e-9
 
     def __post_init__(self) -> None:
-        for name in ("k1_jl", "k2_jl", "k1_sca", "k2_sca", "k1_eca", "k2_eca", "k1_sa", "k2_sa"):
-            if not float(getattr(self, name)) > 0.0:
-                raise ValueError(f"ControllerConfig.{name} must be > 0, got {getattr(self, name)}")
-        if np.any(np.asarray(self.eca_weight, dtype=float) <= 0) or self.sa_weight <= 0:
-            raise ValueError("slack weights (eca_weight, sa_weight) must be > 0")
+        # the constraints' fields are checked by their own config dataclasses (one place:
+        # ConstraintConfig.__post_init__), reported under the flat name, e.g. k1_jl
+        from boundary_learn.control.constraints.registry import (
+            CONSTRAINTS,
+            config_from_controller,
+        )
+
+        for entry in CONSTRAINTS.values():
+            if entry.config.controller_fields:
+                config_from_controller(entry, self)
         if self.hard_relax_weight <= 0 or self.w_task < 0 or self.w_joint <= 0:
             raise ValueError("need hard_relax_weight > 0, w_task >= 0, w_joint > 0")
         if (any(lam < 0 for lam in self.damping) or self.null_damping < 0
                 or self.null_damping_rate < 0):
             raise ValueError("damping eigenvalues, null_damping and null_damping_rate must be "
                              ">= 0")
-        if self.sa_curvature not in ("exact", "time_difference"):
-            raise ValueError(f"sa_curvature must be 'exact' or 'time_difference', got "
-                             f"{self.sa_curvature!r}")
-        if not self.k_vel > 0 or not 0 < self.velocity_margin <= 1:
-            raise ValueError("need k_vel > 0 and 0 < velocity_margin <= 1")
-        if not self.velocity_relax_weight > 0 or not 0 < self.torque_rate_margin <= 1:
-            raise ValueError("need velocity_relax_weight > 0 and 0 < torque_rate_margin <= 1")
         if self.objective not in ("gauss", "task"):
             raise ValueError(f"objective must be 'gauss' or 'task', got {self.objective!r}")
         if self.dt <= 0:

@@ -109,10 +109,10 @@ class StepDiagnostics:
         # residual of the scaled QP rows at τ: s ⊙ (G τ − h_qp) with this step's own arrays
         if self._problem is None or self._row_scale is None:
             return {}
-        M, rhs = self._problem.rows[0], self._problem.rows[1]  # G = −M
+        G, rhs = self._problem.rows[0], self._problem.rows[1]
         scale = self._row_scale
         b = rhs * scale
-        r = (-(M @ self.tau) - rhs) * scale
+        r = (G @ self.tau - rhs) * scale
         mh = self._n_hard
         r[mh:] -= self._delta
         if self._dhard is not None:

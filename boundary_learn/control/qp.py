@@ -119,26 +119,15 @@ from functools import cached_property
 import numpy as np
 
 from boundary_learn.control.config import ControllerConfig
-from boundary_learn.control.constraints.base import Barrier, Constraint
-from boundary_learn.control.constraints.external_collision import (
-    ExternalCollisionBarrier,
-    SphereObstacle,
-)
-from boundary_learn.control.constraints.joint_acceleration import JointAccelerationLimit
-from boundary_learn.control.constraints.joint_limits import JointLimitBarrier
-from boundary_learn.control.constraints.joint_velocity import JointVelocityBarrier
-from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
-from boundary_learn.control.constraints.singularity import SingularityBarrier
+from boundary_learn.control.constraints.base import Barrier, Constraint, ecbf_rows
 from boundary_learn.control.constraints.torque_limits import TorqueLimits
 from boundary_learn.control.constraints.torque_rate import TorqueRateLimit
 from boundary_learn.control.diagnostics import StepDiagnostics
-from boundary_learn.control.ds import ConservativeDS
-from boundary_learn.control.interfaces import JSDFEvaluator, SCAEvaluator
 from boundary_learn.control.passive import PassiveCommand, PassiveDSLaw
 from boundary_learn.control.qp_solvers import INF, QPResult, QPSolver, make_solver
 from boundary_learn.control.state import InvalidStateError, RobotState
 
-__all__ = ["RCBFQP", "QPProblem", "build_controller"]
+__all__ = ["RCBFQP", "QPProblem"]
 
 
 @dataclass
@@ -159,8 +148,9 @@ class QPProblem:
         slices: row slice of each constraint in A.
         command: the passive law's output (τ_ref, F, J⁺ᵀ, …).
         Q_tau: (n, n) w_task J⁺J⁺ᵀ + w_joint I, the torque block of P/2.
-        rows: this step's stacked, unscaled (M = ∇h H⁻¹ = −G, h_qp, h, ḣ) of all barriers;
-            ``A[:, :n] = −M·s`` and ``b = h_qp·s`` with the row scales s.
+        rows: this step's stacked, unscaled (G = −∇h H⁻¹, h_qp, h, ḣ) of all barriers (from
+            :func:`~boundary_learn.control.constraints.base.ecbf_rows`);
+            ``A[:, :n] = G·s`` and ``b = h_qp·s`` with the row scales s.
     """
 
     P: np.ndarray
@@ -177,14 +167,13 @@ class QPProblem:
     command: PassiveCommand
     Q_tau: np.ndarray
     barriers: list[Barrier] = field(default_factory=list, repr=False)
-    rows: tuple[np.ndarray, ...] = field(default=(), repr=False)  # M = −G, h_qp, h, ḣ (stacked)
+    rows: tuple[np.ndarray, ...] = field(default=(), repr=False)  # G, h_qp, h, ḣ (stacked)
     slack_map: np.ndarray | None = field(default=None, repr=False)
 
     @cached_property
     def constraints(self) -> list[Constraint]:
         """Each barrier's rows as a :class:`Constraint` (hard first, then soft; row order)."""
-        M, rhs, h, hdot = self.rows
-        G = -M
+        G, rhs, h, hdot = self.rows
         return [
             Constraint(b.name, G[sl], rhs[sl], b.soft, h[sl], hdot[sl], b.slack_weights(),
                        b.row_names)
@@ -266,7 +255,6 @@ class _Layout:
         self.tau_lower = tl.lower.copy()
         self.tau_upper = tl.upper.copy()
         self.row_scale = np.ones(m)
-        self.neg_col = np.full((m, 1), -1.0)
 
 
 class RCBFQP:
@@ -284,8 +272,10 @@ class RCBFQP:
             (level 0 and level 1 problems have different sizes, each keeps its warm start).
 
     The rows are those of every barrier's :meth:`~Barrier.compute_qp_inequalities`; for speed
-    the ECBF transform (:func:`~boundary_learn.control.constraints.base.ecbf_rows`) is applied
-    once to all barriers' stacked values instead of once per barrier (same numbers).
+    the ECBF transform (:func:`~boundary_learn.control.constraints.base.ecbf_rows`, the one
+    implementation) is applied once to all barriers' stacked values with per-row gains instead
+    of once per barrier (same numbers). Build one from constraint names with
+    :func:`~boundary_learn.control.factory.build_controller`.
     """
 
     def __init__(
@@ -361,14 +351,9 @@ class RCBFQP:
         h = np.concatenate([v.h for v in vals])
         grad = np.concatenate([v.grad for v in vals])
         curv = np.concatenate([v.curvature for v in vals])
-        # ECBF rows of all barriers at once (same numbers as ecbf_rows per barrier):
+        # ECBF rows of all barriers at once (the per-barrier transform, per-row gains):
         # G = −∇h H⁻¹,  h_qp = k₁h + k₂ḣ + q̇ᵀ∇²h q̇ − ∇h H⁻¹ bias
-        hdot = grad @ state.dq
-        M = grad @ state.mass_inverse
-        rhs = lay.k1 * h
-        rhs += lay.k2 * hdot
-        rhs += curv
-        rhs -= M @ state.bias
+        G, rhs, hdot = ecbf_rows(grad, h, curv, lay.k1, lay.k2, state)
         # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ, Q = w_task·H⁻¹ (Gauss, default) or
         # Q = w_task J⁺J⁺ᵀ + w_joint I (the paper's task-force metric)
         if self._gauss:
@@ -382,15 +367,14 @@ class RCBFQP:
         np.multiply(Q, 2.0, out=lay.P0[:n, :n])
         np.matmul(Q, cmd.tau_ref * -2.0, out=lay.c0[:n])
         # rows: hard ones scaled to unit row norm (a row without authority, ‖G_i‖ ≤ 1e-9, is
-        # scaled by 1e9 instead: same feasible set), soft rows as they are. A = −M·s, b = h_qp·s.
+        # scaled by 1e9 instead: same feasible set), soft rows as they are. A = G·s, b = h_qp·s.
         scale = lay.row_scale
-        np.power(np.maximum(np.vecdot(M, M), 1e-18), -0.5, out=scale)
+        np.power(np.maximum(np.vecdot(G, G), 1e-18), -0.5, out=scale)
         scale[mh:] = 1.0
-        np.multiply(M, lay.neg_col * scale[:, None], out=lay.A0[:, :n])
+        np.multiply(G, scale[:, None], out=lay.A0[:, :n])
         np.multiply(rhs, scale, out=lay.b0)
         if not math.isfinite(float(np.add.reduce(lay.A0, None)) + float(np.add.reduce(lay.b0))
                              + float(np.add.reduce(lay.c0))):
-            G = -M
             bad = [b.name for b, sl in zip(self.barriers, lay.slices, strict=True)
                    if not (np.isfinite(G[sl]).all() and np.isfinite(rhs[sl]).all())]
             if bad:
@@ -415,7 +399,7 @@ class RCBFQP:
             command=cmd,
             Q_tau=Q,
             barriers=self.barriers,
-            rows=(M, rhs, h, hdot),
+            rows=(G, rhs, h, hdot),
         )
 
     # ------------------------------------------------------------------ solve
@@ -516,102 +500,12 @@ class RCBFQP:
         return tau, diag
 
     def reset(self) -> None:
-        """Forget warm starts and stateful pieces (damping basis, time-difference curvature)."""
+        """Forget warm starts and stateful pieces (damping basis, every barrier's
+        :meth:`~Barrier.reset`, e.g. the time-difference curvature; the last command)."""
         for s in self._solvers:
             s.reset()
         self.law.reset()
         self.last_command = None
         for b in self.barriers:
-            if isinstance(b, SingularityBarrier):
-                b.reset()
+            b.reset()
 
-
-def build_controller(
-    ds: ConservativeDS,
-    *,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    torque_limits: TorqueLimits,
-    config: ControllerConfig | None = None,
-    joint_names: Sequence[str] | None = None,
-    sca: SCAEvaluator | None = None,
-    jsdf: JSDFEvaluator | None = None,
-    obstacles: Sequence[SphereObstacle] = (),
-    eca_links: Sequence[str] | None = None,
-    singularity: bool = True,
-    joint_limits: bool = True,
-    solver: str | Callable[[], QPSolver] = "auto",
-    velocity_limits: np.ndarray | Sequence[float] | None = None,
-    torque_rate_limits: np.ndarray | Sequence[float] | None = None,
-    acceleration_limits: np.ndarray | Sequence[float] | None = None,
-) -> RCBFQP:
-    """An :class:`RCBFQP` with C1 (joint limits), the joint-velocity CBF (if
-    ``velocity_limits``, rad/s), soft joint-acceleration rows (if ``acceleration_limits``,
-    rad/s²), C2 (if ``sca``), C3 (if ``jsdf``), C4 (if ``singularity``), the
-    torque box and the torque-rate box (if ``torque_rate_limits``, N·m/s), every
-    gain/margin/weight taken from one :class:`ControllerConfig`. The limits are the robot's
-    (e.g. :meth:`boundary_learn.robot.limits.ArmLimits.for_robot`): none are built in here."""
-    cfg = config or ControllerConfig()
-    law = PassiveDSLaw(
-        ds,
-        damping=cfg.damping,
-        null_damping=cfg.null_damping,
-        pinv_damping=cfg.pinv_damping,
-        min_speed=cfg.basis_min_speed,
-        null_damping_rate=cfg.null_damping_rate,
-    )
-    barriers: list[Barrier] = []
-    if joint_limits:
-        barriers.append(
-            JointLimitBarrier(
-                lower, upper, eps=cfg.eps_jl, k1=cfg.k1_jl, k2=cfg.k2_jl, joint_names=joint_names
-            )
-        )
-    if velocity_limits is not None:
-        barriers.append(
-            JointVelocityBarrier(
-                velocity_limits, k=cfg.k_vel, margin=cfg.velocity_margin,
-                joint_names=joint_names, relax_weight=cfg.velocity_relax_weight,
-            )
-        )
-    if sca is not None:
-        barriers.append(
-            SelfCollisionBarrier(
-                sca, eps=cfg.eps_sca, k1=cfg.k1_sca, k2=cfg.k2_sca, joint_names=joint_names,
-                squash=cfg.sca_squash,
-            )
-        )
-    if jsdf is not None:
-        barriers.append(
-            ExternalCollisionBarrier(
-                jsdf,
-                obstacles,
-                links=eca_links,
-                eps=cfg.eps_eca,
-                k1=cfg.k1_eca,
-                k2=cfg.k2_eca,
-                slack_weight=cfg.eca_weight,
-            )
-        )
-    if acceleration_limits is not None and np.isfinite(acceleration_limits).any():
-        barriers.append(
-            JointAccelerationLimit(
-                acceleration_limits, margin=cfg.acceleration_margin,
-                slack_weight=cfg.acceleration_weight, joint_names=joint_names,
-            )
-        )
-    if singularity:
-        barriers.append(
-            SingularityBarrier(
-                eps=cfg.eps_sa,
-                k1=cfg.k1_sa,
-                k2=cfg.k2_sa,
-                slack_weight=cfg.sa_weight,
-                curvature=cfg.sa_curvature,
-                dt=cfg.dt,
-            )
-        )
-    rate = (None if torque_rate_limits is None or not np.isfinite(torque_rate_limits).any()
-            else TorqueRateLimit(np.asarray(torque_rate_limits, dtype=np.float64), cfg.dt,
-                                 margin=cfg.torque_rate_margin))
-    return RCBFQP(law, barriers, torque_limits, cfg, solver, torque_rate=rate)

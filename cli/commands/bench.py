@@ -184,9 +184,16 @@ def controller(
     variants: Annotated[
         bool, typer.Option(help="Also time the accurate models and full Hessians.")
     ] = True,
+    robot: RobotOpt = None,
+    profile: ProfileOpt = None,
+    urdf: UrdfOpt = None,
+    srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
-    """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY."""
+    """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY.
+
+    The robot (default panda) gives the home pose, every limit and the model file names; a
+    robot without its trained models runs with analytic stand-ins (reported in ``evaluators``)."""
     from boundary_learn.bench import controller as b
 
     for p in (sca_model, jsdf_model):
@@ -205,6 +212,7 @@ def controller(
             f"--cvxpy-solver {cvxpy_solver!r} is not installed; choose from "
             f"{sorted(cvxpy.installed_solvers())}"
         )
+    prof, robot_model = robot_from_options(robot, profile, urdf, srdf)
     res = b.run(
         iterations=iterations,
         cvxpy_iterations=cvxpy_iterations,
@@ -214,11 +222,13 @@ def controller(
         sca_path=sca_model,
         jsdf_path=jsdf_model,
         variants=variants,
+        profile=prof,
+        robot=robot_model,
     )
     if as_json:
         print_json(res)
         return
-    t = Table("path", "median µs", "p99 µs", title="R-CBF-QP control step (panda, C1–C4)")
+    t = Table("path", "median µs", "p99 µs", title=f"R-CBF-QP control step ({res['robot']}, C1–C4)")
     t.add_row(f"ours ({res['solver']})", f"{res['step_median_us']:,.0f}",
               f"{res['step_p99_us']:,.0f}")
     for key, label in (("cvxpy_rebuild", "CVXPY, formulated each step"),

@@ -90,11 +90,20 @@ def ecbf_rows(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ECBF rows for m barrier components: returns (G (m, n), h_qp (m,), ḣ (m,)) with
     G = −∇h H⁻¹ and h_qp = k₁h + k₂ḣ + q̇ᵀ∇²h q̇ − ∇h H⁻¹(nle − τ_ext), so that
-    G τ ≤ h_qp  ⇔  ḧ ≥ −k₁h − k₂ḣ. k₁, k₂ may be scalars or per-row arrays."""
+    G τ ≤ h_qp  ⇔  ḧ ≥ −k₁h − k₂ḣ. k₁, k₂ may be scalars or per-row arrays.
+
+    The only implementation of the transform: :meth:`Barrier.compute_qp_inequalities` calls it
+    per barrier, :meth:`~boundary_learn.control.qp.RCBFQP.assemble` once on every barrier's
+    stacked values (per-row gains), so both give the same numbers. The returned arrays are new
+    (G, h_qp may be modified by the caller)."""
     hdot = grad @ state.dq
-    M = grad @ state.mass_inverse
-    rhs = k1 * h + k2 * hdot + curvature - M @ state.bias
-    return -M, rhs, hdot
+    G = grad @ state.mass_inverse  # M = ∇h H⁻¹ for now; negated in place below
+    rhs = k1 * h
+    rhs += k2 * hdot
+    rhs += curvature
+    rhs -= G @ state.bias
+    np.negative(G, out=G)
+    return G, rhs, hdot
 
 
 def symmetric_joint_rows(
@@ -121,6 +130,9 @@ def symmetric_joint_rows(
 
 class Barrier(ABC):
     """A (vector of) relative-degree-2 barrier(s) h(q) with ECBF gains k₁ (s⁻²), k₂ (s⁻¹).
+
+    A registered constraint type (:mod:`~boundary_learn.control.constraints.registry`) also has
+    a ``from_config(config, context)`` classmethod that builds it from its config dataclass.
 
     A barrier of relative degree 1 (``relative_degree = 1``: τ already appears in ḣ, e.g. a
     joint-velocity limit) uses the same rows with k₂ = 0: ``evaluate`` then returns as ``grad``
@@ -192,6 +204,12 @@ class Barrier(ABC):
     @abstractmethod
     def evaluate(self, state: RobotState) -> BarrierValue:
         """h(q), ∇h(q) and q̇ᵀ∇²h(q)q̇ at ``state``."""
+
+    def reset(self) -> None:
+        """Forget any state kept between control steps (called by
+        :meth:`~boundary_learn.control.qp.RCBFQP.reset` between runs). Stateless barriers need
+        nothing; e.g. the time-difference curvature of C4 overrides it."""
+        return None
 
     def compute_qp_inequalities(self, state: RobotState) -> Constraint:
         """The ECBF rows ``G τ ≤ h`` at ``state`` (see the module docstring)."""

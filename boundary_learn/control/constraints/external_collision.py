@@ -5,27 +5,51 @@ For every obstacle k (centre c_k in m, radius r_k in m) and every considered lin
     h_ik(q) = Γ_JSDF,i(q, c_k) − r_k − ε,   ∇h = ∂Γ_i/∂q,   q̇ᵀ∇²h q̇ = q̇ᵀ(∂²Γ_i/∂q²)q̇,
 
 from a :class:`~boundary_learn.control.interfaces.JSDFEvaluator` (distance from a point to each
-link). Obstacles are static (ċ = 0). Each (obstacle, link) row has its own slack with weight Π_i
-(with one obstacle this is exactly δ_ECA ∈ ℝ^{n_L} of paper eq. 24). Rows are obstacle-major.
-When the evaluator has ``evaluate_directional(q, dq, x)`` (the exported models do), the curvature
-comes from it: the same q̇ᵀ∂²Γ/∂q²q̇ without forming the per-link n×n Hessians.
+link) through its ``evaluate_directional(q, dq, x)`` — the curvature without the per-link n×n
+Hessians; a back-end with only ``evaluate`` is adapted from its Hessians
+(:func:`~boundary_learn.control.interfaces.as_directional`). Obstacles are static (ċ = 0). Each
+(obstacle, link) row has its own slack with weight Π_i (with one obstacle this is exactly
+δ_ECA ∈ ℝ^{n_L} of paper eq. 24). Rows are obstacle-major.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue, takes_checked
-from boundary_learn.control.interfaces import JSDFEvaluator
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
+from boundary_learn.control.interfaces import JSDFEvaluator, JSDFHessianEvaluator, as_directional
 from boundary_learn.control.state import RobotState
 
-__all__ = ["ExternalCollisionBarrier", "SphereObstacle"]
+__all__ = ["ExternalCollisionBarrier", "ExternalCollisionConfig", "SphereObstacle"]
 
 SphereObstacle = tuple[Sequence[float] | np.ndarray, float]
 
 
+@dataclass(frozen=True)
+class ExternalCollisionConfig(ConstraintConfig):
+    """C3 external collision with spheres (soft): h = Γ_JSDF,i(q, c) − r − ε per (obstacle,
+    link); the obstacles and links come from the context."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {
+        "k1": "k1_eca", "k2": "k2_eca", "eps": "eps_eca", "slack_weight": "eca_weight"}
+    k1: float = param(100.0, "s⁻²", "ECBF gain on h", "positive")
+    k2: float = param(20.0, "s⁻¹", "ECBF gain on ḣ", "positive")
+    eps: float = param(0.02, "m", "clearance margin ε beyond the obstacle's radius")
+    slack_weight: float | tuple[float, ...] = param(
+        1e4, "N²/(m/s²)²", "Π: slack penalty, scalar or one per considered link", "positive")
+
+
+@register_constraint("external_collision", ExternalCollisionConfig)
 class ExternalCollisionBarrier(Barrier):
     """Keep every considered link at least r + ε from every sphere obstacle (soft).
 
@@ -41,7 +65,7 @@ class ExternalCollisionBarrier(Barrier):
 
     def __init__(
         self,
-        jsdf: JSDFEvaluator,
+        jsdf: JSDFEvaluator | JSDFHessianEvaluator,
         obstacles: Sequence[SphereObstacle] = (),
         *,
         links: Sequence[str] | None = None,
@@ -66,9 +90,17 @@ class ExternalCollisionBarrier(Barrier):
         )
         self._link_weight = w
         self.eps = float(eps)
-        self._directional = getattr(jsdf, "evaluate_directional", None)
+        self._directional = as_directional(jsdf).evaluate_directional
         self._unchecked = takes_checked(self._directional)
         self.set_obstacles(obstacles)
+
+    @classmethod
+    def from_config(cls, config: ExternalCollisionConfig,
+                    ctx: ConstraintContext) -> ExternalCollisionBarrier:
+        """C3 on the context's JSDF evaluator, ``obstacles`` and ``eca_links``."""
+        return cls(ctx.require("external_collision", "jsdf", "a JSDF evaluator"),
+                   ctx.obstacles, links=ctx.eca_links, eps=config.eps, k1=config.k1,
+                   k2=config.k2, slack_weight=config.slack_weight)
 
     def set_obstacles(self, obstacles: Sequence[SphereObstacle]) -> None:
         """Replace the obstacle list: (centre (3,), radius) pairs in m."""
@@ -92,24 +124,10 @@ class ExternalCollisionBarrier(Barrier):
         k, n = len(self.radii), q.shape[0]
         if k == 0:
             return BarrierValue(np.zeros(0), np.zeros((0, n)), np.zeros(0))
-        if self._directional is not None:
-            if self._unchecked and state.trusted:  # validated float64 q, q̇; centres (K, 3)
-                v, g, c = self._directional(q, dq, self.centres, checked=False)
-            else:
-                v, g, c = self._directional(q, dq, self.centres[0] if k == 1 else self.centres)
-            if not self._all:
-                v, g, c = v[..., self._idx], g[..., self._idx, :], c[..., self._idx]
-            return BarrierValue(np.ravel(v) - self._offset, g.reshape(-1, n), np.ravel(c))
-        if k == 1:
-            v, g, H = self.jsdf.evaluate(q, self.centres[0])
+        if self._unchecked and state.trusted:  # validated float64 q, q̇; centres (K, 3)
+            v, g, c = self._directional(q, dq, self.centres, checked=False)
         else:
-            v, g, H = self.jsdf.evaluate(np.broadcast_to(q, (k, n)), self.centres)
-            v = np.asarray(v).reshape(k, -1)
+            v, g, c = self._directional(q, dq, self.centres[0] if k == 1 else self.centres)
         if not self._all:
-            v = np.asarray(v)[..., self._idx]
-            g = np.asarray(g)[..., self._idx, :]
-            H = np.asarray(H)[..., self._idx, :, :]
-        v = np.asarray(v, dtype=np.float64).reshape(-1)
-        g = np.asarray(g, dtype=np.float64).reshape(-1, n)
-        Hq = np.asarray(H, dtype=np.float64).reshape(-1, n, n) @ dq
-        return BarrierValue(v - self._offset, g, Hq @ dq)
+            v, g, c = v[..., self._idx], g[..., self._idx, :], c[..., self._idx]
+        return BarrierValue(np.ravel(v) - self._offset, np.reshape(g, (-1, n)), np.ravel(c))

@@ -17,16 +17,35 @@ h := āⱼ (constant), k₁ := 1, k₂ := 0, curvature := 0 (so "ḣ ≥ −k₁
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue, symmetric_joint_rows
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
 from boundary_learn.control.state import RobotState
 
-__all__ = ["JointAccelerationLimit"]
+__all__ = ["JointAccelerationConfig", "JointAccelerationLimit"]
 
 
+@dataclass(frozen=True)
+class JointAccelerationConfig(ConstraintConfig):
+    """Soft joint-acceleration rows |q̈ⱼ| ≤ margin·a_maxⱼ, one slack per joint."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {
+        "margin": "acceleration_margin", "slack_weight": "acceleration_weight"}
+    margin: float = param(0.9, "1", "fraction of the arm's a_max used as the bound", "fraction")
+    slack_weight: float = param(1e3, "1/(rad/s²)²", "penalty of a joint's slack", "positive")
+
+
+@register_constraint("joint_acceleration", JointAccelerationConfig)
 class JointAccelerationLimit(Barrier):
     """Keep |q̈ⱼ| ≤ margin·a_maxⱼ (soft; one slack per joint, shared by its two rows).
 
@@ -52,6 +71,15 @@ class JointAccelerationLimit(Barrier):
         self.a_max, self._grad, self._h, self._rows = symmetric_joint_rows(
             a_max, margin, joint_names, "a_max", "a")
         self._zeros = np.zeros(self._h.shape[0])
+
+    @classmethod
+    def from_config(cls, config: JointAccelerationConfig,
+                    ctx: ConstraintContext) -> JointAccelerationLimit:
+        """The rows on the context's ``acceleration_limits`` (the arm's, rad/s²)."""
+        return cls(ctx.require("joint_acceleration", "acceleration_limits",
+                               "joint acceleration limits"),
+                   margin=config.margin, slack_weight=config.slack_weight,
+                   joint_names=ctx.joint_names)
 
     @property
     def row_names(self) -> tuple[str, ...]:

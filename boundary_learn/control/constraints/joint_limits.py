@@ -5,26 +5,48 @@ Per joint j, two barriers (rad, or m for prismatic joints):
     h⁺_j = q⁺_j − q_j − ε,   ∇h⁺_j = −e_j;        h⁻_j = q_j − q⁻_j − ε,   ∇h⁻_j = +e_j;
 
 both linear, so q̇ᵀ∇²h q̇ = 0 and the ECBF rows are −q̈_j ≥ −k₁h⁺_j + k₂q̇_j and
-q̈_j ≥ −k₁h⁻_j − k₂q̇_j. Rows: the n upper limits, then the n lower limits.
+q̈_j ≥ −k₁h⁻_j − k₂q̇_j. Rows: the upper limits, then the lower limits, of the joints whose
+limit is finite (a continuous joint, q± = ±inf, has no row).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
 from boundary_learn.control.state import RobotState
 
-__all__ = ["JointLimitBarrier"]
+__all__ = ["JointLimitBarrier", "JointLimitsConfig"]
 
 
+@dataclass(frozen=True)
+class JointLimitsConfig(ConstraintConfig):
+    """C1 joint limits (hard): h± = ±(q± − q) − ε, ECBF ḧ ≥ −k₁h − k₂ḣ."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {"k1": "k1_jl", "k2": "k2_jl",
+                                                       "eps": "eps_jl"}
+    k1: float = param(100.0, "s⁻²", "ECBF gain on h (k₁ = p₁p₂)", "positive")
+    k2: float = param(20.0, "s⁻¹", "ECBF gain on ḣ (k₂ = p₁ + p₂)", "positive")
+    eps: float = param(0.05, "rad", "margin ε kept inside each limit (m for prismatic joints)",
+                       "nonnegative")
+
+
+@register_constraint("joint_limits", JointLimitsConfig)
 class JointLimitBarrier(Barrier):
     """Keep q⁻ + ε ≤ q ≤ q⁺ − ε (hard).
 
     Args:
-        lower, upper: (n,) limits (rad or m).
+        lower, upper: (n,) limits (rad or m); ``±inf`` (a continuous joint) = no row.
         eps: margin ε (rad or m).
         k1, k2: ECBF gains.
         joint_names: labels for the diagnostics.
@@ -46,22 +68,36 @@ class JointLimitBarrier(Barrier):
         self.upper = np.asarray(upper, dtype=np.float64).copy()
         if self.lower.shape != self.upper.shape or self.lower.ndim != 1:
             raise ValueError("lower and upper must be (n,) vectors of the same length")
+        if np.isnan(self.lower).any() or np.isnan(self.upper).any():
+            raise ValueError("joint limits must not be NaN (use ±inf for a continuous joint)")
         if np.any(self.upper - self.lower <= 2 * eps):
             raise ValueError("every joint range must be wider than 2·eps")
         self.eps = float(eps)
         n = self.lower.shape[0]
         names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
-        self._rows = tuple(f"{j}:upper" for j in names) + tuple(f"{j}:lower" for j in names)
-        self._grad = np.vstack((-np.eye(n), np.eye(n)))
-        self._zeros = np.zeros(2 * n)
-        self._off = np.concatenate((self.upper, -self.lower)) - self.eps  # h = ∇h·q + off
+        up = np.flatnonzero(np.isfinite(self.upper))
+        lo = np.flatnonzero(np.isfinite(self.lower))
+        self._rows = (tuple(f"{names[j]}:upper" for j in up)
+                      + tuple(f"{names[j]}:lower" for j in lo))
+        eye = np.eye(n)
+        self._grad = np.vstack((-eye[up], eye[lo]))
+        self._zeros = np.zeros(self._grad.shape[0])
+        # h = ∇h·q + off
+        self._off = np.concatenate((self.upper[up], -self.lower[lo])) - self.eps
+
+    @classmethod
+    def from_config(cls, config: JointLimitsConfig, ctx: ConstraintContext) -> JointLimitBarrier:
+        """The barrier on the context's joint limits (``lower``, ``upper``)."""
+        return cls(ctx.require("joint_limits", "lower", "joint position limits"),
+                   ctx.require("joint_limits", "upper", "joint position limits"),
+                   eps=config.eps, k1=config.k1, k2=config.k2, joint_names=ctx.joint_names)
 
     @property
     def row_names(self) -> tuple[str, ...]:
         return self._rows
 
     def values(self, q: np.ndarray) -> np.ndarray:
-        """(2n,) [h⁺, h⁻] at q."""
+        """[h⁺, h⁻] at q (2n values when every limit is finite)."""
         return self._grad @ q + self._off
 
     def evaluate(self, state: RobotState) -> BarrierValue:

@@ -23,16 +23,39 @@ these rows is a·q̇ = ∓q̇ⱼ (the first-order rows have no separate ḣ in s
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue, symmetric_joint_rows
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
 from boundary_learn.control.state import RobotState
 
-__all__ = ["JointVelocityBarrier"]
+__all__ = ["JointVelocityBarrier", "JointVelocityConfig"]
 
 
+@dataclass(frozen=True)
+class JointVelocityConfig(ConstraintConfig):
+    """Joint-velocity CBF (hard, relative degree 1): ḣ ≥ −k·h, h = v̄ ∓ q̇, v̄ = margin·v_max."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {
+        "k": "k_vel", "margin": "velocity_margin", "relax_weight": "velocity_relax_weight"}
+    k: float = param(50.0, "s⁻¹", "CBF gain; k·Δt ≤ 1 avoids overshoot in discrete time",
+                     "positive")
+    margin: float = param(0.9, "1", "fraction of the arm's v_max used as the bound", "fraction")
+    relax_weight: float = param(1e6, "1/(rad/s²)²", "fallback-level-1 penalty of these rows' "
+                                "slacks (below the position rows', so they give way first)",
+                                "positive")
+
+
+@register_constraint("joint_velocity", JointVelocityConfig)
 class JointVelocityBarrier(Barrier):
     """Keep |q̇ⱼ| ≤ margin·v_maxⱼ (hard, relative degree 1).
 
@@ -65,6 +88,14 @@ class JointVelocityBarrier(Barrier):
         self.margin = float(margin)
         self.k = float(k)
         self._zeros = np.zeros(self._bound.shape[0])
+
+    @classmethod
+    def from_config(cls, config: JointVelocityConfig,
+                    ctx: ConstraintContext) -> JointVelocityBarrier:
+        """The rows on the context's ``velocity_limits`` (the arm's, rad/s)."""
+        return cls(ctx.require("joint_velocity", "velocity_limits", "joint velocity limits"),
+                   k=config.k, margin=config.margin, joint_names=ctx.joint_names,
+                   relax_weight=config.relax_weight)
 
     @property
     def row_names(self) -> tuple[str, ...]:

@@ -2,10 +2,11 @@
 
     h(q) = Γ_SCA(q) − ε,   ∇h = ∇Γ,   q̇ᵀ∇²h q̇ = q̇ᵀ∇²Γ q̇,
 
-with value, gradient and Hessian from an :class:`~boundary_learn.control.interfaces.SCAEvaluator`
-(the exported, torch-free SCA model, positive = collision-free). One row. When the evaluator also
-has ``evaluate_directional(q, dq) -> (Γ, ∇Γ, q̇ᵀ∇²Γq̇)`` (the exported models do), the curvature is
-taken from it: the same number without forming the n×n Hessian.
+with value, gradient and curvature from an :class:`~boundary_learn.control.interfaces.SCAEvaluator`
+(the exported, torch-free SCA model, positive = collision-free): its
+``evaluate_directional(q, dq) -> (Γ, ∇Γ, q̇ᵀ∇²Γq̇)``, or — for a back-end with only
+``evaluate`` — the same number from its Hessian
+(:func:`~boundary_learn.control.interfaces.as_directional`). One row.
 
 Optional squashing (``squash`` = s > 0, in Γ's units): the barrier becomes h̃ = s·tanh(h/s), with
 ∇h̃ = σ∇h and q̇ᵀ∇²h̃q̇ = σ·q̇ᵀ∇²hq̇ − (2 tanh(h/s) σ / s)(∇h·q̇)², σ = 1 − tanh²(h/s). h̃ has the same
@@ -19,22 +20,44 @@ velocity rows inside the torque-rate box.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue, takes_checked
-from boundary_learn.control.interfaces import SCAEvaluator
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
+from boundary_learn.control.interfaces import SCAEvaluator, SCAHessianEvaluator, as_directional
 from boundary_learn.control.state import RobotState
 
-__all__ = ["SelfCollisionBarrier"]
+__all__ = ["SelfCollisionBarrier", "SelfCollisionConfig"]
 
 
+@dataclass(frozen=True)
+class SelfCollisionConfig(ConstraintConfig):
+    """C2 self-collision (hard): h = s·tanh((Γ_SCA − ε)/s) (s = 0: h = Γ_SCA − ε)."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {
+        "k1": "k1_sca", "k2": "k2_sca", "eps": "eps_sca", "squash": "sca_squash"}
+    k1: float = param(100.0, "s⁻²", "ECBF gain on h", "positive")
+    k2: float = param(20.0, "s⁻¹", "ECBF gain on ḣ", "positive")
+    eps: float = param(0.0, "Γ's units", "margin ε on Γ_SCA (logit, or m for the distance form)")
+    squash: float = param(10.0, "Γ's units", "s of the squashed barrier; 0 = off", "nonnegative")
+
+
+@register_constraint("self_collision", SelfCollisionConfig)
 class SelfCollisionBarrier(Barrier):
     """Keep Γ_SCA(q) ≥ ε (hard).
 
     Args:
-        sca: the SCA evaluator (``evaluate(q) -> (v, g, H)``).
+        sca: the SCA evaluator (with ``evaluate_directional``, or only ``evaluate(q) -> (v, g,
+            H)``: then adapted by :func:`~boundary_learn.control.interfaces.as_directional`).
         eps: margin ε in Γ's units.
         k1, k2: ECBF gains.
         joint_names: if given, must equal ``sca.joint_names`` (guards against a model made for
@@ -43,7 +66,7 @@ class SelfCollisionBarrier(Barrier):
 
     def __init__(
         self,
-        sca: SCAEvaluator,
+        sca: SCAEvaluator | SCAHessianEvaluator,
         *,
         eps: float = 0.0,
         k1: float = 100.0,
@@ -63,8 +86,16 @@ class SelfCollisionBarrier(Barrier):
             )
         self.sca = sca
         self.eps = float(eps)
-        self._directional = getattr(sca, "evaluate_directional", None)
+        self._directional = as_directional(sca).evaluate_directional
         self._unchecked = takes_checked(self._directional)
+
+    @classmethod
+    def from_config(cls, config: SelfCollisionConfig,
+                    ctx: ConstraintContext) -> SelfCollisionBarrier:
+        """C2 on the context's SCA evaluator (joint order checked against ``joint_names``)."""
+        return cls(ctx.require("self_collision", "sca", "an SCA evaluator"), eps=config.eps,
+                   k1=config.k1, k2=config.k2, joint_names=ctx.joint_names,
+                   squash=config.squash)
 
     @property
     def row_names(self) -> tuple[str, ...]:
@@ -72,14 +103,10 @@ class SelfCollisionBarrier(Barrier):
 
     def evaluate(self, state: RobotState) -> BarrierValue:
         dq = state.dq
-        if self._directional is not None:
-            # a trusted state (PinocchioDynamics) holds validated float64 q, q̇: no re-check
-            v, g, c = (self._directional(state.q, dq, checked=False) if self._unchecked
-                       and state.trusted else self._directional(state.q, dq))
-            c = float(c)
-        else:
-            v, g, H = self.sca.evaluate(state.q)
-            c = float(dq @ (H @ dq))
+        # a trusted state (PinocchioDynamics) holds validated float64 q, q̇: no re-check
+        v, g, c = (self._directional(state.q, dq, checked=False) if self._unchecked
+                   and state.trusted else self._directional(state.q, dq))
+        c = float(c)
         h = float(v) - self.eps
         grad = np.asarray(g, dtype=np.float64).reshape(1, -1)
         s = self.squash

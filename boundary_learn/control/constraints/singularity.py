@@ -27,16 +27,41 @@ one slack (weight π).
 from __future__ import annotations
 
 import math
-from typing import Literal
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import ClassVar, Literal
 
 import numpy as np
 
 from boundary_learn.control.constraints.base import Barrier, BarrierValue
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
 from boundary_learn.control.kinematics import kinematic_hessian_contract
 from boundary_learn.control.linalg import inv_det
 from boundary_learn.control.state import InvalidStateError, RobotState
 
-__all__ = ["SingularityBarrier", "manipulability"]
+__all__ = ["SingularityBarrier", "SingularityConfig", "manipulability"]
+
+
+@dataclass(frozen=True)
+class SingularityConfig(ConstraintConfig):
+    """C4 singularity avoidance (soft): h = MI(q) − ε, MI = √det(JJᵀ) of the position Jacobian.
+    The control period Δt (time-difference curvature) is the context's ``dt``."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {
+        "k1": "k1_sa", "k2": "k2_sa", "eps": "eps_sa", "slack_weight": "sa_weight",
+        "curvature": "sa_curvature"}
+    k1: float = param(100.0, "s⁻²", "ECBF gain on h", "positive")
+    k2: float = param(20.0, "s⁻¹", "ECBF gain on ḣ", "positive")
+    eps: float = param(0.03, "m³", "manipulability floor ε (3×n position Jacobian)")
+    slack_weight: float = param(1e4, "N²/(m³/s²)²", "π: the slack's penalty", "positive")
+    curvature: str = param("exact", "", "q̇ᵀ∇²MI q̇ from the exact second-order kinematics or "
+                           "the paper's time difference", ("exact", "time_difference"))
+    det_floor: float = param(1e-12, "m⁶", "lower bound on det(JJᵀ) in the gradient", "positive")
 
 
 def manipulability(J: np.ndarray) -> float:
@@ -44,6 +69,7 @@ def manipulability(J: np.ndarray) -> float:
     return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
 
 
+@register_constraint("singularity", SingularityConfig)
 class SingularityBarrier(Barrier):
     """Keep MI(q) ≥ ε (soft).
 
@@ -76,6 +102,14 @@ class SingularityBarrier(Barrier):
         self.dt = float(dt)
         self.det_floor = float(det_floor)
         self._prev_grad: np.ndarray | None = None
+
+    @classmethod
+    def from_config(cls, config: SingularityConfig,
+                    ctx: ConstraintContext) -> SingularityBarrier:
+        """C4 (needs nothing from the context but the control period ``dt``)."""
+        return cls(eps=config.eps, k1=config.k1, k2=config.k2, slack_weight=config.slack_weight,
+                   curvature=config.curvature,  # type: ignore[arg-type]
+                   dt=ctx.dt, det_floor=config.det_floor)
 
     @property
     def row_names(self) -> tuple[str, ...]:

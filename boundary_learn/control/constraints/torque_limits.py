@@ -1,18 +1,18 @@
 """Actuator torque limits τ⁻ ≤ τ ≤ τ⁺ (N·m): box bounds on the QP's τ, never relaxed.
 
-Panda: |τ| ≤ (87, 87, 87, 87, 12, 12, 12) N·m.
+Not a registry entry: every controller has exactly one actuator box (it fixes n), built from the
+robot's profile (``RobotProfile.arm_limits().torque``, e.g. :meth:`TorqueLimits.from_arm_limits`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-__all__ = ["PANDA_TORQUE_LIMITS", "TorqueLimits"]
-
-PANDA_TORQUE_LIMITS = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+__all__ = ["TorqueLimits"]
 
 
 @dataclass
@@ -38,8 +38,20 @@ class TorqueLimits:
         return cls(-t, t)
 
     @classmethod
-    def panda(cls) -> TorqueLimits:
-        return cls.symmetric(PANDA_TORQUE_LIMITS)
+    def from_arm_limits(cls, limits: Any) -> TorqueLimits:
+        """|τ| ≤ ``limits.torque`` of an :class:`~boundary_learn.robot.limits.ArmLimits` (the
+        robot profile's); a joint without a finite torque limit is an error, since the QP needs
+        a bounded box."""
+        t = np.asarray(limits.torque, dtype=np.float64)
+        bad = [j for j, v in zip(limits.joint_names, t, strict=True) if not np.isfinite(v)]
+        if bad:
+            from boundary_learn.errors import ConfigError
+
+            raise ConfigError(
+                f"no torque limit for joint(s) {', '.join(bad)} (neither the URDF effort nor "
+                "the profile's [limits] torque gives one); add torque = [...] (N·m) to the "
+                "profile's [limits]")
+        return cls.symmetric(t)
 
     @property
     def n(self) -> int:

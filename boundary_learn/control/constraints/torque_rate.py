@@ -30,13 +30,32 @@ idle, gravity-compensated state).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-__all__ = ["TorqueRateLimit"]
+from boundary_learn.control.constraints.registry import (
+    ConstraintConfig,
+    ConstraintContext,
+    param,
+    register_constraint,
+)
+
+__all__ = ["TorqueRateConfig", "TorqueRateLimit"]
 
 
+@dataclass(frozen=True)
+class TorqueRateConfig(ConstraintConfig):
+    """The torque-rate box |τₖ − τₖ₋₁| ≤ margin·τ̇_max·Δt (never relaxed); τ̇_max is the
+    context's ``torque_rate_limits``, Δt its ``dt``."""
+
+    controller_fields: ClassVar[Mapping[str, str]] = {"margin": "torque_rate_margin"}
+    margin: float = param(0.98, "1", "fraction of the arm's torque rate used", "fraction")
+
+
+@register_constraint("torque_rate", TorqueRateConfig, kind="torque_box")
 class TorqueRateLimit:
     """|τₖ,ⱼ − τₖ₋₁,ⱼ| ≤ margin·rateⱼ·Δt (never relaxed).
 
@@ -59,6 +78,12 @@ class TorqueRateLimit:
         self.dt = float(dt)
         self.margin = float(margin)
         self.step_max = margin * r * dt  #: Δ (N·m per step); inf where unlimited
+
+    @classmethod
+    def from_config(cls, config: TorqueRateConfig, ctx: ConstraintContext) -> TorqueRateLimit:
+        """The box on the context's ``torque_rate_limits`` (N·m/s) and control period."""
+        rate = ctx.require("torque_rate", "torque_rate_limits", "torque-rate limits")
+        return cls(np.asarray(rate, dtype=np.float64), ctx.dt, margin=config.margin)
 
     @property
     def n(self) -> int:
