@@ -12,8 +12,20 @@ import pytest
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+#: The bundled arms robot-dependent tests are parametrised over.
+ARMS = ("panda", "ur5")
+
+
+def home_pose(name: str) -> list[float]:
+    """The home pose (rad) of bundled robot ``name``, from its profile."""
+    from boundary_learn.robot.profile import RobotProfile
+
+    home = RobotProfile.bundled(name).home
+    assert home is not None, f"profile {name} has no home pose"
+    return list(home)
+
+
 # Pinned Panda configurations (rad), verified against exact geometry (see test_labeler.py).
-PANDA_HOME = [0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398]
 PANDA_COLLIDING = {
     ("panda_link0", "panda_link5"): [0.07, -1.66, 2.9, -2.99, 0.53, 0.95, -1.84],
     ("panda_link1", "panda_link5"): [-1.18, 1.66, 0.05, -3.0, -1.71, 1.27, 1.9],
@@ -23,7 +35,7 @@ PANDA_COLLIDING = {
     ("panda_leftfinger", "panda_link0"): [-2.39, -1.72, -2.28, -2.45, -0.9, 0.85, -2.29],
 }
 PANDA_FREE = [
-    PANDA_HOME,
+    home_pose("panda"),
     [1.77, 1.09, 0.09, -2.21, -2.58, 1.43, -0.53],
     [-2.63, -1.59, 2.89, -1.11, -1.54, 1.62, 2.75],
     [-1.32, 1.34, -2.53, -1.03, 2.14, 0.84, 2.29],
@@ -65,6 +77,15 @@ def ur5():
     from boundary_learn.robot import RobotModel
 
     return RobotModel.from_preset("ur5")
+
+
+@pytest.fixture(scope="session", params=ARMS)
+def arm(request):
+    """(profile, robot) of each bundled arm in :data:`ARMS` (session-scoped, parametrised)."""
+    from boundary_learn.robot.profile import RobotProfile
+
+    prof = RobotProfile.bundled(request.param)
+    return prof, prof.robot()
 
 
 @pytest.fixture

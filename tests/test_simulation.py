@@ -1,6 +1,8 @@
-"""Simulation of the paper's experiments: MJCF generator, plants, scenarios vs the paper's claims,
-outputs and CLI errors. Short runs only (each scenario a second or two of simulated time); the
-full-length runs are in ``boundary-learn report`` and the ``slow`` tests."""
+"""Simulation of the paper's experiments: MJCF generator, plants, scenarios (placed on each arm by
+its profile) vs the paper's claims, outputs and CLI errors — parametrised over the Panda and the
+UR5 where the thing tested depends on the robot. Short runs only (each scenario a second or two
+of simulated time); the full-length runs are in ``boundary-learn report`` and the ``slow``
+tests."""
 
 from __future__ import annotations
 
@@ -20,51 +22,83 @@ pytest.importorskip("mujoco")
 
 REPO = Path(__file__).resolve().parents[1]
 INTERIM_MODEL_DIR = Path("/work/data/interim")
-MODEL_NAMES = ("panda_sca.npz", "panda_jsdf.npz")
+ARMS = ("panda", "ur5")
 
 
-def find_model_dir() -> Path | None:
-    """The folder the simulation tests take the learned models from: the shipped ``models/`` if
-    it holds both final models, else the interim models of the training machine, else None
-    (the tests that need models are then skipped)."""
+def find_model_dir(arm: str = "panda") -> Path | None:
+    """The folder the simulation tests take ``arm``'s learned models from (its profile's SCA
+    and JSDF file names): the shipped ``models/`` if it holds both, else the interim models of
+    the training machine, else None (the tests that need them are then skipped)."""
+    from boundary_learn.robot.profile import RobotProfile
+
+    prof = RobotProfile.bundled(arm)
+    names = (prof.model_file("sca"), prof.model_file("jsdf"))
     for d in (REPO / "models", INTERIM_MODEL_DIR):
-        if all((d / n).is_file() for n in MODEL_NAMES):
+        if all((d / n).is_file() for n in names):
             return d
     return None
 
 
-MODEL_DIR = find_model_dir()
+MODEL_DIRS = {a: find_model_dir(a) for a in ARMS}
+MODEL_DIR = MODEL_DIRS["panda"]
 needs_models = pytest.mark.skipif(MODEL_DIR is None, reason="no trained Panda models found")
 
 
+def with_models(*arms: str) -> list:
+    """pytest params over ``arms``, each skipped (naming the files) when its models are absent."""
+    out = []
+    for a in arms:
+        marks = [pytest.mark.skipif(
+            MODEL_DIRS[a] is None,
+            reason=f"no trained {a} models (models/{a}_sca.npz and models/{a}_jsdf.npz)")]
+        out.append(pytest.param(a, marks=marks, id=a))
+    return out
+
+
 @pytest.fixture(scope="module")
-def gt(panda):
+def tools():
+    """{arm: (profile, robot, ground truth)}, built once per module."""
+    from boundary_learn.robot.profile import RobotProfile
     from boundary_learn.simulation.ground_truth import GroundTruth
 
-    return GroundTruth(panda)
+    out = {}
+    for a in ARMS:
+        prof = RobotProfile.bundled(a)
+        robot = prof.robot()
+        out[a] = (prof, robot, GroundTruth(robot))
+    return out
 
 
-def _run(name, panda, gt, *, duration, constrained=True, **kw):
+@pytest.fixture(scope="module")
+def gt(tools):
+    return tools["panda"][2]
+
+
+def _run(name, arm, tools, *, duration, constrained=True, **kw):
     from boundary_learn.simulation import get_scenario, simulate
 
-    s = get_scenario(name).with_duration(duration)
+    prof, robot, truth = tools[arm]
+    s = get_scenario(name, prof, robot=robot).with_duration(duration)
     if not constrained:
         s = s.without_constraints()
-    return simulate(s, model_dir=MODEL_DIR or "models", robot=panda, ground_truth=gt, **kw).metrics
+    return simulate(s, model_dir=MODEL_DIRS[arm] or "models", robot=robot, profile=prof,
+                    ground_truth=truth, **kw).metrics
 
 
 # ---------------------------------------------------------------- MJCF generator and plants
-def test_mjcf_excludes_joints_limits(panda):
+def test_mjcf_excludes_joints_limits(arm):
     from boundary_learn.simulation.mjcf import build_mjcf
 
-    root = ET.fromstring(build_mjcf(panda, [([0.3, 0.0, 0.5], 0.1)]))
+    _, robot = arm
+    root = ET.fromstring(build_mjcf(robot, [([0.3, 0.0, 0.5], 0.1)]))
     excl = {tuple(sorted((e.get("body1"), e.get("body2")))) for e in root.iter("exclude")}
-    assert excl == {tuple(sorted(p)) for p in panda.disabled_pairs}
+    assert excl == {tuple(sorted(p)) for p in robot.disabled_pairs}
     joints = [j for j in root.iter("joint") if j.get("type", "hinge") in ("hinge", "slide")]
-    assert tuple(j.get("name") for j in joints) == tuple(panda.joint_names)
+    assert tuple(j.get("name") for j in joints) == tuple(robot.joint_names)
     rng = np.array([[float(v) for v in j.get("range").split()] for j in joints])
-    np.testing.assert_allclose(rng[:, 0], panda.lower, atol=1e-12)
-    np.testing.assert_allclose(rng[:, 1], panda.upper, atol=1e-12)
+    # MuJoCo saves 6 significant digits (UR5: ±2π → ±6.28319, 4.7e-6 rad off)
+    np.testing.assert_allclose(rng[:, 0], robot.lower, atol=1e-5)
+    np.testing.assert_allclose(rng[:, 1], robot.upper, atol=1e-5)
     files = [m.get("file") for m in root.iter("mesh") if m.get("file")]
     assert files
     for f in files:  # collision STLs only, absolute paths
@@ -74,53 +108,56 @@ def test_mjcf_excludes_joints_limits(panda):
     assert root.find("option/flag").get("contact") == "disable"
 
 
-def test_mujoco_fk_equals_robot_fk(panda, rng):
+def test_mujoco_fk_equals_robot_fk(arm, rng):
     import mujoco
 
     from boundary_learn.simulation.mjcf import load_mujoco_model
 
-    m = load_mujoco_model(panda)
+    _, robot = arm
+    m = load_mujoco_model(robot)
     d = mujoco.MjData(m)
-    assert m.nq == 7
-    links = [*panda.collision_links, panda.end_effector]
+    assert m.nq == robot.n_joints
+    links = [*robot.collision_links, robot.end_effector]
     ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in links]
     assert min(ids) >= 0
-    for q in panda.sample_uniform(rng, 10):
+    for q in robot.sample_uniform(rng, 10):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
-        T = panda.fk(q, links)
+        T = robot.fk(q, links)
         np.testing.assert_allclose(d.xpos[ids], T[:, :3, 3], atol=1e-6)
         np.testing.assert_allclose(d.xmat[ids].reshape(-1, 3, 3), T[:, :3, :3], atol=1e-6)
 
 
-def test_mujoco_dynamics_match_pinocchio(panda, rng):
+def test_mujoco_dynamics_match_pinocchio(arm, rng):
     from boundary_learn.control import PinocchioDynamics
     from boundary_learn.simulation.plant import MuJoCoPlant
 
-    plant = MuJoCoPlant(panda)
-    dyn = PinocchioDynamics.from_robot(panda, second_order=False)
-    for q in panda.sample_uniform(rng, 3):
+    _, robot = arm
+    plant = MuJoCoPlant(robot)
+    dyn = PinocchioDynamics.from_robot(robot, second_order=False)
+    for q in robot.sample_uniform(rng, 3):
         plant.reset(q)
-        st = dyn.compute(q, np.zeros(7))
+        st = dyn.compute(q, np.zeros(robot.n_joints))
         np.testing.assert_allclose(plant.mass_matrix(), st.H, atol=2e-4, rtol=1e-3)
         np.testing.assert_allclose(plant.data.qfrc_bias, st.G, atol=2e-3, rtol=1e-3)
 
 
-def test_plants_agree_on_ee_push(panda):
+def test_plants_agree_on_ee_push(arm):
     """Gravity-compensated arm pushed at the EE: MuJoCo (xfrc_applied) vs Pinocchio ABA (JᵀF)."""
     from boundary_learn.control import PinocchioDynamics
     from boundary_learn.simulation.plant import make_plant
-    from boundary_learn.simulation.scenarios import PANDA_HOME
 
-    dyn = PinocchioDynamics.from_robot(panda, second_order=False)
+    prof, robot = arm
+    home = prof.home_q(robot)
+    dyn = PinocchioDynamics.from_robot(robot, second_order=False)
     qs = []
     for kind in ("mujoco", "pinocchio"):
-        p = make_plant(kind, panda)
-        p.reset(np.array(PANDA_HOME))
+        p = make_plant(kind, robot)
+        p.reset(home)
         for _ in range(100):
             p.step(dyn.compute(p.q, p.dq).G, np.array([0.0, -10.0, 0.0]))
         qs.append(p.q)
-    assert np.abs(qs[0] - np.array(PANDA_HOME)).max() > 1e-3  # the push moved it
+    assert np.abs(qs[0] - home).max() > 1e-3  # the push moved it
     np.testing.assert_allclose(qs[0], qs[1], atol=2e-4)
 
 
@@ -137,9 +174,9 @@ def test_saturated_ds_is_conservative():
 
 
 def test_force_schedule_and_random_pushes():
-    from boundary_learn.simulation.scenarios import SCENARIOS, random_pushes
+    from boundary_learn.simulation.scenarios import SCENARIO_TYPES, random_pushes
 
-    f = SCENARIOS["eca-perturbed"].forces
+    f = SCENARIO_TYPES["eca-perturbed"].forces
     np.testing.assert_array_equal(f.at(0.5), [0, -10, 0])
     np.testing.assert_array_equal(f.at(0.8), [0, 0, 0])
     pushes = random_pushes(10.0, max_force=30.0, seed=3)
@@ -149,10 +186,10 @@ def test_force_schedule_and_random_pushes():
 
 
 # ---------------------------------------------------------------- scenarios vs the paper
-@needs_models
-def test_sca_jl_collides_without_c2_not_with(panda, gt):
-    on = _run("sca-jl", panda, gt, duration=2.0)
-    off = _run("sca-jl", panda, gt, duration=2.0, constrained=False)
+@pytest.mark.parametrize("arm", with_models(*ARMS))
+def test_sca_jl_collides_without_c2_not_with(arm, tools):
+    on = _run("sca-jl", arm, tools, duration=2.0)
+    off = _run("sca-jl", arm, tools, duration=2.0, constrained=False)
     assert off["true_min_self_distance_m"] <= 0.0
     assert on["true_min_self_distance_m"] > 0.0
     assert on["joint_limit_violations"] == 0 and off["joint_limit_violations"] == 0
@@ -161,25 +198,32 @@ def test_sca_jl_collides_without_c2_not_with(panda, gt):
     assert set(off["min_h"]) == {"joint_limits", "joint_velocity", "joint_acceleration"}
 
 
-@needs_models
-def test_eca_jl_keeps_10cm(panda, gt):
-    on = _run("eca-jl", panda, gt, duration=1.5)
-    off = _run("eca-jl", panda, gt, duration=1.5, constrained=False)
-    assert on["true_min_obstacle_centre_distance_m"] >= 0.10 - 0.01
+@pytest.mark.parametrize("arm", with_models(*ARMS))
+def test_eca_jl_keeps_its_radius(arm, tools):
+    on = _run("eca-jl", arm, tools, duration=1.5)
+    off = _run("eca-jl", arm, tools, duration=1.5, constrained=False)
+    r = on["obstacles"][0]["radius_m"]
+    assert on["true_min_obstacle_centre_distance_m"] >= r - 0.01
     assert off["true_min_obstacle_centre_distance_m"] < on["true_min_obstacle_centre_distance_m"]
     assert on["joint_limit_violations"] == 0
     assert on["final_position_error_m"] < 0.05
 
 
-def test_sa_jl_keeps_manipulability(panda, gt):
-    on = _run("sa-jl", panda, gt, duration=2.0)
-    assert on["min_manipulability"] >= 0.1 - 0.005
+@pytest.mark.parametrize("arm", ARMS)
+def test_sa_jl_keeps_manipulability(arm, tools):
+    on = _run("sa-jl", arm, tools, duration=2.0)
+    off = _run("sa-jl", arm, tools, duration=2.0, constrained=False)
+    floor = on["eps"]["singularity"]
+    assert floor == tools[arm][0].scenario_overrides("sa-jl")["sa_floor"]  # the profile's
+    assert on["min_manipulability"] >= floor - 0.005
+    assert off["min_manipulability"] < floor  # the target drives the arm to a singularity
     assert on["joint_limit_violations"] == 0 and on["qp_fallback_steps"] == 0
+    assert on["robot"] == arm and len(on["arm_limits"]["velocity_rad_s"]) == tools[arm][1].n_joints
 
 
-@needs_models
-def test_perturb_short_no_hard_violation_and_passive(panda, gt):
-    m = _run("perturb", panda, gt, duration=2.0)
+@pytest.mark.parametrize("arm", with_models(*ARMS))
+def test_perturb_short_no_hard_violation_and_passive(arm, tools):
+    m = _run("perturb", arm, tools, duration=2.0)
     assert m["max_external_force_N"] > 5.0
     assert 0 <= m["acceleration_reflex_steps_at_push_edges"] <= (
         m["reflex_steps_by_kind"]["acceleration"])
@@ -188,25 +232,27 @@ def test_perturb_short_no_hard_violation_and_passive(panda, gt):
 
 
 @pytest.mark.slow
-@needs_models
-def test_eca_perturbed_and_all(panda, gt):
-    on = _run("eca-perturbed", panda, gt, duration=1.2)
-    off = _run("eca-perturbed", panda, gt, duration=1.2, constrained=False)
-    assert on["true_min_obstacle_centre_distance_m"] >= 0.10 - 0.01
+@pytest.mark.parametrize("arm", with_models(*ARMS))
+def test_eca_perturbed_and_all(arm, tools):
+    on = _run("eca-perturbed", arm, tools, duration=1.2)
+    off = _run("eca-perturbed", arm, tools, duration=1.2, constrained=False)
+    assert on["true_min_obstacle_centre_distance_m"] >= on["obstacles"][0]["radius_m"] - 0.01
     assert off["true_min_obstacle_centre_distance_m"] < on["true_min_obstacle_centre_distance_m"]
-    a = _run("all", panda, gt, duration=2.0)
+    a = _run("all", arm, tools, duration=2.0)
     assert a["final_position_error_m"] < 0.02
     assert a["true_min_self_distance_m"] > 0 and a["true_min_obstacle_clearance_m"] >= 0
     assert a["joint_limit_violations"] == 0
 
 
 @pytest.mark.slow
-@needs_models
-def test_quick_report(tmp_path):
+@pytest.mark.parametrize("arm", with_models(*ARMS))
+def test_quick_report(tmp_path, arm):
     from boundary_learn.simulation.report import write_report
 
-    s = write_report(tmp_path, MODEL_DIR, quick=True)
+    s = write_report(tmp_path, MODEL_DIRS[arm], quick=True, profile=arm)
+    assert s["robot"] == arm
     text = (tmp_path / "report.md").read_text()
+    assert f"simulated experiments on {arm}" in text
     assert "| scenario | paper's claim | ours | result |" in text
     for name in ("sca-jl", "eca-jl", "eca-perturbed", "sa-jl", "all", "perturb"):
         assert (tmp_path / name / "distances.png").is_file()
@@ -214,8 +260,9 @@ def test_quick_report(tmp_path):
     assert s["failed"] == 0, [c for c in s["claims"] if not c["passed"]]
 
 
-def test_pinocchio_plant_runs(panda, gt):
-    m = _run("sa-jl", panda, gt, duration=0.3, plant="pinocchio")
+@pytest.mark.parametrize("arm", ARMS)
+def test_pinocchio_plant_runs(arm, tools):
+    m = _run("sa-jl", arm, tools, duration=0.3, plant="pinocchio")
     assert m["plant"] == "pinocchio" and m["steps"] == 300
 
 
@@ -304,10 +351,11 @@ def test_cli_missing_model_file(app, tmp_path):
 
 
 @needs_models
-def test_cli_model_for_other_robot(app, tmp_path, panda, ur5):
+def test_cli_model_for_other_robot(app, tmp_path, tools):
     """A 7-DoF model made from another URDF (hash differs) and a UR5 model: one-line errors."""
     from boundary_learn.export.modelfile import read_model_file, write_model_file
 
+    panda, ur5 = tools["panda"][1], tools["ur5"][1]
     meta, arrays = read_model_file(MODEL_DIR / "panda_sca.npz")
     for robot_id, needle in (
         (dict(panda.identity(), name="fr3", urdf_sha256="0" * 64), "trained for robot 'fr3'"),
@@ -364,8 +412,8 @@ def test_after_force_change_marks_the_steps_a_push_edge_reaches():
 
 
 @needs_models
-def test_metrics_have_per_step_limit_checks(panda, gt):
-    m = _run("sca-jl", panda, gt, duration=0.3)
+def test_metrics_have_per_step_limit_checks(tools):
+    m = _run("sca-jl", "panda", tools, duration=0.3)
     for k in ("max_joint_speed_ratio", "max_joint_acceleration_ratio", "max_torque_ratio",
               "max_torque_rate_Nm_s", "max_torque_rate_ratio", "reflex_steps",
               "true_self_collision_steps", "true_sphere_penetration_steps", "settled",
@@ -375,3 +423,154 @@ def test_metrics_have_per_step_limit_checks(panda, gt):
                                               "torque_rate"}
     assert m["settled"] is False  # 0.3 s after the start it is still moving
     assert sum(m["fallback_steps_by_level"].values()) == m["qp_fallback_steps"]
+
+
+# ---------------------------------------------------------------- scenarios from the profile
+#: The Panda setup of the paper's experiments as run before the profiles (pinned: x*, x0,
+#: spheres (centre, radius), C4 floor, damping; q0 is the ready pose).
+PANDA_SETUP = {
+    "sca-jl": ((0.0, 0.0, 0.3), None, (), 0.1, 80.0),
+    "eca-jl": ((-0.25, -0.35, 0.5), None, (((0.35, -0.15, 0.7), 0.1),), 0.1, 80.0),
+    "eca-perturbed": ((0.7, 0.0, 0.5), (0.7, 0.0, 0.5), (((0.25, -0.25, 0.6), 0.1),), 0.1,
+                      10.0),
+    "sa-jl": ((-0.6, 0.0, 0.4), (0.5, 0.0, 0.4), (), 0.1, 80.0),
+    "all": ((0.0, -0.5, 0.3), None, (((0.25, -0.25, 0.3), 0.1),), 0.05, 80.0),
+    "perturb": ((0.0, -0.5, 0.3), None, (((0.25, -0.25, 0.3), 0.1),), 0.05, 20.0),
+}
+
+
+def test_panda_scenarios_are_the_papers_setup(tools):
+    from boundary_learn.simulation.scenarios import SCENARIO_NAMES, scenarios_for
+
+    prof, robot, _ = tools["panda"]
+    sc = scenarios_for(prof, robot=robot)
+    assert tuple(sc) == SCENARIO_NAMES == tuple(PANDA_SETUP)
+    for name, (x_star, x0, obstacles, floor, damping) in PANDA_SETUP.items():
+        s = sc[name]
+        assert (s.x_star, s.x0, s.obstacles, s.sa_floor, s.damping) == (
+            x_star, x0, obstacles, floor, damping), name
+        assert s.q0 == (0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398)
+        assert s.robot == "panda"
+    assert sc["perturb"].forces.pulses and not sc["all"].forces.pulses
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_scenarios_start_at_the_profiles_home(arm, tools):
+    from boundary_learn.simulation.scenarios import scenarios_for
+
+    prof, robot, _ = tools[arm]
+    for s in scenarios_for(prof, robot=robot).values():
+        assert len(s.q0) == robot.n_joints
+        np.testing.assert_array_equal(s.q0, prof.home_q(robot))
+        assert prof.scenario_overrides(s.name), f"{arm} has no [scenarios.{s.name}] table"
+        assert s.x_star == prof.scenario_overrides(s.name)["x_star"]
+
+
+@pytest.mark.parametrize("arm", ARMS)
+def test_default_geometry_for_an_arm_without_tables(arm, tools):
+    """A profile without [scenarios.*] (e.g. from `robot init`) gets geometry derived from the
+    home pose: x* of sca-jl on the base axis, spheres 10 cm, C4 floor half the home MI."""
+    import dataclasses
+
+    from boundary_learn.control import PinocchioDynamics, manipulability
+    from boundary_learn.simulation.scenarios import get_scenario
+
+    prof, robot, _ = tools[arm]
+    bare = dataclasses.replace(prof, scenarios={})
+    home = prof.home_q(robot)
+    p = robot.fk(home, [robot.end_effector])[0][:3, 3]
+    sca = get_scenario("sca-jl", bare, robot=robot)
+    assert sca.x_star[:2] == (0.0, 0.0) and sca.x_star[2] == pytest.approx(p[2] / 2)
+    eca = get_scenario("eca-jl", bare, robot=robot)
+    np.testing.assert_allclose(eca.x_star, [p[1], -p[0], p[2]], atol=1e-12)
+    (c, r), = eca.obstacles
+    assert r == 0.1
+    np.testing.assert_allclose(c, 0.5 * (p + np.array(eca.x_star)) + [0, 0, 0.06], atol=1e-12)
+    sa = get_scenario("sa-jl", bare, robot=robot)
+    mi = manipulability(PinocchioDynamics.from_robot(robot).frame_jacobian(home)[:3])
+    assert sa.sa_floor == pytest.approx(0.5 * mi) and sa.x0 == pytest.approx(tuple(p))
+
+
+def test_profile_table_errors_are_one_line(tools):
+    import dataclasses
+
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.simulation.scenarios import get_scenario
+
+    prof, robot, _ = tools["ur5"]
+    no_sphere = dataclasses.replace(prof, scenarios={"eca-jl": {"x_star": (0.1, -0.4, 0.4)}})
+    with pytest.raises(ConfigError, match=r"\[scenarios.eca-jl\] has no obstacles"):
+        get_scenario("eca-jl", no_sphere, robot=robot)
+    bad_q0 = dataclasses.replace(prof, scenarios={"sa-jl": {"x_star": (0.1, 0, 0.4),
+                                                            "q0": (0.0,) * 7}})
+    with pytest.raises(ConfigError, match="q0 has 7 values, the robot has 6 joints"):
+        get_scenario("sa-jl", bad_q0, robot=robot)
+    with pytest.raises(ConfigError, match="unknown scenario 'x'"):
+        get_scenario("x", prof, robot=robot)
+
+
+def test_simulate_refuses_a_scenario_placed_on_another_arm(tools):
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.simulation import get_scenario, simulate
+
+    prof, robot, _ = tools["ur5"]
+    panda_sc = get_scenario("sa-jl", tools["panda"][0], robot=tools["panda"][1])
+    with pytest.raises(ConfigError, match="q0 has 7 values, robot ur5 has 6 joints"):
+        simulate(panda_sc.with_duration(0.01), robot=robot, profile=prof)
+
+
+def test_claims_use_the_scenarios_radius_and_floor():
+    from boundary_learn.simulation.report import evaluate_claims
+
+    base = {"joint_limit_violations": 0, "min_joint_limit_margin_rad": 0.2}
+    on = dict(base, obstacles=[{"centre_m": [0, 0, 0], "radius_m": 0.05}],
+              true_min_obstacle_centre_distance_m=0.045)
+    off = dict(base, obstacles=on["obstacles"], true_min_obstacle_centre_distance_m=0.0)
+    c = evaluate_claims("eca-jl", on, off)
+    assert "≥ 5 cm" in c[0].claim and c[0].passed  # 4.5 cm ≥ 5 cm − 1 cm tolerance
+    on = dict(base, eps={"singularity": 0.02}, min_manipulability=0.019)
+    off = dict(base, eps={"singularity": 0.02}, min_manipulability=0.021)
+    c = evaluate_claims("sa-jl", on, off)
+    assert c[0].passed and not c[1].passed  # without C4 MI did not fall below 0.02
+
+
+def test_cli_simulate_ur5_and_an_arm_without_tables(app, tmp_path):
+    """`simulate --robot ur5` runs the UR5's table; a profile with no [scenarios.*] (what
+    `robot init` writes) runs the default geometry; neither tracebacks."""
+    from boundary_learn.robot.profile import RobotProfile
+
+    r = _cli(app, "simulate", "--robot", "ur5", "--scenario", "sa-jl", "--duration", "0.1",
+             "--no-plots", "--out", str(tmp_path / "ur5"))
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "ur5" / "metrics.json").read_text())
+    assert m["robot"] == "ur5" and m["x_star_m"] == [-0.49, -0.11, 0.43]
+    assert np.load(tmp_path / "ur5" / "log.npz")["q"].shape == (11, 6)
+    ur5 = RobotProfile.bundled("ur5")
+    new = RobotProfile(name="myarm", urdf=str(ur5.urdf_path), srdf=str(ur5.srdf_path),
+                       home=ur5.home, end_effector=ur5.end_effector)
+    new.save(tmp_path / "myarm.toml")
+    r = _cli(app, "simulate", "--profile", str(tmp_path / "myarm.toml"), "--scenario", "sa-jl",
+             "--duration", "0.1", "--no-plots", "--out", str(tmp_path / "new"))
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "new" / "metrics.json").read_text())
+    assert m["robot"] == "myarm" and m["arm_limits"]["source"].startswith("URDF")
+    r = _cli(app, "simulate", "--profile", str(tmp_path / "myarm.toml"), "--scenario", "sca-jl",
+             "--duration", "0.1", "--out", str(tmp_path / "new2"))
+    _assert_user_error(r, "myarm_sca.npz not found")
+    r = _cli(app, "simulate", "--robot", "ur5", "--profile", str(tmp_path / "myarm.toml"),
+             "--scenario", "sa-jl", "--out", str(tmp_path / "x"))
+    _assert_user_error(r, "give one of --robot")
+
+
+@needs_models
+def test_cli_sca_model_option(app, tmp_path):
+    """--sca-model names the file directly (no --model-dir needed)."""
+    r = _cli(app, "simulate", "--scenario", "sca-jl", "--duration", "0.05", "--no-plots",
+             "--model-dir", str(tmp_path / "empty"), "--sca-model",
+             str(MODEL_DIR / "panda_sca.npz"), "--out", str(tmp_path / "o"))
+    assert r.exit_code == 0, r.output
+    m = json.loads((tmp_path / "o" / "metrics.json").read_text())
+    assert m["model_files"] == {"sca": str(MODEL_DIR / "panda_sca.npz")}
+    r = _cli(app, "simulate", "--scenario", "sca-jl", "--sca-model", str(tmp_path / "no.npz"),
+             "--out", str(tmp_path / "o2"))
+    _assert_user_error(r, "check --sca-model")
