@@ -87,7 +87,7 @@ def test_starts_are_collision_free_by_exact_geometry(panda, gt):
         assert float(gt.self_distance(q0)[0]) > cfg.start_self_margin_m
         assert np.all(q0 >= lo + cfg.start_joint_margin_rad - 1e-12)
         assert np.all(q0 <= hi - cfg.start_joint_margin_rad + 1e-12)
-        assert manipulability(dyn.frame_jacobian(q0)[:3]) > cfg.sa_floor
+        assert manipulability(dyn.frame_jacobian(q0)[:3]) > cfg.floor()
         assert cfg.n_spheres[0] <= len(s.obstacles) <= cfg.n_spheres[1]
         if e.kind == "behind_sphere":
             assert s.obstacles
@@ -105,6 +105,47 @@ def test_starts_are_collision_free_by_exact_geometry(panda, gt):
         x0 = dyn.frame_position(q0)
         assert np.linalg.norm(np.asarray(s.x_star) - x0) >= cfg.min_target_distance_m
     assert kinds == set(TARGET_KINDS)
+
+
+def test_campaign_geometry_comes_from_the_profile():
+    """Panda: the numbers the campaign used before the profiles (shoulder z = 0.333 m, targets
+    0.3–0.75 m from it, inside-body box |x|, |y| ≤ 0.12 m, z ≤ 0.55 m, ε_SA 0.05); UR5: its own
+    [campaign] table."""
+    from boundary_learn.simulation.campaign import CampaignConfig, CampaignGeometry
+
+    for arm, shoulder, column, top, floor in (("panda", (0.0, 0.0, 0.333), 0.12, 0.55, 0.05),
+                                              ("ur5", (0.0, 0.13585, 0.089159), 0.10, 0.3,
+                                               0.02)):
+        cfg = CampaignConfig(episodes=1, robot=arm)
+        prof = cfg.robot_profile()
+        g = CampaignGeometry.of(prof, prof.robot())
+        assert g.shoulder == pytest.approx(shoulder, abs=1e-12)
+        assert g.target_distance_m == (0.3, 0.75) and g.min_target_z_m == 0.1
+        assert (g.base_column_radius_m, g.base_column_top_m) == (column, top)
+        assert cfg.floor() == floor
+        assert cfg.model_paths()["sca"].name == f"{arm}_sca.npz"
+    assert CampaignConfig(episodes=1, robot="ur5", sa_floor=0.03).floor() == 0.03
+
+
+def test_ur5_episodes_are_drawn_on_the_ur5(ur5):
+    """Campaign episodes on the UR5 (start in the exact free space; no models needed without
+    start_in_safe_set): 6-D starts, targets where the profile puts them."""
+    from boundary_learn.simulation.campaign import CampaignConfig, make_episode
+    from boundary_learn.simulation.ground_truth import GroundTruth
+
+    cfg = CampaignConfig(episodes=6, robot="ur5", start_in_safe_set=False, duration_s=5.0)
+    gt = GroundTruth(ur5)
+    shoulder = np.array([0.0, 0.13585, 0.089159])
+    for i in range(6):
+        e = make_episode(cfg, i)
+        s = e.scenario
+        assert len(s.q0) == 6 and s.robot == "ur5" and s.sa_floor == 0.02
+        assert float(gt.self_distance(np.asarray(s.q0))[0]) > cfg.start_self_margin_m
+        x = np.asarray(s.x_star)
+        if e.kind == "inside_body":
+            assert np.all(np.abs(x[:2]) <= 0.10) and 0.1 <= x[2] <= 0.3
+        elif e.kind == "workspace":
+            assert 0.3 <= np.linalg.norm(x - shoulder) <= 0.75 and x[2] >= 0.1
 
 
 def test_aggregate_counts_flags_and_names_the_worst_episode():
@@ -148,10 +189,10 @@ def test_truth_from_a_1ms_log_equals_the_runners_per_step_metrics():
     )
     from boundary_learn.simulation.runner import simulate
 
-    tools = _tools(MODEL_DIR)
+    tools = _tools(_cfg(), MODEL_DIR)
     e = make_episode(_cfg(), 1)
     r = simulate(e.scenario.with_duration(1.0), model_dir=MODEL_DIR, log_every=1, robot=tools.robot,
-                 ground_truth=tools.gt)
+                 profile=tools.profile, ground_truth=tools.gt)
     if not all(k in r.metrics for k in STEP_METRIC_KEYS):
         pytest.skip("this runner has no per-step metrics to compare with")
     mine = _truth_from_log(r.log, tools, DT)
