@@ -162,10 +162,25 @@ def env(tmp_path_factory) -> dict[str, Any]:
     box.update_faces(np.arange(len(box.faces) - 2))
     box.export(rob / "open.stl")
     (rob / "open.urdf").write_text(_urdf(mesh="open.stl"))
-    for k in ("ok", "nan", "inv", "fixed", "broken", "nomesh", "open"):
+    # A box with a fin triangle on one edge: non-manifold, so no repair can close it.
+    full = trimesh.creation.box(extents=(0.05, 0.05, 0.1))
+    e = full.edges_unique[0]
+    trimesh.Trimesh(np.vstack([full.vertices, [[0.06, 0.06, 0.08]]]),
+                    np.vstack([full.faces, [[e[0], e[1], len(full.vertices)]]]),
+                    process=False).export(rob / "fin.stl")
+    (rob / "fin.urdf").write_text(_urdf(mesh="fin.stl"))
+    for k in ("ok", "nan", "inv", "fixed", "broken", "nomesh", "open", "fin"):
         p[f"{k}_urdf"] = str(rob / f"{k}.urdf")
     p["empty_srdf"] = str(rob / "empty.srdf")
     p["ur5_srdf"] = str(ur5.srdf_path)
+    # Robot profiles: a valid UR5 copy, one that is not TOML, one with a bad key.
+    from boundary_learn.robot.profile import RobotProfile
+
+    RobotProfile.bundled("ur5").save(rob / "ur5.toml")
+    (rob / "notoml.toml").write_text("name = [unclosed\n")
+    (rob / "badkey.toml").write_text('name = "x"\nurdf = "x.urdf"\n[limits]\nspeed = [1.0]\n')
+    for k in ("ur5", "notoml", "badkey"):
+        p[f"{k}_profile"] = str(rob / f"{k}.toml")
     # Pre-existing outputs that must survive.
     (base / "existing.npz").write_bytes(b"precious model bytes")
     p["existing_model"] = str(base / "existing.npz")
@@ -230,6 +245,66 @@ CASES = [
       "--samples", absent="{base}/p.srdf"),
     C("robot-pairs-out-under-file", "os", "robot pairs --out {afile}/x.srdf",
       "cannot write into|afile"),
+    # ---- robot options (every stage: --robot NAME | --profile FILE | --urdf X [--srdf Y])
+    C("robot-info-robot-and-urdf", "option", "robot info --robot panda --urdf {ok_urdf}",
+      "give one of --robot|--robot panda and --urdf"),
+    C("robot-info-profile-and-urdf", "option", "robot info --profile {ur5_profile} --urdf "
+      "{ok_urdf}", "give one of --robot|--profile"),
+    C("robot-info-robot-and-profile", "option", "robot info --robot panda --profile "
+      "{ur5_profile}", "give one of --robot|--robot panda and --profile"),
+    C("robot-info-profile-missing", "file", "robot info --profile {base}/none.toml",
+      "robot profile|none.toml not found|robot init"),
+    C("robot-info-profile-not-toml", "file", "robot info --profile {notoml_profile}",
+      "notoml.toml is not valid TOML"),
+    C("robot-info-profile-bad-key", "file", "robot info --profile {badkey_profile}",
+      "badkey.toml|unknown limit 'speed'"),
+    C("robot-pairs-profile-missing", "file", "robot pairs --profile {base}/none.toml --out "
+      "{base}/p.srdf", "none.toml not found", absent="{base}/p.srdf"),
+    C("robot-init-existing", "overwrite", "robot init --urdf {ok_urdf} --out {base}/ex.toml",
+      "already exists|--force", setup=lambda e: Path(e["base"], "ex.toml").write_text("x")),
+    C("robot-init-missing-urdf", "file", "robot init --urdf {base}/none.urdf --out "
+      "{base}/i.toml", "URDF file not found", absent="{base}/i.toml"),
+    C("robot-init-bad-ee", "option", "robot init --urdf {ok_urdf} --end-effector nose --out "
+      "{base}/i.toml", "--end-effector 'nose'", absent="{base}/i.toml"),
+    C("sample-profile-and-urdf", "option", "sample self-collision --profile {ur5_profile} "
+      "--urdf {ok_urdf} --n 10 --out " + NEW, "give one of --robot", absent=NEW),
+    C("sample-robot-and-profile", "option", "sample self-collision --robot panda --profile "
+      "{ur5_profile} --n 10 --out " + NEW, "give one of --robot", absent=NEW),
+    C("sample-profile-missing", "file", "sample self-collision --profile {base}/none.toml "
+      "--n 10 --out " + NEW, "none.toml not found", absent=NEW),
+    C("sample-profile-not-toml", "file", "sample jsdf --profile {notoml_profile} --configs 2 "
+      "--out " + NEW, "not valid TOML", absent=NEW),
+    C("dataset-profile-other-robot", "file", "dataset info {nod} --profile {ur5_profile}",
+      "made for robot"),
+    C("dataset-robot-conflict", "option", "dataset info {nod} --robot panda --profile "
+      "{ur5_profile}", "give one of --robot"),
+    C("train-sca-other-robot", "file", "train sca --data {sc} --robot ur5 --out " + NEW + ".npz",
+      "--data|made for robot", absent=NEW + ".npz"),
+    C("train-sca-unknown-robot", "file", "train sca --data {sc} --robot r2d2 --out " + NEW
+      + ".npz", "unknown robot", absent=NEW + ".npz"),
+    C("train-jsdf-not-bundled", "file", "train jsdf --data {jsdf} --out " + NEW + ".npz",
+      "robot 'tiny'|not a bundled robot|--profile", absent=NEW + ".npz"),
+    C("train-jsdf-other-robot", "file", "train jsdf --data {jsdf} --robot panda --out " + NEW
+      + ".npz", "made for robot", absent=NEW + ".npz"),
+    C("train-jsdf-robot-conflict", "option", "train jsdf --data {jsdf} --robot panda --urdf "
+      "{ok_urdf} --out " + NEW + ".npz", "give one of --robot", absent=NEW + ".npz"),
+    C("evaluate-robot-other", "file", "evaluate {models}/panda_sca.npz --data {sc} --robot ur5",
+      "trained for robot 'panda'"),
+    C("evaluate-profile-missing", "file", "evaluate {models}/panda_sca.npz --data {sc} "
+      "--profile {base}/none.toml", "none.toml not found"),
+    C("certify-robot-other", "file", "certify {models}/panda_sca.npz --robot ur5 --n 10",
+      "trained for robot 'panda'"),
+    C("certify-profile-not-toml", "file", "certify {models}/panda_sca.npz --profile "
+      "{notoml_profile} --n 10", "not valid TOML"),
+    C("certify-robot-conflict", "option", "certify {models}/panda_sca.npz --robot panda "
+      "--profile {ur5_profile} --n 10", "give one of --robot"),
+    C("refine-robot-other", "file", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NEW + ".npz --profile {ur5_profile}", "trained for robot 'panda'",
+      absent=NEW + ".npz"),
+    C("bench-evaluator-profile-models-missing", "file", "bench evaluator --robot ur5 "
+      "--model-dir {base}/none", "model file not found|ur5_sca.npz"),
+    C("bench-jsdf-robot-conflict", "option", "bench jsdf --robot ur5 --profile {ur5_profile}",
+      "give one of --robot"),
     # ---- sample self-collision
     C("sample-n-zero", "option", "sample self-collision --n 0 --out " + NEW,
       "--n must be a positive", absent=NEW),
@@ -288,12 +363,8 @@ CASES = [
       "--joint-margin must be >= 0", absent=NEW),
     C("jsdf-huge", "disk", "sample jsdf --configs 100000000 --points-per-config 100000 --out "
       + NEW, "needs about|--force", absent=NEW),
-    C("jsdf-open-mesh-2-workers", "worker", "sample jsdf --urdf {open_urdf} --srdf {empty_srdf} "
-      "--configs 4 --points-per-config 10 --configs-per-shard 2 --workers 2 --out " + NEW,
-      "not watertight|open.stl|l1"),
-    C("jsdf-open-mesh-1-worker", "worker", "sample jsdf --urdf {open_urdf} --srdf {empty_srdf} "
-      "--configs 4 --points-per-config 10 --configs-per-shard 2 --workers 1 --out " + NEW,
-      "not watertight|open.stl"),
+    C("jsdf-unknown-robot", "file", "sample jsdf --robot r2d2 --configs 2 --out " + NEW,
+      "unknown robot|r2d2", absent=NEW),
     # ---- dataset
     C("dataset-missing", "file", "dataset info {base}/none", "not found"),
     C("dataset-not-a-dataset", "file", "dataset info {notds}", "no manifest.json"),
@@ -448,11 +519,45 @@ def test_bad_input_table(case: Case, env: dict[str, Any]) -> None:
 def test_table_covers_every_group_and_category() -> None:
     groups = {c.args[0] for c in CASES}
     assert {"robot", "sample", "dataset", "train", "evaluate", "simulate", "report", "bench",
-            "demo"} <= groups
+            "demo", "certify", "refine"} <= groups
     cats = {c.category for c in CASES}
     assert {"option", "file", "robot", "disk", "os", "overwrite", "manifest", "testset",
-            "degenerate", "worker", "usage"} <= cats
+            "degenerate", "usage"} <= cats
+    # Every stage that takes the robot options refuses a conflicting pair of them.
+    conflicts = {c.args[0] for c in CASES if c.needle.startswith("give one of --robot")}
+    assert {"robot", "sample", "dataset", "train", "certify", "bench"} <= conflicts
     assert len(CASES) >= 60
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_jsdf_open_mesh_repaired_or_hull_with_one_warning(env: dict[str, Any], workers: str,
+                                                           tmp_path: Path) -> None:
+    """A mesh with holes is repaired on load (no warning); one that stays open (non-manifold)
+    gets its convex hull for the signed distance, with one warning naming the link and file —
+    in the parent, however many workers; ``--unsigned`` keeps the mesh and warns nothing."""
+    common = ["--srdf", env["empty_srdf"], "--configs", "4", "--points-per-config", "10",
+              "--configs-per-shard", "2", "--workers", workers]
+    hull = "convex hull"
+    r = run("sample", "jsdf", "--urdf", env["open_urdf"], *common, "--out", str(tmp_path / "o"))
+    assert r.exit_code == 0, r.output
+    assert hull not in r.stderr
+    # Its own copy (the hull warning is given once per process and mesh file).
+    fin = tmp_path / "robot" / "fin.urdf"
+    shutil.copytree(rob_dir(env["base"]), fin.parent)
+    r = run("sample", "jsdf", "--urdf", str(fin), *common, "--out", str(tmp_path / "f"))
+    assert r.exit_code == 0, r.output
+    lines = [ln for ln in r.stderr.splitlines() if hull in ln]
+    assert len(lines) == 1 and lines[0].startswith("warning:"), r.stderr
+    assert "link l1" in lines[0] and "fin.stl" in lines[0] and "--unsigned" in lines[0]
+    assert not [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    r = run("sample", "jsdf", "--urdf", str(fin), *common, "--unsigned", "--out",
+            str(tmp_path / "u"))
+    assert r.exit_code == 0, r.output
+    assert hull not in r.stderr and "unsigned distances" in r.stdout
+    man = json.loads((tmp_path / "u" / "manifest.json").read_text())
+    assert man["config"]["sampler"]["unsigned"] is True
+    assert "unsigned" not in json.loads((tmp_path / "f" / "manifest.json").read_text())[
+        "config"]["sampler"]
 
 
 def test_device_cuda_without_cuda(env: dict[str, Any]) -> None:
