@@ -235,7 +235,7 @@ def _profile(profile: RobotProfile | str | None) -> RobotProfile:
 
 
 def default_scenario_geometry(name: str, robot: RobotModel,
-                              home: Sequence[float]) -> dict[str, Any]:
+                              home: Sequence[float] | np.ndarray) -> dict[str, Any]:
     """A plausible geometry for scenario ``name`` on an arm whose profile has no
     ``[scenarios.<name>]`` table (e.g. one written by ``robot init``), from its home pose alone.
 
