@@ -31,6 +31,23 @@ def test_bench_controller_run_keys() -> None:
     json.dumps(res)
 
 
+def test_bench_controller_ur5_standins() -> None:
+    """A robot without trained models runs on analytic stand-ins, sized by its profile."""
+    from boundary_learn.bench.controller import run
+
+    res = run(iterations=30, warmup=5, cvxpy_iterations=3, cvxpy_rebuild_iterations=1,
+              variants=False, profile="ur5")
+    assert res["robot"] == "ur5"
+    assert res["evaluators"]["sca"].startswith("analytic stand-in (ur5_sca.npz not found)")
+    assert "6 links" in res["evaluators"]["jsdf"]
+    # 6 joints: 12 joint-limit + 12 velocity rows + C2 + 6 C3 (one obstacle) + C4; UR5 publishes
+    # no acceleration limits, so no acceleration rows; slacks: 6 (C3) + 1 (C4)
+    assert res["qp_size"] == {"variables": 13, "rows": 32}
+    assert "joint_acceleration" not in res["constraints"]
+    assert res["max_abs_tau_diff_Nm"] < 1e-3
+    assert res["fallback_levels"]["2"] == 0
+
+
 def test_bench_controller_cli_json() -> None:
     from boundary_learn_cli.main import app
 
@@ -41,6 +58,20 @@ def test_bench_controller_cli_json() -> None:
     res = json.loads(out.stdout)
     assert {"step_median_us", "step_p99_us"} <= set(res)
     assert "step_vs_cvxpy" in res["ratios"] and res["variants"] == {}
+    assert res["robot"] == "panda"
+    out = CliRunner().invoke(app, ["bench", "controller", "--robot", "ur5", "--iterations", "10",
+                                   "--cvxpy-iterations", "1", "--cvxpy-rebuild-iterations", "1",
+                                   "--no-variants", "--json"])
+    assert out.exit_code == 0, out.output
+    assert json.loads(out.stdout)["robot"] == "ur5"
+
+
+def test_bench_controller_cli_bad_robot() -> None:
+    from boundary_learn_cli.main import app
+
+    out = CliRunner().invoke(app, ["bench", "controller", "--robot", "nosuch"])
+    assert out.exit_code != 0
+    assert "unknown robot 'nosuch'" in out.output and "Traceback" not in out.output
 
 
 def test_bench_controller_cli_missing_model() -> None:

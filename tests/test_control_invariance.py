@@ -3,8 +3,9 @@ safe set and random bounded disturbances the controller does not know about.
 
 * Toy: a 3-D double integrator (H = m·I, x = q, J = I) with box "joint limits" and a ball-shaped
   "self-collision" region in q (Γ = ‖q − c‖ − r), exact zero-order-hold integration.
-* Panda: Pinocchio ABA as the plant at 1 kHz, joint limits (C1) and a random Tanh-MLP SCA stand-in
-  (C2; not geometry-based, so its own Γ is the ground truth), Panda torque limits.
+* Real arms (each bundled profile: Panda, UR5): Pinocchio ABA as the plant at 1 kHz, joint limits
+  (C1) and a random Tanh-MLP SCA stand-in (C2; not geometry-based, so its own Γ is the ground
+  truth), the profile's torque limits.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from boundary_learn.control import (
     TorqueLimits,
     build_controller,
 )
+from control_arms import ROBOTS, arm
 
 P1 = 10.0  # smaller pole of the default gains k1 = 100, k2 = 20
 
@@ -89,14 +91,13 @@ def test_toy_double_integrator_never_leaves_hard_sets(rng: np.random.Generator) 
     assert worst_jl < 0.06 and worst_sca < 0.06  # the constraints were actually reached
 
 
-@pytest.fixture(scope="module")
-def dyn() -> PinocchioDynamics:
-    return PinocchioDynamics.panda()
-
-
-def test_panda_never_leaves_joint_limits_or_sca_set(dyn: PinocchioDynamics,
-                                                    rng: np.random.Generator) -> None:
-    home = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+@pytest.mark.parametrize("name", ROBOTS)
+def test_arm_never_leaves_joint_limits_or_sca_set(name: str, rng: np.random.Generator) -> None:
+    a = arm(name)
+    dyn: PinocchioDynamics = a.dyn
+    home, n = a.home, a.n
+    lo = np.maximum(dyn.lower, home - 2.5)  # UR5 joints span ±2π: stay in one turn around home
+    hi = np.minimum(dyn.upper, home + 2.5)
     sca = TanhMLPSCA.random(dyn.joint_names, seed=11, value_at=home, value=0.4)
     cfg = ControllerConfig(eps_sca=0.05)
     dt = 1e-3
@@ -104,25 +105,25 @@ def test_panda_never_leaves_joint_limits_or_sca_set(dyn: PinocchioDynamics,
     n_boundary = 0
     for _episode in range(3):
         while True:
-            q = np.clip(home + rng.uniform(-0.6, 0.6, 7), dyn.lower + 0.15, dyn.upper - 0.15)
-            dq = rng.uniform(-0.3, 0.3, 7)
+            q = np.clip(home + rng.uniform(-0.6, 0.6, n), dyn.lower + 0.15, dyn.upper - 0.15)
+            dq = rng.uniform(-0.3, 0.3, n)
             v, g, _ = sca.evaluate(q)
             if v - 0.05 > 0.05 and float(g @ dq) + P1 * (v - 0.05) > 0:
                 break
         x_star = rng.uniform([-0.7, -0.7, 0.0], [0.7, 0.7, 1.0])
-        qp = build_controller(LinearDS(x_star, 6.0), lower=dyn.lower, upper=dyn.upper,
-                              torque_limits=TorqueLimits.panda(), config=cfg,
+        qp = build_controller(LinearDS(x_star, 6.0), lower=lo, upper=hi,
+                              torque_limits=a.torque_limits(), config=cfg,
                               joint_names=dyn.joint_names, sca=sca, singularity=False)
         for k in range(1000):
             if k % 50 == 0:  # unknown disturbance torque H·a, |a_i| ≤ 2 rad/s²
-                a_dist = rng.uniform(-2.0, 2.0, 7)
+                a_dist = rng.uniform(-2.0, 2.0, n)
             s = dyn.compute(q, dq)
             tau, diag = qp.step(s)
             assert np.all(np.abs(tau) <= qp.torque_limits.upper + 1e-12)
             ddq = dyn.forward_dynamics(q, dq, tau + s.H @ a_dist)
             dq = dq + dt * ddq
             q = q + dt * dq
-            wj = float(np.min(np.minimum(q - dyn.lower, dyn.upper - q)))
+            wj = float(np.min(np.minimum(q - lo, hi - q)))
             ws = float(sca.evaluate(q)[0])
             worst_jl, worst_sca = min(worst_jl, wj), min(worst_sca, ws)
             n_boundary += int(diag.active_constraints != [] and "torque_limits"

@@ -13,11 +13,17 @@ from boundary_learn.control.kinematics import (
     point_jacobian_derivatives,
     point_jacobian_rates,
 )
+from control_arms import ROBOTS, Arm, arm
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def a(request: pytest.FixtureRequest) -> Arm:
+    return arm(request.param)
 
 
 @pytest.fixture(scope="module")
-def dyn() -> PinocchioDynamics:
-    return PinocchioDynamics.panda()
+def dyn(a: Arm) -> PinocchioDynamics:
+    return a.dyn
 
 
 def _rand_state(dyn: PinocchioDynamics, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -25,11 +31,14 @@ def _rand_state(dyn: PinocchioDynamics, rng: np.random.Generator) -> tuple[np.nd
     return q, rng.uniform(-1.5, 1.5, dyn.n)
 
 
-def test_panda_model_matches_robot_description(dyn: PinocchioDynamics) -> None:
-    assert dyn.n == 7
-    assert dyn.joint_names == tuple(f"panda_joint{i}" for i in range(1, 8))
-    assert dyn.ee_frame == "panda_hand_tcp"
-    np.testing.assert_allclose(dyn.effort, [87, 87, 87, 87, 12, 12, 12])
+def test_model_matches_robot_profile(a: Arm) -> None:
+    dyn = a.dyn
+    assert dyn.n == a.robot.n_joints
+    assert dyn.joint_names == tuple(a.robot.joint_names)
+    assert dyn.ee_frame == a.profile.end_effector
+    np.testing.assert_allclose(dyn.effort, a.limits.torque)  # URDF efforts = the profile's
+    np.testing.assert_allclose(dyn.lower, a.robot.lower)
+    np.testing.assert_allclose(dyn.upper, a.robot.upper)
 
 
 def test_state_dynamics_consistent(dyn: PinocchioDynamics, rng: np.random.Generator) -> None:
@@ -37,12 +46,12 @@ def test_state_dynamics_consistent(dyn: PinocchioDynamics, rng: np.random.Genera
         q, dq = _rand_state(dyn, rng)
         s = dyn.compute(q, dq)
         np.testing.assert_allclose(s.H, s.H.T, atol=1e-14)
-        np.testing.assert_allclose(s.Minv @ s.H, np.eye(7), atol=1e-10)
+        np.testing.assert_allclose(s.Minv @ s.H, np.eye(dyn.n), atol=1e-10)
         assert np.linalg.eigvalsh(s.H).min() > 0
-        tau = rng.normal(size=7)
+        tau = rng.normal(size=dyn.n)
         ddq = dyn.forward_dynamics(q, dq, tau)
         np.testing.assert_allclose(s.Minv @ (tau - s.nle), ddq, atol=1e-9)
-        np.testing.assert_allclose(dyn.compute(q, np.zeros(7)).nle, s.G, atol=1e-10)
+        np.testing.assert_allclose(dyn.compute(q, np.zeros(dyn.n)).nle, s.G, atol=1e-10)
         np.testing.assert_allclose(s.x, dyn.frame_position(q), atol=1e-12)
 
 
@@ -52,6 +61,7 @@ def test_jacobian_derivatives_by_finite_differences(
     def jac(q: np.ndarray) -> np.ndarray:
         return dyn.frame_jacobian(q)[:3]
 
+    n = dyn.n
     for _ in range(4):
         q, dq = _rand_state(dyn, rng)
         s = dyn.compute(q, dq)
@@ -60,14 +70,14 @@ def test_jacobian_derivatives_by_finite_differences(
         dJ = s.kinematic_hessian()
         assert dJ is not None and s.dJ is dJ
         e = 1e-6
-        dj_fd = np.stack([(jac(q + e * ei) - jac(q - e * ei)) / (2 * e) for ei in np.eye(7)])
+        dj_fd = np.stack([(jac(q + e * ei) - jac(q - e * ei)) / (2 * e) for ei in np.eye(n)])
         np.testing.assert_allclose(dJ, dj_fd, atol=1e-8)
         # symmetric second derivative of the position: ∂J[:, j]/∂q_i = ∂J[:, i]/∂q_j
         np.testing.assert_allclose(dJ, np.swapaxes(dJ, 0, 2), atol=1e-12)
         # the O(n) forms agree with the tensor ones
-        B = rng.standard_normal((3, 7))
+        B = rng.standard_normal((3, n))
         np.testing.assert_allclose(kinematic_hessian_contract(s.J, s.Jw, B),
-                                   dJ.reshape(7, -1) @ B.reshape(-1), atol=1e-12)
+                                   dJ.reshape(n, -1) @ B.reshape(-1), atol=1e-12)
         full = point_jacobian_derivatives(np.concatenate((s.J, s.Jw)), dq)
         assert full[1] is not None and full[2] is not None
         np.testing.assert_allclose(s.Jdot, full[1], atol=1e-12)
@@ -82,13 +92,14 @@ def test_jacobian_derivatives_by_finite_differences(
         np.testing.assert_allclose(s.Jddot, jdd_fd, atol=2e-6)
 
 
-def test_batched_kinematic_hessian_matches_single(dyn: PinocchioDynamics) -> None:
-    q = np.array([0.3, -0.5, 0.2, -2.0, 0.4, 1.8, -0.3])
+def test_batched_kinematic_hessian_matches_single(a: Arm) -> None:
+    dyn, n = a.dyn, a.n
+    q = a.home + np.array([0.3, -0.5, 0.2, 0.3, 0.4, 0.2, -0.3])[:n]
     J6 = dyn.frame_jacobian(q)
     single = point_jacobian_derivatives(J6)[0]
     batched = kinematic_hessian(np.stack([J6, 2 * J6]))
     np.testing.assert_allclose(batched[0], single)
-    assert batched.shape == (2, 7, 3, 7)
+    assert batched.shape == (2, n, 3, n)
 
 
 def _toy_state(**over: object) -> RobotState:
@@ -119,20 +130,22 @@ def test_state_validation_raises_value_error(field: str, value: np.ndarray) -> N
 
 
 def test_pinocchio_compute_rejects_bad_input(dyn: PinocchioDynamics) -> None:
+    n = dyn.n
     with pytest.raises(ValueError, match="NaN"):
-        dyn.compute(np.full(7, np.nan), np.zeros(7))
+        dyn.compute(np.full(n, np.nan), np.zeros(n))
     with pytest.raises(ValueError, match="shape"):
-        dyn.compute(np.zeros(6), np.zeros(7))
+        dyn.compute(np.zeros(n - 1), np.zeros(n))
     with pytest.raises(ValueError, match="shape"):
-        dyn.compute(np.zeros(7), np.zeros((7, 1)))
+        dyn.compute(np.zeros(n), np.zeros((n, 1)))
 
 
-def test_state_rejects_non_arrays_and_copies_inputs(dyn: PinocchioDynamics) -> None:
+def test_state_rejects_non_arrays_and_copies_inputs(a: Arm) -> None:
+    dyn, n = a.dyn, a.n
     with pytest.raises(ValueError, match="numpy array"):
         _toy_state(H=[[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]).validate()
     with pytest.raises(ValueError, match="numeric"):
-        dyn.compute(["a"] * 7, np.zeros(7))
-    q = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
-    s = dyn.compute(q, np.zeros(7))
+        dyn.compute(["a"] * n, np.zeros(n))
+    q = a.home.copy()
+    s = dyn.compute(q, np.zeros(n))
     q += 1.0  # the caller's buffer may be reused in place
-    assert s.q[0] == 0.0
+    assert s.q[0] == a.home[0]

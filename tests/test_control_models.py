@@ -1,5 +1,6 @@
-"""The controller with the trained model files (skipped while ``models/`` has none), and the
-analytic stand-ins against the evaluator interfaces."""
+"""The controller with the trained model files (skipped for a robot whose ``models/`` files are
+missing), the analytic stand-ins against the evaluator interfaces, and the Hessian adapter of
+``evaluate_directional`` against the shipped models' own."""
 
 from __future__ import annotations
 
@@ -10,37 +11,100 @@ import pytest
 
 from boundary_learn.control import (
     JSDFEvaluator,
+    JSDFHessianEvaluator,
     LinearDS,
-    PinocchioDynamics,
     SCAEvaluator,
-    SphereJSDF,
+    SCAHessianEvaluator,
     TanhMLPSCA,
-    panda_controller,
+    as_directional,
+    controller_for,
+    directional_from_hessian,
 )
+from control_arms import ROBOTS, arm
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-HOME = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
 
 
-def test_standins_satisfy_the_interfaces() -> None:
-    dyn = PinocchioDynamics.panda()
-    assert isinstance(TanhMLPSCA.random(dyn.joint_names), SCAEvaluator)
-    assert isinstance(SphereJSDF(dyn.model), JSDFEvaluator)
+@pytest.mark.parametrize("name", ROBOTS)
+def test_standins_satisfy_the_interfaces(name: str) -> None:
+    a = arm(name)
+    sca = TanhMLPSCA.random(a.dyn.joint_names)
+    jsdf = a.jsdf()
+    assert isinstance(sca, SCAEvaluator) and isinstance(jsdf, JSDFEvaluator)
+    assert tuple(jsdf.link_names) == tuple(a.profile.sphere_links)
+
+    class HessianOnly:  # evaluate only: the minimal protocol, not the full one
+        joint_names = a.dyn.joint_names
+        n_joints = a.n
+
+        def evaluate(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+            return sca.evaluate(q)
+
+    h = HessianOnly()
+    assert isinstance(h, SCAHessianEvaluator) and not isinstance(h, SCAEvaluator)
+    assert isinstance(as_directional(h), SCAEvaluator)
+    assert as_directional(sca) is sca  # a native evaluate_directional is used as it is
+    assert isinstance(directional_from_hessian(jsdf), JSDFHessianEvaluator)
 
 
-@pytest.mark.skipif(not (MODELS / "panda_sca.npz").exists(), reason="no trained SCA model yet")
-def test_step_with_trained_sca_model() -> None:
+def _model(kind: str, name: str = "panda"):  # type: ignore[no-untyped-def]
     from boundary_learn import load_model
 
-    sca = load_model(MODELS / "panda_sca.npz")
+    p = MODELS / arm(name).profile.model_file(kind)
+    if not p.exists():
+        pytest.skip(f"no trained {kind} model {p.name}")
+    return load_model(p, robot=arm(name).robot)
+
+
+def test_hessian_adapter_equals_native_directional_sca(rng: np.random.Generator) -> None:
+    sca = _model("sca")
+    ad = directional_from_hessian(sca)
+    assert ad.joint_names == sca.joint_names and ad.margin == sca.margin  # attributes forwarded
+    a = arm("panda")
+    for _ in range(10):
+        q = rng.uniform(a.robot.lower, a.robot.upper)
+        dq = rng.uniform(-2, 2, a.n)
+        v0, g0, c0 = sca.evaluate_directional(q, dq)
+        v1, g1, c1 = ad.evaluate_directional(q, dq)
+        assert abs(v1 - v0) <= 1e-10 and abs(c1 - c0) <= 1e-10 * max(1.0, abs(c0))
+        np.testing.assert_allclose(g1, g0, rtol=0, atol=1e-10)
+
+
+def test_hessian_adapter_equals_native_directional_jsdf(rng: np.random.Generator) -> None:
+    jsdf = _model("jsdf")
+    ad = directional_from_hessian(jsdf)
+    assert tuple(ad.link_names) == tuple(jsdf.link_names)
+    a = arm("panda")
+    for _ in range(5):
+        q = rng.uniform(a.robot.lower, a.robot.upper)
+        dq = rng.uniform(-2, 2, a.n)
+        for x in (rng.uniform(-0.6, 0.6, 3), rng.uniform(-0.6, 0.6, (3, 3))):
+            native = jsdf.evaluate_directional(q, dq, x)
+            adapted = ad.evaluate_directional(q, dq, x)
+            for u, w in zip(adapted, native, strict=True):
+                assert u.shape == w.shape
+                np.testing.assert_allclose(u, w, rtol=0, atol=1e-10)
+        # the trusted fast path: (K, 3) points, checked=False
+        X = rng.uniform(-0.6, 0.6, (2, 3))
+        for u, w in zip(ad.evaluate_directional(q, dq, X, checked=False),
+                        jsdf.evaluate_directional(q, dq, X, checked=False), strict=True):
+            np.testing.assert_allclose(u, w, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_step_with_trained_models(name: str) -> None:
+    a = arm(name)
+    sca = _model("sca", name)
     assert isinstance(sca, SCAEvaluator)
     jsdf = None
-    if (MODELS / "panda_jsdf.npz").exists():
-        jsdf = load_model(MODELS / "panda_jsdf.npz")
+    if (MODELS / a.profile.model_file("jsdf")).exists():
+        jsdf = _model("jsdf", name)
         assert isinstance(jsdf, JSDFEvaluator)
-    dyn, qp = panda_controller(LinearDS([0.4, -0.2, 0.4], 5.0), sca=sca, jsdf=jsdf,
-                               obstacles=[([0.45, -0.15, 0.45], 0.05)] if jsdf else ())
-    q, dq = HOME.copy(), np.zeros(7)
+    x0 = a.x_home()
+    dyn, qp = controller_for(a.profile, LinearDS(x0 + [0.1, -0.2, -0.1], 5.0), robot=a.robot,
+                             sca=sca, jsdf=jsdf,
+                             obstacles=[(x0 + [0.15, -0.15, -0.05], 0.05)] if jsdf else ())
+    q, dq = a.home.copy(), np.zeros(a.n)
     for _ in range(200):
         tau, diag = qp.step(dyn.compute(q, dq))
         assert np.isfinite(tau).all() and diag.fallback_level < 2

@@ -13,6 +13,7 @@ from boundary_learn.control import (
     damping_matrix,
     householder_basis,
 )
+from control_arms import ROBOTS, Arm, arm
 
 AXES = [s * e for e in np.eye(3) for s in (1.0, -1.0)]
 
@@ -84,9 +85,14 @@ def test_linear_ds_is_conservative() -> None:
         LinearDS([0, 0, 0], -1.0)
 
 
+@pytest.fixture(scope="module", params=ROBOTS)
+def a(request: pytest.FixtureRequest) -> Arm:
+    return arm(request.param)
+
+
 @pytest.fixture(scope="module")
-def dyn() -> PinocchioDynamics:
-    return PinocchioDynamics.panda()
+def dyn(a: Arm) -> PinocchioDynamics:
+    return a.dyn
 
 
 @pytest.mark.parametrize("lambdas", [(80.0, 80.0, 80.0), (120.0, 40.0, 20.0)])
@@ -95,7 +101,7 @@ def test_passive_law_structure(dyn: PinocchioDynamics, lambdas: tuple[float, ...
     law = PassiveDSLaw(LinearDS([0.4, 0.1, 0.5], 5.0), damping=lambdas, pinv_damping=0.0)
     for _ in range(5):
         q = rng.uniform(dyn.lower + 0.2, dyn.upper - 0.2)
-        s = dyn.compute(q, rng.normal(size=7))
+        s = dyn.compute(q, rng.normal(size=dyn.n))
         cmd = law.compute(s)
         np.testing.assert_allclose(cmd.D @ cmd.f, lambdas[0] * cmd.f, atol=1e-9)
         np.testing.assert_allclose(cmd.F, -cmd.D @ (s.J @ s.dq - cmd.f), atol=1e-10)
@@ -106,11 +112,13 @@ def test_passive_law_structure(dyn: PinocchioDynamics, lambdas: tuple[float, ...
         np.testing.assert_allclose(cmd.Jpinv_T @ s.J.T, np.eye(3), atol=1e-9)
 
 
-def test_nominal_law_storage_decreases_on_panda(dyn: PinocchioDynamics) -> None:
+def test_nominal_law_storage_decreases_on_arm(a: Arm) -> None:
     """S = ½q̇ᵀHq̇ + λ₁P(x) is non-increasing under τ_ref without τ_ext (remark 1)."""
-    law = PassiveDSLaw(LinearDS([0.45, -0.2, 0.45], 4.0), damping=(60.0, 60.0, 60.0))
-    q = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
-    dq = np.zeros(7)
+    dyn = a.dyn
+    law = PassiveDSLaw(LinearDS(a.x_home() + [0.14, -0.2, -0.04], 4.0),
+                       damping=(60.0, 60.0, 60.0))
+    q = a.home.copy()
+    dq = np.zeros(a.n)
     dt = 2e-4
     s = dyn.compute(q, dq)
     S = [law.storage(s)]

@@ -26,32 +26,43 @@ from boundary_learn.control import (
     build_controller,
     make_solver,
 )
+from control_arms import ROBOTS, Arm, arm, arm_of
 
-HOME = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
 SOLVERS = available_solvers()
 
 
-@pytest.fixture(scope="module")
-def dyn() -> PinocchioDynamics:
-    return PinocchioDynamics.panda()
+@pytest.fixture(scope="module", params=ROBOTS)
+def a(request: pytest.FixtureRequest) -> Arm:
+    return arm(request.param)
 
 
 @pytest.fixture(scope="module")
-def sca(dyn: PinocchioDynamics) -> TanhMLPSCA:
-    return TanhMLPSCA.random(dyn.joint_names, seed=0, value_at=HOME, value=5.0)
+def dyn(a: Arm) -> PinocchioDynamics:
+    return a.dyn
 
 
 @pytest.fixture(scope="module")
-def jsdf(dyn: PinocchioDynamics) -> SphereJSDF:
-    return SphereJSDF(dyn.model, radii=0.06)
+def HOME(a: Arm) -> np.ndarray:  # noqa: N802 - the arm's home pose
+    return a.home
+
+
+@pytest.fixture(scope="module")
+def sca(a: Arm) -> TanhMLPSCA:
+    return TanhMLPSCA.random(a.dyn.joint_names, seed=0, value_at=a.home, value=5.0)
+
+
+@pytest.fixture(scope="module")
+def jsdf(a: Arm) -> SphereJSDF:
+    return a.jsdf(radii=0.06)
 
 
 def _controller(dyn: PinocchioDynamics, sca: TanhMLPSCA, jsdf: SphereJSDF, *,
                 x_star: np.ndarray, obstacles: list, solver: object = "daqp",
                 torque: TorqueLimits | None = None, cfg: ControllerConfig | None = None) -> RCBFQP:
+    tl = torque or arm_of(dyn).torque_limits()  # the profile's torque limits
     return build_controller(
         LinearDS(x_star, 5.0), lower=dyn.lower, upper=dyn.upper,
-        torque_limits=torque or TorqueLimits.panda(), config=cfg or ControllerConfig(),
+        torque_limits=tl, config=cfg or ControllerConfig(),
         joint_names=dyn.joint_names, sca=sca, jsdf=jsdf, obstacles=obstacles,
         solver=solver,  # type: ignore[arg-type]
     )
@@ -66,11 +77,12 @@ def test_solvers_available() -> None:
 
 @pytest.mark.parametrize("solver", SOLVERS)
 def test_no_active_constraint_returns_tau_ref(solver: str, dyn: PinocchioDynamics,
-                                              sca: TanhMLPSCA, jsdf: SphereJSDF) -> None:
-    s0 = dyn.compute(HOME, np.zeros(7))
+                                              sca: TanhMLPSCA, jsdf: SphereJSDF,
+                                              HOME: np.ndarray) -> None:
+    s0 = dyn.compute(HOME, np.zeros(dyn.n))
     qp = _controller(dyn, sca, jsdf, x_star=s0.x + np.array([0.02, -0.01, 0.01]),
                      obstacles=[([1.5, 1.5, 1.5], 0.1)], solver=solver)
-    dq = np.array([0.05, -0.05, 0.02, 0.05, -0.1, 0.05, 0.1])
+    dq = np.array([0.05, -0.05, 0.02, 0.05, -0.1, 0.05, 0.1])[:dyn.n]
     for s in (s0, dyn.compute(HOME + 0.05, dq)):
         tau, diag = qp.step(s)
         assert diag.fallback_level == 0 and diag.fallback_reason == ""
@@ -84,16 +96,17 @@ def test_no_active_constraint_returns_tau_ref(solver: str, dyn: PinocchioDynamic
 
 
 def test_backends_agree_on_active_problems(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                           jsdf: SphereJSDF, rng: np.random.Generator) -> None:
+                                           jsdf: SphereJSDF, rng: np.random.Generator,
+                                           HOME: np.ndarray) -> None:
     if len(SOLVERS) < 2:
         pytest.skip("needs two back-ends")
-    x_star = np.array([0.45, -0.3, 0.35])
-    obst = [(jsdf.centres(HOME)[7] + [0.0, -0.05, -0.02], 0.05)]
+    x_star = dyn.compute(HOME, np.zeros(dyn.n)).x + [0.14, -0.3, -0.14]
+    obst = [(jsdf.centres(HOME)[-2] + [0.0, -0.05, -0.02], 0.05)]
     qa = _controller(dyn, sca, jsdf, x_star=x_star, obstacles=obst, solver="daqp")
     qb = _controller(dyn, sca, jsdf, x_star=x_star, obstacles=obst, solver="quadprog")
     n_active = 0
     for _ in range(20):
-        s = dyn.compute(HOME + rng.uniform(-0.2, 0.2, 7), rng.uniform(-1, 1, 7))
+        s = dyn.compute(HOME + rng.uniform(-0.2, 0.2, dyn.n), rng.uniform(-1, 1, dyn.n))
         ta, da = qa.step(s)
         tb, db = qb.step(s)
         assert da.fallback_level == db.fallback_level
@@ -103,15 +116,18 @@ def test_backends_agree_on_active_problems(dyn: PinocchioDynamics, sca: TanhMLPS
 
 
 def test_soft_constraint_relaxed_by_slack(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                          jsdf: SphereJSDF) -> None:
-    c = jsdf.centres(HOME)[8]  # obstacle inside the hand's sphere: unsatisfiable ECBF row
+                                          jsdf: SphereJSDF, HOME: np.ndarray) -> None:
+    last = len(jsdf.link_names) - 1
+    # obstacle 1 cm from the last body's sphere centre, deep inside it: a row asking for more
+    # acceleration than its slack penalty makes worth paying (both quadratic: δ > 0, τ ≠ τ_ref)
+    c = jsdf.centres(HOME)[last] + [0.01, 0.0, 0.0]
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.3, 0.0, 0.5]), obstacles=[(c, 0.05)])
-    s = dyn.compute(HOME, np.zeros(7))
+    s = dyn.compute(HOME, np.zeros(dyn.n))
     tau, diag = qp.step(s)
     assert diag.fallback_level == 0 and not diag.passive
-    assert diag.slacks["external_collision"][8] > 0
+    assert diag.slacks["external_collision"][last] > 0
     assert "external_collision" in diag.active_constraints
-    assert diag.h["external_collision"][8] < 0
+    assert diag.h["external_collision"][last] < 0
     # the hard rows still hold at the solution
     prob_rows = [con for con in qp.assemble(s).constraints if not con.soft]
     for con in prob_rows:
@@ -119,13 +135,14 @@ def test_soft_constraint_relaxed_by_slack(dyn: PinocchioDynamics, sca: TanhMLPSC
 
 
 def test_infeasible_hard_rows_fall_back_to_relaxation(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                                      jsdf: SphereJSDF) -> None:
-    weak = TorqueLimits.symmetric([2.0] * 7)
+                                                      jsdf: SphereJSDF,
+                                                      HOME: np.ndarray) -> None:
+    weak = TorqueLimits.symmetric([2.0] * dyn.n)
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.3, 0.3, 0.5]), obstacles=[],
                      torque=weak)
     q = HOME.copy()
     q[0] = dyn.upper[0] - 0.06  # h⁺ = 0.01 rad, moving at 5 rad/s towards the limit
-    dq = np.zeros(7)
+    dq = np.zeros(dyn.n)
     dq[0] = 5.0
     tau, diag = qp.step(dyn.compute(q, dq))
     assert diag.fallback_level == 1
@@ -146,10 +163,10 @@ class _FailingSolver(QPSolver):
 
 
 def test_solver_failure_falls_back_to_braking(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                              jsdf: SphereJSDF) -> None:
+                                              jsdf: SphereJSDF, HOME: np.ndarray) -> None:
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.3, 0.3, 0.5]), obstacles=[],
                      solver=_FailingSolver)
-    dq = np.array([1.0, -1.0, 0.5, 0.8, -2.0, 2.0, 3.0])
+    dq = np.array([1.0, -1.0, 0.5, 0.8, -2.0, 2.0, 3.0])[:dyn.n]
     s = dyn.compute(HOME, dq)
     tau, diag = qp.step(s)
     assert diag.fallback_level == 2 and "braking" in diag.fallback_reason
@@ -159,15 +176,15 @@ def test_solver_failure_falls_back_to_braking(dyn: PinocchioDynamics, sca: TanhM
 
 
 def test_random_states_give_finite_bounded_torques(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                                   jsdf: SphereJSDF,
+                                                   jsdf: SphereJSDF, a: Arm,
                                                    rng: np.random.Generator) -> None:
-    tl = TorqueLimits.panda()
+    tl = a.torque_limits()
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.4, -0.2, 0.4]), obstacles=[
         ([0.4, 0.0, 0.5], 0.1)])
     levels = np.zeros(3, int)
     for _ in range(150):
         q = rng.uniform(dyn.lower - 0.05, dyn.upper + 0.05)  # some outside the limits
-        dq = rng.uniform(-3, 3, 7)
+        dq = rng.uniform(-3, 3, dyn.n)
         qp.torque_limits = tl
         qp.barriers[2].set_obstacles([(rng.uniform(-0.6, 0.8, 3), rng.uniform(0, 0.3))])
         tau, diag = qp.step(dyn.compute(q, dq))
@@ -179,17 +196,19 @@ def test_random_states_give_finite_bounded_torques(dyn: PinocchioDynamics, sca: 
 
 
 def test_bad_input_raises_clear_value_error(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                            jsdf: SphereJSDF) -> None:
+                                            jsdf: SphereJSDF, HOME: np.ndarray) -> None:
+    n = dyn.n
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.3, 0.0, 0.5]), obstacles=[])
-    s = dyn.compute(HOME, np.zeros(7))
+    s = dyn.compute(HOME, np.zeros(n))
     hand = RobotState(q=s.q.copy(), dq=s.dq.copy(), H=s.H, nle=s.nle.copy(), G=s.G, x=s.x,
                       J=s.J, dJ=s.kinematic_hessian(), Jdot=s.Jdot, Jddot=s.Jddot)
     qp.step(hand)  # a hand-made (untrusted) state is validated and works
     hand.nle[2] = np.nan
     with pytest.raises(ValueError, match="nle"):
         qp.step(hand)
-    bad = RobotState(q=np.zeros(6), dq=np.zeros(6), H=np.eye(6), nle=np.zeros(6),
-                     G=np.zeros(6), x=np.zeros(3), J=np.zeros((3, 6)))
+    m = n - 1
+    bad = RobotState(q=np.zeros(m), dq=np.zeros(m), H=np.eye(m), nle=np.zeros(m),
+                     G=np.zeros(m), x=np.zeros(3), J=np.zeros((3, m)))
     with pytest.raises(ValueError, match="joints"):
         qp.step(bad)
     with pytest.raises(ValueError, match="shape"):
@@ -197,10 +216,10 @@ def test_bad_input_raises_clear_value_error(dyn: PinocchioDynamics, sca: TanhMLP
 
     class NaNSCA:
         joint_names = dyn.joint_names
-        n_joints = 7
+        n_joints = n
 
         def evaluate(self, q: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-            return float("nan"), np.zeros(7), np.zeros((7, 7))
+            return float("nan"), np.zeros(n), np.zeros((n, n))
 
     qn = _controller(dyn, NaNSCA(), jsdf, x_star=np.array([0.3, 0.0, 0.5]),  # type: ignore
                      obstacles=[])
@@ -209,21 +228,22 @@ def test_bad_input_raises_clear_value_error(dyn: PinocchioDynamics, sca: TanhMLP
 
 
 def test_resizes_when_obstacles_change_and_diagnostics_serialise(
-        dyn: PinocchioDynamics, sca: TanhMLPSCA, jsdf: SphereJSDF) -> None:
+        dyn: PinocchioDynamics, sca: TanhMLPSCA, jsdf: SphereJSDF, HOME: np.ndarray) -> None:
+    n, L = dyn.n, len(jsdf.link_names)
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.3, 0.0, 0.5]), obstacles=[])
-    s = dyn.compute(HOME, np.zeros(7))
+    s = dyn.compute(HOME, np.zeros(n))
     _, d0 = qp.step(s)
     assert d0.slacks["external_collision"].shape == (0,)
     qp.barriers[2].set_obstacles([([0.5, 0, 0.5], 0.1), ([0.0, 0.5, 0.5], 0.1)])
     _, d1 = qp.step(s)
-    assert d1.slacks["external_collision"].shape == (18,)
-    assert qp.assemble(s).A.shape == (14 + 1 + 18 + 1, 7 + 18 + 1)
+    assert d1.slacks["external_collision"].shape == (2 * L,)
+    assert qp.assemble(s).A.shape == (2 * n + 1 + 2 * L + 1, n + 2 * L + 1)
     json.dumps(d1.to_dict())
     assert d1.solve_time_s > 0 and d1.step_time_s >= d1.solve_time_s
 
 
 def test_config_reaches_every_barrier(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                      jsdf: SphereJSDF) -> None:
+                                      jsdf: SphereJSDF, a: Arm) -> None:
     cfg = ControllerConfig(k1_jl=11, k2_jl=12, eps_jl=0.07, k1_sca=13, eps_sca=0.2, k1_eca=14,
                            eps_eca=0.03, eca_weight=7.0, k1_sa=15, eps_sa=0.01, sa_weight=9.0)
     qp = _controller(dyn, sca, jsdf, x_star=np.zeros(3), obstacles=[([1, 1, 1], 0.1)], cfg=cfg)
@@ -238,15 +258,16 @@ def test_config_reaches_every_barrier(dyn: PinocchioDynamics, sca: TanhMLPSCA,
         ControllerConfig(k1_jl=0.0)
     with pytest.raises(ValueError):
         RCBFQP(PassiveDSLaw(LinearDS(np.zeros(3))), [JointLimitBarrier(dyn.lower, dyn.upper)] * 2,
-               TorqueLimits.panda())
+               a.torque_limits())
 
 
 def test_assembled_rows_equal_each_barriers_own_rows(dyn: PinocchioDynamics, sca: TanhMLPSCA,
-                                                     jsdf: SphereJSDF,
+                                                     jsdf: SphereJSDF, HOME: np.ndarray,
                                                      rng: np.random.Generator) -> None:
+    n = dyn.n
     qp = _controller(dyn, sca, jsdf, x_star=np.array([0.4, -0.2, 0.4]),
                      obstacles=[([0.4, 0.0, 0.5], 0.1), ([0.2, -0.3, 0.3], 0.05)])
-    s = dyn.compute(HOME + rng.uniform(-0.3, 0.3, 7), rng.uniform(-1, 1, 7))
+    s = dyn.compute(HOME + rng.uniform(-0.3, 0.3, n), rng.uniform(-1, 1, n))
     prob = qp.assemble(s)
     for b, con, sl in zip(qp.barriers, prob.constraints, prob.slices, strict=True):
         own = b.compute_qp_inequalities(s)
@@ -254,6 +275,6 @@ def test_assembled_rows_equal_each_barriers_own_rows(dyn: PinocchioDynamics, sca
         np.testing.assert_allclose(con.h, own.h, rtol=1e-12, atol=1e-12)
         assert con.soft == own.soft and con.row_names == own.row_names
         if b.soft:
-            np.testing.assert_allclose(prob.A[sl, :7], own.G, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(prob.A[sl, :n], own.G, rtol=1e-12, atol=1e-14)
         else:  # hard rows are scaled to unit norm
-            np.testing.assert_allclose(np.linalg.norm(prob.A[sl, :7], axis=1), 1.0)
+            np.testing.assert_allclose(np.linalg.norm(prob.A[sl, :n], axis=1), 1.0)
