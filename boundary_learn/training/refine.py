@@ -276,7 +276,8 @@ def refine(
         except Exception:
             raise RobotMismatchError(
                 f"model {model} is for robot {m0.robot_name!r}, which is not bundled; pass the "
-                "robot explicitly"
+                "robot (`refine --profile FILE` or `--urdf PATH [--srdf PATH]`; Python: "
+                "refine(..., robot=RobotProfile.load(FILE).robot()))"
             ) from None
     m0.check_robot(robot)
     man = read_manifest(data)
