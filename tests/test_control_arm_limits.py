@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, Arm, arm
 
 from boundary_learn.control import (
     ControllerConfig,
@@ -17,7 +18,6 @@ from boundary_learn.control import (
     TorqueRateLimit,
     build_controller,
 )
-from control_arms import ROBOTS, Arm, arm
 
 #: joint accelerations (rad/s²) for a profile that publishes none (UR5): the rows' math is the same
 ASSUMED_ACCELERATION = 10.0
@@ -44,12 +44,12 @@ def dyn(a: Arm) -> PinocchioDynamics:
 
 
 @pytest.fixture(scope="module")
-def LIM(a: Arm) -> Limits:  # noqa: N802
+def LIM(a: Arm) -> Limits:
     return Limits(a)
 
 
 @pytest.fixture(scope="module")
-def HOME(a: Arm) -> np.ndarray:  # noqa: N802
+def HOME(a: Arm) -> np.ndarray:
     return a.home
 
 
@@ -129,7 +129,8 @@ def test_velocity_limit_holds_when_the_ds_asks_for_more(a: Arm, LIM: Limits,
     peaks = []
     for c in (kw, {}):
         qp = build_controller(
-            LinearDS(a.x_home() + [-0.6, -0.5, -0.2], 50.0), lower=dyn.lower, upper=dyn.upper,
+            LinearDS(a.x_home() + np.array([-0.6, -0.5, -0.2]), 50.0), lower=dyn.lower,
+            upper=dyn.upper,
             torque_limits=TorqueLimits.symmetric(LIM.torque), joint_names=dyn.joint_names,
             singularity=False, config=cfg, **c)  # type: ignore[arg-type]
         q, dq = HOME.copy(), np.zeros(dyn.n)

@@ -8,6 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, Arm, arm
 
 from boundary_learn.control import (
     Barrier,
@@ -20,7 +21,6 @@ from boundary_learn.control import (
     TanhMLPSCA,
     manipulability,
 )
-from control_arms import ROBOTS, Arm, arm
 
 #: a configuration with the arm stretched out (position Jacobian rank-deficient: MI < 0.03 m³)
 STRETCHED = {"panda": [0.0, 0.0, 0.0, -0.0698, 0.0, 0.1, 0.0],

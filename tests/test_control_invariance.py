@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, arm
 
 from boundary_learn.control import (
     RCBFQP,
@@ -26,7 +27,6 @@ from boundary_learn.control import (
     TorqueLimits,
     build_controller,
 )
-from control_arms import ROBOTS, arm
 
 P1 = 10.0  # smaller pole of the default gains k1 = 100, k2 = 20
 

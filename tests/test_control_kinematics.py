@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, Arm, arm
 
 from boundary_learn.control import InvalidStateError, PinocchioDynamics, RobotState
 from boundary_learn.control.kinematics import (
@@ -13,7 +14,6 @@ from boundary_learn.control.kinematics import (
     point_jacobian_derivatives,
     point_jacobian_rates,
 )
-from control_arms import ROBOTS, Arm, arm
 
 
 @pytest.fixture(scope="module", params=ROBOTS)

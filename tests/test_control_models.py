@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, arm
 
 from boundary_learn.control import (
     JSDFEvaluator,
@@ -20,7 +21,6 @@ from boundary_learn.control import (
     controller_for,
     directional_from_hessian,
 )
-from control_arms import ROBOTS, arm
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 
@@ -101,9 +101,9 @@ def test_step_with_trained_models(name: str) -> None:
         jsdf = _model("jsdf", name)
         assert isinstance(jsdf, JSDFEvaluator)
     x0 = a.x_home()
-    dyn, qp = controller_for(a.profile, LinearDS(x0 + [0.1, -0.2, -0.1], 5.0), robot=a.robot,
-                             sca=sca, jsdf=jsdf,
-                             obstacles=[(x0 + [0.15, -0.15, -0.05], 0.05)] if jsdf else ())
+    obstacles = [(x0 + np.array([0.15, -0.15, -0.05]), 0.05)] if jsdf else []
+    dyn, qp = controller_for(a.profile, LinearDS(x0 + np.array([0.1, -0.2, -0.1]), 5.0),
+                             robot=a.robot, sca=sca, jsdf=jsdf, obstacles=obstacles)
     q, dq = a.home.copy(), np.zeros(a.n)
     for _ in range(200):
         tau, diag = qp.step(dyn.compute(q, dq))

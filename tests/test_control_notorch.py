@@ -7,7 +7,6 @@ import sys
 import textwrap
 
 import pytest
-
 from control_arms import ROBOTS
 
 

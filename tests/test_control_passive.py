@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, Arm, arm
 
 from boundary_learn.control import (
     DampingBasis,
@@ -13,7 +14,6 @@ from boundary_learn.control import (
     damping_matrix,
     householder_basis,
 )
-from control_arms import ROBOTS, Arm, arm
 
 AXES = [s * e for e in np.eye(3) for s in (1.0, -1.0)]
 
@@ -115,7 +115,7 @@ def test_passive_law_structure(dyn: PinocchioDynamics, lambdas: tuple[float, ...
 def test_nominal_law_storage_decreases_on_arm(a: Arm) -> None:
     """S = ½q̇ᵀHq̇ + λ₁P(x) is non-increasing under τ_ref without τ_ext (remark 1)."""
     dyn = a.dyn
-    law = PassiveDSLaw(LinearDS(a.x_home() + [0.14, -0.2, -0.04], 4.0),
+    law = PassiveDSLaw(LinearDS(a.x_home() + np.array([0.14, -0.2, -0.04]), 4.0),
                        damping=(60.0, 60.0, 60.0))
     q = a.home.copy()
     dq = np.zeros(a.n)

@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from control_arms import ROBOTS, Arm, arm, arm_of
 
 from boundary_learn.control import (
     FALLBACK_LEVELS,
@@ -26,7 +27,6 @@ from boundary_learn.control import (
     build_controller,
     make_solver,
 )
-from control_arms import ROBOTS, Arm, arm, arm_of
 
 SOLVERS = available_solvers()
 
@@ -42,7 +42,7 @@ def dyn(a: Arm) -> PinocchioDynamics:
 
 
 @pytest.fixture(scope="module")
-def HOME(a: Arm) -> np.ndarray:  # noqa: N802 - the arm's home pose
+def HOME(a: Arm) -> np.ndarray:
     return a.home
 
 
@@ -100,7 +100,7 @@ def test_backends_agree_on_active_problems(dyn: PinocchioDynamics, sca: TanhMLPS
                                            HOME: np.ndarray) -> None:
     if len(SOLVERS) < 2:
         pytest.skip("needs two back-ends")
-    x_star = dyn.compute(HOME, np.zeros(dyn.n)).x + [0.14, -0.3, -0.14]
+    x_star = dyn.compute(HOME, np.zeros(dyn.n)).x + np.array([0.14, -0.3, -0.14])
     obst = [(jsdf.centres(HOME)[-2] + [0.0, -0.05, -0.02], 0.05)]
     qa = _controller(dyn, sca, jsdf, x_star=x_star, obstacles=obst, solver="daqp")
     qb = _controller(dyn, sca, jsdf, x_star=x_star, obstacles=obst, solver="quadprog")
