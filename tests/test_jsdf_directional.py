@@ -18,7 +18,7 @@ from conftest import assert_same_in_threads
 
 from boundary_learn import load_model
 from boundary_learn.export.jsdf import JSDFModel, StructuredJSDF
-from boundary_learn.export.mlp import MLPWeights
+from boundary_learn.export.tanh_core import MLPWeights
 from boundary_learn.robot.kinematics import FIXED, PRISMATIC, REVOLUTE, KinematicTree
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -211,7 +211,7 @@ def test_toy_tree_is_exercised():
     assert dk.has_base and not dk.base_all
 
 
-def test_external_collision_barrier_fast_path_matches_hessian_path() -> None:
+def test_external_collision_barrier_fast_path_matches_hessian_path(panda) -> None:
     from boundary_learn.control import PinocchioDynamics
     from boundary_learn.control.constraints.external_collision import ExternalCollisionBarrier
 
@@ -221,13 +221,15 @@ def test_external_collision_barrier_fast_path_matches_hessian_path() -> None:
         link_names = model.link_names
         evaluate = staticmethod(model.evaluate)
 
-    dyn = PinocchioDynamics.panda()
+    dyn = PinocchioDynamics.from_robot(panda)  # the shipped models are Panda models
     obstacles = [([0.45, -0.15, 0.45], 0.05), ([0.1, 0.4, 0.6], 0.1)]
     links = ["panda_link3", "panda_link6", "panda_hand"]
     for sel in (None, links):
         fast = ExternalCollisionBarrier(model, obstacles, links=sel)
         slow = ExternalCollisionBarrier(HessianOnly(), obstacles, links=sel)
-        assert fast._unchecked and slow._directional is None
+        # the model's own kernel (unchecked fast path) vs the adapter from the Hessian
+        assert fast._unchecked and getattr(fast._directional, "__self__", None) is model
+        assert getattr(slow._directional, "__self__", None) is not slow.jsdf
         rng = np.random.default_rng(6)
         for _ in range(4):
             s = dyn.compute(rng.uniform(dyn.lower, dyn.upper), rng.uniform(-1.5, 1.5, 7))

@@ -14,7 +14,7 @@ from conftest import assert_same_in_threads
 
 from boundary_learn import load_model
 from boundary_learn.control.analytic import TanhMLPSCA
-from boundary_learn.export.mlp import DirectionalMLP, MLPWeights, mlp_evaluate
+from boundary_learn.export.tanh_core import DirectionalMLP, MLPWeights, mlp_evaluate
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SCA_FILES = ["panda_sca.npz", "panda_sca_distance.npz", "panda_sca_paper_arch.npz"]
@@ -115,7 +115,7 @@ def test_analytic_stand_in_directional() -> None:
         assert c == pytest.approx(float(dq @ h0 @ dq), rel=1e-10, abs=1e-12)
 
 
-def test_barrier_uses_directional_and_matches_hessian_path() -> None:
+def test_barrier_uses_directional_and_matches_hessian_path(panda) -> None:
     from boundary_learn.control import PinocchioDynamics
     from boundary_learn.control.constraints.self_collision import SelfCollisionBarrier
 
@@ -126,10 +126,12 @@ def test_barrier_uses_directional_and_matches_hessian_path() -> None:
         n_joints = model.n_joints
         evaluate = staticmethod(model.evaluate)
 
-    dyn = PinocchioDynamics.panda()
+    dyn = PinocchioDynamics.from_robot(panda)  # the shipped models are Panda models
     fast = SelfCollisionBarrier(model, eps=0.5)
     slow = SelfCollisionBarrier(HessianOnly(), eps=0.5)
-    assert fast._directional is not None and slow._directional is None
+    # the model's own forward-mode kernel vs the adapter from the Hessian
+    assert getattr(fast._directional, "__self__", None) is model
+    assert getattr(slow._directional, "__self__", None) is not slow.sca
     rng = np.random.default_rng(4)
     for _ in range(5):
         s = dyn.compute(rng.uniform(dyn.lower, dyn.upper), rng.uniform(-1.5, 1.5, 7))

@@ -11,7 +11,8 @@ scaled per joint by its range) re-projected after every step, started preferenti
 in sparse regions. Every returned point satisfies |Γ − L| ≤ tol and lies inside [lower, upper].
 
 The evaluator is generic: anything with ``evaluate(Q) -> (value (B,), grad (B, n), ...)``, or a
-``value_and_gradient(Q)`` method; exported MLP models (``.net``) use a first-order pass only.
+``value_and_gradient(Q)`` method; exported MLP models (``.net``) use a first-order pass only
+(:func:`~boundary_learn.export.tanh_core.mlp_value_grad`, float32 or float64 as the weights).
 """
 
 from __future__ import annotations
@@ -22,14 +23,14 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.export.mlp import MLPWeights
+from boundary_learn.export.tanh_core import MLPWeights, mlp_value, mlp_value_grad
 
 
 def value_and_gradient(evaluator: Any, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(Γ (B,), ∇Γ (B, n)) of a generic evaluator at configurations ``q`` (B, n)."""
     net = getattr(evaluator, "net", None)
     if isinstance(net, MLPWeights) and net.n_out == 1:
-        return _mlp_value_grad(net, q)
+        return mlp_value_grad(net, q)
     vg = getattr(evaluator, "value_and_gradient", None)
     if callable(vg):
         v, g = vg(q)
@@ -43,30 +44,8 @@ def value_only(evaluator: Any, q: np.ndarray) -> np.ndarray:
     """Γ (B,) of a generic evaluator (a forward pass only for exported MLPs)."""
     net = getattr(evaluator, "net", None)
     if isinstance(net, MLPWeights) and net.n_out == 1:
-        a = q.astype(net.weights[0].dtype, copy=False)
-        for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
-            a = np.tanh(a @ w.T + b)
-        return np.asarray(a @ net.weights[-1][0] + net.biases[-1][0])
+        return mlp_value(net, q.astype(net.weights[0].dtype, copy=False))[:, 0]
     return value_and_gradient(evaluator, q)[0]
-
-
-def _mlp_value_grad(net: MLPWeights, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Value and input gradient of a single-output Tanh MLP: one forward + one reverse pass.
-
-    Same maths as :func:`~boundary_learn.export.mlp.mlp_evaluate` (order 1) with 2-D GEMMs only
-    (no (B, O, m) adjoints), which is what the projection loop spends its time in.
-    """
-    acts: list[np.ndarray] = []
-    a = q
-    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
-        a = np.tanh(a @ w.T + b)
-        acts.append(a)
-    w_o = net.weights[-1]
-    y = a @ w_o[0] + net.biases[-1][0]
-    g = np.broadcast_to(w_o, (q.shape[0], w_o.shape[1]))
-    for k in range(len(acts) - 1, -1, -1):
-        g = (g * (1.0 - acts[k] * acts[k])) @ net.weights[k]
-    return y, np.ascontiguousarray(g)
 
 
 @dataclass

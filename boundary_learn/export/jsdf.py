@@ -32,7 +32,7 @@ link pose folded into the first layer (z₁ = W₁Rᵢᵀ(x − tᵢ) + b₁, so
 coordinates), the value y, gw = ∇ₓy and ṗʷᵀ∇²ₓy ṗʷ come from a forward pass carrying [a, ȧ]
 (z = Wa + b, ż = Wȧ, a = tanh z, s = 1 − a², ȧ = s ż) and one adjoint pass (g_H = w_o,
 gₖ₋₁ = (gₖ ⊙ sₖ) Wₖ, gw = (g₁ ⊙ s₁) W₁Rᵢᵀ), using the adjoint form of the Hessian
-(:mod:`~boundary_learn.export.mlp`): ṗʷᵀ∇²ₓy ṗʷ = Σₖ (gₖ ⊙ tanh''(zₖ)) · żₖ², tanh'' = −2as.
+(:mod:`~boundary_learn.export.tanh_core`): ṗʷᵀ∇²ₓy ṗʷ = Σₖ (gₖ ⊙ tanh''(zₖ)) · żₖ², tanh'' = −2as.
 The far-field base adds ∇ₓb = u = (x − cʷ)/s_b and ṗʷᵀ(I − uuᵀ)ṗʷ/s_b (cʷ = tᵢ + Rᵢc).
 Cost O(L·n + network) per point instead of O(L·n²).
 """
@@ -47,15 +47,17 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.export.evaluators import BoundaryModel, mlp_from_arrays, mlp_to_arrays
-from boundary_learn.export.mlp import (
+from boundary_learn.export.base import BoundaryModel, mlp_from_arrays, mlp_to_arrays
+from boundary_learn.export.modelfile import ModelFileError
+from boundary_learn.export.tanh_core import (
     MLPWeights,
+    StackedDirectionalMLP,
     StackedMLP,
+    forward_directional,
     mlp_evaluate,
     mlp_value,
     stacked_evaluate,
 )
-from boundary_learn.export.modelfile import ModelFileError
 from boundary_learn.robot.kinematics import PRISMATIC, REVOLUTE, KinematicTree
 
 
@@ -379,31 +381,8 @@ class MonolithicJSDF(JSDFModel):
         rows[:, 1 + idx, n + idx] = -s
         rows[:, n + 1, :n], rows[:, n + 1, n : 2 * n] = c * dq, -s * dq
         rows[:, n + 2, :n], rows[:, n + 2, n : 2 * n] = -s * dq * dq, -c * dq * dq
-        out = _forward_directional(self.net, rows, n + 1)  # (K, n + 3, L)
+        out = forward_directional(self.net, rows, n + 1)  # (K, n + 3, L)
         return out[:, 0], np.ascontiguousarray(np.swapaxes(out[:, 1 : n + 1], 1, 2)), out[:, -1]
-
-
-def _forward_directional(net: MLPWeights, rows: np.ndarray, idot: int) -> np.ndarray:
-    """Forward-mode pass of a Tanh MLP over stacked input rows (..., R, n_in) → (..., R, n_out).
-
-    Row 0 is the input u, rows 1 … R−2 first-order tangents u̇ (row ``idot`` the direction of
-    the second derivative), row R−1 the second-order tangent ü: per hidden layer z = Wa + b,
-    ż = Wȧ, z̈ = Wä; a = tanh z, ȧ = s ż, ä = s z̈ − 2 a s ż² (s = 1 − a²); the output is linear.
-    """
-    a = rows
-    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
-        z = a @ w.T
-        z[..., 0, :] += b
-        av = np.tanh(z[..., 0, :])
-        s = 1.0 - av * av
-        a = np.empty_like(z)
-        a[..., 0, :] = av
-        a[..., 1:-1, :] = z[..., 1:-1, :] * s[..., None, :]
-        zd = z[..., idot, :]
-        a[..., -1, :] = s * (z[..., -1, :] - 2.0 * av * zd * zd)
-    y = a @ net.weights[-1].T
-    y[..., 0, :] += net.biases[-1]
-    return y
 
 
 _SQRT2 = math.sqrt(2.0)
@@ -415,75 +394,13 @@ for _m in range(3):
             _SKEW_T[3 - _m - _c, 3 * _m + _c] = 1.0 if (_c - _m) % 3 == 1 else -1.0
 
 
-class _NetGroup:
-    """Links whose networks share their widths, stacked (Lg, …) for batched matmuls."""
+class _NetGroup(StackedDirectionalMLP):
+    """Links whose networks share their widths: the core's stacked forward-mode kernel
+    (:class:`~boundary_learn.export.tanh_core.StackedDirectionalMLP`) and their link indices."""
 
     def __init__(self, links: np.ndarray, nets: list[MLPWeights]) -> None:
+        super().__init__(nets)
         self.links = links
-        self.n = len(links)
-        self.widths = nets[0].widths[1:-1]  # hidden widths m₁ … m_H (may be empty)
-        nk = len(nets[0].weights)
-        ws = [np.stack([nt.weights[k] for nt in nets]) for k in range(nk)]
-        bs = [np.stack([nt.biases[k] for nt in nets]) for k in range(nk)]
-        # First layer as Wᵀ (Lg, 3, m₁), rotated into the world per call; for a linear network
-        # it is the output layer (output 0, the SDF).
-        w1t = np.swapaxes(ws[0], 1, 2)
-        self.w1t = np.ascontiguousarray(w1t if self.widths else w1t[:, :, :1])
-        self.b1 = bs[0]
-        self.wt = [np.ascontiguousarray(np.swapaxes(w, 1, 2)) for w in ws[1:-1]]  # (Lg, m, m')
-        self.bh = bs[1:-1]
-        self.w = [np.ascontiguousarray(w) for w in ws[1:-1]]  # (Lg, m', m) for the adjoints
-        self.wo = np.ascontiguousarray(ws[-1][:, 0, :])  # (Lg, m_H): output 0 (the SDF)
-        self.bo = bs[-1][:, 0]  # (Lg,)
-
-    def scratch(self, k: int, yq: np.ndarray | None = None) -> SimpleNamespace:
-        """Buffers for K points and the views the layer loops of ``_mlp`` use."""
-        b = SimpleNamespace()
-        ln = self.n
-        # Layer-1 input rows [x − tᵢ, 1] and [ζ, 0] (ζ = √2 ṗʷᵢ): the bias rides in the matmul.
-        x0 = np.zeros((2, k, ln, 4))
-        x0[0, ..., 3] = 1.0
-        b.xt, b.zeta = x0[0, ..., :3], x0[1, ..., :3]
-        b.x0_t = x0.reshape(2 * k, ln, 4).transpose(1, 0, 2)  # (Lg, 2K, 4) view for matmul
-        w1 = np.empty((4, ln, self.w1t.shape[2]))  # rows Rᵢ W₁ᵀ (∂z₁/∂x) and b₁
-        w1[3] = self.b1 if self.widths else 0.0
-        b.w1 = w1[:3]
-        b.w1_t = b.w1.transpose(1, 0, 2)  # (Lg, 3, m₁) view for the rotation matmul
-        b.w1a_t = w1.transpose(1, 0, 2)  # (Lg, 4, m₁)
-        # Σₘ (∂y/∂z)ₘ aₘ ż′ₘ² per hidden layer (H, K, Lg); may be rows of the caller's buffer.
-        b.yq = np.empty((len(self.widths), k, ln)) if yq is None else yq
-        if not self.widths:
-            return b
-        hw = self.widths
-        n_h = len(hw)
-        z = [np.empty((2, k, ln, m)) for m in hw]  # pre-activations [z, ż′]
-        act = [np.empty((2, k, ln, m)) for m in hw]  # [a, ȧ′]
-        sl = [np.empty((k, ln, m)) for m in hw]  # s = 1 − a²
-        qa = [np.empty((k, ln, m)) for m in hw]  # a ż′²
-        wk = [np.empty((k, ln, m)) for m in hw]  # adjoint ⊙ slope: (∂y/∂a) ⊙ s = ∂y/∂z
-        gk = [np.empty((k, ln, m)) for m in hw[:-1]]  # adjoints ∂y/∂a of the lower layers
-        b.z1_t = z[0].reshape(2 * k, ln, -1).transpose(1, 0, 2)
-        b.fwd = []
-        for li in range(n_h):
-            inp = (None if li == 0 else act[li - 1].reshape(2 * k, ln, -1).transpose(1, 0, 2))
-            zf, af = z[li].reshape(2, -1), act[li].reshape(2, -1)  # flat: cheaper ufunc calls
-            bias = None if li == 0 else np.tile(self.bh[li - 1].reshape(-1), k)
-            b.fwd.append((
-                inp, None if li == 0 else self.wt[li - 1],
-                None if li == 0 else z[li].reshape(2 * k, ln, -1).transpose(1, 0, 2),
-                zf[0], bias, af[0], zf[1], af[1] if li < n_h - 1 else None,
-                sl[li].reshape(-1), qa[li].reshape(-1)))
-        b.a_last = act[-1][0]
-        b.bwd = []
-        for li in range(n_h - 1, -1, -1):
-            g_in = np.tile(self.wo, (k, 1, 1)) if li == n_h - 1 else gk[li]  # ∂y/∂a_H = w_o
-            b.bwd.append((
-                g_in.reshape(-1), sl[li].reshape(-1), wk[li].reshape(-1), wk[li], qa[li],
-                b.yq[li],
-                wk[li].transpose(1, 0, 2) if li else None, self.w[li - 1] if li else None,
-                gk[li - 1].transpose(1, 0, 2) if li else None))
-        b.w_first = wk[0][:, None]  # (K, 1, Lg, m₁) against the (3, Lg, m₁) rows of Rᵢ W₁ᵀ
-        return b
 
 
 class _DirectionalKernel:
@@ -667,44 +584,6 @@ class _DirectionalKernel:
         mm(f.pose[self.link_anchor], self.link_const, out=f.tl)
         mm(f.pose16, self.skew, out=f.bt9)
 
-    @staticmethod
-    def _mlp(g: _NetGroup, b: SimpleNamespace,
-             rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Value y − b_o (K, Lg) and world gradient ∇ₓy (K, Lg, 3) of the networks at the points
-        in ``b.xt`` (x − tᵢ); the curvature along ``b.zeta`` (ζ = √2 ṗʷᵢ) is left per hidden layer
-        in ``b.yq`` (H, K, Lg), with ṗʷᵀ∇²ₓy ṗʷ = −Σₖ b.yq[k].
-
-        Forward: rows [a, ȧ′] per layer (z = Wa + b, ż′ = Wȧ′, a = tanh z, s = 1 − a²,
-        ȧ′ = s ż′), with the direction scaled by √2 (ż′ = √2 ż). Backward: the adjoints
-        gₖ = ∂y/∂aₖ (g_H = w_o, gₖ₋₁ = (gₖ ⊙ sₖ) Wₖ), ∇ₓy = (g₁ ⊙ s₁) W₁Rᵢᵀ, and the adjoint
-        form of the Hessian (see :mod:`~boundary_learn.export.mlp`) contracted with ṗʷ:
-        ṗʷᵀ∇²y ṗʷ = Σₖ (gₖ ⊙ tanh''(zₖ)) · żₖ² = −Σₖ (gₖ ⊙ sₖ) · (aₖ ż′ₖ²).
-        """
-        mm, mul, vd = np.matmul, np.multiply, np.vecdot
-        mm(rot, g.w1t, out=b.w1_t)  # ∂z₁/∂x = Rᵢ W₁ᵀ: the pass runs in world coordinates
-        if not g.widths:  # linear network
-            gw = b.w1[:, :, 0].T
-            return vd(b.xt, gw), np.broadcast_to(gw, b.xt.shape)
-        mm(b.x0_t, b.w1a_t, out=b.z1_t)  # layer 1: z = W₁Rᵀ(x − t) + b₁, ż′ = W₁Rᵀζ
-        for inp, wt, z_t, zv, bias, av, zd, ad, sl, qa in b.fwd:
-            if inp is not None:
-                mm(inp, wt, out=z_t)
-                np.add(zv, bias, out=zv)
-            np.tanh(zv, out=av)
-            mul(av, av, out=sl)
-            np.subtract(1.0, sl, out=sl)
-            if ad is not None:  # ȧ′ is not needed after the last hidden layer
-                mul(zd, sl, out=ad)
-            mul(zd, zd, out=qa)
-            mul(qa, av, out=qa)  # a ż′²
-        val = vd(b.a_last, g.wo)  # linear output layer (bias added by the caller)
-        for g_in, sl, wkf, wk, qa, yq, wk_t, w, g_out_t in b.bwd:
-            mul(g_in, sl, out=wkf)  # ∂y/∂z = g ⊙ s
-            vd(wk, qa, out=yq)
-            if w is not None:
-                mm(wk_t, w, out=g_out_t)  # ∂y/∂a of the layer below
-        return val, vd(b.w_first, b.w1).transpose(0, 2, 1)
-
     def run(self, q: np.ndarray, dq: np.ndarray,
             x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(K, L) Γ, (K, L, n) ∂Γ/∂q, (K, L) q̇ᵀ∂²Γ/∂q²q̇ for validated q, dq (n,), x (K, 3)."""
@@ -729,7 +608,7 @@ class _DirectionalKernel:
             b = s.grp[0]
             sub(xk, f.t, out=b.xt)
             mm(self.neg_sqrt2_mask, s.v, out=b.zeta)  # ζ = √2 ṗʷ, ṗʷ = −Σⱼ Mᵢⱼ Vⱼ
-            val, gw = self._mlp(self.groups[0], b, f.r)
+            val, gw = self.groups[0].run(b, f.r)
             zeta = b.zeta
         else:
             xt = xk - f.t
@@ -739,7 +618,7 @@ class _DirectionalKernel:
             for g, b in zip(self.groups, s.grp, strict=True):
                 b.xt[...] = xt[:, g.links]
                 b.zeta[...] = zeta[:, g.links]
-                val[:, g.links], gw[:, g.links] = self._mlp(g, b, f.r[g.links])
+                val[:, g.links], gw[:, g.links] = g.run(b, f.r[g.links])
                 s.terms[1][:, g.links] = -b.yq.sum(axis=0)
         val = val + self.bo_r
         if self.has_base:

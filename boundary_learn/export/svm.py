@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.export.evaluators import BoundaryModel
+from boundary_learn.export.base import BoundaryModel
 from boundary_learn.export.modelfile import ModelFileError, read_model_file, write_model_file
 
 _CHUNK = 4096
