@@ -135,8 +135,9 @@ def test_sample_any_urdf_without_srdf_computes_pairs(tmp_path, ur5):
 
 
 @pytest.mark.slow
-def test_bench_sampling_json():
-    r = run("bench", "sampling", "--n", "4000", "--n-naive", "400", "--json")
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_bench_sampling_json(name):
+    r = run("bench", "sampling", "--robot", name, "--n", "4000", "--n-naive", "400", "--json")
     assert r.exit_code == 0, r.output
     res = json.loads(r.output)
     for k in ("ours_vs_naive_fcl", "ours_vs_coal", "distance_ours_vs_naive_fcl"):
@@ -146,8 +147,10 @@ def test_bench_sampling_json():
 
 
 @pytest.mark.slow
-def test_bench_jsdf_json():
-    r = run("bench", "jsdf", "--n-points", "3000", "--n-baseline", "200", "--json")
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_bench_jsdf_json(name):
+    r = run("bench", "jsdf", "--robot", name, "--n-points", "3000", "--n-baseline", "200",
+            "--json")
     assert r.exit_code == 0, r.output
     res = json.loads(r.output)
     assert set(res["ratios"]) >= {"ours_vs_trimesh", "ours_vs_fcl"}
