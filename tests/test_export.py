@@ -6,6 +6,7 @@ import itertools
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -337,3 +338,73 @@ def test_bench_evaluator_reports_directional_paths() -> None:
                 "sca_single_vs_autograd", "jsdf_single_vs_autograd"):
         assert res["ratios"][key] > 0
     assert res["sca_directional_ours_us"] > 0 and res["jsdf_directional_ours_us"] > 0
+
+
+EXPORT_DIR = Path(__file__).resolve().parents[1] / "boundary_learn" / "export"
+EXPORT_MODULES = sorted(p.stem for p in EXPORT_DIR.glob("*.py") if p.stem != "__init__")
+
+
+def _export_imports(path: Path) -> set[str]:
+    """Export modules (``__init__`` for the package itself) that ``path`` imports anywhere —
+    at module level or inside functions."""
+    import ast
+
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            names = [node.module + "." + a.name for a in node.names] + [node.module]
+        elif isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        else:
+            continue
+        for name in names:
+            if name == "boundary_learn.export":
+                out.add("__init__")
+            elif name.startswith("boundary_learn.export."):
+                mod = name.split(".")[2]
+                if mod in EXPORT_MODULES:
+                    out.add(mod)
+    return out
+
+
+def test_export_import_graph_is_acyclic() -> None:
+    """No import cycle among the export modules, lazy (function-level) imports included: the
+    shared pieces live in export.base and export.tanh_core, so jsdf/svm never import evaluators."""
+    graph = {m: _export_imports(EXPORT_DIR / f"{m}.py") - {m} for m in EXPORT_MODULES}
+    graph["__init__"] = _export_imports(EXPORT_DIR / "__init__.py")
+    assert "evaluators" not in graph["jsdf"] and "evaluators" not in graph["svm"]
+    state: dict[str, int] = {}
+
+    def visit(m: str, path: list[str]) -> None:
+        if state.get(m) == 1:
+            raise AssertionError(f"import cycle: {' -> '.join([*path, m])}")
+        if state.get(m) == 2:
+            return
+        state[m] = 1
+        for d in sorted(graph[m]):
+            visit(d, [*path, m])
+        state[m] = 2
+
+    for m in graph:
+        visit(m, [])
+
+
+def test_export_modules_import_in_both_orders() -> None:
+    """Every export module imports first in a fresh interpreter, with the others after it in
+    both orders (two interpreters; inside each, the export package is dropped from
+    sys.modules between trials so every trial re-executes the modules from scratch)."""
+    script = textwrap.dedent("""
+        import importlib, sys
+        mods = sys.argv[1].split(",")
+        for first in mods:
+            for k in [k for k in sys.modules if k.startswith("boundary_learn.export")]:
+                del sys.modules[k]
+            importlib.import_module("boundary_learn.export." + first)
+            for m in mods:
+                importlib.import_module("boundary_learn.export." + m)
+        print("ok", len(mods))
+    """)
+    for order in (EXPORT_MODULES, EXPORT_MODULES[::-1]):
+        r = subprocess.run([sys.executable, "-c", script, ",".join(order)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0 and r.stdout.split() == ["ok", str(len(order))], r.stderr

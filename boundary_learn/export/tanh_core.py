@@ -169,8 +169,8 @@ def mlp_evaluate(
                  for s in range(0, u.shape[0], _CHUNK)]
         return (
             np.concatenate([p[0] for p in parts]),
-            np.concatenate([p[1] for p in parts]),  # type: ignore[misc]
-            np.concatenate([p[2] for p in parts]) if order >= 2 else None,  # type: ignore[misc]
+            np.concatenate([p[1] for p in parts]),
+            np.concatenate([p[2] for p in parts]) if order >= 2 else None,
         )
     return _mlp_evaluate(net, u, order)
 
