@@ -276,12 +276,13 @@ def test_worker_with_other_robot_files_is_refused(panda) -> None:
 
 
 def test_failing_worker_task_is_the_one_line_cli_error(tmp_path: Path) -> None:
-    """A non-watertight mesh found inside the Ray tasks: the same line as the local backend."""
+    """A mesh with no signed distance found inside the Ray tasks: the same line as the local
+    backend. (A box with a face missing is repaired on load now, and an unrepairable open mesh
+    is replaced by its convex hull; a flat one has neither.)"""
     import trimesh
 
-    box = trimesh.creation.box(extents=(0.05, 0.05, 0.1))
-    box.update_faces(np.arange(len(box.faces) - 2))
-    box.export(tmp_path / "open.stl")
+    trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0.05, 0.05, 0], [0, 0.05, 0]],
+                    [[0, 1, 2], [0, 2, 3]]).export(tmp_path / "open.stl")
     (tmp_path / "empty.srdf").write_text('<robot name="tiny"/>')
     (tmp_path / "open.urdf").write_text("""<?xml version="1.0"?>
 <robot name="tiny">

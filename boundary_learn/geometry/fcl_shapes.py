@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import fcl
 import numpy as np
 import trimesh
@@ -18,6 +20,8 @@ def fcl_bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
 
 def fcl_convex(mesh: trimesh.Trimesh) -> fcl.Convex:
     """FCL convex polytope of a mesh's convex hull (link frame)."""
-    hull = mesh.convex_hull
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # trimesh: 0/0 mass of a flat hull
+        hull = mesh.convex_hull
     faces = np.hstack([np.full((len(hull.faces), 1), 3), hull.faces]).ravel()
     return fcl.Convex(np.asarray(hull.vertices, dtype=np.float64), len(hull.faces), faces)

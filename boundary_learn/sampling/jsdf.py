@@ -194,29 +194,60 @@ def _hull_note(link: str, source: str, why: str) -> str:
             "(sample jsdf --unsigned) for the unsigned distance to the mesh itself")
 
 
+def _unsignable(robot: RobotModel, signed: bool
+                ) -> dict[str, list[tuple[str, str, trimesh.Trimesh, str | None]]]:
+    """Body name → (link, source, piece, why :class:`MeshSDF` cannot sign it or None)."""
+    return {
+        owner: [(link, src, piece,
+                 signed_distance_problem(piece.vertices, piece.faces) if signed else None)
+                for link, src, piece in items]
+        for owner, items in _body_items(robot).items()
+    }
+
+
+def _short(why: str) -> str:
+    return why.removeprefix("mesh is not watertight: ").split(";")[0].split(" (")[0]
+
+
 def sdf_pieces(robot: RobotModel, *, signed: bool = True
                ) -> tuple[dict[str, list[trimesh.Trimesh]], list[str]]:
     """Body name → the meshes its distance is computed to (body frame), and one note per
     substitution: with ``signed``, a piece :class:`MeshSDF` cannot sign (open or non-manifold
-    after repair) is replaced by its convex hull."""
+    after repair) is replaced by its convex hull. A piece whose hull has no volume (a flat
+    mesh) is a :class:`MeshNotWatertightError` naming the link and the file."""
     out: dict[str, list[trimesh.Trimesh]] = {}
     notes: list[str] = []
-    for owner, items in _body_items(robot).items():
+    for owner, items in _unsignable(robot, signed).items():
         meshes = []
-        for link, src, piece in items:
-            why = signed_distance_problem(piece.vertices, piece.faces) if signed else None
+        for link, src, piece, why in items:
             if why is not None:
-                piece = piece.convex_hull
-                why = why.removeprefix("mesh is not watertight: ").split(";")[0].split(" (")[0]
-                notes.append(_hull_note(link, src, why))
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")  # trimesh: 0/0 mass of a flat hull
+                        hull = piece.convex_hull
+                        flat = not hull.volume > 0.0
+                    bad = signed_distance_problem(hull.vertices, hull.faces)
+                except Exception:  # qhull: flat or degenerate point sets
+                    flat, bad = True, "qhull failed"
+                if flat or bad is not None:
+                    raise MeshNotWatertightError(
+                        f"link {link}: collision mesh {src} is not watertight after repair "
+                        f"({_short(why)}) and its convex hull encloses no volume (a flat "
+                        "mesh?); give the link a closed collision mesh, or use the unsigned "
+                        "distance (unsigned=True, sample jsdf --unsigned)")
+                piece = hull
+                notes.append(_hull_note(link, src, _short(why)))
             meshes.append(piece)
         out[owner] = meshes
     return out, notes
 
 
 def jsdf_geometry_notes(robot: RobotModel, *, signed: bool = True) -> list[str]:
-    """The substitutions :func:`sdf_pieces` makes (one line each; empty for closed meshes)."""
-    return sdf_pieces(robot, signed=signed)[1]
+    """The convex-hull substitutions :func:`sdf_pieces` makes, one line each (empty for closed
+    meshes); cheap (the hulls are not built)."""
+    return [_hull_note(link, src, _short(why))
+            for items in _unsignable(robot, signed).values()
+            for link, src, _, why in items if why is not None]
 
 
 _WARNED: set[str] = set()
