@@ -13,7 +13,12 @@ import pytest
 import trimesh
 
 from boundary_learn.errors import BoundaryLearnError
-from boundary_learn.geometry import MeshNotWatertightError, MeshSDF, signed_distance
+from boundary_learn.geometry import (
+    MeshNotWatertightError,
+    MeshSDF,
+    signed_distance,
+    signed_distance_problem,
+)
 from boundary_learn.geometry._bench import panda_link_mesh_path, realistic_points
 
 TOL = 1e-6  # m, agreement required with the independent implementations
@@ -298,6 +303,25 @@ def test_not_watertight_errors_and_unsigned_mode():
     # Unsigned mode of a closed mesh is |signed|.
     full = MeshSDF.from_trimesh(sphere)
     np.testing.assert_array_equal(MeshSDF.from_trimesh(sphere, signed=False)(p), np.abs(full(p)))
+
+
+def test_signed_distance_problem_matches_the_constructor():
+    """``signed_distance_problem`` says, without building anything, why ``signed=True`` would be
+    refused (one line, no repair hint), and None exactly when the constructor accepts."""
+    sphere = MESHES["icosphere"]
+    assert signed_distance_problem(sphere.vertices, sphere.faces) is None
+    open_mesh = trimesh.Trimesh(sphere.vertices, sphere.faces[1:], process=False)
+    why = signed_distance_problem(open_mesh.vertices, open_mesh.faces)
+    assert why is not None and "only one face" in why and "signed=False" not in why
+    flipped_one = sphere.faces.copy()
+    flipped_one[0] = flipped_one[0, ::-1]
+    assert "inconsistent orientation" in signed_distance_problem(sphere.vertices, flipped_one)
+    sliver = np.vstack([sphere.faces, [[0, 0, 1]]])
+    assert "degenerate" in signed_distance_problem(sphere.vertices, sliver)
+    for faces in (open_mesh.faces, flipped_one, sliver):
+        with pytest.raises(ValueError):
+            MeshSDF(sphere.vertices, faces)
+    assert "not a triangle mesh" in signed_distance_problem(np.zeros((3, 2)), [[0, 1, 2]])
 
 
 def test_input_validation():
