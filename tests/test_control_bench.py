@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 from typer.testing import CliRunner
@@ -31,14 +32,16 @@ def test_bench_controller_run_keys() -> None:
     json.dumps(res)
 
 
-def test_bench_controller_ur5_standins() -> None:
-    """A robot without trained models runs on analytic stand-ins, sized by its profile."""
+def test_bench_controller_ur5_standins(tmp_path: Path) -> None:
+    """Without model files (here: paths that do not exist) the bench runs on analytic
+    stand-ins, sized by the robot's profile."""
     from boundary_learn.bench.controller import run
 
     res = run(iterations=30, warmup=5, cvxpy_iterations=3, cvxpy_rebuild_iterations=1,
-              variants=False, profile="ur5")
+              variants=False, profile="ur5", sca_path=tmp_path / "none_sca.npz",
+              jsdf_path=tmp_path / "none_jsdf.npz")
     assert res["robot"] == "ur5"
-    assert res["evaluators"]["sca"].startswith("analytic stand-in (ur5_sca.npz not found)")
+    assert res["evaluators"]["sca"].startswith("analytic stand-in (none_sca.npz not found)")
     assert "6 links" in res["evaluators"]["jsdf"]
     # 6 joints: 12 joint-limit + 12 velocity rows + C2 + 6 C3 (one obstacle) + C4; UR5 publishes
     # no acceleration limits, so no acceleration rows; slacks: 6 (C3) + 1 (C4)
