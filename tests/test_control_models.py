@@ -56,11 +56,13 @@ def _model(kind: str, name: str = "panda"):  # type: ignore[no-untyped-def]
     return load_model(p, robot=arm(name).robot)
 
 
-def test_hessian_adapter_equals_native_directional_sca(rng: np.random.Generator) -> None:
-    sca = _model("sca")
+@pytest.mark.parametrize("name", ROBOTS)
+def test_hessian_adapter_equals_native_directional_sca(name: str,
+                                                       rng: np.random.Generator) -> None:
+    sca = _model("sca", name)
     ad = directional_from_hessian(sca)
     assert ad.joint_names == sca.joint_names and ad.margin == sca.margin  # attributes forwarded
-    a = arm("panda")
+    a = arm(name)
     for _ in range(10):
         q = rng.uniform(a.robot.lower, a.robot.upper)
         dq = rng.uniform(-2, 2, a.n)
@@ -70,11 +72,13 @@ def test_hessian_adapter_equals_native_directional_sca(rng: np.random.Generator)
         np.testing.assert_allclose(g1, g0, rtol=0, atol=1e-10)
 
 
-def test_hessian_adapter_equals_native_directional_jsdf(rng: np.random.Generator) -> None:
-    jsdf = _model("jsdf")
+@pytest.mark.parametrize("name", ROBOTS)
+def test_hessian_adapter_equals_native_directional_jsdf(name: str,
+                                                        rng: np.random.Generator) -> None:
+    jsdf = _model("jsdf", name)
     ad = directional_from_hessian(jsdf)
     assert tuple(ad.link_names) == tuple(jsdf.link_names)
-    a = arm("panda")
+    a = arm(name)
     for _ in range(5):
         q = rng.uniform(a.robot.lower, a.robot.upper)
         dq = rng.uniform(-2, 2, a.n)
