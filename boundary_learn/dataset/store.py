@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from boundary_learn._version import __version__
+from boundary_learn.dataset.identity import pair_set_mismatch, with_pair_set
 from boundary_learn.errors import (
     DatasetConfigMismatchError,
     DatasetCorruptedError,
@@ -112,10 +113,10 @@ class DatasetWriter:
         if self.out.exists() and not self.out.is_dir():
             raise DatasetError(f"output path {self.out} exists and is not a directory")
         if mpath.is_file():
-            found = read_manifest(self.out)
+            found = _read_manifest(self.out)  # as stored (resuming keeps its bytes' layout)
             old: dict[str, Any] | None = found
             diff = _diff(
-                {k: found.get(k) for k in identity}, json.loads(json.dumps(identity))
+                {k: found.get(k) for k in identity}, _comparable(identity, found)
             )
             if diff and not found.get("shards"):
                 # Nothing was written under the old configuration (e.g. a run that failed before
@@ -223,7 +224,31 @@ def _diff(a: Any, b: Any, path: str = "") -> list[str]:
     return [] if a == b else [f"{path}: existing {a!r} vs requested {b!r}"]
 
 
+def _comparable(identity: dict[str, Any], found: dict[str, Any]) -> dict[str, Any]:
+    """The requested identity as a manifest written before robot blocks recorded the pair set
+    would hold it: ``robot.allowed_pairs`` / ``robot.pair_set_sha256`` are dropped when the
+    stored block lacks them (its pairs, if any, are compared through ``config.allowed_pairs``),
+    so such a dataset resumes under the toolkit that records them."""
+    want = json.loads(json.dumps(identity))
+    robot = found.get("robot")
+    if isinstance(robot, dict) and isinstance(want.get("robot"), dict):
+        for k in ("allowed_pairs", "pair_set_sha256"):
+            if k not in robot:
+                want["robot"].pop(k, None)
+    return want
+
+
 def read_manifest(path: str | Path) -> dict[str, Any]:
+    """The parsed ``manifest.json`` of a dataset directory (schema checked).
+
+    The robot block always carries the pair set when the manifest records one anywhere:
+    manifests written before ``robot.allowed_pairs`` / ``robot.pair_set_sha256`` existed get
+    them from ``config.allowed_pairs`` (in the returned dict only; the file is not modified).
+    """
+    return with_pair_set(_read_manifest(path))
+
+
+def _read_manifest(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     mp = p / MANIFEST
     if p.is_file():
@@ -320,7 +345,8 @@ def load_dataset(
         path: dataset directory (contains ``manifest.json``).
         verify: check every shard's SHA-256 against the manifest (reads the files once).
         robot: a :class:`~boundary_learn.robot.RobotModel`; if given, the dataset must have been
-            made for it (same URDF hash and joint order), else :class:`RobotMismatchError`.
+            made for it (same URDF hash and joint order; for self-collision data also the same
+            checked link pairs), else :class:`RobotMismatchError`.
         allow_incomplete: open a dataset whose generation has not finished.
 
     Returns:
@@ -334,7 +360,8 @@ def load_dataset(
             "re-run the command that made it to resume"
         )
     if robot is not None:
-        check_robot(m["robot"], robot.identity(), what=f"dataset {p}")
+        check_robot(m["robot"], robot.identity(), what=f"dataset {p}",
+                    other=f"robot {robot.name!r}", pairs=m.get("kind") != "jsdf")
     dtype = structured_dtype(m["fields"])
     shards: list[np.ndarray] = []
     for s in m["shards"]:
@@ -412,8 +439,22 @@ def verify_counts(ds: Dataset) -> None:
         )
 
 
-def check_robot(stored: dict[str, Any], current: dict[str, Any], *, what: str) -> None:
-    """Raise :class:`RobotMismatchError` unless URDF hash and joint order agree."""
+def check_robot(
+    stored: dict[str, Any], current: dict[str, Any], *, what: str, other: str | None = None,
+    pairs: bool = True,
+) -> None:
+    """Raise :class:`RobotMismatchError` unless URDF hash, joint order and — with ``pairs``,
+    when both identity blocks record one — the checked link-pair set agree.
+
+    Args:
+        stored: the robot block of the artefact checked (a manifest's or a model file's).
+        current: the block it must match (``RobotModel.identity()``, another artefact's).
+        what: the artefact, for the message (``"dataset DIR"``).
+        other: what ``current`` describes (default: ``robot NAME``).
+        pairs: compare pair sets (self-collision data and models; JSDF data does not depend on
+            them). Blocks without a pair set (older model files) skip that comparison.
+    """
+    other = other or f"robot {current.get('name')!r}"
     if stored.get("urdf_sha256") != current.get("urdf_sha256"):
         raise RobotMismatchError(
             f"{what} was made for robot {stored.get('name')!r} (URDF sha256 "
@@ -425,3 +466,7 @@ def check_robot(stored: dict[str, Any], current: dict[str, Any], *, what: str) -
             f"{what} has joint order {stored.get('joint_names')}, the robot has "
             f"{current.get('joint_names')}"
         )
+    if pairs:
+        msg = pair_set_mismatch(stored, current, what=what, other=other)
+        if msg is not None:
+            raise RobotMismatchError(msg)

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.dataset.identity import pair_set_mismatch
+from boundary_learn.dataset.identity import pair_set_mismatch, recorded_pairs
 from boundary_learn.errors import JointLimitError, RobotMismatchError
 from boundary_learn.export.modelfile import ModelFileError
 from boundary_learn.export.tanh_core import MLPWeights
@@ -85,6 +85,8 @@ class BoundaryModel:
         robot = meta["robot"]
         self.robot_name: str = robot["name"]
         self.urdf_sha256: str = robot["urdf_sha256"]
+        # checked link pairs the training data had (None: a file from before they were recorded)
+        self.allowed_pairs, self.pair_set_sha256 = recorded_pairs(robot)
         self.joint_names: list[str] = list(robot["joint_names"])
         self.lower = np.asarray(robot["lower"], dtype=np.float64)
         self.upper = np.asarray(robot["upper"], dtype=np.float64)

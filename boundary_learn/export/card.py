@@ -22,6 +22,9 @@ def model_card(path: str | Path, *, commands: list[str] | None = None,
     lines = [f"# `{p.name}` — {meta['kind'].upper()} ({meta.get('form', '')})", ""]
     lines += [f"- robot: `{meta['robot']['name']}`, URDF sha256 `{meta['robot']['urdf_sha256']}`",
               f"- joints: {', '.join(meta['robot']['joint_names'])}",
+              *([f"- checked link pairs: {len(meta['robot']['allowed_pairs'])} (pair-set sha256 "
+                 f"`{meta['robot'].get('pair_set_sha256', '')[:16]}…`)"]
+                if meta["robot"].get("allowed_pairs") is not None else []),
               f"- units: {json.dumps(meta.get('units', {}), ensure_ascii=False)}",
               f"- architecture: {json.dumps(meta.get('architecture', {}))}",
               f"- parameters: {sum(int(a.size) for a in arrays.values())}",

@@ -535,12 +535,25 @@ class RobotModel:
         m.disabled_pairs = {p.key: p.reason for p in pairs}
         return m
 
+    @property
+    def pair_set_sha256(self) -> str:
+        """SHA-256 of the checked link pairs (:attr:`allowed_pairs` as a sorted JSON list of
+        ``[a, b]``): the SRDF / computed-pairs part of the robot's identity, which
+        self-collision datasets and models are checked against
+        (:mod:`boundary_learn.dataset.identity`)."""
+        from boundary_learn.dataset.identity import pair_set_sha256
+
+        return pair_set_sha256(self.allowed_pairs)
+
     def identity(self) -> dict[str, Any]:
-        """What every dataset manifest and model file records about the robot."""
+        """What every dataset manifest and model file records about the robot (``allowed_pairs``
+        and ``pair_set_sha256``: the checked link pairs, see :attr:`pair_set_sha256`)."""
         return {
             "name": self.name,
             "urdf_sha256": self.urdf_sha256,
             "srdf_sha256": self.srdf_sha256,
+            "allowed_pairs": [list(p) for p in self.allowed_pairs],
+            "pair_set_sha256": self.pair_set_sha256,
             "joint_names": list(self.joint_names),
             "lower": self.lower.tolist(),
             "upper": self.upper.tolist(),
