@@ -103,6 +103,9 @@ class RobotModel:
         urdf_sha256 / srdf_sha256: identity of the robot description files.
         joint_names: actuated joints, in q order.
         lower, upper: (n,) position limits (rad or m); effort (N·m or N), velocity (rad/s or m/s).
+            A ``continuous`` joint (no position limit; any URDF ``<limit lower/upper>`` on it is
+            ignored) gets [−π, π]: the range every sampler draws it from and the learned
+            models cover (FK is 2π-periodic in it, so that is every pose).
         tree: the torch-free :class:`KinematicTree`.
         geometry: collision link name → :class:`LinkGeometry`, in tree order.
         disabled_pairs: SRDF ``disable_collisions`` entries (sorted pair → reason), plus the
