@@ -75,47 +75,48 @@ def arm_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         d / "open1.stl")
     trimesh.Trimesh(box.vertices, _box_faces(box, ((2, 1), (0, 1))), process=False).export(
         d / "open2.stl")
-    (d / "arm.urdf").write_text(ARM.format(
+    (d / "synth.urdf").write_text(ARM.format(
         inertial=_inertial(), L=L, l1=_mesh_link("l1", "l1.dae"),
         l2=_mesh_link("l2", "open1.stl"), l3=_mesh_link("l3", "open2.stl")))
     return d
 
 
 @pytest.fixture(scope="module")
-def arm(arm_dir: Path) -> RobotModel:
-    return RobotModel.from_urdf(arm_dir / "arm.urdf", end_effector="tool")
+def synth(arm_dir: Path) -> RobotModel:
+    """The synthetic arm (module-scoped; conftest's `arm` is the bundled arms)."""
+    return RobotModel.from_urdf(arm_dir / "synth.urdf", end_effector="tool")
 
 
 # ---------------------------------------------------------------- (a) continuous joint
-def test_continuous_joint_range_and_fk(arm):
+def test_continuous_joint_range_and_fk(synth):
     torch = pytest.importorskip("torch")
-    assert arm.joint_names == ("j1", "j2", "j3")
+    assert synth.joint_names == ("j1", "j2", "j3")
     # continuous: sampled on [-pi, pi] (finite), revolute: the URDF limits
-    np.testing.assert_allclose(arm.lower, [-np.pi, -2.0, -2.0])
-    np.testing.assert_allclose(arm.upper, [np.pi, 2.0, 2.0])
-    q = arm.sample_uniform(np.random.default_rng(0), 200, margin=0.2)
+    np.testing.assert_allclose(synth.lower, [-np.pi, -2.0, -2.0])
+    np.testing.assert_allclose(synth.upper, [np.pi, 2.0, 2.0])
+    q = synth.sample_uniform(np.random.default_rng(0), 200, margin=0.2)
     assert np.isfinite(q).all() and q[:, 0].min() < -np.pi and q[:, 0].max() > np.pi
-    ours = arm.fk(q)
+    ours = synth.fk(q)
     # (pytorch-kinematics parses the URDF origins in float32: 1e-6 as for the Panda)
-    assert float(np.abs(ours - arm.fk_torch(torch.tensor(q)).numpy()).max()) < 1e-6
+    assert float(np.abs(ours - synth.fk_torch(torch.tensor(q)).numpy()).max()) < 1e-6
     # the continuous joint is periodic: q1 and q1 + 2 pi give the same poses
     q2 = q.copy()
     q2[:, 0] += 2 * np.pi
-    np.testing.assert_allclose(arm.fk(q2), ours, atol=1e-12)
+    np.testing.assert_allclose(synth.fk(q2), ours, atol=1e-12)
 
 
-def test_continuous_joint_pinocchio(arm):
+def test_continuous_joint_pinocchio(synth):
     pytest.importorskip("pinocchio")
     from boundary_learn.control.state import PinocchioDynamics
     from boundary_learn.robot.pinocchio_model import build_pinocchio, pinocchio_collided
     from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
-    pr = build_pinocchio(arm)
+    pr = build_pinocchio(synth)
     cfg = pr.config
     assert (pr.model.nq, pr.model.nv) == (4, 3) and (cfg.nq, cfg.nv) == (4, 3)
     assert cfg.continuous.tolist() == [True, False, False] and not cfg.identity
     rng = np.random.default_rng(1)
-    q = arm.sample_uniform(rng, 50, margin=0.5)
+    q = synth.sample_uniform(rng, 50, margin=0.5)
     qp = cfg.to_pinocchio(q)
     np.testing.assert_allclose(qp[:, 0] ** 2 + qp[:, 1] ** 2, 1.0)
     back = cfg.from_pinocchio(qp)
@@ -123,19 +124,19 @@ def test_continuous_joint_pinocchio(arm):
     np.testing.assert_allclose(np.exp(1j * back[:, 0]), np.exp(1j * q[:, 0]))
     assert np.all(np.abs(back[:, 0]) <= np.pi)
     # collision labels with the cos/sin configuration agree with FCL on the meshes
-    lab = SelfCollisionLabeler(arm, "mesh")
+    lab = SelfCollisionLabeler(synth, "mesh")
     hits = lab.collided(q)
     assert 0 < hits.sum() < len(q)
     np.testing.assert_array_equal(pinocchio_collided(pr, q), hits)
 
-    dyn = PinocchioDynamics.from_robot(arm)
-    np.testing.assert_allclose(dyn.lower, arm.lower)
-    np.testing.assert_allclose(dyn.upper, arm.upper)
+    dyn = PinocchioDynamics.from_robot(synth)
+    np.testing.assert_allclose(dyn.lower, synth.lower)
+    np.testing.assert_allclose(dyn.upper, synth.upper)
     for qk in q[:5]:
         dq = rng.normal(size=3)
         st = dyn.compute(qk, dq)
         assert st.q.shape == (3,) and st.H.shape == (3, 3)
-        np.testing.assert_allclose(st.x, arm.fk(qk, ["tool"])[0][:3, 3], atol=1e-12)
+        np.testing.assert_allclose(st.x, synth.fk(qk, ["tool"])[0][:3, 3], atol=1e-12)
         eps = 1e-6
         jfd = np.stack([(dyn.compute(qk + eps * e, dq).x - dyn.compute(qk - eps * e, dq).x)
                         / (2 * eps) for e in np.eye(3)], axis=1)
@@ -146,21 +147,21 @@ def test_continuous_joint_pinocchio(arm):
         np.testing.assert_allclose(dyn.frame_jacobian(qk)[:3], st.J, atol=1e-12)
 
 
-def test_continuous_joint_mujoco(arm, tmp_path, monkeypatch):
+def test_continuous_joint_mujoco(synth, tmp_path, monkeypatch):
     mujoco = pytest.importorskip("mujoco")
     pytest.importorskip("pinocchio")
     from boundary_learn.control.state import PinocchioDynamics
     from boundary_learn.simulation.plant import MuJoCoPlant
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
-    plant = MuJoCoPlant(arm)
+    plant = MuJoCoPlant(synth)
     m = plant.model
     assert [bool(m.jnt_limited[i]) for i in range(m.njnt)] == [False, True, True]
-    dyn = PinocchioDynamics.from_robot(arm)
+    dyn = PinocchioDynamics.from_robot(synth)
     body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "l3")
     for q in ([4.0, 0.3, -0.5], [-5.0, -1.0, 1.2]):  # beyond +/- pi: the hinge has no range
         plant.reset(np.array(q))
-        np.testing.assert_allclose(plant.data.xpos[body], arm.fk(np.array(q), ["l3"])[0][:3, 3],
+        np.testing.assert_allclose(plant.data.xpos[body], synth.fk(np.array(q), ["l3"])[0][:3, 3],
                                    atol=1e-12)
         np.testing.assert_allclose(plant.mass_matrix(), dyn.compute(q, np.zeros(3)).H,
                                    rtol=1e-6, atol=1e-9)
@@ -171,35 +172,35 @@ def test_continuous_joint_mujoco(arm, tmp_path, monkeypatch):
 
 
 # ---------------------------------------------------------------- (b) non-watertight meshes
-def test_open_mesh_repaired_on_load(arm):
+def test_open_mesh_repaired_on_load(synth):
     from boundary_learn.geometry import MeshSDF, signed_distance_problem
 
-    l2 = arm.geometry["l2"].pieces[0]  # top face missing in the file: a quad hole, filled
+    l2 = synth.geometry["l2"].pieces[0]  # top face missing in the file: a quad hole, filled
     assert l2.is_watertight and len(l2.faces) == 12
     assert signed_distance_problem(l2.vertices, l2.faces) is None
     sdf = MeshSDF.from_trimesh(l2)
     np.testing.assert_allclose(sdf(np.array([0.0, 0.0, L / 2])), -W / 2, atol=1e-12)
     np.testing.assert_allclose(sdf(np.array([0.0, 0.0, L])), 0.02, atol=1e-12)
-    l3 = arm.geometry["l3"].pieces[0]  # two faces missing: one 6-edge hole, stays open
+    l3 = synth.geometry["l3"].pieces[0]  # two faces missing: one 6-edge hole, stays open
     assert not l3.is_watertight
     assert "belong to only one face" in signed_distance_problem(l3.vertices, l3.faces)
 
 
-def test_unrepairable_mesh_uses_convex_hull_with_one_warning(arm, arm_dir, tmp_path,
+def test_unrepairable_mesh_uses_convex_hull_with_one_warning(synth, arm_dir, tmp_path,
                                                              monkeypatch):
     import boundary_learn.sampling.jsdf as jsdf
     from boundary_learn.dataset.store import load_dataset
     from boundary_learn.geometry import MeshSDF
 
     monkeypatch.setattr(jsdf, "_WARNED", set())
-    notes = jsdf.jsdf_geometry_notes(arm)
+    notes = jsdf.jsdf_geometry_notes(synth)
     assert len(notes) == 1 and "link l3" in notes[0] and str(arm_dir / "open2.stl") in notes[0]
     assert "convex hull" in notes[0]
     cfg = jsdf.JsdfSamplerConfig(configs=6, points_per_config=300, configs_per_shard=3, seed=2)
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
-        jsdf.sample_jsdf(arm, cfg, tmp_path / "ds")
-        jsdf.body_geometry(arm)  # again in the same process: no second warning
+        jsdf.sample_jsdf(synth, cfg, tmp_path / "ds")
+        jsdf.body_geometry(synth)  # again in the same process: no second warning
     lines = [str(w.message) for w in rec if "convex hull" in str(w.message)]
     assert lines == notes
     ds = load_dataset(tmp_path / "ds")
@@ -207,7 +208,7 @@ def test_unrepairable_mesh_uses_convex_hull_with_one_warning(arm, arm_dir, tmp_p
     # l3's distances are those of its hull (the closed box) in the l3 frame
     i = ds.link_names.index("l3")
     q, p, d = np.asarray(ds.q), np.asarray(ds.points), np.asarray(ds.distances)[:, i]
-    t = arm.fk(q, ["l3"])[:, 0]
+    t = synth.fk(q, ["l3"])[:, 0]
     local = np.einsum("bji,bj->bi", t[:, :3, :3], p - t[:, :3, 3])
     box = trimesh.creation.box(extents=[W, W, L - 0.04])
     box.apply_translation([0.0, 0.0, L / 2])
@@ -216,20 +217,20 @@ def test_unrepairable_mesh_uses_convex_hull_with_one_warning(arm, arm_dir, tmp_p
     assert (d < 0).sum() > 50
 
 
-def test_unsigned_option(arm, tmp_path, monkeypatch):
+def test_unsigned_option(synth, tmp_path, monkeypatch):
     import boundary_learn.sampling.jsdf as jsdf
     from boundary_learn.dataset.store import load_dataset
     from boundary_learn.geometry import MeshSDF
 
     monkeypatch.setattr(jsdf, "_WARNED", set())
-    assert jsdf.jsdf_geometry_notes(arm, signed=False) == []
+    assert jsdf.jsdf_geometry_notes(synth, signed=False) == []
     cfg = jsdf.JsdfSamplerConfig(configs=4, points_per_config=300, configs_per_shard=2, seed=4,
                                  unsigned=True)
     assert cfg.to_dict()["unsigned"] is True
     assert "unsigned" not in jsdf.JsdfSamplerConfig().to_dict()  # old manifests stay valid
     with warnings.catch_warnings(record=True) as rec:
         warnings.simplefilter("always")
-        jsdf.sample_jsdf(arm, cfg, tmp_path / "u")
+        jsdf.sample_jsdf(synth, cfg, tmp_path / "u")
     assert not [w for w in rec if "convex hull" in str(w.message)]
     ds = load_dataset(tmp_path / "u")
     assert ds.manifest["config"]["sampler"]["unsigned"] is True
@@ -239,32 +240,32 @@ def test_unsigned_option(arm, tmp_path, monkeypatch):
     # l3: |d| to the open mesh itself (no hull)
     i = ds.link_names.index("l3")
     q, p = np.asarray(ds.q), np.asarray(ds.points)
-    t = arm.fk(q, ["l3"])[:, 0]
+    t = synth.fk(q, ["l3"])[:, 0]
     local = np.einsum("bji,bj->bi", t[:, :3, :3], p - t[:, :3, 3])
     np.testing.assert_allclose(
-        d[:, i], MeshSDF.from_trimesh(arm.geometry["l3"].pieces[0], signed=False)(local),
+        d[:, i], MeshSDF.from_trimesh(synth.geometry["l3"].pieces[0], signed=False)(local),
         atol=1e-12)
 
 
 # ---------------------------------------------------------------- (c) fixed, touching link
-def test_fixed_touching_link_disabled(arm):
+def test_fixed_touching_link_disabled(synth):
     from boundary_learn.robot.pairs import always_colliding_pairs
     from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
-    assert arm.rigid_body_of("tool") == "l3"
-    why = arm.auto_disabled_pairs[("l3", "tool")]
-    assert "rigidly attached to l3" in why and arm.disabled_pairs[("l3", "tool")] == "Always"
-    assert ("l3", "tool") not in arm.allowed_pairs
-    raw = RobotModel(dataclasses.replace(arm.spec, auto_disable=False))
-    q = arm.sample_uniform(np.random.default_rng(3), 300)
+    assert synth.rigid_body_of("tool") == "l3"
+    why = synth.auto_disabled_pairs[("l3", "tool")]
+    assert "rigidly attached to l3" in why and synth.disabled_pairs[("l3", "tool")] == "Always"
+    assert ("l3", "tool") not in synth.allowed_pairs
+    raw = RobotModel(dataclasses.replace(synth.spec, auto_disable=False))
+    q = synth.sample_uniform(np.random.default_rng(3), 300)
     assert SelfCollisionLabeler(raw, "mesh").collided(q).all()  # the pair alone: 100 %
-    frac = SelfCollisionLabeler(arm, "mesh").collided(q).mean()
+    frac = SelfCollisionLabeler(synth, "mesh").collided(q).mean()
     assert 0.0 < frac < 0.5
-    assert always_colliding_pairs(arm) == {}
+    assert always_colliding_pairs(synth) == {}
 
 
 # ---------------------------------------------------------------- mesh cache for MuJoCo
-def test_mujoco_mesh_conversion_is_cached(arm, arm_dir, tmp_path, monkeypatch):
+def test_mujoco_mesh_conversion_is_cached(synth, arm_dir, tmp_path, monkeypatch):
     pytest.importorskip("mujoco")
     import boundary_learn.simulation.mjcf as mjcf
     from boundary_learn.robot.assets import sha256_file
@@ -280,16 +281,16 @@ def test_mujoco_mesh_conversion_is_cached(arm, arm_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(mjcf, "_convert_mesh", spy)
     folder = tmp_path / "cache" / "boundary_learn" / "meshes"
     assert mjcf.mesh_cache_dir() == folder
-    xml1 = mjcf.build_mjcf(arm)
+    xml1 = mjcf.build_mjcf(synth)
     assert calls == [arm_dir / "l1.dae"]  # the .stl meshes are used as they are
     cached = folder / f"{sha256_file(arm_dir / 'l1.dae')}-v1.stl"
     assert cached.is_file() and str(cached) in xml1
     stamp = cached.stat().st_mtime_ns
-    xml2 = mjcf.build_mjcf(arm)
+    xml2 = mjcf.build_mjcf(synth)
     assert calls == [arm_dir / "l1.dae"] and xml2 == xml1  # second build: no conversion
     assert cached.stat().st_mtime_ns == stamp
     conv = trimesh.load(cached, force="mesh")
-    np.testing.assert_allclose(conv.bounds, arm.geometry["l1"].mesh.bounds, atol=1e-6)
+    np.testing.assert_allclose(conv.bounds, synth.geometry["l1"].mesh.bounds, atol=1e-6)
 
 
 def test_mesh_cache_folder_not_writable(arm_dir, tmp_path):

@@ -125,3 +125,22 @@ def test_srdf_not_xml(tmp_path):
     bad.write_text("<robot")
     with pytest.raises(SrdfError, match="not valid XML"):
         read_srdf(bad)
+
+
+def test_bundled_arms_have_no_continuous_joints_or_open_meshes(arm):
+    """The intake steps for other arms leave the bundled ones as they were: Pinocchio's
+    configuration is q itself, every mesh is closed (nothing repaired or replaced by a hull)
+    and the pairs disabled on load are only the documented ones."""
+    pytest.importorskip("pinocchio")
+    from boundary_learn.robot.pinocchio_model import build_pinocchio
+    from boundary_learn.sampling.jsdf import jsdf_geometry_notes
+
+    prof, robot = arm
+    pr = build_pinocchio(robot)
+    assert pr.config.identity and pr.model.nq == pr.model.nv == robot.n_joints
+    q = robot.sample_uniform(np.random.default_rng(0), 5)
+    np.testing.assert_array_equal(pr.config.to_pinocchio(q), q)
+    assert jsdf_geometry_notes(robot) == []
+    assert all(p.is_watertight for g in robot.geometry.values() for p in g.pieces)
+    expected = {"panda": set(), "ur5": {("ee_link", "wrist_3_link"), ("ee_link", "wrist_2_link")}}
+    assert set(robot.auto_disabled_pairs) == expected[prof.name]
