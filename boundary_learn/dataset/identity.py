@@ -12,6 +12,9 @@ dataset manifests and model files) therefore records
 Older artefacts lack both. A self-collision manifest still records the pairs in
 ``config.allowed_pairs`` (:func:`with_pair_set` fills the identity block from them when it is
 read); an older model file records none, and then the check is skipped.
+
+JSDF data (point–link distances) does not depend on the pair set: a ``jsdf`` manifest's robot
+block leaves it out (:func:`identity_for_kind`) and JSDF models are not checked against it.
 """
 
 from __future__ import annotations
@@ -24,13 +27,29 @@ from typing import Any
 from boundary_learn.errors import RobotMismatchError
 
 __all__ = [
+    "PAIR_FREE_KINDS",
     "check_pair_set",
+    "identity_for_kind",
     "normalise_pairs",
     "pair_set_mismatch",
     "pair_set_sha256",
     "recorded_pairs",
     "with_pair_set",
 ]
+
+
+#: Dataset / model kinds whose content does not depend on the checked link pairs.
+PAIR_FREE_KINDS = ("jsdf",)
+
+_PAIR_KEYS = ("allowed_pairs", "pair_set_sha256")
+
+
+def identity_for_kind(robot: dict[str, Any], kind: str) -> dict[str, Any]:
+    """The robot block an artefact of ``kind`` records: without the pair set for the
+    :data:`PAIR_FREE_KINDS` (a new dict then), else ``robot`` itself."""
+    if kind in PAIR_FREE_KINDS and any(k in robot for k in _PAIR_KEYS):
+        return {k: v for k, v in robot.items() if k not in _PAIR_KEYS}
+    return robot
 
 
 def normalise_pairs(pairs: Iterable[Iterable[str]]) -> list[tuple[str, str]]:

@@ -27,7 +27,12 @@ from typing import Any
 import numpy as np
 
 from boundary_learn._version import __version__
-from boundary_learn.dataset.identity import pair_set_mismatch, with_pair_set
+from boundary_learn.dataset.identity import (
+    PAIR_FREE_KINDS,
+    identity_for_kind,
+    pair_set_mismatch,
+    with_pair_set,
+)
 from boundary_learn.errors import (
     DatasetConfigMismatchError,
     DatasetCorruptedError,
@@ -84,7 +89,8 @@ class DatasetWriter:
     Args:
         out: dataset directory.
         kind: dataset kind (``"self_collision"``, ``"jsdf"``).
-        robot: robot identity (``RobotModel.identity()``).
+        robot: robot identity (``RobotModel.identity()``; the pair set is left out for kinds
+            that do not depend on it, :data:`~boundary_learn.dataset.identity.PAIR_FREE_KINDS`).
         config: generator configuration (everything that determines the content, seed included).
         fields: field layout ``[{name, dtype, shape, unit}]`` of every row.
         n_shards: number of shards the complete dataset has.
@@ -100,6 +106,7 @@ class DatasetWriter:
 
     def __post_init__(self) -> None:
         self.out = Path(self.out)
+        self.robot = identity_for_kind(self.robot, self.kind)  # jsdf: no pair set
         self.dtype = structured_dtype(self.fields)
         identity = {
             "kind": self.kind,
@@ -361,7 +368,7 @@ def load_dataset(
         )
     if robot is not None:
         check_robot(m["robot"], robot.identity(), what=f"dataset {p}",
-                    other=f"robot {robot.name!r}", pairs=m.get("kind") != "jsdf")
+                    other=f"robot {robot.name!r}", pairs=m.get("kind") not in PAIR_FREE_KINDS)
     dtype = structured_dtype(m["fields"])
     shards: list[np.ndarray] = []
     for s in m["shards"]:

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.dataset.identity import pair_set_mismatch, recorded_pairs
+from boundary_learn.dataset.identity import PAIR_FREE_KINDS, pair_set_mismatch, recorded_pairs
 from boundary_learn.errors import JointLimitError, RobotMismatchError
 from boundary_learn.export.modelfile import ModelFileError
 from boundary_learn.export.tanh_core import MLPWeights
@@ -191,7 +191,7 @@ class BoundaryModel:
                 f"model joint order {self.joint_names} differs from the requested {list(names)}"
             )
         pairs = getattr(robot, "allowed_pairs", None)
-        if self.kind != "jsdf" and pairs is not None:
+        if self.kind not in PAIR_FREE_KINDS and pairs is not None:
             msg = pair_set_mismatch(self.meta["robot"], {"allowed_pairs": list(pairs)},
                                     what=f"model {self.path or ''}".rstrip(),
                                     other=f"robot {robot.name!r}")

@@ -211,7 +211,8 @@ def evaluate(
         raise ConfigError(f"--near-band must be a finite distance > 0 m, got {near_band}")
     m = load_model(model)
     ds = load_dataset(data)
-    check_robot(ds.manifest["robot"], m.meta["robot"], what=f"dataset {data}")
+    check_robot(ds.manifest["robot"], m.meta["robot"], what=f"dataset {data}",
+                other=f"model {model}", pairs=m.kind != "jsdf")
     if robot_options_given(robot, profile, urdf) or srdf is not None:
         robot_for_artifact(m.meta["robot"], robot, profile, urdf, srdf, what=f"model {model}",
                            dataset_dir=data, check=m.check_robot)
