@@ -75,6 +75,11 @@ class SphereJSDF:
             fr = pin.Frame(f"jsdf_{name}", f.parentJoint, placement, pin.FrameType.OP_FRAME)
             self.fids.append(self.model.addFrame(fr, False))
         self.data = self.model.createData()
+        self._cfg: Any = None  # continuous joints: q (nv) -> Pinocchio's (cos, sin) (nq)
+        if self.model.nq != self.model.nv:
+            from boundary_learn.robot.pinocchio_model import ConfigurationMap
+
+            self._cfg = ConfigurationMap(self.model)
         self.joint_names = tuple(self.model.names[i] for i in range(1, self.model.njoints))
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         # support mask: joint column k moves frame l iff joint k is an ancestor of its parent joint
@@ -122,14 +127,17 @@ class SphereJSDF:
     def centres(self, q: np.ndarray) -> np.ndarray:
         """(L, 3) sphere centres pᵢ(q) (m)."""
         pin = self._pin
-        pin.framesForwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        q = np.asarray(q, dtype=float)
+        pin.framesForwardKinematics(self.model, self.data,
+                                    q if self._cfg is None else self._cfg.to_pinocchio(q))
         return np.array([self.data.oMf[f].translation for f in self.fids])
 
     def _jacobians(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Centres p (L, 3), their Jacobians Jv (L, 3, n) and the joint axes w (L, 3, n) that
         move them, from the world-frame joint Jacobians (call after forward kinematics)."""
         pin, m, d = self._pin, self.model, self.data
-        pin.computeJointJacobians(m, d, q)  # world-frame spatial Jacobian [v_O; ω] of all joints
+        pin.computeJointJacobians(m, d, q if self._cfg is None else self._cfg.to_pinocchio(q))
+        # ^ world-frame spatial Jacobian [v_O; ω] of all joints
         pin.updateFramePlacements(m, d)
         p = np.array([d.oMf[f].translation for f in self.fids])  # (L, 3)
         js = d.J
@@ -177,7 +185,8 @@ class SphereJSDF:
         xa = np.asarray(x, dtype=np.float64)
         single = xa.ndim == 1
         X = xa.reshape(-1, 3)
-        pin.forwardKinematics(m, d, q, dq, np.zeros(m.nv))
+        pin.forwardKinematics(m, d, q if self._cfg is None else self._cfg.to_pinocchio(q), dq,
+                              np.zeros(m.nv))
         p, jv, _ = self._jacobians(q)
         acc = np.array([pin.getFrameClassicalAcceleration(m, d, f, self._lwa).linear
                         for f in self.fids])  # (L, 3) p̈ at q̈ = 0
