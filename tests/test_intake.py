@@ -145,6 +145,18 @@ def test_continuous_joint_pinocchio(synth):
         np.testing.assert_allclose(st.H @ ddq, st.G - st.nle, atol=1e-9)
         np.testing.assert_allclose(dyn.frame_position(qk), st.x, atol=1e-12)
         np.testing.assert_allclose(dyn.frame_jacobian(qk)[:3], st.J, atol=1e-12)
+    # the analytic sphere JSDF on the same model: gradient = finite differences in q (angles)
+    from boundary_learn.control import SphereJSDF
+
+    sph = SphereJSDF(dyn.model, ["l1", "l2", "l3"], radii=0.05)
+    x, qk = np.array([0.3, 0.1, 0.5]), np.array([3.5, 0.4, -0.6])
+    val, grad, _ = sph.evaluate(qk, x)
+    np.testing.assert_allclose(val[2], np.linalg.norm(synth.fk(qk, ["l3"])[0][:3, 3] - x) - 0.05,
+                               atol=1e-12)
+    gfd = np.stack([(sph.evaluate(qk + 1e-6 * e, x)[0] - sph.evaluate(qk - 1e-6 * e, x)[0])
+                    / 2e-6 for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(grad, gfd, atol=1e-8)
+    np.testing.assert_allclose(sph.centres(qk)[2], synth.fk(qk, ["l3"])[0][:3, 3], atol=1e-12)
 
 
 def test_continuous_joint_mujoco(synth, tmp_path, monkeypatch):
