@@ -39,6 +39,8 @@ def test_uniform_dataset_api(panda, tmp_path):
     assert ((ds.min_distance < 0) == ds.collided).mean() > 0.999
     m = ds.manifest
     assert m["robot"]["urdf_sha256"] == panda.urdf_sha256
+    assert m["robot"]["pair_set_sha256"] == panda.pair_set_sha256  # the checked link pairs
+    assert m["robot"]["allowed_pairs"] == m["config"]["allowed_pairs"]
     assert m["config"]["sampler"]["seed"] == 3 and m["complete"]
     assert m["counts"]["collided"] == int(ds.collided.sum())
     assert all(len(sh["sha256"]) == 64 for sh in m["shards"])

@@ -221,3 +221,13 @@ def test_resume_of_an_older_manifest_and_jsdf_blocks(panda, tmp_path) -> None:
     stored = json.loads((tmp_path / "j" / "manifest.json").read_text())["robot"]
     assert "pair_set_sha256" not in stored and "allowed_pairs" not in stored
     assert j.manifest["robot"]["urdf_sha256"] == panda.urdf_sha256
+
+
+def test_jsdf_model_files_leave_the_pair_set_out(panda, tmp_path) -> None:
+    from boundary_learn.export.modelfile import read_model_file
+
+    p = write_model_file(tmp_path / "j.npz", {"W0": np.zeros((1, 3))},
+                         {"kind": "jsdf", "robot": panda.identity()})
+    assert "pair_set_sha256" not in read_model_file(p)[0]["robot"]
+    s = _model_file(tmp_path / "s.npz", panda)
+    assert read_model_file(s)[0]["robot"]["pair_set_sha256"] == panda.pair_set_sha256

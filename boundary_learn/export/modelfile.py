@@ -2,11 +2,13 @@
 
 Layout: every array under its own name, plus ``__meta__`` — the UTF-8 JSON metadata as a uint8
 array. The metadata records the format version, the model kind, the architecture, the robot
-identity (name, URDF sha256, joint names and limits), units, training config and data manifest
-hash, metrics and the toolkit version, and the SHA-256 of every array (``array_sha256``) and of
-the metadata itself without that field (``meta_sha256``). :func:`read_model_file` recomputes all
-of them and refuses a file whose content does not match — a truncated, corrupted or edited file
-never loads silently. Files are written atomically (temporary file + rename).
+identity (name, URDF sha256, joint names and limits; for self-collision models the checked link
+pairs and their ``pair_set_sha256``, :mod:`boundary_learn.dataset.identity`), units, training
+config and data manifest hash, metrics and the toolkit version, and the SHA-256 of every array
+(``array_sha256``) and of the metadata itself without that field (``meta_sha256``).
+:func:`read_model_file` recomputes all of them and refuses a file whose content does not match —
+a truncated, corrupted or edited file never loads silently. Files are written atomically
+(temporary file + rename).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from boundary_learn._version import __version__
+from boundary_learn.dataset.identity import identity_for_kind
 from boundary_learn.errors import BoundaryLearnError, OutputExistsError
 
 FORMAT = "boundary_learn.model"
@@ -68,6 +71,8 @@ def write_model_file(
     if _META in arrays:
         raise ValueError(f"array name {_META!r} is reserved")
     meta = json.loads(json.dumps(meta))  # plain JSON types only
+    if isinstance(meta.get("robot"), dict):  # JSDF models do not depend on the pair set
+        meta["robot"] = identity_for_kind(meta["robot"], str(meta.get("kind", "")))
     meta.update(
         format=FORMAT,
         format_version=FORMAT_VERSION,
