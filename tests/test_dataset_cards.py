@@ -18,7 +18,7 @@ import pytest
 CARDS = Path(__file__).resolve().parent.parent / "datasets"
 
 
-def _regenerate(card: str, panda) -> tuple[dict, dict[str, np.ndarray]]:
+def _regenerate(card: str, robot) -> tuple[dict, dict[str, np.ndarray]]:
     m = json.loads((CARDS / card / "manifest.json").read_text())
     sampler = m["config"]["sampler"]
     if m["kind"] == "self_collision":
@@ -33,21 +33,28 @@ def _regenerate(card: str, panda) -> tuple[dict, dict[str, np.ndarray]]:
         kw["perturb_sigma_rad"] = tuple(kw["perturb_sigma_rad"])
         kw["shard_size"] = 1000 if kw["strategy"] == "uniform" else kw["shard_size"]
         cfg = SelfCollisionSamplerConfig(**kw)
-        return m, generate_shard(_init_context(panda.spec, cfg), 0)
+        return m, generate_shard(_init_context(robot.spec, cfg), 0)
     from boundary_learn.sampling.jsdf import JsdfSamplerConfig, _init, generate_jsdf_shard
 
     kw = dict(sampler)
     kw["workspace_box_m"] = tuple(tuple(c) for c in kw["workspace_box_m"])
     cfg = JsdfSamplerConfig(**kw)
-    return m, generate_jsdf_shard(_init(panda.spec, cfg), 0)
+    return m, generate_jsdf_shard(_init(robot.spec, cfg), 0)
 
 
-@pytest.mark.parametrize("card", ["panda_sca_uniform_test", "panda_jsdf_test"])
-def test_card_regenerates_its_sample(card, panda):
+@pytest.mark.parametrize("card", ["panda_sca_uniform_test", "panda_jsdf_test",
+                                  "ur5_sca_uniform_test", "ur5_jsdf_test"])
+def test_card_regenerates_its_sample(card):
+    from boundary_learn.robot import RobotModel
+
     sample = np.load(CARDS / card / "sample.npy", allow_pickle=False)
-    m, cols = _regenerate(card, panda)
-    assert m["robot"]["urdf_sha256"] == panda.urdf_sha256
-    assert m["robot"]["joint_names"] == list(panda.joint_names)
+    name = json.loads((CARDS / card / "manifest.json").read_text())["robot"]["name"]
+    robot = RobotModel.from_preset(name)
+    m, cols = _regenerate(card, robot)
+    assert m["robot"]["urdf_sha256"] == robot.urdf_sha256
+    assert m["robot"]["joint_names"] == list(robot.joint_names)
+    if m["kind"] == "self_collision":
+        assert [tuple(p) for p in m["config"]["allowed_pairs"]] == robot.allowed_pairs
     n = len(sample)
     np.testing.assert_array_equal(cols["q"][:n], sample["q"])
     if m["kind"] == "self_collision":
