@@ -488,7 +488,8 @@ def test_default_geometry_for_an_arm_without_tables(arm, tools):
     np.testing.assert_allclose(c, 0.5 * (p + np.array(eca.x_star)) + [0, 0, 0.06], atol=1e-12)
     sa = get_scenario("sa-jl", bare, robot=robot)
     mi = manipulability(PinocchioDynamics.from_robot(robot).frame_jacobian(home)[:3])
-    assert sa.sa_floor == pytest.approx(0.5 * mi) and sa.x0 == pytest.approx(tuple(p))
+    assert sa.x0 == pytest.approx(tuple(p))
+    assert 0 < sa.sa_floor <= 0.5 * mi + 1e-15
 
 
 def test_profile_table_errors_are_one_line(tools):

@@ -251,8 +251,11 @@ def default_scenario_geometry(name: str, robot: RobotModel,
       over its base, where the position Jacobian loses rank).
 
     C4's floor (``sa-jl``, ``all``, ``perturb``) is half the manipulability √det(J Jᵀ) (m³, 3×n
-    position Jacobian) at home. The claims of the report are not guaranteed for this geometry:
-    write the profile's ``[scenarios.<name>]`` table for a checked setup.
+    position Jacobian) at home; where home is (nearly) singular — MI below a fifth of its median
+    m̃ over 256 seeded uniform configurations, e.g. an arm stretched straight up — it is m̃/2
+    and the run starts below the floor (C4 then drives MI up). The claims of the report are not
+    guaranteed for this geometry: write the profile's ``[scenarios.<name>]`` table for a
+    checked setup.
     """
     from boundary_learn.control import PinocchioDynamics, manipulability
 
@@ -281,7 +284,10 @@ def default_scenario_geometry(name: str, robot: RobotModel,
         out["obstacles"] = ((v3(centre), DEFAULT_SPHERE_RADIUS_M),)
     if SCENARIO_TYPES[name].constraints >= {"singularity"}:
         dyn = PinocchioDynamics.from_robot(robot, second_order=False)
-        out["sa_floor"] = 0.5 * float(manipulability(dyn.frame_jacobian(q)[:3]))
+        typical = np.median([manipulability(dyn.frame_jacobian(x)[:3])
+                             for x in robot.sample_uniform(np.random.default_rng(0), 256)])
+        mi_home = float(manipulability(dyn.frame_jacobian(q)[:3]))
+        out["sa_floor"] = 0.5 * (mi_home if mi_home >= 0.2 * typical else float(typical))
     return out
 
 
