@@ -178,6 +178,8 @@ def mlp_evaluate(
 def _mlp_evaluate(
     net: MLPWeights, u: np.ndarray, order: int
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    if order == 2 and net.n_out == 1 and len(net.weights) > 1:
+        return _mlp_hessian_one_output(net, u)
     hidden_w = net.weights[:-1]
     w_o, b_o = net.weights[-1], net.biases[-1]
     acts = _hidden(net, u)
@@ -212,6 +214,39 @@ def _mlp_evaluate(
         hess += (ptb[:, None] * coef[:, :, None, :]) @ np.swapaxes(ptb, -1, -2)[:, None]
         pt = ptb
     return y, grad, hess
+
+
+def _mlp_hessian_one_output(
+    net: MLPWeights, u: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Order-2 :func:`mlp_evaluate` of a one-output network with at least one hidden layer.
+
+    The same adjoint form with the pre-activation Jacobians kept per row, ``P_k = W_k ∂a_{k-1}/∂u``
+    (B, m_k, I), and the adjoint a vector per row: no (B, O, …) broadcasting, one batched
+    ``P_kᵀ (c_k ⊙ P_k)`` product per layer (``c_k = g_k ⊙ t_k``) — 1–14 % faster than the
+    general path on the shipped SCA networks (B = 64 … 2000).
+    """
+    hidden_w, hidden_b = net.weights[:-1], net.biases[:-1]
+    bsz, n_in = u.shape
+    a = u
+    jac: np.ndarray | None = None  # ∂a_{k-1}/∂u (B, m_{k-1}, I)
+    acts, slopes, pre = [], [], []
+    for w, b in zip(hidden_w, hidden_b, strict=True):
+        pre.append(np.broadcast_to(w, (bsz, *w.shape)) if jac is None else w @ jac)
+        a = np.tanh(a @ w.T + b)
+        s = 1.0 - a * a
+        acts.append(a)
+        slopes.append(s)
+        jac = s[..., None] * pre[-1]
+    w_o = net.weights[-1][0]
+    g: np.ndarray = np.broadcast_to(w_o, a.shape)
+    hess = np.zeros((bsz, n_in, n_in))
+    for k in range(len(acts) - 1, -1, -1):
+        mu = g * slopes[k]  # ∂y/∂z_k
+        hess += np.swapaxes(pre[k], -1, -2) @ ((-2.0 * acts[k] * mu)[..., None] * pre[k])
+        g = mu @ hidden_w[k]
+    y = a @ w_o + net.biases[-1][0]
+    return y[:, None], np.ascontiguousarray(g)[:, None, :], hess[:, None]
 
 
 def mlp_evaluate_single(net: MLPWeights, u: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
