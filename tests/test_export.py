@@ -16,8 +16,8 @@ from boundary_learn import load_model
 from boundary_learn.errors import RobotMismatchError
 from boundary_learn.export.evaluators import SCAModel, mlp_to_arrays
 from boundary_learn.export.jsdf import MonolithicJSDF, StructuredJSDF, structured_arrays
-from boundary_learn.export.mlp import MLPWeights, mlp_evaluate
 from boundary_learn.export.modelfile import ModelFileError, read_model_file, write_model_file
+from boundary_learn.export.tanh_core import MLPWeights, mlp_evaluate
 
 JSDF_LINKS = [f"panda_link{i}" for i in range(8)] + ["panda_hand"]
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from boundary_learn.export.jsdf import StructuredJSDF
-from boundary_learn.export.mlp import MLPWeights
+from boundary_learn.export.tanh_core import MLPWeights
 from boundary_learn.training.torch_fk import torch_forward
 
 
