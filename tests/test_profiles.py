@@ -209,7 +209,13 @@ def test_robot_init_ur5(tmp_path, ur5):
     assert p.urdf == "erd:robots/ur_description/urdf/ur5_robot.urdf" and p.srdf == "ur5.srdf"
     m = p.robot()
     assert m.urdf_sha256 == ur5.urdf_sha256 and m.joint_names == ur5.joint_names
-    np.testing.assert_allclose(p.home_q(m), 0.5 * (ur5.lower + ur5.upper), atol=1e-6)
+    from boundary_learn.robot.profile import choose_home
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    home = p.home_q(m)
+    np.testing.assert_allclose(home, choose_home(m)[0], atol=1e-6)
+    assert not SelfCollisionLabeler(m, "mesh").collided(home[None])[0]
+    assert "the most manipulable" in text
     lim = p.arm_limits(m)
     np.testing.assert_allclose(lim.velocity, ur5.velocity, rtol=1e-6)
     np.testing.assert_allclose(lim.torque, ur5.effort, rtol=1e-6)
@@ -264,3 +270,34 @@ def test_robot_init_bad_input(tmp_path):
     one_error_line(run("robot", "init", "--urdf", UR5_URDF, "--out", tmp_path / "a.toml",
                        "--srdf", tmp_path / "none.srdf"), "SRDF file not found")
     assert not (tmp_path / "a.toml").exists() and not (tmp_path / "a.srdf").exists()
+
+
+@pytest.mark.parametrize("name", ["panda", "ur5"])
+def test_choose_home_is_free_and_well_conditioned(name):
+    """The home `robot init` writes: collision-free (exact meshes), inside the limits, and among
+    the most manipulable poses (the middle of the joint range is often a stretched, singular
+    one: Kinova MI ≈ 1e-14 m³)."""
+    from boundary_learn.robot.profile import choose_home
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    m = RobotProfile.bundled(name).robot()
+    q, facts = choose_home(m, n_samples=512, seed=3)
+    assert np.all(q > m.lower) and np.all(q < m.upper)
+    assert not SelfCollisionLabeler(m, "mesh").collided(q[None])[0]
+    assert facts["self_distance_m"] > 0 and facts["ee_height_m"] >= 0.1
+
+    def mi(qq: np.ndarray) -> float:
+        ee = [m.tree.link_index(m.end_effector)]
+        J = np.empty((3, m.n_joints))
+        for j in range(m.n_joints):
+            d = np.zeros(m.n_joints)
+            d[j] = 1e-6
+            J[:, j] = (m.tree.forward((qq + d)[None], ee)[0, 0, :3, 3]
+                       - m.tree.forward((qq - d)[None], ee)[0, 0, :3, 3]) / 2e-6
+        return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+    assert abs(mi(q) - facts["mi_m3"]) < 1e-6
+    rng = np.random.default_rng(0)
+    others = [mi(qq) for qq in m.sample_uniform(rng, 100)]
+    assert facts["mi_m3"] >= np.percentile(others, 90)  # among the best-conditioned poses
+    np.testing.assert_array_equal(q, choose_home(m, n_samples=512, seed=3)[0])  # seeded

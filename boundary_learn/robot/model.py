@@ -466,7 +466,7 @@ class RobotModel:
         """
         import fcl
 
-        from boundary_learn.geometry.fcl_shapes import fcl_convex
+        from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
 
         cand = [p for p in self.all_pairs if p not in self.disabled_pairs]
         if not cand or self.n_joints == 0:
@@ -494,21 +494,60 @@ class RobotModel:
                         for oa in objs[p[0]] for ob in objs[p[1]])
                 dmin[p] = min(dmin[p], d)
                 dmax[p] = max(dmax[p], d)
-                if dmax[p] - dmin[p] >= tol_m or dmin[p] <= 0:
+                if dmax[p] - dmin[p] >= tol_m:
                     del dmin[p]
-        return {
-            p: (f"distance {100 * dmin[p]:.1f} cm in every one of {n_samples} random "
+        # a constant *negative* hull distance: the hulls overlap the same way in every
+        # configuration; a pair whose meshes never touch there is just as unable to collide
+        overlap = [p for p in dmin if dmin[p] <= 0]
+        if overlap:
+            bvh = {n: fcl_bvh(self.geometry[n].mesh) for p in overlap for n in p}
+            for p in overlap:
+                for k in range(n_samples):
+                    ta, tb = (poses[k, li[n]] for n in p)
+                    oa = fcl.CollisionObject(bvh[p[0]], fcl.Transform(ta[:3, :3], ta[:3, 3]))
+                    ob = fcl.CollisionObject(bvh[p[1]], fcl.Transform(tb[:3, :3], tb[:3, 3]))
+                    if fcl.collide(oa, ob, fcl.CollisionRequest(), fcl.CollisionResult()) > 0:
+                        del dmin[p]
+                        break
+        out = {
+            p: (f"convex hulls overlap by {-1000 * dmin[p]:.1f} mm in every one of "
+                f"{n_samples} random configurations while the meshes never touch: the links "
+                "cannot approach each other, and the hull distance (the signed-distance labels) "
+                "would be a negative constant; the SRDF does not list the pair")
+            for p in dmin if dmin[p] <= 0
+        }
+        return out | {
+            p: (f"distance {1000 * dmin[p]:.1f} mm in every one of {n_samples} random "
                 "configurations (the links cannot approach each other): never in collision, and "
                 "as the closest pair it would make every distance label a constant; the SRDF "
                 "does not list the pair")
-            for p in dmin
+            for p in dmin if dmin[p] > 0
         }
 
     def _default_end_effector(self) -> str:
-        # Deepest link whose pose depends on the last actuated joint.
+        # The deepest link moved by the last actuated joint, a frame without collision geometry
+        # first (a fixed tool/end-effector frame below the last link wins over the link itself:
+        # Kinova j2s6s200_end_effector, not j2s6s200_link_6); ties go to the first in tree order.
         last_q = len(self.joint_names) - 1
-        idx = [i for i in range(self.tree.n_links) if self.tree.q_index[i] == last_q]
-        return self.tree.link_names[idx[0]] if idx else self.tree.link_names[-1]
+        moved = np.zeros(self.tree.n_links, dtype=bool)
+        for i in range(self.tree.n_links):  # topological order: parents first
+            par = int(self.tree.parent[i])
+            moved[i] = self.tree.q_index[i] == last_q or (par >= 0 and bool(moved[par]))
+        idx = [i for i in range(self.tree.n_links) if moved[i]]
+        if not idx:
+            return self.tree.link_names[-1]
+
+        def depth(i: int) -> int:
+            d = 0
+            while self.tree.parent[i] >= 0:
+                i = int(self.tree.parent[i])
+                d += 1
+            return d
+
+        # prefer a pure frame (no collision geometry: a tool/TCP frame) over a body
+        frames = [i for i in idx if self.tree.link_names[i] not in self.geometry]
+        best = max(frames or idx, key=lambda i: (depth(i), -i))
+        return self.tree.link_names[best]
 
     # ------------------------------------------------------------------ properties
     @property

@@ -56,6 +56,7 @@ __all__ = [
     "SCENARIO_KEYS",
     "RobotProfile",
     "bundled_profiles",
+    "choose_home",
     "resolve_profile",
 ]
 
@@ -502,3 +503,70 @@ def resolve_profile(robot: str | None = None, *, profile: str | Path | None = No
 
 def _is_sequence(v: Any) -> bool:
     return isinstance(v, Sequence) and not isinstance(v, str)
+
+
+def choose_home(robot: RobotModel, *, n_samples: int = 2048, seed: int = 0,
+                joint_margin: float = 0.1, min_self_distance_m: float = 0.05,
+                min_height_m: float = 0.1) -> tuple[np.ndarray, dict[str, float]]:
+    """A home pose for an arm that has none: the most manipulable of ``n_samples`` seeded uniform
+    configurations that are collision-free with margin.
+
+    Candidates lie ``joint_margin``·range inside the joint limits (continuous joints: [−π, π]),
+    are free of self-collision (meshes, python-fcl) with a convex-hull self distance ≥
+    min(``min_self_distance_m``, the median distance of the collision-free candidates; no
+    distance condition when every hull distance is ≤ 0, e.g. hulls of neighbouring links that
+    always overlap), and put the end effector at least ``min_height_m`` above the base origin;
+    the 256 most manipulable are checked. The score is the position
+    manipulability MI = √det(J Jᵀ) (m³) of the end effector, J the 3×n position Jacobian by
+    central differences of the numpy FK (step 1e-6 rad). The middle of the joint range — the
+    default when no home is given — is often a singular, stretched pose (Kinova: MI ≈ 1e-14).
+
+    Returns (q (n,), facts: ``mi_m3``, ``self_distance_m``, ``ee_height_m``, ``candidates``).
+    Raises :class:`RobotModelError` when no sample qualifies.
+    """
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    rng = np.random.default_rng(seed)
+    lo = np.where(np.isfinite(robot.lower), robot.lower, -math.pi)
+    hi = np.where(np.isfinite(robot.upper), robot.upper, math.pi)
+    span = hi - lo
+    q = lo + joint_margin * span + rng.random((n_samples, robot.n_joints)) * (
+        (1 - 2 * joint_margin) * span)
+    ee = [robot.tree.link_index(robot.end_effector)]
+
+    def pos(qq: np.ndarray) -> np.ndarray:
+        return np.asarray(robot.tree.forward(qq, ee)[:, 0, :3, 3])
+
+    x = pos(q)
+    keep = x[:, 2] >= min_height_m
+    h = 1e-6
+    J = np.empty((n_samples, 3, robot.n_joints))
+    for j in range(robot.n_joints):
+        dq = np.zeros(robot.n_joints)
+        dq[j] = h
+        J[:, :, j] = (pos(q + dq) - pos(q - dq)) / (2 * h)
+    mi = np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, 1, 2)), 0.0))
+    order = [int(i) for i in np.argsort(-mi) if keep[i]]
+    if robot.allowed_pairs and order:
+        # exact distances of the candidates, most manipulable first; the margin is capped by
+        # the median distance of the collision-free ones (an arm whose neighbouring links are
+        # always a few mm apart cannot have 5 cm anywhere)
+        lab = SelfCollisionLabeler(robot, "convex")
+        top = order[:256]
+        hit = SelfCollisionLabeler(robot, "mesh").collided(q[top])
+        d = lab.min_distance(q[top])
+        free = d[(d > 0) & ~hit]
+        need = min(min_self_distance_m, float(np.median(free))) if free.size else -np.inf
+        for c, dd, bad in zip(top, d, hit, strict=True):
+            if not bad and dd >= need:
+                return q[c], {"mi_m3": float(mi[c]), "self_distance_m": float(dd),
+                              "ee_height_m": float(x[c, 2]), "candidates": float(n_samples)}
+    elif order:
+        i = order[0]
+        return q[i], {"mi_m3": float(mi[i]), "self_distance_m": math.inf,
+                      "ee_height_m": float(x[i, 2]), "candidates": float(n_samples)}
+    raise RobotModelError(
+        f"no collision-free home pose found among {n_samples} samples of {robot.name} (self "
+        f"distance >= {min_self_distance_m} m, end effector >= {min_height_m} m above the base); "
+        "set `home = [...]` in the profile"
+    )

@@ -296,8 +296,9 @@ def init(
     seed: Annotated[int, typer.Option(help="Random seed of the computed pairs.")] = 0,
     force: ForceOpt = False,
 ) -> None:
-    """Write a robot profile for a new arm: URDF limits, home = middle of the joint range, end
-    effector, JSDF bodies, model file names, the allowed pairs; prints the intake report."""
+    """Write a robot profile for a new arm: URDF limits, home (the most manipulable
+    collision-free sample), end effector, JSDF bodies, model file names, the allowed pairs;
+    prints the intake report."""
     from boundary_learn.errors import RobotModelError
     from boundary_learn.robot.model import RobotModel
     from boundary_learn.robot.pairs import compute_disabled_pairs
@@ -333,17 +334,19 @@ def init(
         m = m.with_disabled_pairs(rep.disabled)
     limits, limit_notes = _urdf_limits(m)
     srdf_file = gen_srdf if gen_srdf is not None else srdf
-    base = RobotProfile(name=m.name, urdf=str(m.urdf_path))
     models = {k: f"{m.name}_{k}.npz" for k in ("sca", "sca_distance", "jsdf")}
     models |= {"sca_control": models["sca"], "jsdf_control": models["jsdf"]}
+    from boundary_learn.robot.profile import choose_home
+
+    home_q, home_facts = choose_home(m, seed=seed)
     prof = RobotProfile(
         name=m.name,
         description=f"{m.name}, {m.n_joints} DoF, from {m.urdf_path.name} (boundary-learn robot "
-        "init: URDF limits, home = middle of the joint range)",
+        "init: URDF limits, home = the most manipulable collision-free sample)",
         urdf=_location(m.urdf_path, out.parent),
         srdf=_location(srdf_file, out.parent) if srdf_file is not None else None,
         end_effector=m.end_effector,
-        home=tuple(round(float(x), 6) for x in base.home_q(m)),
+        home=tuple(round(float(x), 6) for x in home_q),
         locked_joints=locks,
         limits=limits,
         models=models,
@@ -353,11 +356,11 @@ def init(
     back = RobotProfile.load(out)
     if back.to_dict() != prof.to_dict():  # pragma: no cover - a writer bug, not user input
         raise RuntimeError(f"{out} does not read back as written")
-    _intake_report(m, prof, out, rep, gen_srdf, limit_notes)
+    _intake_report(m, prof, out, rep, gen_srdf, limit_notes, home_facts)
 
 
 def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None,
-                   limit_notes: list[str]) -> None:
+                   limit_notes: list[str], home_facts: dict[str, float]) -> None:
     console.print(f"wrote [bold]{out}[/]: robot {m.name}, {m.n_joints} joints "
                   f"({', '.join(m.joint_names)}), end effector {m.end_effector}", highlight=False)
     if rep is not None:
@@ -394,7 +397,12 @@ def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None
         console.print("collision meshes: all watertight (after repair)", highlight=False)
     for note in limit_notes:
         console.print(f"[yellow]limits[/]: {note}", highlight=False)
-    console.print(f"home (middle of the joint range): {list(prof.home)}", highlight=False)
+    console.print(
+        f"home: {list(prof.home)} — the most manipulable of {home_facts['candidates']:.0f} "
+        f"seeded collision-free samples (MI {home_facts['mi_m3']:.3g} m³, self distance "
+        f"{100 * home_facts['self_distance_m']:.1f} cm, end effector "
+        f"{home_facts['ee_height_m']:.2f} m above the base); edit `home` to taste",
+        highlight=False)
     console.print(f"JSDF sphere bodies: {', '.join(prof.sphere_links or ())}", highlight=False)
     console.print("model files: " + ", ".join(sorted(set(prof.models.values()))),
                   highlight=False)
