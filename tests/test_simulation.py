@@ -194,8 +194,11 @@ def test_sca_jl_collides_without_c2_not_with(arm, tools):
     assert on["true_min_self_distance_m"] > 0.0
     assert on["joint_limit_violations"] == 0 and off["joint_limit_violations"] == 0
     assert on["min_h"]["self_collision"] is not None
-    # without C2: joint limits and the arm's velocity/acceleration limits, nothing else
-    assert set(off["min_h"]) == {"joint_limits", "joint_velocity", "joint_acceleration"}
+    # without C2: joint limits and the arm's velocity/acceleration limits (where the profile
+    # knows them: the UR5 has no published acceleration limit), nothing else
+    known_acc = any(v is not None for v in off["arm_limits"]["acceleration_rad_s2"])
+    assert set(off["min_h"]) == {"joint_limits", "joint_velocity"} | (
+        {"joint_acceleration"} if known_acc else set())
 
 
 @pytest.mark.parametrize("arm", with_models(*ARMS))
