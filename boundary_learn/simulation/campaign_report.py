@@ -29,7 +29,7 @@ TARGETS: tuple[tuple[str, str, Callable[[float, int], bool], str], ...] = (
      lambda v, n: v == 0, "0"),
     ("velocity_limit_violation_episodes", "episodes with a joint-velocity limit violation",
      lambda v, n: v == 0, "0"),
-    ("torque_rate_violation_episodes", "episodes with a torque-rate violation (1000 N·m/s)",
+    ("torque_rate_violation_episodes", "episodes with a torque-rate violation (the arm's limit)",
      lambda v, n: v == 0, "0"),
     ("fallback_step_fraction", "QP fallback steps (fraction of all steps)",
      lambda v, n: v <= 1e-3, "≤ 0.1 %"),
@@ -51,9 +51,8 @@ def plot_campaign(campaign: dict[str, Any], out_png: str | Path) -> Path:
         return np.array([e[key] for e in eps if e.get(key) is not None], dtype=float)
 
     limits = (campaign.get("arm_limits") or {})
-    rate_lim = 1000.0
-    if limits.get("torque_rate_Nm_s"):
-        rate_lim = float(min(v for v in limits["torque_rate_Nm_s"] if v is not None))
+    known = [float(v) for v in limits.get("torque_rate_Nm_s") or [] if v is not None]
+    rate_lim = min(known) if known else float("nan")  # no line for an unknown limit
     fig, axs = plt.subplots(2, 2, figsize=(10, 7))
     panels = (
         (axs[0, 0], 100 * col("true_min_self_distance_m"), "min exact self distance (cm)",
@@ -65,7 +64,7 @@ def plot_campaign(campaign: dict[str, Any], out_png: str | Path) -> Path:
     )
     for ax, v, label, limit, logx in panels:
         if v.size:
-            lo, hi = min(float(v.min()), limit), max(float(v.max()), limit)
+            lo, hi = np.nanmin([float(v.min()), limit]), np.nanmax([float(v.max()), limit])
             if logx:
                 lo = max(lo, 1.0)
                 bins = np.geomspace(lo / 1.2, hi * 1.2, 31)
@@ -76,10 +75,11 @@ def plot_campaign(campaign: dict[str, Any], out_png: str | Path) -> Path:
             ax.hist(v, bins=bins, color="tab:blue", alpha=0.8)
         else:
             ax.text(0.5, 0.5, "no data", transform=ax.transAxes, ha="center")
-        ax.axvline(limit, color="tab:red", ls="--", lw=1.2, label="limit")
         ax.set_xlabel(label)
         ax.set_ylabel("episodes")
-        ax.legend(loc="best", fontsize=8)
+        if np.isfinite(limit):
+            ax.axvline(limit, color="tab:red", ls="--", lw=1.2, label="limit")
+            ax.legend(loc="best", fontsize=8)
     fig.suptitle(f"campaign: {len(eps)} episodes, seed {campaign.get('seed')}")
     fig.tight_layout()
     p = Path(out_png)
