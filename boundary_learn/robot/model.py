@@ -159,6 +159,9 @@ class RobotModel:
                 self.disabled_pairs[key] = "Never"
                 self.auto_disabled_pairs[key] = why
         self.end_effector = spec.end_effector or self._default_end_effector()
+        #: allowed pairs whose convex hulls overlap while the meshes are apart in most random
+        #: configurations; the convex labeler measures their distance on the meshes there
+        self.hull_unreliable_pairs: dict[tuple[str, str], str] = self._hull_unreliable_pairs()
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -522,6 +525,73 @@ class RobotModel:
                 "as the closest pair it would make every distance label a constant; the SRDF "
                 "does not list the pair")
             for p in dmin if dmin[p] > 0
+        }
+
+    def _hull_unreliable_pairs(self, n_samples: int = 24, seed: int = 1,
+                               fraction: float = 0.5) -> dict[tuple[str, str], str]:
+        """Allowed pairs whose convex hulls overlap while their meshes do not touch in more than
+        ``fraction`` of ``n_samples`` uniform configurations (e.g. the Kinova's
+        ``j2s6s200_link_4``–``j2s6s200_link_5``: hulls 1.8–3.7 cm deep in every sample, meshes
+        in contact in 7 %). Their hull distance is no distance at all: every free configuration
+        would get a negative signed distance and the boundary sampler's near band (free rows
+        1 mm–5 cm from contact) could never be filled. The convex labeler uses the exact mesh
+        distance for these pairs whenever the meshes are apart."""
+        import fcl
+
+        from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
+
+        pairs = self.allowed_pairs
+        if not pairs or self.n_joints == 0:
+            return {}
+        rng = np.random.default_rng(seed)
+        q = self.sample_uniform(rng, n_samples)
+        idx = [self.tree.link_index(n) for n in self.collision_links]
+        poses = self.tree.forward(q, idx)
+        li = {n: i for i, n in enumerate(self.collision_links)}
+        hulls = {n: [fcl_convex(p) for p in self.geometry[n].pieces] for n in self.collision_links}
+        req = fcl.DistanceRequest(enable_signed_distance=True)
+        from boundary_learn.robot.pairs import adjacent_pairs
+
+        adjacent = adjacent_pairs(self) & set(pairs)
+        bad = {p: 0 for p in pairs}
+        near = {p: 0 for p in adjacent}  # adjacent pairs with meshes < 1 mm apart (or touching)
+        bvh: dict[str, Any] = {}
+        for k in range(n_samples):
+            tf = {n: fcl.Transform(poses[k, li[n]][:3, :3], poses[k, li[n]][:3, 3])
+                  for n in self.collision_links}
+            for a, b in pairs:
+                d = min(fcl.distance(fcl.CollisionObject(ha, tf[a]), fcl.CollisionObject(hb, tf[b]),
+                                     req, fcl.DistanceResult())
+                        for ha in hulls[a] for hb in hulls[b])
+                if d > 0:
+                    if (a, b) in near and d < 1e-3:
+                        near[(a, b)] += 1
+                    continue
+                for n in (a, b):
+                    if n not in bvh:
+                        bvh[n] = fcl_bvh(self.geometry[n].mesh)
+                ma, mb = fcl.CollisionObject(bvh[a], tf[a]), fcl.CollisionObject(bvh[b], tf[b])
+                hit = fcl.collide(ma, mb, fcl.CollisionRequest(), fcl.CollisionResult()) > 0
+                bad[(a, b)] += not hit
+                if (a, b) in near and (hit or fcl.distance(
+                        ma, mb, fcl.DistanceRequest(), fcl.DistanceResult()) < 1e-3):
+                    near[(a, b)] += 1
+        # links joined by one joint whose meshes are (nearly) in contact in most configurations:
+        # the joint housing itself (MoveIt disables adjacent links as "Adjacent")
+        for p, c in near.items():
+            if self.spec.auto_disable and c > fraction * n_samples \
+                    and p not in self.disabled_pairs:
+                self.disabled_pairs[p] = "Adjacent"
+                self.auto_disabled_pairs[p] = (
+                    f"joined by one joint and within 1 mm of each other (or touching) in {c} of "
+                    f"{n_samples} random configurations: the joint housing, not a collision; the "
+                    "SRDF does not list the pair")
+                bad.pop(p, None)
+        return {
+            p: (f"convex hulls overlap while the meshes are apart in {c} of {n_samples} random "
+                "configurations: distances of this pair are measured on the meshes when they "
+                "do not touch")
+            for p, c in bad.items() if c > fraction * n_samples and p not in self.disabled_pairs
         }
 
     def _default_end_effector(self) -> str:

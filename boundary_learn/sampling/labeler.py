@@ -66,6 +66,17 @@ class SelfCollisionLabeler:
                 self._objs.append([fcl.CollisionObject(fcl_bvh(g.mesh))])
             else:
                 self._objs.append([fcl.CollisionObject(fcl_convex(p)) for p in g.pieces])
+        # pairs whose hulls overlap while the meshes are apart (RobotModel.hull_unreliable_pairs):
+        # their distance is the mesh distance whenever the meshes do not touch
+        self._mesh_pairs: dict[tuple[int, int], tuple[Any, Any]] = {}
+        if geometry == "convex":
+            for a, b in getattr(robot, "hull_unreliable_pairs", {}):
+                if a in li and b in li:
+                    oa = fcl.CollisionObject(fcl_bvh(robot.geometry[a].mesh))
+                    ob = fcl.CollisionObject(fcl_bvh(robot.geometry[b].mesh))
+                    self._mesh_pairs[(li[a], li[b])] = (oa, ob)
+                    self._mesh_pairs[(li[b], li[a])] = (ob, oa)
+        self._poses_now: dict[int, np.ndarray] = {}
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest(enable_signed_distance=True)
         self.stats = {"configs": 0, "pair_checks": 0, "fcl_calls": 0}
@@ -79,6 +90,8 @@ class SelfCollisionLabeler:
         t = fcl.Transform(tf[:3, :3], tf[:3, 3])
         for o in self._objs[link]:
             o.setTransform(t)
+        if self._mesh_pairs:
+            self._poses_now[link] = tf
 
     def _collide_pair(self, a: int, b: int) -> bool:
         for oa in self._objs[a]:
@@ -95,6 +108,15 @@ class SelfCollisionLabeler:
                 self.stats["fcl_calls"] += 1
                 d = fcl.distance(oa, ob, self._dreq, fcl.DistanceResult())
                 best = min(best, d)
+        if best <= 0 and (a, b) in self._mesh_pairs:
+            ma, mb = self._mesh_pairs[(a, b)]
+            ta, tb = self._poses_now[a], self._poses_now[b]
+            ma.setTransform(fcl.Transform(ta[:3, :3], ta[:3, 3]))
+            mb.setTransform(fcl.Transform(tb[:3, :3], tb[:3, 3]))
+            self.stats["fcl_calls"] += 1
+            if fcl.collide(ma, mb, self._creq, fcl.CollisionResult()) == 0:
+                self.stats["fcl_calls"] += 1
+                best = float(fcl.distance(ma, mb, fcl.DistanceRequest(), fcl.DistanceResult()))
         return float(best)
 
     # ------------------------------------------------------------------ public API
