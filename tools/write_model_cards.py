@@ -58,6 +58,20 @@ COMMANDS = {
         f"--patience 20 --minutes 12 --max-rows 1000000 --seed 0 --test {D}/panda_jsdf_test "
         "--device cpu",
     ],
+    "ur5_sca.npz": [
+        f"boundary-learn train sca --data {D}/ur5/ur5_sca_boundary --out models/ur5_sca.npz "
+        "--form classification --arch 256,256,128,64 --epochs 24 --batch-size 8192 --lr 4e-3 "
+        f"--patience 60 --minutes 48 --seed 0 --uniform-test {D}/ur5/ur5_sca_uniform_test "
+        f"--near-test {D}/ur5/ur5_sca_boundary_test --device cpu",
+        "boundary-learn certify models/ur5_sca.npz --n 20000 --seed 1 --workers 2 --write",
+    ],
+    "ur5_jsdf.npz": [
+        f"boundary-learn train jsdf --data {D}/ur5/ur5_jsdf_train --out models/ur5_jsdf.npz "
+        "--form structured --arch 32,32,32 --epochs 100 --minutes 40 --seed 0 "
+        f"--test {D}/ur5/ur5_jsdf_test --device cpu",
+        "# (resumed once: a first run with --minutes 22 was stopped after base_link; the rerun "
+        "continued every link from its checkpoint)",
+    ],
 }
 
 HEADER = """# Shipped models
@@ -76,7 +90,7 @@ NOTES
 
 def main(notes: str = "") -> None:
     parts = [HEADER.replace("NOTES", notes)]
-    sca = [MODELS / n for n in COMMANDS if n.startswith("panda_sca") and (MODELS / n).exists()]
+    sca = [MODELS / n for n in COMMANDS if "_sca" in n and (MODELS / n).exists()]
     if sca:
         parts.append("## Certification: the learned level sets against exact geometry\n\n"
                      "`boundary-learn certify MODEL --n 100000 --write` (fresh seeds): points of "

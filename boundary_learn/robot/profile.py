@@ -124,7 +124,7 @@ class RobotProfile:
             collision link that moves.
         scenarios: scenario name → overrides (keys of :data:`SCENARIO_KEYS`): the paper's
             experiments placed for this arm. A scenario without an entry uses
-            :meth:`default_scenario_geometry`.
+            :func:`boundary_learn.simulation.scenarios.default_scenario_geometry`.
         campaign: randomized-campaign parameters for this arm (``reach_m``,
             ``base_column_radius_m``, ``sa_floor``).
         source: the file the profile was read from (None: built in memory).
