@@ -102,3 +102,27 @@ def test_kinova_intake_pairs_and_distance_signs() -> None:
     assert 0.0 < hit.mean() < 0.3
     assert np.mean((d > 0) == ~hit) >= 0.97
     assert np.median(d[~hit]) > 0.005  # free rows are not all "just touching"
+
+
+_R = example_robot_data_root() / "robots"
+OTHER_ARMS = {
+    "xarm7": (_R / "xarm_description/urdf/xarm7.urdf", _R / "xarm_description/srdf/xarm7.srdf"),
+    # z1: one collision mesh (GripperStator) stays open after repair and its qhull hull needs
+    # the vertices rounded to 1 µm to close
+    "z1": (_R / "z1_description/urdf/z1.urdf", _R / "z1_description/srdf/z1.srdf"),
+    "so100": (_R / "so_arm_description/urdf/so100.urdf", None),  # no SRDF: pairs computed
+}
+
+
+@pytest.mark.parametrize("arm", sorted(OTHER_ARMS))
+def test_other_example_robot_data_arms(arm: str, tmp_path: Path) -> None:
+    """Further arms of example-robot-data, each given only by its URDF (and SRDF if it has one):
+    every CLI stage runs without a traceback."""
+    urdf, srdf = OTHER_ARMS[arm]
+    prof = tmp_path / "p.toml"
+    run("robot", "init", "--urdf", urdf, "--out", prof,
+        *(["--srdf", srdf] if srdf else ["--samples", 2000]))
+    from boundary_learn.robot import RobotProfile
+
+    n = RobotProfile.load(prof).robot().n_joints
+    _check(_path(tmp_path, ["--profile", str(prof)]), n)

@@ -226,15 +226,25 @@ def sdf_pieces(robot: RobotModel, *, signed: bool = True
                         warnings.simplefilter("ignore")  # trimesh: 0/0 mass of a flat hull
                         hull = piece.convex_hull
                         flat = not hull.volume > 0.0
-                    bad = signed_distance_problem(hull.vertices, hull.faces)
+                        bad = signed_distance_problem(hull.vertices, hull.faces)
+                        if bad is not None and not flat:
+                            # qhull on tens of thousands of nearly coincident vertices can
+                            # leave slivers (z1 GripperStator: 9 open edges); the hull of the
+                            # vertices rounded to 1 µm is closed
+                            hull = trimesh.convex.convex_hull(
+                                np.unique(np.round(piece.vertices, 6), axis=0))
+                            flat = not hull.volume > 0.0
+                            bad = signed_distance_problem(hull.vertices, hull.faces)
                 except Exception:  # qhull: flat or degenerate point sets
                     flat, bad = True, "qhull failed"
                 if flat or bad is not None:
+                    what = ("encloses no volume (a flat mesh?)" if flat
+                            else f"is not a closed mesh either ({bad})")
                     raise MeshNotWatertightError(
                         f"link {link}: collision mesh {src} is not watertight after repair "
-                        f"({_short(why)}) and its convex hull encloses no volume (a flat "
-                        "mesh?); give the link a closed collision mesh, or use the unsigned "
-                        "distance (unsigned=True, sample jsdf --unsigned)")
+                        f"({_short(why)}) and its convex hull {what}; give the link a closed "
+                        "collision mesh, or use the unsigned distance (unsigned=True, sample "
+                        "jsdf --unsigned)")
                 piece = hull
                 notes.append(_hull_note(link, src, _short(why)))
             meshes.append(piece)
