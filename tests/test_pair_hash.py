@@ -231,3 +231,19 @@ def test_jsdf_model_files_leave_the_pair_set_out(panda, tmp_path) -> None:
     assert "pair_set_sha256" not in read_model_file(p)[0]["robot"]
     s = _model_file(tmp_path / "s.npz", panda)
     assert read_model_file(s)[0]["robot"]["pair_set_sha256"] == panda.pair_set_sha256
+
+
+def test_worker_robot_check_compares_the_pair_set():
+    """A sampling worker whose robot has other allowed pairs than the driver's is refused
+    (same URDF/SRDF files, e.g. another toolkit version's automatic disabling)."""
+    from boundary_learn.errors import RobotMismatchError
+    from boundary_learn.robot import RobotModel
+    from boundary_learn.sampling.backends import check_same_robot
+
+    ur5 = RobotModel.from_preset("ur5")
+    check_same_robot(ur5, ur5.identity())
+    other = dict(ur5.identity(), pair_set_sha256="0" * 64)
+    with pytest.raises(RobotMismatchError, match="pair_set_sha256"):
+        check_same_robot(ur5, other)
+    legacy = {k: v for k, v in ur5.identity().items() if k != "pair_set_sha256"}
+    check_same_robot(ur5, legacy)  # a driver of an older version: no pair hash to compare

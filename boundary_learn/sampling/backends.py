@@ -152,14 +152,17 @@ def ray_session(workers: int = 1, address: str | None = None) -> Iterator[RaySes
 
 
 def check_same_robot(robot: Any, expected: dict[str, Any] | None) -> None:
-    """In a worker: raise unless its robot files hash like the driver's (``expected`` is the
-    driver's ``robot.identity()``; None skips the check). On a cluster every node loads the
-    URDF/SRDF from its own disk; a different version would silently change the labels."""
+    """In a worker: raise unless its robot files and allowed pairs hash like the driver's
+    (``expected`` is the driver's ``robot.identity()``; None skips the check). On a cluster
+    every node loads the URDF/SRDF from its own disk; a different version would silently change
+    the labels."""
     if expected is None:
         return
     got = robot.identity()
-    for k in ("urdf_sha256", "srdf_sha256"):
-        if got.get(k) != expected.get(k):
+    # the pair set too: the intake's automatic disabling depends on the meshes and the toolkit
+    # version, so the same URDF/SRDF could still give a worker other allowed pairs
+    for k in ("urdf_sha256", "srdf_sha256", "pair_set_sha256"):
+        if k in expected and got.get(k) != expected.get(k):
             import socket
 
             from boundary_learn.errors import RobotMismatchError
