@@ -91,3 +91,20 @@ def arm(request):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+# ---------------------------------------------------------------- the controller tests' arms
+@pytest.fixture(scope="module", params=("panda", "ur5"))
+def a(request: pytest.FixtureRequest) -> Any:
+    """The arm a robot-dependent controller test runs on (``control_arms.Arm``), once per robot
+    of ``control_arms.ROBOTS``; module scope, as each test module had it."""
+    from control_arms import ROBOTS, arm
+
+    assert request.param in ROBOTS
+    return arm(request.param)
+
+
+@pytest.fixture(scope="module")
+def dyn(a: Any) -> Any:
+    """That arm's :class:`~boundary_learn.control.PinocchioDynamics`."""
+    return a.dyn

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from control_arms import ROBOTS, Arm, arm
+from control_arms import Arm
 
 from boundary_learn.control import (
     ControllerConfig,
@@ -31,16 +31,6 @@ class Limits:
         self.velocity, self.torque, self.torque_rate = lim.velocity, lim.torque, lim.torque_rate
         self.acceleration = np.where(np.isfinite(lim.acceleration), lim.acceleration,
                                      ASSUMED_ACCELERATION)
-
-
-@pytest.fixture(scope="module", params=ROBOTS)
-def a(request: pytest.FixtureRequest) -> Arm:
-    return arm(request.param)
-
-
-@pytest.fixture(scope="module")
-def dyn(a: Arm) -> PinocchioDynamics:
-    return a.dyn
 
 
 @pytest.fixture(scope="module")

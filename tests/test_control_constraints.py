@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
-from control_arms import ROBOTS, Arm, arm
+from control_arms import Arm
 
 from boundary_learn.control import (
     Barrier,
@@ -38,16 +38,6 @@ class BallSCA:
         d = float(np.linalg.norm(e))
         u = e / d
         return d - self.r, u, (np.eye(len(q)) - np.outer(u, u)) / d
-
-
-@pytest.fixture(scope="module", params=ROBOTS)
-def a(request: pytest.FixtureRequest) -> Arm:
-    return arm(request.param)
-
-
-@pytest.fixture(scope="module")
-def dyn(a: Arm) -> PinocchioDynamics:
-    return a.dyn
 
 
 @pytest.fixture(scope="module")

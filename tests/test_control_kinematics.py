@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from control_arms import ROBOTS, Arm, arm
+from control_arms import Arm
 
 from boundary_learn.control import InvalidStateError, PinocchioDynamics, RobotState
 from boundary_learn.control.kinematics import (
@@ -14,16 +14,6 @@ from boundary_learn.control.kinematics import (
     point_jacobian_derivatives,
     point_jacobian_rates,
 )
-
-
-@pytest.fixture(scope="module", params=ROBOTS)
-def a(request: pytest.FixtureRequest) -> Arm:
-    return arm(request.param)
-
-
-@pytest.fixture(scope="module")
-def dyn(a: Arm) -> PinocchioDynamics:
-    return a.dyn
 
 
 def _rand_state(dyn: PinocchioDynamics, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from control_arms import ROBOTS, Arm, arm
+from control_arms import Arm
 
 from boundary_learn.control import (
     DampingBasis,
@@ -83,16 +83,6 @@ def test_linear_ds_is_conservative() -> None:
     np.testing.assert_allclose(LinearDS.paper([0, 0, 0.3]).K, 50 * np.eye(3))
     with pytest.raises(ValueError):
         LinearDS([0, 0, 0], -1.0)
-
-
-@pytest.fixture(scope="module", params=ROBOTS)
-def a(request: pytest.FixtureRequest) -> Arm:
-    return arm(request.param)
-
-
-@pytest.fixture(scope="module")
-def dyn(a: Arm) -> PinocchioDynamics:
-    return a.dyn
 
 
 @pytest.mark.parametrize("lambdas", [(80.0, 80.0, 80.0), (120.0, 40.0, 20.0)])

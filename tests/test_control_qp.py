@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from control_arms import ROBOTS, Arm, arm, arm_of
+from control_arms import Arm, arm_of
 
 from boundary_learn.control import (
     FALLBACK_LEVELS,
@@ -29,16 +29,6 @@ from boundary_learn.control import (
 )
 
 SOLVERS = available_solvers()
-
-
-@pytest.fixture(scope="module", params=ROBOTS)
-def a(request: pytest.FixtureRequest) -> Arm:
-    return arm(request.param)
-
-
-@pytest.fixture(scope="module")
-def dyn(a: Arm) -> PinocchioDynamics:
-    return a.dyn
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from control_arms import ROBOTS, Arm, arm
+from control_arms import Arm
 from ee_floor_constraint import EEFloorBarrier, EEFloorConfig
 
 from boundary_learn.control import (
@@ -30,11 +30,6 @@ from boundary_learn.errors import BoundaryLearnError
 
 BUILTIN = {"joint_limits", "joint_velocity", "joint_acceleration", "self_collision",
            "external_collision", "singularity", "torque_rate"}
-
-
-@pytest.fixture(scope="module", params=ROBOTS)
-def a(request: pytest.FixtureRequest) -> Arm:
-    return arm(request.param)
 
 
 def test_every_builtin_is_registered_with_a_documented_config() -> None:
