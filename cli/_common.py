@@ -300,28 +300,8 @@ def profile_from_options(robot: str | None, profile: Path | None, urdf: Path | N
 
         raise SrdfError(f"SRDF file not found: {srdf}")
     if urdf is not None:
-        u = Path(urdf)
-        if not u.is_file():
-            from boundary_learn.errors import RobotModelError
-
-            raise RobotModelError(f"URDF file not found: {urdf}")
-        u = u.resolve()
-        return RobotProfile(name=_urdf_robot_name(u), urdf=str(u),
-                            srdf=str(Path(srdf).resolve()) if srdf else None,
-                            description=f"from {u.name} (--urdf, defaults everywhere)")
+        return RobotProfile.from_urdf(urdf, srdf)
     return resolve_profile(robot or default, profile=profile, srdf=srdf)
-
-
-def _urdf_robot_name(urdf: Path) -> str:
-    """``<robot name=...>`` of a URDF (the file stem if it cannot be read; the full parse that
-    follows reports what is wrong with it)."""
-    import xml.etree.ElementTree as ET
-
-    try:
-        name = ET.parse(urdf).getroot().get("name")
-    except (ET.ParseError, OSError, UnicodeDecodeError):
-        name = None
-    return name or urdf.stem
 
 
 def robot_from_options(robot: str | None, profile: Path | None, urdf: Path | None,

@@ -36,7 +36,7 @@ import hashlib
 import json
 import math
 import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -236,17 +236,22 @@ class RobotProfile:
     def from_urdf(cls, urdf: str | Path, srdf: str | Path | None = None, *,
                   name: str | None = None, end_effector: str | None = None,
                   locked_joints: Mapping[str, float] | None = None) -> RobotProfile:
-        """A profile for any URDF: defaults everywhere (``robot init`` fills in the rest)."""
-        from boundary_learn.robot.model import RobotModel
+        """A profile for any URDF, defaults everywhere (``robot init`` fills in the rest).
 
+        Cheap: only the ``<robot name=...>`` attribute is read here (the file's stem if it
+        cannot be read); :meth:`robot` reads the URDF and its meshes and reports what is wrong.
+        """
         u = Path(urdf).resolve()
         if not u.is_file():
             raise RobotModelError(f"URDF file not found: {urdf}")
-        model = RobotModel.from_urdf(u, Path(srdf).resolve() if srdf else None,
-                                     locked_joints=dict(locked_joints or {}), name=name,
-                                     end_effector=end_effector)
-        return cls(name=model.name, urdf=str(u), srdf=str(Path(srdf).resolve()) if srdf else None,
-                   description=f"{model.name} from {u.name} ({model.n_joints} joints)",
+        if srdf is not None and not Path(srdf).is_file():
+            from boundary_learn.errors import SrdfError
+
+            raise SrdfError(f"SRDF file not found: {srdf}")
+        robot_name = name or _urdf_robot_name(u)
+        return cls(name=robot_name, urdf=str(u),
+                   srdf=str(Path(srdf).resolve()) if srdf else None,
+                   description=f"{robot_name} from {u.name} (--urdf, defaults everywhere)",
                    end_effector=end_effector, locked_joints=dict(locked_joints or {}))
 
     # ------------------------------------------------------------------ paths
@@ -357,9 +362,6 @@ class RobotProfile:
     def scenario_overrides(self, scenario: str) -> dict[str, Any]:
         """The profile's ``[scenarios.<scenario>]`` table (empty if none)."""
         return dict(self.scenarios.get(scenario, {}))
-
-    def campaign_value(self, key: str, default: Any) -> Any:
-        return self.campaign.get(key, default)
 
     # ------------------------------------------------------------------ identity / writing
     def to_dict(self) -> dict[str, Any]:
@@ -501,8 +503,16 @@ def resolve_profile(robot: str | None = None, *, profile: str | Path | None = No
     return p.with_srdf(srdf) if srdf is not None else p
 
 
-def _is_sequence(v: Any) -> bool:
-    return isinstance(v, Sequence) and not isinstance(v, str)
+def _urdf_robot_name(urdf: Path) -> str:
+    """``<robot name=...>`` of a URDF (the file stem if it cannot be read; the full parse that
+    follows reports what is wrong with it)."""
+    import xml.etree.ElementTree as ET
+
+    try:
+        name = ET.parse(urdf).getroot().get("name")
+    except (ET.ParseError, OSError, UnicodeDecodeError):
+        name = None
+    return name or urdf.stem
 
 
 def choose_home(robot: RobotModel, *, n_samples: int = 2048, seed: int = 0,
