@@ -159,9 +159,14 @@ class RobotModel:
                 self.disabled_pairs[key] = "Never"
                 self.auto_disabled_pairs[key] = why
         self.end_effector = spec.end_effector or self._default_end_effector()
-        #: allowed pairs whose convex hulls overlap while the meshes are apart in most random
-        #: configurations; the convex labeler measures their distance on the meshes there
-        self.hull_unreliable_pairs: dict[tuple[str, str], str] = self._hull_unreliable_pairs()
+        # hull_unreliable_pairs: allowed pairs whose convex hulls overlap while the meshes are
+        # apart in most random configurations; the convex labeler measures their distance on the
+        # meshes there. housings: adjacent links (nearly) touching in most configurations.
+        housings, self.hull_unreliable_pairs = self._sampled_pair_checks()
+        if spec.auto_disable:
+            for key, why in housings.items():
+                self.disabled_pairs[key] = "Adjacent"
+                self.auto_disabled_pairs[key] = why
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -527,22 +532,29 @@ class RobotModel:
             for p in dmin if dmin[p] > 0
         }
 
-    def _hull_unreliable_pairs(self, n_samples: int = 24, seed: int = 1,
-                               fraction: float = 0.5) -> dict[tuple[str, str], str]:
-        """Allowed pairs whose convex hulls overlap while their meshes do not touch in more than
-        ``fraction`` of ``n_samples`` uniform configurations (e.g. the Kinova's
-        ``j2s6s200_link_4``–``j2s6s200_link_5``: hulls 1.8–3.7 cm deep in every sample, meshes
-        in contact in 7 %). Their hull distance is no distance at all: every free configuration
-        would get a negative signed distance and the boundary sampler's near band (free rows
-        1 mm–5 cm from contact) could never be filled. The convex labeler uses the exact mesh
-        distance for these pairs whenever the meshes are apart."""
+    def _sampled_pair_checks(
+        self, n_samples: int = 24, seed: int = 1, fraction: float = 0.5
+    ) -> tuple[dict[tuple[str, str], str], dict[tuple[str, str], str]]:
+        """Two checks of the allowed pairs over one set of ``n_samples`` uniform configurations,
+        returned as (joint housings, hull-unreliable pairs), pair → why:
+
+        * joint housings: links joined by one joint whose meshes are within 1 mm (or touching)
+          in more than ``fraction`` of the samples (MoveIt disables adjacent links as
+          "Adjacent"; the Kinova's SRDF leaves ``link_4``–``link_5`` enabled);
+        * hull-unreliable: pairs (housings excepted) whose convex hulls overlap while their
+          meshes do not touch in more than ``fraction`` of the samples. Their hull distance is
+          no distance at all (the Kinova's ``link_4``–``link_5``, before it was found to be a
+          housing: hulls 1.8–3.7 cm deep in every sample, meshes in contact in 7 %, so every
+          free configuration had a negative signed distance and the boundary sampler's near
+          band could never be filled); the convex labeler uses the exact mesh distance for
+          these pairs whenever the meshes are apart."""
         import fcl
 
         from boundary_learn.geometry.fcl_shapes import fcl_bvh, fcl_convex
 
         pairs = self.allowed_pairs
         if not pairs or self.n_joints == 0:
-            return {}
+            return {}, {}
         rng = np.random.default_rng(seed)
         q = self.sample_uniform(rng, n_samples)
         idx = [self.tree.link_index(n) for n in self.collision_links]
@@ -576,23 +588,20 @@ class RobotModel:
                 if (a, b) in near and (hit or fcl.distance(
                         ma, mb, fcl.DistanceRequest(), fcl.DistanceResult()) < 1e-3):
                     near[(a, b)] += 1
-        # links joined by one joint whose meshes are (nearly) in contact in most configurations:
-        # the joint housing itself (MoveIt disables adjacent links as "Adjacent")
-        for p, c in near.items():
-            if self.spec.auto_disable and c > fraction * n_samples \
-                    and p not in self.disabled_pairs:
-                self.disabled_pairs[p] = "Adjacent"
-                self.auto_disabled_pairs[p] = (
-                    f"joined by one joint and within 1 mm of each other (or touching) in {c} of "
-                    f"{n_samples} random configurations: the joint housing, not a collision; the "
-                    "SRDF does not list the pair")
-                bad.pop(p, None)
-        return {
+        housings = {
+            p: (f"joined by one joint and within 1 mm of each other (or touching) in {c} of "
+                f"{n_samples} random configurations: the joint housing, not a collision; the "
+                "SRDF does not list the pair")
+            for p, c in near.items() if c > fraction * n_samples
+        }
+        unreliable = {
             p: (f"convex hulls overlap while the meshes are apart in {c} of {n_samples} random "
                 "configurations: distances of this pair are measured on the meshes when they "
                 "do not touch")
-            for p, c in bad.items() if c > fraction * n_samples and p not in self.disabled_pairs
+            for p, c in bad.items()
+            if c > fraction * n_samples and (p not in housings or not self.spec.auto_disable)
         }
+        return housings, unreliable
 
     def _default_end_effector(self) -> str:
         # The deepest link moved by the last actuated joint, a frame without collision geometry
