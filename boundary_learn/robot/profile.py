@@ -363,6 +363,10 @@ class RobotProfile:
         """The profile's ``[scenarios.<scenario>]`` table (empty if none)."""
         return dict(self.scenarios.get(scenario, {}))
 
+    def campaign_value(self, key: str, default: Any) -> Any:
+        """``[campaign]`` entry ``key`` of this profile, or ``default``."""
+        return self.campaign.get(key, default)
+
     # ------------------------------------------------------------------ identity / writing
     def to_dict(self) -> dict[str, Any]:
         """The TOML tables (what :meth:`save` writes)."""
