@@ -7,7 +7,7 @@ control. Heavy dependencies (torch) are imported lazily, only by the stages that
 from boundary_learn._version import __version__
 from boundary_learn.errors import BoundaryLearnError
 
-__all__ = ["BoundaryLearnError", "__version__", "load_dataset", "load_model"]
+__all__ = ["BoundaryLearnError", "__version__", "load_dataset", "load_model", "models"]
 
 
 def __getattr__(name: str):  # lazy public API (keeps `import boundary_learn` light)
@@ -19,4 +19,8 @@ def __getattr__(name: str):  # lazy public API (keeps `import boundary_learn` li
         from boundary_learn.export import load_model
 
         return load_model
+    if name == "models":  # the bundled models: boundary_learn.models.load("panda_sca")
+        import boundary_learn.models as models
+
+        return models
     raise AttributeError(name)

@@ -239,6 +239,24 @@ def check_writable_dir(folder: Path) -> None:
 ForceOpt = Annotated[
     bool, typer.Option("--force", help="Replace existing outputs / skip the disk-space check.")
 ]
+ModelDirOpt = Annotated[
+    Path | None,
+    typer.Option("--model-dir", help="Folder searched first for the robot's model files (its "
+                 "profile's [models] names, e.g. panda_sca.npz); the models bundled with the "
+                 "package are used for any it lacks. Default: the bundled models."),
+]
+
+
+def check_model_dir(model_dir: Path | None) -> Path | None:
+    """``model_dir`` unchanged, or a one-line :class:`ConfigError` when it is given but is not
+    a folder (a typo must not silently fall back to the bundled models)."""
+    if model_dir is not None and not model_dir.is_dir():
+        what = "a file" if model_dir.exists() else "not found"
+        raise ConfigError(f"--model-dir {model_dir}: {what}; give the folder holding the model "
+                          "files, or leave --model-dir out to use the bundled models")
+    return model_dir
+
+
 def _bundled_names() -> str:
     from boundary_learn.robot.profile import bundled_profiles
 

@@ -6,7 +6,10 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from typer.testing import CliRunner
+
+from boundary_learn.export.modelfile import ModelFileError
 
 
 def test_bench_controller_run_keys() -> None:
@@ -33,15 +36,24 @@ def test_bench_controller_run_keys() -> None:
 
 
 def test_bench_controller_ur5_standins(tmp_path: Path) -> None:
-    """Without model files (here: paths that do not exist) the bench runs on analytic
-    stand-ins, sized by the robot's profile."""
-    from boundary_learn.bench.controller import run
+    """Without model files (here: a profile naming files that exist neither in a model folder
+    nor among the bundled models) the bench runs on analytic stand-ins, sized by the robot's
+    profile."""
+    import dataclasses
 
+    from boundary_learn.bench.controller import run
+    from boundary_learn.robot.profile import MODEL_KINDS, RobotProfile
+
+    prof = dataclasses.replace(RobotProfile.bundled("ur5"),
+                               models={k: f"none_{k.split('_')[0]}.npz" for k in MODEL_KINDS})
     res = run(iterations=30, warmup=5, cvxpy_iterations=3, cvxpy_rebuild_iterations=1,
-              variants=False, profile="ur5", sca_path=tmp_path / "none_sca.npz",
-              jsdf_path=tmp_path / "none_jsdf.npz")
+              variants=False, profile=prof)
     assert res["robot"] == "ur5"
     assert res["evaluators"]["sca"].startswith("analytic stand-in (none_sca.npz not found)")
+    # an explicit model file must load: a benchmark of a stand-in nobody asked for is refused
+    with pytest.raises(ModelFileError, match="not found"):
+        run(iterations=30, warmup=5, cvxpy_iterations=3, cvxpy_rebuild_iterations=1,
+            variants=False, profile="ur5", sca_path=tmp_path / "none_sca.npz")
     assert "6 links" in res["evaluators"]["jsdf"]
     # 6 joints: 12 joint-limit + 12 velocity rows + C2 + 6 C3 (one obstacle) + C4; UR5 publishes
     # no acceleration limits, so no acceleration rows; slacks: 6 (C3) + 1 (C4)

@@ -87,40 +87,42 @@ OBSTACLE_RADIUS = 0.05
 TARGET_MEDIAN_US = 300.0
 TARGET_RATIO = 20.0
 
-_MODELS = Path(__file__).resolve().parents[2] / "models"
-
 
 def _load_evaluators(
     profile: RobotProfile, robot: RobotModel, dyn: PinocchioDynamics, home: np.ndarray,
     sca_path: Path | None, jsdf_path: Path | None, *, large: bool = False,
 ) -> tuple[Any, Any, dict[str, str]]:
     """Trained models when available (default: the profile's control models, or with ``large``
-    its ``sca``/``jsdf`` models), else analytic stand-ins; plus a description of each."""
-    desc: dict[str, str] = {}
-    loader = None
-    try:
-        import boundary_learn
+    its ``sca``/``jsdf`` models, from the bundled models), else analytic stand-ins; plus a
+    description of each. An explicit ``sca_path``/``jsdf_path`` must load: its error is raised
+    (a benchmark of a stand-in the user did not ask for measures nothing)."""
+    from boundary_learn import load_model
+    from boundary_learn.errors import ConfigError
 
-        loader = getattr(boundary_learn, "load_model", None)
-    except Exception:  # pragma: no cover
-        loader = None
+    desc: dict[str, str] = {}
     sca: Any = None
     jsdf: Any = None
-    defaults = {k: profile.model_file(k if large else f"{k}_control") for k in ("sca", "jsdf")}
+    defaults = {k: profile.model_path(k if large else f"{k}_control") for k in ("sca", "jsdf")}
     for kind, path in (("sca", sca_path), ("jsdf", jsdf_path)):
-        p = path if path is not None else _MODELS / defaults[kind]
-        if loader is not None and p.exists():
+        p = path if path is not None else defaults[kind]
+        model = None
+        if path is not None:  # asked for: it must load and be of its kind (errors propagate)
+            model = load_model(str(p), robot=robot)
+            if getattr(model, "kind", kind) != kind:
+                raise ConfigError(f"{p} holds a {model.kind!r} model, expected a {kind!r} one")
+        elif p.exists():
             try:
-                model = loader(str(p), robot=robot)
-                if kind == "sca":
-                    sca = model
-                else:
-                    jsdf = model
-                desc[kind] = f"model file {p.name}"
-            except Exception as e:  # fall back, but say why
+                model = load_model(str(p), robot=robot)
+            except Exception as e:  # a default that does not load: fall back, but say why
                 desc[kind] = f"analytic stand-in ({p.name} did not load: {type(e).__name__})"
-        elif not p.exists():
+        else:
             desc[kind] = f"analytic stand-in ({p.name} not found)"
+        if model is not None:
+            desc[kind] = f"model file {p.name}"
+            if kind == "sca":
+                sca = model
+            else:
+                jsdf = model
     if sca is None:
         sca = TanhMLPSCA.random(dyn.joint_names, seed=0, value_at=home, value=1.0)
         desc["sca"] = (desc.get("sca", "analytic stand-in")

@@ -490,12 +490,14 @@ def _scale(run: _Run, old_margin: Any) -> float:
     return 0.1 * s if s > 0 else 1.0
 
 
-def write_certification(path: str | Path, cert: Certification | dict[str, Any]) -> Path:
+def write_certification(path: str | Path, cert: Certification | dict[str, Any],
+                        out: str | Path | None = None) -> Path:
     """Store ``cert`` under ``certification`` in the model file's metadata, atomically.
 
     The file is rewritten with :func:`~boundary_learn.export.modelfile.write_model_file` into a
-    temporary file in the same folder, then renamed over ``path`` (``os.replace``). Refuses
-    (ModelFileError) when the file's weights are not the ones that were certified.
+    temporary file in the target's folder, then renamed over the target (``os.replace``): ``path``
+    itself, or ``out`` (a certified copy; ``path`` is left as it is). Refuses (ModelFileError)
+    when the file's weights are not the ones that were certified.
     """
     from boundary_learn.export.modelfile import ModelFileError, read_model_file, write_model_file
 
@@ -508,11 +510,12 @@ def write_certification(path: str | Path, cert: Certification | dict[str, Any]) 
             f"{p}: the file's weights changed since they were certified; certify it again"
         )
     meta["certification"] = d
-    tmp = p.with_name(f".{p.name}.certify-{os.getpid()}.npz")
+    target = Path(out) if out is not None else p
+    tmp = target.with_name(f".{target.name}.certify-{os.getpid()}.npz")
     try:
         write_model_file(tmp, arrays, meta)
-        os.replace(tmp, p)
+        os.replace(tmp, target)
     finally:
         if tmp.exists():
             tmp.unlink()
-    return p
+    return target

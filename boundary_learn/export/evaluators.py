@@ -134,7 +134,8 @@ def load_model(
     """Load an exported model file (verified; no pickle) and return its evaluator.
 
     Args:
-        path: ``.npz`` model file.
+        path: ``.npz`` model file, or the name of a bundled model (``"panda_sca"``; see
+            :mod:`boundary_learn.models`) when no file of that name exists.
         robot: optional :class:`~boundary_learn.robot.RobotModel`; the model must be for it.
         joint_names: optional joint order the caller will use; must equal the model's.
         check_limits: ``"warn"`` (default: once per model), ``"raise"`` or ``"ignore"`` for q
@@ -142,12 +143,18 @@ def load_model(
     """
     if check_limits not in CHECK_LIMITS_MODES:
         raise ValueError(f"check_limits must be one of {CHECK_LIMITS_MODES}, got {check_limits!r}")
-    p = Path(path)
+    from boundary_learn import models as bundled
+
+    p = bundled.as_path(path)
     meta, arrays = read_model_file(p)
     kind = meta.get("kind")
     model: BoundaryModel
     if kind == "sca":
         model = SCAModel(meta, mlp_from_arrays(arrays), p)
+    elif kind == "sca_svm":
+        from boundary_learn.export.svm import load_svm
+
+        model = load_svm(p)
     elif kind == "jsdf":
         # jsdf imports export.base only (no cycle); imported here because it pulls in the
         # robot package (trimesh), which an SCA-only controller does not need.

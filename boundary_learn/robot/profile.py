@@ -355,9 +355,13 @@ class RobotProfile:
             return self.model_file("jsdf")
         return f"{self.name}_{kind}.npz"
 
-    def model_path(self, kind: str, model_dir: str | Path) -> Path:
-        """``model_dir / model_file(kind)``."""
-        return Path(model_dir) / self.model_file(kind)
+    def model_path(self, kind: str, model_dir: str | Path | None = None) -> Path:
+        """Where model ``kind``'s file (:meth:`model_file`) is taken from: ``model_dir`` when
+        given and it holds the file, else the bundled models (:func:`boundary_learn.models.
+        resolve`; a path that does not exist when neither has it)."""
+        from boundary_learn.models import resolve
+
+        return resolve(self.model_file(kind), model_dir)
 
     def scenario_overrides(self, scenario: str) -> dict[str, Any]:
         """The profile's ``[scenarios.<scenario>]`` table (empty if none)."""

@@ -129,7 +129,8 @@ class CampaignConfig:
             (:func:`~boundary_learn.robot.profile.resolve_profile`).
         profile: robot profile file (``--profile``), or None.
         urdf, srdf: URDF (and SRDF) of an arm without a profile (``--urdf``/``--srdf``).
-        model_dir: folder with the profile's SCA and JSDF files (``[models]``).
+        model_dir: folder searched first for the profile's SCA and JSDF files (``[models]``);
+            None (the default): the models bundled with the package.
         sca_model: SCA model file (overrides ``model_dir``'s), or None.
         jsdf_model: JSDF model file (overrides ``model_dir``'s), or None.
         plant: ``"mujoco"`` or ``"pinocchio"``.
@@ -168,7 +169,7 @@ class CampaignConfig:
     profile: str | None = None
     urdf: str | None = None
     srdf: str | None = None
-    model_dir: str = "models"
+    model_dir: str | None = None
     sca_model: str | None = None
     jsdf_model: str | None = None
     plant: str = "mujoco"
@@ -234,7 +235,7 @@ class CampaignConfig:
     def model_paths(self) -> dict[str, Path]:
         """{"sca": path, "jsdf": path} of the model files the episodes use."""
         prof = self.robot_profile()
-        d = Path(self.model_dir)
+        d = self.model_dir
         return {"sca": Path(self.sca_model) if self.sca_model else prof.model_path("sca", d),
                 "jsdf": Path(self.jsdf_model) if self.jsdf_model else prof.model_path("jsdf", d)}
 

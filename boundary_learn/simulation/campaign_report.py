@@ -137,7 +137,9 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
     robot_opt = (f"--profile {cfg['profile']}" if cfg.get("profile") else
                  f"--urdf {cfg['urdf']}" if cfg.get("urdf") else f"--robot {arm}")
     cmd = (f"boundary-learn campaign {robot_opt} --episodes {n} --seed {campaign['seed']} "
-           f"--duration {cfg['duration_s']:g} --model-dir {cfg['model_dir']} --out DIR")
+           f"--duration {cfg['duration_s']:g} "
+           + (f"--model-dir {cfg['model_dir']} " if cfg.get("model_dir") else "")
+           + "--out DIR")
     lines = [
         f"## Randomized safety campaign ({arm})",
         "",
@@ -168,7 +170,7 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
     return "\n".join(lines)
 
 
-def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Path = "models",
+def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Path | None = None,
                      plant: str = "mujoco", quick: bool = False, seed: int = 0,
                      rel_prefix: str = "campaign/", force: bool = False,
                      progress: Callable[[str], None] | None = None, profile: Any = None,
@@ -185,7 +187,8 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
     """
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign
 
-    cfg = CampaignConfig(episodes=int(episodes), seed=seed, model_dir=str(model_dir),
+    cfg = CampaignConfig(episodes=int(episodes), seed=seed,
+                         model_dir=str(model_dir) if model_dir is not None else None,
                          plant=plant, **_robot_fields(profile),
                          sca_model=str(sca_model) if sca_model is not None else None,
                          jsdf_model=str(jsdf_model) if jsdf_model is not None else None)

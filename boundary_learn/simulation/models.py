@@ -1,8 +1,10 @@
 """Find and load the learned boundary models a scenario needs (with clear errors).
 
 File names come from the robot's profile (``[models]`` of its TOML file,
-:meth:`~boundary_learn.robot.profile.RobotProfile.model_file`); ``--sca-model FILE`` /
-``--jsdf-model FILE`` name a file directly instead.
+:meth:`~boundary_learn.robot.profile.RobotProfile.model_file`) and resolve, in order, against
+``--sca-model FILE`` / ``--jsdf-model FILE``, the folder ``--model-dir`` (when given), then the
+models bundled with the package (:mod:`boundary_learn.models`), so the shipped models are found
+from any working directory.
 """
 
 from __future__ import annotations
@@ -18,8 +20,9 @@ if TYPE_CHECKING:
 
 __all__ = ["DEFAULT_MODEL_DIR", "SCA_FORMS", "ModelNotFoundError", "load_models", "model_path"]
 
-#: Default folder of the shipped models (relative to the working directory).
-DEFAULT_MODEL_DIR = Path("models")
+#: Default model folder: None, i.e. only the models bundled with the package
+#: (:func:`boundary_learn.models.bundled_dir`; the checkout's ``models/`` in a source tree).
+DEFAULT_MODEL_DIR: Path | None = None
 
 #: SCA forms → model kind (:data:`boundary_learn.robot.profile.MODEL_KINDS`).
 SCA_FORMS = {"classification": "sca", "distance": "sca_distance"}
@@ -29,23 +32,27 @@ class ModelNotFoundError(BoundaryLearnError):
     """A model file a scenario needs is not in the model folder."""
 
 
-def model_path(model_dir: str | Path, which: str, profile: RobotProfile,
+def model_path(model_dir: str | Path | None, which: str, profile: RobotProfile,
                override: str | Path | None = None) -> Path:
     """Path of model ``which`` (``"sca"`` | ``"sca_distance"`` | ``"jsdf"``): ``override`` if
-    given, else ``model_dir / profile.model_file(which)``."""
+    given, else the profile's file in ``model_dir`` (when given and there), else the bundled
+    one (:meth:`~boundary_learn.robot.profile.RobotProfile.model_path`)."""
     if override is not None:
-        return Path(override)
+        from boundary_learn.models import as_path
+
+        return as_path(override)  # a file, or a bundled model's name
     return profile.model_path(which, model_dir)
 
 
-def load_models(model_dir: str | Path, robot: RobotModel, *, sca: bool, jsdf: bool,
+def load_models(model_dir: str | Path | None, robot: RobotModel, *, sca: bool, jsdf: bool,
                 profile: RobotProfile, sca_form: str = "classification",
                 sca_model: str | Path | None = None,
                 jsdf_model: str | Path | None = None) -> tuple[Any, Any]:
     """(SCA evaluator or None, JSDF evaluator or None) for ``robot``.
 
     Args:
-        model_dir: folder holding the models under the profile's file names.
+        model_dir: folder searched first for the profile's file names (None: the bundled
+            models only).
         robot: the robot the models must have been trained for (URDF/SRDF identity checked).
         sca, jsdf: which models are needed.
         profile: the robot's profile (file names).
@@ -71,9 +78,11 @@ def load_models(model_dir: str | Path, robot: RobotModel, *, sca: bool, jsdf: bo
         p = model_path(model_dir, which, profile, override)
         kind = which.split("_")[0]
         if not p.is_file():
+            where = ("in --model-dir or among the bundled models" if model_dir is not None
+                     else "among the bundled models")
             hint = (f"check {opt}" if override is not None else
-                    f"train and export it, or pass --model-dir with a folder holding "
-                    f"{profile.model_file(which)} (or {opt} FILE)")
+                    f"no {profile.model_file(which)} {where}; train and export it, then pass "
+                    f"--model-dir with the folder holding it (or {opt} FILE)")
             raise ModelNotFoundError(
                 f"model file {p} not found (needed for the {kind.upper()} constraint on "
                 f"{profile.name}); {hint}"

@@ -138,7 +138,22 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
+def _model_source(runs: dict[str, dict[str, Any]], model_dir: str | Path | None) -> str:
+    """Where the runs' model files came from, in words: the folders holding them (the bundled
+    models named as such)."""
+    from boundary_learn.models import bundled_dir
+
+    bundled = bundled_dir()
+    dirs = sorted({str(Path(f).parent) for r in runs.values() for m in r.values()
+                   for f in m["model_files"].values()})
+    if not dirs:
+        return f"`{model_dir}`" if model_dir is not None else "the bundled models"
+    named = [("the bundled models" if bundled is not None
+              and Path(d).resolve() == bundled.resolve() else f"`{d}`") for d in dirs]
+    return ", ".join(named)
+
+
+def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_DIR,
                  quick: bool = False, *, plant: str = "mujoco",
                  progress: Callable[[str], None] | None = None,
                  campaign_episodes: int = 0, profile: Any = None, robot: Any = None,
@@ -148,7 +163,8 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
     ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
 
     Args:
-        out: output folder. model_dir: folder of the trained models (the profile's names).
+        out: output folder. model_dir: folder searched first for the profile's model files
+            (None: the bundled models only).
         quick: use each scenario's ``quick_duration_s`` (the whole report in about a minute).
         plant: ``"mujoco"`` or ``"pinocchio"``.
         progress: called with one line per finished run.
@@ -228,7 +244,8 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
         f"Robot: {prof.name} ({prof.description or robot.n_joints}), {robot.n_joints} joints; "
         f"scenario geometry from its profile's `[scenarios.*]` tables. "
         f"Plant: {plant}; controller: R-CBF-QP at 1 kHz on the Pinocchio model; models "
-        f"{models or 'none'} from `{model_dir}`; {'quick' if quick else 'full'} durations; "
+        f"{models or 'none'} from {_model_source(runs, model_dir)}; "
+        f"{'quick' if quick else 'full'} durations; "
         f"{n_pass}/{len(claims)} claims pass; wall time {runtime:.0f} s.",
         "",
         "Ground truth is exact geometry (convex collision meshes, mesh SDFs), never the learned "

@@ -210,7 +210,8 @@ class RunSetup:
         dyn: Pinocchio dynamics (the controller's model). ds: the speed-capped linear DS.
         ctrl: the R-CBF-QP controller. sim: the plant, reset to ``q0``. q0: (n,) start (rad).
         sca, jsdf: the learned models (None when the scenario does not use them).
-        model_dir, sca_form: where the models came from (for the metrics).
+        model_dir, sca_form: the model folder searched first (None: the bundled models only)
+            and the SCA form (for the metrics).
         model_files: {kind: path} of the model files used.
     """
 
@@ -227,7 +228,7 @@ class RunSetup:
     q0: np.ndarray
     sca: Any
     jsdf: Any
-    model_dir: Path
+    model_dir: Path | None
     sca_form: str
     model_files: dict[str, str]
     arm_limits_in_controller: bool
@@ -237,7 +238,7 @@ class RunSetup:
 def build_run(
     scenario: Scenario,
     *,
-    model_dir: str | Path = DEFAULT_MODEL_DIR,
+    model_dir: str | Path | None = DEFAULT_MODEL_DIR,
     plant: str = "mujoco",
     config: Any = None,
     robot: Any = None,
@@ -317,7 +318,8 @@ def build_run(
     q0 = initial_configuration(scenario, dyn, lower, upper)
     sim.reset(q0)
     return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ds, ctrl, sim, q0, sca, jsdf,
-                    Path(model_dir), sca_form, files, arm_limits, external_torque_estimate)
+                    None if model_dir is None else Path(model_dir), sca_form, files, arm_limits,
+                    external_torque_estimate)
 
 
 @dataclass
@@ -509,7 +511,7 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "constrained": scenario.constrained,
         "constraints": sorted(scenario.constraints),
         "plant": setup.sim.name,
-        "model_dir": str(setup.model_dir),
+        "model_dir": None if setup.model_dir is None else str(setup.model_dir),
         "model_files": dict(setup.model_files),
         "sca_form": setup.sca_form if setup.sca is not None else None,
         "steps": steps,
@@ -568,7 +570,7 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
 def simulate(
     scenario: Scenario,
     *,
-    model_dir: str | Path = DEFAULT_MODEL_DIR,
+    model_dir: str | Path | None = DEFAULT_MODEL_DIR,
     plant: str = "mujoco",
     log_every: int = 10,
     config: Any = None,
@@ -586,7 +588,8 @@ def simulate(
     Args:
         scenario: what to run (from :func:`~boundary_learn.simulation.scenarios.get_scenario`;
             ``scenario.without_constraints()`` for the comparison run).
-        model_dir: folder with the profile's model files (``[models]``; only the needed ones).
+        model_dir: folder searched first for the profile's model files (``[models]``; only the
+            needed ones); the bundled models for any it lacks (None: the bundled ones only).
         plant: ``"mujoco"`` or ``"pinocchio"``.
         log_every: log every this many control steps (10 → 10 ms); the checks use every step.
         config: a :class:`~boundary_learn.control.ControllerConfig` (default: the package's,

@@ -10,11 +10,13 @@ from rich.table import Table
 
 from boundary_learn.errors import BoundaryLearnError
 from boundary_learn_cli._common import (
+    ModelDirOpt,
     ProfileOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
     cap_workers,
+    check_model_dir,
     console,
     guard,
     print_json,
@@ -119,15 +121,13 @@ def _print_rates(res: dict, key: str, unit: str, title: str) -> None:
 def evaluator(
     sca_model: Annotated[
         Path | None, typer.Option("--sca", help="SCA model file (default: the robot profile's "
-                                  "sca file in --model-dir).")
+                                  "sca file in --model-dir, else the bundled one).")
     ] = None,
     jsdf_model: Annotated[
         Path | None, typer.Option("--jsdf", help="JSDF model file (default: the robot "
-                                  "profile's jsdf file in --model-dir).")
+                                  "profile's jsdf file in --model-dir, else the bundled one).")
     ] = None,
-    model_dir: Annotated[
-        Path, typer.Option("--model-dir", help="Folder of the profile's model files.")
-    ] = Path("models"),
+    model_dir: ModelDirOpt = None,
     batch: Annotated[int, typer.Option(min=10, help="Batch size.")] = 10_000,
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
@@ -140,6 +140,7 @@ def evaluator(
     from boundary_learn.export import load_model
 
     prof = profile_from_options(robot, profile, urdf, srdf)
+    check_model_dir(model_dir)
     sca_model = sca_model or prof.model_path("sca", model_dir)
     jsdf_model = jsdf_model or prof.model_path("jsdf", model_dir)
     sca, jsdf_m = load_model(sca_model), load_model(jsdf_model)
@@ -196,6 +197,9 @@ def controller(
     robot without its trained models runs with analytic stand-ins (reported in ``evaluators``)."""
     from boundary_learn.bench import controller as b
 
+    from boundary_learn.models import as_path
+
+    sca_model, jsdf_model = (None if p is None else as_path(p) for p in (sca_model, jsdf_model))
     for p in (sca_model, jsdf_model):
         if p is not None and not p.exists():
             raise BoundaryLearnError(f"model file {p} does not exist")

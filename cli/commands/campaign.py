@@ -9,10 +9,12 @@ from typing import Annotated, Any
 import typer
 
 from boundary_learn_cli._common import (
+    ModelDirOpt,
     ProfileOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
+    check_model_dir,
     console,
     err_console,
     guard,
@@ -31,10 +33,7 @@ def campaign(
     profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
     srdf: SrdfOpt = None,
-    model_dir: Annotated[
-        Path, typer.Option("--model-dir", help="Folder with the robot's SCA and JSDF files (its "
-                                               "profile's [models] names).")
-    ] = Path("models"),
+    model_dir: ModelDirOpt = None,
     sca_model: Annotated[
         Path | None, typer.Option("--sca-model", help="SCA model file (overrides --model-dir's).")
     ] = None,
@@ -68,7 +67,8 @@ def campaign(
 
     prof = profile_from_options(robot, profile, urdf, srdf)  # checks the options and files
     cfg = CampaignConfig(
-        episodes=episodes, seed=seed, model_dir=str(model_dir), robot=prof.name,
+        episodes=episodes, seed=seed, robot=prof.name,
+        model_dir=str(check_model_dir(model_dir)) if model_dir is not None else None,
         profile=str(profile) if profile is not None else None,
         urdf=str(urdf) if urdf is not None else None,
         srdf=str(srdf) if srdf is not None else None,

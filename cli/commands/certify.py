@@ -10,14 +10,17 @@ import typer
 
 from boundary_learn.errors import ConfigError
 from boundary_learn_cli._common import (
+    ForceOpt,
     ProfileOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
+    check_writable_dir,
     console,
     err_console,
     guard,
     print_json,
+    refuse_existing_file,
     robot_for_artifact,
 )
 from boundary_learn_cli.commands.sample import BackendOpt, RayAddressOpt, resolve_backend
@@ -28,7 +31,8 @@ def _cm(x: float | None) -> str:
 
 
 def certify(
-    model: Annotated[Path, typer.Argument(help="SCA model file (.npz).")],
+    model: Annotated[Path, typer.Argument(help="SCA model file (.npz), or a bundled model's "
+                                         "name (panda_sca).")],
     level: Annotated[
         float | None, typer.Option("--level", help="Level L to report (model units; default 0).")
     ] = None,
@@ -55,6 +59,12 @@ def certify(
     write: Annotated[
         bool, typer.Option("--write", help="Store the result in the model file's metadata.")
     ] = False,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Write a certified copy of the model to this "
+                                  "file instead (the model is left as it is; needed for a "
+                                  "bundled model of an installed package).")
+    ] = None,
+    force: ForceOpt = False,
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
@@ -77,6 +87,7 @@ def certify(
         raise ConfigError("--n-uniform and --n-near must be >= 0")
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    model = _writable_target(model, write, out, force)
     backend, workers = resolve_backend(backend, ray_address, workers)
     ev = load_model(model)
     if getattr(ev, "kind", "") != "sca":
@@ -104,16 +115,42 @@ def certify(
                            search=not no_search, n_uniform=n_uniform, n_near=n_near,
                            workers=workers, backend=backend, ray_address=ray_address,
                            progress=progress)
-    if write:
-        write_certification(model, cert)
+    if write or out is not None:
+        written = write_certification(model, cert, out)
+        if not as_json:
+            console.print(f"wrote the certification into {written}", highlight=False)
     d = cert.to_dict()
     if as_json:
         print_json(d)
         return
-    _print(d, model, ev.units, write)
+    _print(d, model, ev.units, write or out is not None)
 
 
 certify = guard(certify)
+
+
+def _writable_target(model: Path, write: bool, out: Path | None, force: bool) -> Path:
+    """The model file to read (a bundled name resolved), after checking — before any work —
+    that the requested write can happen: never into an installed package, never over an
+    existing ``--out`` without ``--force``."""
+    from boundary_learn import models as bundled
+
+    path = bundled.as_path(model)
+    if write and out is not None:
+        raise ConfigError("give --write (store in MODEL) or --out FILE (a certified copy), "
+                          "not both")
+    if write and bundled.is_installed_bundle(path):
+        raise ConfigError(f"{model} is a bundled model inside the installed package, which "
+                          "certify never modifies; pass --out FILE to write a certified copy")
+    if out is not None:
+        if out.resolve() == path.resolve():
+            raise ConfigError("--out is the model itself; use --write to store the result in it")
+        if bundled.is_installed_bundle(out):
+            raise ConfigError(f"--out {out} is inside the installed package; choose a file "
+                              "elsewhere")
+        refuse_existing_file(out, force, "model file")
+        check_writable_dir(out.parent if str(out.parent) else Path("."))
+    return path
 
 
 def _print(d: dict[str, Any], model: Path, units: str, wrote: bool) -> None:

@@ -19,11 +19,13 @@ from typing import Annotated, Any
 import typer
 
 from boundary_learn_cli._common import (
+    ModelDirOpt,
     ProfileOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
     cap_workers,
+    check_model_dir,
     check_writable_dir,
     console,
     guard,
@@ -36,9 +38,7 @@ def demo(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("demo_out"),
     n: Annotated[int, typer.Option(help="Configurations per small dataset.")] = 20_000,
     workers: Annotated[int, typer.Option(min=1)] = 2,
-    model_dir: Annotated[Path, typer.Option(help="Shipped models for the simulations.")] = Path(
-        "models"
-    ),
+    model_dir: ModelDirOpt = None,
     skip_simulation: Annotated[bool, typer.Option(help="Only the data/training part.")] = False,
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
@@ -57,11 +57,14 @@ def demo(
         raise ConfigError(f"--n must be >= 1000 configurations for the demo, got {n}")
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     if not skip_simulation:
-        for name in (prof.model_file("sca"), prof.model_file("jsdf")):
-            if not (model_dir / name).is_file():
+        check_model_dir(model_dir)
+        for kind in ("sca", "jsdf"):
+            if not prof.model_path(kind, model_dir).is_file():
+                where = f"--model-dir {model_dir} nor the" if model_dir is not None else "the"
                 raise ConfigError(
-                    f"--model-dir {model_dir} has no {name} (needed for the simulations); "
-                    "point --model-dir at the shipped models/ or pass --skip-simulation"
+                    f"neither {where} bundled models hold {prof.model_file(kind)} (needed for "
+                    "the simulations); pass --model-dir with the folder holding it, or "
+                    "--skip-simulation"
                 )
     workers = cap_workers(workers)
     t0 = time.perf_counter()
@@ -92,7 +95,8 @@ def demo(
     if not skip_simulation:
         from boundary_learn.simulation.report import write_report
 
-        console.print(f"\n[bold]simulations[/] of the paper's experiments with {model_dir}/")
+        src = model_dir if model_dir is not None else "the bundled models"
+        console.print(f"\n[bold]simulations[/] of the paper's experiments with {src}")
         report["simulation"] = write_report(out / "simulation", model_dir, quick=True,
                                             profile=prof, robot=rob)
     from boundary_learn.robot.srdf import atomic_write_text

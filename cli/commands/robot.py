@@ -47,6 +47,8 @@ def profile_facts(prof: Any, m: Any) -> dict[str, Any]:
         "home_is_default": prof.home is None,
         "limits": prof.arm_limits(m).to_dict(),
         "models": {k: prof.model_file(k) for k in MODEL_KINDS},
+        "bundled_models": {k: str(prof.model_path(k)) for k in MODEL_KINDS
+                           if prof.model_path(k).is_file()},
         "sphere_links": list(prof.sphere_links) if prof.sphere_links is not None else None,
         "scenarios": sorted(prof.scenarios),
         "sha256": prof.sha256(),
@@ -133,8 +135,9 @@ def info(
                       f"{100 * f:.0f} % of random configurations; disable it in the SRDF "
                       "(sampling disables it automatically)", highlight=False)
     console.print(f"end effector: {m.end_effector}", highlight=False)
-    console.print("model files (in --model-dir): " + ", ".join(
-        f"{k} {v}" for k, v in facts["models"].items()), highlight=False)
+    console.print("model files (in --model-dir, else bundled): " + ", ".join(
+        f"{k} {v}{'' if prof.model_path(k).is_file() else ' (not bundled)'}"
+        for k, v in facts["models"].items()), highlight=False)
     if facts["sphere_links"] is not None:
         console.print(f"JSDF sphere bodies: {', '.join(facts['sphere_links'])}", highlight=False)
     if facts["scenarios"]:

@@ -9,10 +9,12 @@ import typer
 
 from boundary_learn_cli._common import (
     ForceOpt,
+    ModelDirOpt,
     ProfileOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
+    check_model_dir,
     check_writable_dir,
     console,
     guard,
@@ -20,10 +22,6 @@ from boundary_learn_cli._common import (
     robot_from_options,
 )
 
-ModelDirOpt = Annotated[
-    Path, typer.Option("--model-dir", help="Folder with the robot's model files (the profile's "
-                                           "[models] names, e.g. panda_sca.npz / ur5_jsdf.npz).")
-]
 ScaModelOpt = Annotated[
     Path | None, typer.Option("--sca-model", help="SCA model file (instead of --model-dir's).")
 ]
@@ -43,7 +41,7 @@ def simulate(
     no_constraints: Annotated[
         bool, typer.Option("--no-constraints", help="Drop the scenario's C2/C3/C4 (keep JL).")
     ] = False,
-    model_dir: ModelDirOpt = Path("models"),
+    model_dir: ModelDirOpt = None,
     sca_model: ScaModelOpt = None,
     jsdf_model: JsdfModelOpt = None,
     robot: RobotOpt = None,
@@ -78,6 +76,7 @@ def simulate(
     from boundary_learn.simulation.runner import simulate as run_scenario
     from boundary_learn.simulation.scenarios import get_scenario
 
+    check_model_dir(model_dir)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
@@ -120,7 +119,7 @@ def simulate(
 @guard
 def report(
     out: Annotated[Path, typer.Option("--out", help="Output directory.")] = Path("report_out"),
-    model_dir: ModelDirOpt = Path("models"),
+    model_dir: ModelDirOpt = None,
     sca_model: ScaModelOpt = None,
     jsdf_model: JsdfModelOpt = None,
     robot: RobotOpt = None,
@@ -143,6 +142,7 @@ def report(
 
     if campaign_episodes < 0:
         raise ConfigError(f"--campaign-episodes must be >= 0, got {campaign_episodes}")
+    check_model_dir(model_dir)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
     check_writable_dir(out)
