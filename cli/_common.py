@@ -12,13 +12,14 @@ Error policy (README: "user errors print one line and exit with code 2"):
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import functools
 import json
 import os
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -214,6 +215,21 @@ def refuse_nonempty_dir(path: Path, force: bool, what: str = "output directory")
             f"{what} {path} is not empty (an earlier run?); pass --force to replace its files, "
             "or choose another --out"
         )
+
+
+@contextlib.contextmanager
+def new_output_dir(folder: Path) -> Iterator[Path]:
+    """:func:`check_writable_dir` for a run's output folder; when the run then fails, a folder
+    this call created is removed again if nothing was written into it (a refused run leaves no
+    empty ``--out`` behind)."""
+    created = not folder.exists()
+    check_writable_dir(folder)
+    try:
+        yield folder
+    except BaseException:
+        if created and folder.is_dir() and not any(folder.iterdir()):
+            folder.rmdir()
+        raise
 
 
 def check_writable_dir(folder: Path) -> None:

@@ -301,8 +301,12 @@ CASES = [
     C("refine-robot-other", "file", "refine --model {models}/panda_sca.npz --data {sc} --out "
       + NEW + ".npz --profile {ur5_profile}", "trained for robot 'panda'",
       absent=NEW + ".npz"),
-    C("bench-evaluator-profile-models-missing", "file", "bench evaluator --robot ur5 "
-      "--model-dir {base}/none", "model file not found|ur5_sca.npz"),
+    C("bench-evaluator-model-dir-missing", "file", "bench evaluator --robot ur5 "
+      "--model-dir {base}/none", "--model-dir|not found|bundled models"),
+    C("certify-out-and-write", "usage", "certify {models}/panda_sca.npz --write --out "
+      + NEW + ".npz", "not both", absent=NEW + ".npz"),
+    C("certify-bundled-name-unknown", "file", "certify no_such_model --n 10",
+      "model file not found|no_such_model"),
     C("bench-jsdf-robot-conflict", "option", "bench jsdf --robot ur5 --profile {ur5_profile}",
       "give one of --robot"),
     # ---- sample self-collision
@@ -466,7 +470,11 @@ CASES = [
     C("simulate-max-speed", "option", "simulate --scenario sca-jl --max-speed -1 --out " + NEW,
       "--max-speed"),
     C("simulate-missing-models", "file", "simulate --scenario sca-jl --duration 0.01 "
-      "--model-dir {base}/none --out " + NEW + " --no-plots", "panda_sca.npz|not found"),
+      "--sca-model {base}/none_sca.npz --out " + NEW + " --no-plots",
+      "none_sca.npz|not found|--sca-model", absent=NEW),
+    C("simulate-model-dir-missing", "file", "simulate --scenario sca-jl --duration 0.01 "
+      "--model-dir {base}/none --out " + NEW + " --no-plots",
+      "--model-dir|not found|bundled models", absent=NEW),
     C("report-out-nonempty", "overwrite", "report --out {full} --quick", "not empty|--force"),
     C("report-out-is-file", "overwrite", "report --out {afile} --quick", "not a directory"),
     # ---- bench
@@ -488,7 +496,7 @@ CASES = [
     C("demo-n-too-small", "option", "demo --n 10 --out " + NEW, "--n must be >= 1000",
       absent=NEW),
     C("demo-missing-model-dir", "file", "demo --model-dir {base}/none --out " + NEW,
-      "--model-dir|panda_sca.npz", absent=NEW),
+      "--model-dir|not found", absent=NEW),
     C("demo-out-is-file", "os", "demo --out {afile} --skip-simulation --n 1000",
       "not a directory"),
     # ---- root

@@ -196,7 +196,6 @@ def controller(
     The robot (default panda) gives the home pose, every limit and the model file names; a
     robot without its trained models runs with analytic stand-ins (reported in ``evaluators``)."""
     from boundary_learn.bench import controller as b
-
     from boundary_learn.models import as_path
 
     sca_model, jsdf_model = (None if p is None else as_path(p) for p in (sca_model, jsdf_model))

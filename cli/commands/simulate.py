@@ -15,9 +15,9 @@ from boundary_learn_cli._common import (
     SrdfOpt,
     UrdfOpt,
     check_model_dir,
-    check_writable_dir,
     console,
     guard,
+    new_output_dir,
     refuse_nonempty_dir,
     robot_from_options,
 )
@@ -92,10 +92,10 @@ def simulate(
         sc = dataclasses.replace(sc, max_speed=float(max_speed))
     if no_constraints:
         sc = sc.without_constraints()
-    check_writable_dir(out)
-    r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form, robot=rob,
-                     profile=prof, sca_model=sca_model, jsdf_model=jsdf_model)
-    m = write_run(r, out, plots=not no_plots)
+    with new_output_dir(out):
+        r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form, robot=rob,
+                         profile=prof, sca_model=sca_model, jsdf_model=jsdf_model)
+        m = write_run(r, out, plots=not no_plots)
     clr = m["true_min_obstacle_clearance_m"]
     bal = m["passivity_min_balance_J"]
     console.print(
@@ -145,12 +145,11 @@ def report(
     check_model_dir(model_dir)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
-    check_writable_dir(out)
-
-    s = write_report(out, model_dir, quick, plant=plant,
-                     progress=lambda line: console.print(line, highlight=False),
-                     campaign_episodes=campaign_episodes, profile=prof, robot=rob,
-                     sca_model=sca_model, jsdf_model=jsdf_model)
+    with new_output_dir(out):
+        s = write_report(out, model_dir, quick, plant=plant,
+                         progress=lambda line: console.print(line, highlight=False),
+                         campaign_episodes=campaign_episodes, profile=prof, robot=rob,
+                         sca_model=sca_model, jsdf_model=jsdf_model)
     console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
