@@ -345,12 +345,19 @@ def test_cli_bad_duration(app, tmp_path):
 
 
 def test_cli_missing_model_file(app, tmp_path):
+    """A --model-dir that does not exist is refused (a typo must not fall back to the bundled
+    models); a model file found nowhere names itself (the profile-without-models case is in
+    test_cli_profile_option)."""
     r = _cli(app, "simulate", "--scenario", "sca-jl", "--model-dir", str(tmp_path / "empty"),
              "--out", str(tmp_path / "o"))
-    _assert_user_error(r, "panda_sca.npz not found")
+    _assert_user_error(r, "--model-dir")
     r = _cli(app, "report", "--quick", "--model-dir", str(tmp_path / "empty"),
              "--out", str(tmp_path / "o2"))
     _assert_user_error(r, "not found")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "o2").exists()
+    r = _cli(app, "simulate", "--scenario", "sca-jl", "--sca-model", str(tmp_path / "x.npz"),
+             "--out", str(tmp_path / "o"))
+    _assert_user_error(r, "x.npz not found")
 
 
 @needs_models
@@ -569,6 +576,7 @@ def test_cli_simulate_ur5_and_an_arm_without_tables(app, tmp_path):
 @needs_models
 def test_cli_sca_model_option(app, tmp_path):
     """--sca-model names the file directly (no --model-dir needed)."""
+    (tmp_path / "empty").mkdir()
     r = _cli(app, "simulate", "--scenario", "sca-jl", "--duration", "0.05", "--no-plots",
              "--model-dir", str(tmp_path / "empty"), "--sca-model",
              str(MODEL_DIR / "panda_sca.npz"), "--out", str(tmp_path / "o"))
