@@ -347,7 +347,7 @@ def test_cli_bad_duration(app, tmp_path):
 def test_cli_missing_model_file(app, tmp_path):
     """A --model-dir that does not exist is refused (a typo must not fall back to the bundled
     models); a model file found nowhere names itself (the profile-without-models case is in
-    test_cli_profile_option)."""
+    test_cli_simulate_ur5_and_an_arm_without_tables)."""
     r = _cli(app, "simulate", "--scenario", "sca-jl", "--model-dir", str(tmp_path / "empty"),
              "--out", str(tmp_path / "o"))
     _assert_user_error(r, "--model-dir")
