@@ -200,8 +200,12 @@ class _Run:
         return stats, stopped
 
 
-def _accuracy(ev: Any, q: np.ndarray, collided: np.ndarray, levels: dict[str, float | None]
-              ) -> dict[str, Any]:
+def _accuracy(ev: Any, q: np.ndarray, collided: np.ndarray, levels: dict[str, float | None],
+              distance: np.ndarray | None = None) -> dict[str, Any]:
+    """Accuracy, FNR, FPR at each level; with the rows' true ``distance`` (m) also the free
+    space refused there (:func:`~boundary_learn.training.metrics.free_space_rejected`)."""
+    from boundary_learn.training.metrics import free_space_rejected
+
     v, _ = value_and_gradient(ev, q) if len(q) else (np.zeros(0), None)
     out: dict[str, Any] = {"rows": len(q), "collided": int(collided.sum())}
     for name, lev in levels.items():
@@ -218,6 +222,8 @@ def _accuracy(ev: Any, q: np.ndarray, collided: np.ndarray, levels: dict[str, fl
             "fpr": fp / n_free if n_free else 0.0,
             "false_negatives": fn,
         }
+        if distance is not None:
+            out[name]["free_space"] = free_space_rejected(v, collided, distance, float(lev))
     return out
 
 
@@ -358,9 +364,9 @@ def certify(
         rng = np.random.default_rng(np.random.SeedSequence([seed, _TAG_UNIFORM]))
         qu = lo + rng.random((n_uniform, lo.size)) * (hi - lo)
         run._report("uniform test set", 0, n_uniform)
-        cu = labeler.collided(qu)
+        lu = labeler(qu)  # collision + true signed distance: the free space refused, by band
         run._report("uniform test set", n_uniform, n_uniform)
-        accuracy["uniform"] = _accuracy(evaluator, qu, cu, at)
+        accuracy["uniform"] = _accuracy(evaluator, qu, lu.collided, at, lu.distance)
     if n_near:
         rng = np.random.default_rng(np.random.SeedSequence([seed, _TAG_NEAR]))
         run._report("near-boundary test set", 0, n_near)

@@ -129,6 +129,13 @@ def certification_lines(c: dict[str, Any]) -> list[str]:
                 parts.append(f"{what}: acc {_pct(v['accuracy'])}, FNR {_pct(v['fnr'])}, FPR "
                              f"{_pct(v['fpr'])}")
         out.append(f"- {label} (fresh, {a['rows']} rows): " + "; ".join(parts))
+    fs = (acc.get("uniform") or {}).get("at_margin", {}).get("free_space")
+    if fs:
+        from boundary_learn.training.metrics import describe_free_space
+
+        out.append("- free space given away at ε\\* (fresh uniform configurations, exact "
+                   "labels, share refused by true distance to collision): "
+                   + describe_free_space(fs))
     cfg = c.get("config", {})
     out.append(f"- seed {cfg.get('seed')}, level-set tolerance {cfg.get('tol')}, "
                f"{c.get('seconds', 0):.0f} s; labels: mesh BVH collision, convex signed distance; "

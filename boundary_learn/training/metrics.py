@@ -6,6 +6,8 @@ generated independently of the training rows (other seeds), never with the model
 
 from __future__ import annotations
 
+import itertools
+import math
 from typing import Any
 
 import numpy as np
@@ -31,6 +33,69 @@ def sca_classification_metrics(gamma: np.ndarray, collided: np.ndarray,
         "false_positives": fp,
         "collided": n_col,
     }
+
+
+#: Bands of true distance to collision (m) in which :func:`free_space_rejected` counts the free
+#: configurations a boundary refuses: 0–1, 1–2, 2–5, 5–10 and > 10 cm.
+FREE_SPACE_BANDS_M: tuple[float, ...] = (0.0, 0.01, 0.02, 0.05, 0.10, math.inf)
+
+
+def _band_label(lo: float, hi: float) -> str:
+    return f"> {100 * lo:g} cm" if math.isinf(hi) else f"{100 * lo:g}–{100 * hi:g} cm"
+
+
+def free_space_rejected(gamma: np.ndarray, collided: np.ndarray, distance: np.ndarray,
+                        margin: float, bands: tuple[float, ...] = FREE_SPACE_BANDS_M
+                        ) -> dict[str, Any]:
+    """The free space a boundary gives away at ``margin``.
+
+    A CBF that keeps h(q) = Γ(q) − margin ≥ 0 refuses every configuration with Γ ≤ margin. Of
+    the truly free rows (exact labels: ``collided`` False), this is the share it refuses —
+    overall and per band of the true signed distance to collision (``distance``, m; the bands
+    are ``bands``, default 0–1, 1–2, 2–5, 5–10, > 10 cm). On uniform configurations the overall
+    share is the fraction of the free configuration space the boundary forbids; a safe boundary
+    that refuses everything near contact scores badly here even when its accuracy looks high.
+
+    Free rows whose signed distance is negative (convex hulls overlapping while the meshes are
+    apart) count in the first band; their number is ``free_with_negative_distance``.
+
+    Returns:
+        {"margin", "free", "rejected", "rejected_fraction", "free_with_negative_distance",
+        "by_band": {label: {"free", "rejected", "fraction"}}} (fractions of the free rows of the
+        band; None for an empty band).
+    """
+    g = np.asarray(gamma, dtype=float)
+    free = ~np.asarray(collided, dtype=bool)
+    d = np.asarray(distance, dtype=float)
+    if not (g.shape == free.shape == d.shape):
+        raise ValueError(f"gamma {g.shape}, collided {free.shape} and distance {d.shape} differ")
+    refused = free & (g <= margin)
+    dc = np.maximum(d, 0.0)
+    by_band: dict[str, dict[str, Any]] = {}
+    for lo, hi in itertools.pairwise(bands):
+        sel = free & (dc >= lo) & (dc < hi)
+        n, k = int(sel.sum()), int((refused & sel).sum())
+        by_band[_band_label(lo, hi)] = {"free": n, "rejected": k,
+                                        "fraction": k / n if n else None}
+    n_free = int(free.sum())
+    return {
+        "margin": float(margin),
+        "free": n_free,
+        "rejected": int(refused.sum()),
+        "rejected_fraction": float(refused.sum()) / n_free if n_free else None,
+        "free_with_negative_distance": int((free & (d < 0)).sum()),
+        "by_band": by_band,
+    }
+
+
+def describe_free_space(fs: dict[str, Any]) -> str:
+    """One line: ``4.37 % of free configurations refused (0–1 cm 66 %, 1–2 cm 33 %, …)``."""
+    if fs.get("rejected_fraction") is None:
+        return "no free configurations"
+    bands = ", ".join(f"{k} {100 * v['fraction']:.1f} %" for k, v in fs["by_band"].items()
+                      if v["fraction"] is not None)
+    return (f"{100 * fs['rejected_fraction']:.2f} % of {fs['free']:,} free configurations "
+            f"refused at {fs['margin']:.4g} ({bands})")
 
 
 def zero_fnr_margin(gamma: np.ndarray, collided: np.ndarray) -> float:

@@ -115,15 +115,12 @@ def certify(
                            search=not no_search, n_uniform=n_uniform, n_near=n_near,
                            workers=workers, backend=backend, ray_address=ray_address,
                            progress=progress)
-    if write or out is not None:
-        written = write_certification(model, cert, out)
-        if not as_json:
-            console.print(f"wrote the certification into {written}", highlight=False)
+    written = write_certification(model, cert, out) if write or out is not None else None
     d = cert.to_dict()
     if as_json:
         print_json(d)
         return
-    _print(d, model, ev.units, write or out is not None)
+    _print(d, model, ev.units, written)
 
 
 certify = guard(certify)
@@ -153,7 +150,7 @@ def _writable_target(model: Path, write: bool, out: Path | None, force: bool) ->
     return path
 
 
-def _print(d: dict[str, Any], model: Path, units: str, wrote: bool) -> None:
+def _print(d: dict[str, Any], model: Path, units: str, wrote: Path | None) -> None:
     from rich.table import Table
 
     t = Table(title=f"level sets of {model.name} (Γ in {units or 'model units'})")
@@ -182,5 +179,11 @@ def _print(d: dict[str, Any], model: Path, units: str, wrote: bool) -> None:
                  f"{100 * v['fpr']:.2f} %" for name, v in a.items() if isinstance(v, dict)
                  and "accuracy" in v]
         console.print(f"{key} ({a['rows']} rows): " + "; ".join(parts), highlight=False)
-    console.print(f"{d['seconds']:.0f} s" + (f"; wrote the certification into {model}"
-                                              if wrote else ""), highlight=False)
+    from boundary_learn.training.metrics import describe_free_space
+
+    for name, v in (d["accuracy"].get("uniform") or {}).items():
+        if isinstance(v, dict) and "free_space" in v:
+            console.print(f"free space given away at {name.removeprefix('at_')}: "
+                          + describe_free_space(v["free_space"]), highlight=False)
+    console.print(f"{d['seconds']:.0f} s" + (f"; wrote the certification into {wrote}"
+                                              if wrote is not None else ""), highlight=False)

@@ -205,7 +205,12 @@ def evaluate(
     from boundary_learn.dataset import check_robot, load_dataset
     from boundary_learn.errors import ConfigError
     from boundary_learn.export import load_model
-    from boundary_learn.training.metrics import jsdf_report, sca_classification_metrics
+    from boundary_learn.training.metrics import (
+        describe_free_space,
+        free_space_rejected,
+        jsdf_report,
+        sca_classification_metrics,
+    )
 
     if not (np.isfinite(near_band) and near_band > 0):
         raise ConfigError(f"--near-band must be a finite distance > 0 m, got {near_band}")
@@ -226,6 +231,7 @@ def evaluate(
         res["at_margin"] = sca_classification_metrics(g, ds.collided, m.margin)
         d = np.asarray(ds.min_distance)
         if np.isfinite(d).all():
+            res["free_space_at_margin"] = free_space_rejected(g, ds.collided, d, m.margin)
             sel = np.abs(d) <= near_band
             res["near_boundary"] = (
                 sca_classification_metrics(g[sel], ds.collided[sel]) if sel.any()
@@ -246,7 +252,11 @@ def evaluate(
         print_json(res)
         return
     for k, v in res.items():
-        console.print(f"{k}: {v}", highlight=False)
+        if k != "free_space_at_margin":
+            console.print(f"{k}: {v}", highlight=False)
+    if "free_space_at_margin" in res:
+        console.print("free space given away at the model's margin: "
+                      + describe_free_space(res["free_space_at_margin"]), highlight=False)
 
 
 evaluate = guard(evaluate)
