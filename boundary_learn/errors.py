@@ -61,3 +61,7 @@ class WorkerError(BoundaryLearnError):
 
 class JointLimitError(BoundaryLearnError, ValueError):
     """A configuration q lies outside the joint limits a model was trained within."""
+
+
+class CompilerError(BoundaryLearnError):
+    """The generated C code could not be compiled: no C compiler on the PATH, or it failed."""

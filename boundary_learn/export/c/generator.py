@@ -1,0 +1,1005 @@
+"""Generate a C99 header + source that evaluate an exported boundary model (no allocation, libm only).
+
+One registry entry per model *form* (:data:`GENERATORS`): a new form adds one generator. Each
+generator reads the numpy evaluator of :func:`boundary_learn.export.load_model` /
+:func:`~boundary_learn.export.svm.load_svm` — the very object the controller uses, with its
+precomputed tables (e.g. the structured JSDF's collapsed forward kinematics) — and writes C that
+reproduces its numbers:
+
+``sca_mlp``
+    Tanh-MLP SCA of any width/depth (classification and distance forms): Γ(q) = net(q), q in rad.
+``sca_svm``
+    RBF-SVM SCA: u = (q − c) ⊘ s, Γ = Σᵢ αᵢ exp(−γ‖u − uᵢ‖²) + b (:mod:`~boundary_learn.export.svm`).
+``jsdf_structured``
+    Per-link SDF networks composed with the closed-form FK stored in the model file,
+    Γᵢ(q, x) = netᵢ(pᵢ) + bᵢ(pᵢ), pᵢ = Rᵢ(q)ᵀ(x − tᵢ(q)) (m); q-derivatives by the chain rule
+    through FK exactly as :mod:`~boundary_learn.export.jsdf` documents.
+``jsdf_monolithic``
+    One Tanh MLP on e = [sin q, cos q, x] → all links; forward mode through the encoding.
+
+Every generated pair of files carries the model's identity as ``#define`` constants and in a
+comment block: the SHA-256 of the model file's bytes (a changed weight changes it), robot name,
+joint order, URDF and pair-set hashes, units, certified margin, the joint range the model was
+trained on, the scalar type and :data:`GENERATOR_VERSION`.
+
+Functions (``P`` = the prefix; ``T`` = ``P_real``, ``double`` or ``float``; arrays row-major):
+
+SCA (n joints)
+    ``T P_value(q)``; ``T P_value_gradient(q, grad[n])``;
+    ``T P_value_gradient_hessian(q, grad[n], hess[n·n])``;
+    ``T P_directional(q, dq, grad[n], *curvature)`` — Γ, ∇Γ and q̇ᵀ∇²Γq̇ (what the ECBF needs),
+    by second-order forward mode, never forming the Hessian;
+    ``*_batch(count, …)`` versions over ``count`` rows.
+JSDF (L links, K points x (K·3) per configuration)
+    ``P_value(q, K, x, value[K·L])``, ``P_value_gradient(…, grad[K·L·n])``,
+    ``P_value_gradient_hessian(…, hess[K·L·n·n])``, ``P_directional(q, dq, K, x, value, grad,
+    curvature[K·L])``; ``*_batch(count, q[count·n], x[count·3], …)`` pair each row with one point.
+Both
+    ``int P_in_range(q)``: 1 when q lies inside the trained joint range (the numpy evaluator's
+    ``check_limits`` test), else 0.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import re
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from boundary_learn._version import __version__
+from boundary_learn.errors import BoundaryLearnError, ConfigError
+from boundary_learn.export.c.core import CORE
+from boundary_learn.export.tanh_core import MLPWeights
+
+__all__ = [
+    "FLOAT_TYPES",
+    "GENERATORS",
+    "GENERATOR_VERSION",
+    "CodegenError",
+    "GeneratedCode",
+    "form_key",
+    "generate",
+    "sanitize_prefix",
+]
+
+#: Bumped whenever the generated code changes (part of the compiled back-end's cache key).
+GENERATOR_VERSION = "1"
+FLOAT_TYPES = ("double", "float")
+
+
+class CodegenError(BoundaryLearnError):
+    """A model cannot be turned into C (unsupported form, bad prefix, ...)."""
+
+
+@dataclass(frozen=True)
+class GeneratedCode:
+    """The generated files' text and what they describe.
+
+    Attributes:
+        prefix: C identifier prefix of every symbol (``P_value`` …).
+        header, source: ``P.h`` and ``P.c``.
+        kind, form: the model's kind (``sca``, ``sca_svm``, ``jsdf``) and generator form key.
+        float_type: ``double`` or ``float``.
+        model_sha256: SHA-256 of the model file's bytes.
+        n_joints, n_links: sizes (n_links 0 for SCA models).
+        stack_bytes: upper bound of the stack one call uses (scratch arrays).
+    """
+
+    prefix: str
+    header: str
+    source: str
+    kind: str
+    form: str
+    float_type: str
+    model_sha256: str
+    n_joints: int
+    n_links: int
+    stack_bytes: int
+
+
+# --------------------------------------------------------------------------- text helpers
+
+
+def sanitize_prefix(name: str) -> str:
+    """A valid C identifier prefix from ``name`` (e.g. a file stem): non-alphanumerics → ``_``."""
+    p = re.sub(r"[^0-9A-Za-z_]", "_", name)
+    if not p or p[0].isdigit():
+        p = "m_" + p
+    return p
+
+
+def _check_prefix(prefix: str) -> str:
+    if not re.fullmatch(r"[A-Za-z_][0-9A-Za-z_]{0,63}", prefix):
+        raise ConfigError(f"--prefix {prefix!r} is not a C identifier (letters, digits, _; "
+                          "not starting with a digit; at most 64 characters)")
+    return prefix
+
+
+def _lit(x: float, single: bool) -> str:
+    """Exact C literal of a float64 (shortest round-trip) or of its float32 rounding."""
+    if not math.isfinite(x):
+        raise CodegenError(f"model holds a non-finite number ({x}); cannot generate C")
+    if single:
+        s = f"{float(np.float32(x)):.9g}"
+        if "e" not in s and "." not in s:
+            s += ".0"
+        return s + "f"
+    s = repr(float(x))
+    if "e" not in s and "." not in s:
+        s += ".0"
+    return s
+
+
+def _dlit(x: float) -> str:
+    return _lit(x, False)
+
+
+def _array(ctype: str, name: str, values: Any, single: bool = False, per_line: int = 6,
+           fmt: Callable[[Any], str] | None = None) -> str:
+    vals = np.asarray(values).ravel()
+    f = fmt or (lambda v: _lit(float(v), single))
+    items = [f(v) for v in vals] or ["0"]
+    lines = [", ".join(items[i : i + per_line]) for i in range(0, len(items), per_line)]
+    body = ",\n    ".join(lines)
+    return f"static const {ctype} {name}[{max(len(vals), 1)}] = {{\n    {body}\n}};\n"
+
+
+def _int_array(name: str, values: Any, per_line: int = 16) -> str:
+    return _array("int", name, np.asarray(values, dtype=np.int64), per_line=per_line,
+                  fmt=lambda v: str(int(v)))
+
+
+def _cstr(s: str) -> str:
+    """C string literal, ASCII only (other bytes as octal escapes)."""
+    out = []
+    for b in s.encode():
+        c = chr(b)
+        if c in '"\\':
+            out.append("\\" + c)
+        elif 32 <= b < 127:
+            out.append(c)
+        else:
+            out.append(f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def _comment(s: str) -> str:
+    return s.replace("*/", "* /")
+
+
+@dataclass
+class _Ctx:
+    prefix: str
+    single: bool
+
+    @property
+    def t(self) -> str:
+        return f"{self.prefix}_real"
+
+    @property
+    def a(self) -> str:
+        return f"{self.prefix}_acc"
+
+
+def _net_block(ctx: _Ctx, tag: str, net: MLPWeights) -> str:
+    """Weights of one network as static const arrays and its ``P_net`` descriptor ``tag``."""
+    p, t = ctx.prefix, ctx.t
+    out = []
+    for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+        out.append(_array(f"{t}", f"{tag}_w{k}", w, ctx.single))
+        out.append(_array(f"{t}", f"{tag}_b{k}", b, ctx.single))
+    nl = len(net.weights)
+    out.append(_int_array(f"{tag}_dims", net.widths))
+    out.append(f"static const {t} *const {tag}_w[{nl}] = {{"
+               + ", ".join(f"{tag}_w{k}" for k in range(nl)) + "};\n")
+    out.append(f"static const {t} *const {tag}_b[{nl}] = {{"
+               + ", ".join(f"{tag}_b{k}" for k in range(nl)) + "};\n")
+    out.append(f"static const {p}_net {tag} = {{{nl}, {tag}_dims, {tag}_w, {tag}_b}};\n")
+    return "\n".join(out)
+
+
+def _net_sizes(nets: list[MLPWeights]) -> tuple[int, int, int]:
+    """(widest hidden layer, largest Σ hidden widths, widest input) over ``nets``."""
+    maxw = max([max(n.widths[1:-1], default=1) for n in nets] + [max(n.widths) for n in nets])
+    sumw = max(sum(n.widths[1:-1]) for n in nets)
+    maxin = max(n.n_in for n in nets)
+    return maxw, sumw, maxin
+
+
+# --------------------------------------------------------------------------- file framing
+
+
+def _identity_lines(model: Any, model_sha: str, ctx: _Ctx, form_desc: str) -> tuple[str, str]:
+    """(comment block, #define block) of the model's identity."""
+    p = ctx.prefix
+    meta = model.meta
+    units = meta.get("units", {}) or {}
+    margin = getattr(model, "margin", None)
+    pair_sha = getattr(model, "pair_set_sha256", None) or ""
+    lo, hi = np.asarray(model.q_low), np.asarray(model.q_high)
+    rng = "\n".join(f" *   {j:2d} {name:<24} [{lo[j]: .6f}, {hi[j]: .6f}]"
+                    for j, name in enumerate(model.joint_names))
+    name = Path(str(model.path)).name if model.path is not None else "(in memory)"
+    cmt = [
+        f"/* {p}: generated by boundary_learn (boundary-learn export c) — do not edit; regenerate.",
+        " *",
+        f" * model file        {name}",
+        f" * model sha256      {model_sha}",
+        f" * kind / form       {meta.get('kind')} / {meta.get('form', '')} — {form_desc}",
+        f" * robot             {model.robot_name}",
+        f" * URDF sha256       {model.urdf_sha256}",
+        f" * pair-set sha256   {pair_sha or '(not recorded / not pair dependent)'}",
+        f" * joints (q order)  {', '.join(model.joint_names)}",
+        *[f" * units.{k:<11} {v}" for k, v in units.items()],
+        *([f" * margin ε          {margin!r} (the evaluator's default: certified margin, else "
+           "the zero-FNR margin)"] if margin is not None else []),
+        " * trained joint range (q outside it: extrapolation; see P_in_range):",
+        rng,
+        f" * scalar type       {ctx.t} = {'float' if ctx.single else 'double'}",
+        f" * generator         boundary_learn.export.c v{GENERATOR_VERSION}, toolkit "
+        f"{__version__}",
+        " */",
+    ]
+    d = [
+        f"#define {p}_MODEL_SHA256 {_cstr(model_sha)}",
+        f"#define {p}_MODEL_FILE {_cstr(name)}",
+        f"#define {p}_KIND {_cstr(str(meta.get('kind')))}",
+        f"#define {p}_FORM {_cstr(str(meta.get('form', '')))}",
+        f"#define {p}_ROBOT_NAME {_cstr(model.robot_name)}",
+        f"#define {p}_URDF_SHA256 {_cstr(model.urdf_sha256)}",
+        f"#define {p}_PAIR_SET_SHA256 {_cstr(pair_sha)}",
+        f"#define {p}_GENERATOR_VERSION {_cstr(GENERATOR_VERSION)}",
+        f"#define {p}_TOOLKIT_VERSION {_cstr(__version__)}",
+        f"#define {p}_SCALAR {_cstr('float' if ctx.single else 'double')}",
+        f"#define {p}_N_JOINTS {model.n_joints}",
+        *[f"#define {p}_UNITS_{re.sub(r'[^0-9A-Za-z]', '_', k).upper()} {_cstr(str(v))}"
+          for k, v in units.items()],
+    ]
+    if margin is not None:
+        d.append(f"#define {p}_MARGIN {_dlit(float(margin))}")
+    body = [cmt[0]] + [_comment(c) for c in cmt[1:-1]] + [cmt[-1]]
+    return "\n".join(body) + "\n", "\n".join(d)
+
+
+def _identity_source(model: Any, ctx: _Ctx) -> str:
+    p, t = ctx.prefix, ctx.t
+    n = model.n_joints
+    names = ", ".join(_cstr(s) for s in model.joint_names)
+    lo = ", ".join(_dlit(float(v)) for v in model.q_low)
+    hi = ", ".join(_dlit(float(v)) for v in model.q_high)
+    return (
+        f"const char *const {p}_joint_names[{n}] = {{{names}}};\n"
+        f"const double {p}_q_low[{n}] = {{{lo}}};\n"
+        f"const double {p}_q_high[{n}] = {{{hi}}};\n"
+        f"\nint {p}_in_range(const {t} *q)\n{{\n    int j;\n"
+        f"    for (j = 0; j < {n}; ++j)\n"
+        f"        if (!((double)q[j] >= {p}_q_low[j] && (double)q[j] <= {p}_q_high[j])) "
+        "return 0;\n    return 1;\n}\n"
+    )
+
+
+def _header(ctx: _Ctx, comment: str, defines: str, decls: str, extra_defines: str = "") -> str:
+    p = ctx.prefix
+    guard = f"{p.upper()}_H_"
+    return (
+        f"{comment}\n#ifndef {guard}\n#define {guard}\n\n#include <stddef.h>\n\n"
+        f"#ifdef __cplusplus\nextern \"C\" {{\n#endif\n\n"
+        f"typedef {'float' if ctx.single else 'double'} {p}_real;\n\n{defines}\n{extra_defines}\n"
+        f"/* joint names in the order of q; the trained range [q_low, q_high] (rad; m) */\n"
+        f"extern const char *const {p}_joint_names[{p}_N_JOINTS];\n"
+        f"extern const double {p}_q_low[{p}_N_JOINTS];\n"
+        f"extern const double {p}_q_high[{p}_N_JOINTS];\n\n"
+        f"/* 1 if q lies inside the trained joint range, else 0 */\n"
+        f"int {p}_in_range(const {p}_real *q);\n\n{decls}\n"
+        f"#ifdef __cplusplus\n}}\n#endif\n\n#endif /* {guard} */\n"
+    )
+
+
+def _prelude(ctx: _Ctx) -> str:
+    p = ctx.prefix
+    return (f'#include "{p}.h"\n\n#include <math.h>\n\n'
+            f"/* arithmetic in double; {p}_real ({'float' if ctx.single else 'double'}) for the "
+            "weights and the interface */\n"
+            f"typedef double {p}_acc;\n\n")
+
+
+def _source_prelude(ctx: _Ctx, maxw: int, sumw: int, maxin: int, fwd_rows: int,
+                    with_fwd: bool) -> str:
+    p = ctx.prefix
+    core = CORE.replace("@W@", f"{p}_real").replace("@A@", f"{p}_acc").replace("@P@", p)
+    i_net1 = core.index("/* One-output network at x")
+    i_fwd = core.index("/* Second-order forward mode over R")
+    # only the routines the form uses (no unused static functions)
+    core = core[:i_net1] + (core[i_fwd:] if with_fwd else core[i_net1:i_fwd])
+    return (
+        _prelude(ctx) +
+        f"#define {p}_TANH tanh\n#define {p}_SQRT sqrt\n#define {p}_SIN sin\n#define {p}_COS cos\n"
+        f"#define {p}_MAXW {maxw}\n#define {p}_SUMW {sumw}\n#define {p}_MAXIN {maxin}\n"
+        f"#define {p}_FWD_ROWS {fwd_rows}\n"
+        f"{core}\n"
+    )
+
+
+def _sca_decls(ctx: _Ctx) -> str:
+    p, t = ctx.prefix, ctx.t
+    return f"""/* Γ(q). q: {p}_N_JOINTS values (rad; m for prismatic joints). */
+{t} {p}_value(const {t} *q);
+/* Γ(q) and ∇Γ (grad: {p}_N_JOINTS, units of Γ per rad). */
+{t} {p}_value_gradient(const {t} *q, {t} *grad);
+/* Γ, ∇Γ and ∇²Γ (hess: {p}_N_JOINTS², row-major, symmetric). */
+{t} {p}_value_gradient_hessian(const {t} *q, {t} *grad, {t} *hess);
+/* Γ, ∇Γ and the curvature q̇ᵀ∇²Γ q̇ along dq (what an exponential CBF needs); no Hessian. */
+{t} {p}_directional(const {t} *q, const {t} *dq, {t} *grad, {t} *curvature);
+/* The same over `count` configurations (q, dq: count x {p}_N_JOINTS; outputs per row). */
+void {p}_value_batch(size_t count, const {t} *q, {t} *value);
+void {p}_value_gradient_batch(size_t count, const {t} *q, {t} *value, {t} *grad);
+void {p}_value_gradient_hessian_batch(size_t count, const {t} *q, {t} *value, {t} *grad,
+                                      {t} *hess);
+void {p}_directional_batch(size_t count, const {t} *q, const {t} *dq, {t} *value, {t} *grad,
+                           {t} *curvature);
+"""
+
+
+def _sca_batch(ctx: _Ctx) -> str:
+    p, t = ctx.prefix, ctx.t
+    n = f"{p}_N_JOINTS"
+    return f"""
+void {p}_value_batch(size_t count, const {t} *q, {t} *value)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i) value[i] = {p}_value(q + i * {n});
+}}
+
+void {p}_value_gradient_batch(size_t count, const {t} *q, {t} *value, {t} *grad)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i) value[i] = {p}_value_gradient(q + i * {n}, grad + i * {n});
+}}
+
+void {p}_value_gradient_hessian_batch(size_t count, const {t} *q, {t} *value, {t} *grad,
+                                      {t} *hess)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i)
+        value[i] = {p}_value_gradient_hessian(q + i * {n}, grad + i * {n},
+                                              hess + i * {n} * {n});
+}}
+
+void {p}_directional_batch(size_t count, const {t} *q, const {t} *dq, {t} *value, {t} *grad,
+                           {t} *curvature)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i)
+        value[i] = {p}_directional(q + i * {n}, dq + i * {n}, grad + i * {n}, curvature + i);
+}}
+"""
+
+
+def _jsdf_decls(ctx: _Ctx) -> str:
+    p, t = ctx.prefix, ctx.t
+    return f"""/* Γᵢ(q, x) (m) for every link i at K points x (K x 3, m, world frame) of one configuration q
+   ({p}_N_JOINTS values). value: K x {p}_N_LINKS. */
+void {p}_value(const {t} *q, size_t k, const {t} *x, {t} *value);
+/* ... and ∂Γ/∂q (grad: K x {p}_N_LINKS x {p}_N_JOINTS, m per rad). */
+void {p}_value_gradient(const {t} *q, size_t k, const {t} *x, {t} *value, {t} *grad);
+/* ... and ∂²Γ/∂q² (hess: K x {p}_N_LINKS x {p}_N_JOINTS², row-major). */
+void {p}_value_gradient_hessian(const {t} *q, size_t k, const {t} *x, {t} *value, {t} *grad,
+                                {t} *hess);
+/* Γ, ∂Γ/∂q and the curvature q̇ᵀ(∂²Γ/∂q²)q̇ along dq (curvature: K x {p}_N_LINKS, m/s² for dq in
+   rad/s); no Hessian is formed. */
+void {p}_directional(const {t} *q, const {t} *dq, size_t k, const {t} *x, {t} *value,
+                     {t} *grad, {t} *curvature);
+/* Batched: row i pairs q[i] ({p}_N_JOINTS) with the point x[i] (3); outputs per row as above
+   with K = 1. */
+void {p}_value_batch(size_t count, const {t} *q, const {t} *x, {t} *value);
+void {p}_value_gradient_batch(size_t count, const {t} *q, const {t} *x, {t} *value, {t} *grad);
+void {p}_value_gradient_hessian_batch(size_t count, const {t} *q, const {t} *x, {t} *value,
+                                      {t} *grad, {t} *hess);
+void {p}_directional_batch(size_t count, const {t} *q, const {t} *dq, const {t} *x, {t} *value,
+                           {t} *grad, {t} *curvature);
+"""
+
+
+def _jsdf_entry_points(ctx: _Ctx, eval_fn: str) -> str:
+    """Public JSDF functions over ``eval_fn(q, dq, k, x, value, grad, curv, hess)``."""
+    p, t = ctx.prefix, ctx.t
+    n, nl = f"{p}_N_JOINTS", f"{p}_N_LINKS"
+    return f"""
+void {p}_value(const {t} *q, size_t k, const {t} *x, {t} *value)
+{{ {eval_fn}(q, 0, k, x, value, 0, 0, 0); }}
+
+void {p}_value_gradient(const {t} *q, size_t k, const {t} *x, {t} *value, {t} *grad)
+{{ {eval_fn}(q, 0, k, x, value, grad, 0, 0); }}
+
+void {p}_value_gradient_hessian(const {t} *q, size_t k, const {t} *x, {t} *value, {t} *grad,
+                                {t} *hess)
+{{ {eval_fn}(q, 0, k, x, value, grad, 0, hess); }}
+
+void {p}_directional(const {t} *q, const {t} *dq, size_t k, const {t} *x, {t} *value,
+                     {t} *grad, {t} *curvature)
+{{ {eval_fn}(q, dq, k, x, value, grad, curvature, 0); }}
+
+void {p}_value_batch(size_t count, const {t} *q, const {t} *x, {t} *value)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i) {eval_fn}(q + i * {n}, 0, 1, x + 3 * i, value + i * {nl}, 0, 0, 0);
+}}
+
+void {p}_value_gradient_batch(size_t count, const {t} *q, const {t} *x, {t} *value, {t} *grad)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i)
+        {eval_fn}(q + i * {n}, 0, 1, x + 3 * i, value + i * {nl}, grad + i * {nl} * {n}, 0, 0);
+}}
+
+void {p}_value_gradient_hessian_batch(size_t count, const {t} *q, const {t} *x, {t} *value,
+                                      {t} *grad, {t} *hess)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i)
+        {eval_fn}(q + i * {n}, 0, 1, x + 3 * i, value + i * {nl}, grad + i * {nl} * {n}, 0,
+                  hess + i * {nl} * {n} * {n});
+}}
+
+void {p}_directional_batch(size_t count, const {t} *q, const {t} *dq, const {t} *x, {t} *value,
+                           {t} *grad, {t} *curvature)
+{{
+    size_t i;
+    for (i = 0; i < count; ++i)
+        {eval_fn}(q + i * {n}, dq + i * {n}, 1, x + 3 * i, value + i * {nl},
+                  grad + i * {nl} * {n}, curvature + i * {nl}, 0);
+}}
+"""
+
+
+# --------------------------------------------------------------------------- forms
+
+
+@dataclass
+class _Parts:
+    form_desc: str
+    decls: str
+    extra_defines: str
+    body: str
+    stack_bytes: int
+    n_links: int = 0
+
+
+def _gen_sca_mlp(model: Any, ctx: _Ctx) -> _Parts:
+    net: MLPWeights = model.net
+    p, t = ctx.prefix, ctx.t
+    maxw, sumw, maxin = _net_sizes([net])
+    body = _source_prelude(ctx, maxw, sumw, maxin, 1, with_fwd=False)
+    n = net.n_in
+    a = ctx.a
+    body += _net_block(ctx, f"{p}_NET", net) + f"""
+static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
+{{
+    {a} x[{n}], dx[{n}], g[{n}], h[{n * n}], c = 0, y;
+    int j;
+    for (j = 0; j < {n}; ++j) {{ x[j] = q[j]; dx[j] = dq ? dq[j] : 0; }}
+    y = {p}_net1(&{p}_NET, x, dq ? dx : 0, grad ? g : 0, dq ? &c : 0, hess ? h : 0);
+    if (grad) for (j = 0; j < {n}; ++j) grad[j] = ({t})g[j];
+    if (curv) *curv = ({t})c;
+    if (hess) for (j = 0; j < {n * n}; ++j) hess[j] = ({t})h[j];
+    return y;
+}}
+
+{t} {p}_value(const {t} *q) {{ return ({t}){p}_sca(q, 0, 0, 0, 0); }}
+
+{t} {p}_value_gradient(const {t} *q, {t} *grad) {{ return ({t}){p}_sca(q, 0, grad, 0, 0); }}
+
+{t} {p}_value_gradient_hessian(const {t} *q, {t} *grad, {t} *hess)
+{{ return ({t}){p}_sca(q, 0, grad, 0, hess); }}
+
+{t} {p}_directional(const {t} *q, const {t} *dq, {t} *grad, {t} *curvature)
+{{ return ({t}){p}_sca(q, dq, grad, curvature, 0); }}
+""" + _sca_batch(ctx)
+    size = 8  # scratch arithmetic is double in both variants
+    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin)
+    return _Parts(f"Tanh MLP {'-'.join(map(str, net.widths))}", _sca_decls(ctx), "", body, stack)
+
+
+_SVM_BLOCK = 64
+
+
+def _gen_sca_svm(model: Any, ctx: _Ctx) -> _Parts:
+    p, t = ctx.prefix, ctx.t
+    n = model.n_joints
+    m = model.support.shape[0]
+    a = ctx.a
+    body = _prelude(ctx) + f"#define {p}_EXP exp\n#define {p}_M {m}\n#define {p}_BLOCK {_SVM_BLOCK}\n\n"
+    body += _array(t, f"{p}_SUPPORT", np.ascontiguousarray(model.support.T), ctx.single)
+    body += _array(t, f"{p}_ALPHA", model.alpha, ctx.single)
+    body += _array(a, f"{p}_CENTER", model.center)
+    body += _array(a, f"{p}_SCALE", model.scale)
+    body += f"static const {a} {p}_GAMMA = {_dlit(model.gamma)};\n"
+    body += f"static const {a} {p}_INTERCEPT = {_dlit(model.intercept)};\n"
+    body += f"""
+/* u = (q − c) ⊘ s, dᵢ = u − uᵢ, wᵢ = αᵢ exp(−γ‖dᵢ‖²): Γ = Σ wᵢ + b, ∇Γ = −2γ Σ wᵢ dᵢ ⊘ s,
+   ∇²Γ = Σ wᵢ (4γ² dᵢdᵢᵀ − 2γ I) ⊘ (s sᵀ), q̇ᵀ∇²Γq̇ = Σ wᵢ (4γ² (dᵢ·v)² − 2γ‖v‖²), v = q̇ ⊘ s.
+   Support vectors stored per coordinate ({n} x {m}) so the kernel loop runs over vectors. */
+static {a} {p}_svm(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
+{{
+    {a} u[{n}], v[{n}], ga[{n}], hh[{n} * {n}], wsum = 0, c1 = 0, vv = 0;
+    const {a} g = {p}_GAMMA;
+    int j, l, blk;
+    for (j = 0; j < {n}; ++j) {{
+        u[j] = (q[j] - {p}_CENTER[j]) / {p}_SCALE[j];
+        v[j] = dq ? dq[j] / {p}_SCALE[j] : 0;
+        vv += v[j] * v[j];
+        ga[j] = 0;
+    }}
+    for (j = 0; j < {n} * {n}; ++j) hh[j] = 0;
+    for (blk = 0; blk < {p}_M; blk += {p}_BLOCK) {{
+        {a} d2[{p}_BLOCK], w[{p}_BLOCK], pr[{p}_BLOCK];
+        const int nb = {p}_M - blk < {p}_BLOCK ? {p}_M - blk : {p}_BLOCK;
+        int i;
+        for (i = 0; i < nb; ++i) {{ d2[i] = 0; pr[i] = 0; }}
+        for (j = 0; j < {n}; ++j) {{
+            const {t} *restrict s = {p}_SUPPORT + (long)j * {p}_M + blk;
+            const {a} uj = u[j], vj = v[j];
+            for (i = 0; i < nb; ++i) {{
+                const {a} d = uj - s[i];
+                d2[i] += d * d;
+                pr[i] += d * vj;
+            }}
+        }}
+        for (i = 0; i < nb; ++i) {{
+            w[i] = {p}_ALPHA[blk + i] * {p}_EXP(-g * d2[i]);
+            wsum += w[i];
+        }}
+        if (grad || hess) {{
+            for (j = 0; j < {n}; ++j) {{
+                const {t} *restrict s = {p}_SUPPORT + (long)j * {p}_M + blk;
+                const {a} uj = u[j];
+                {a} acc = 0;
+                for (i = 0; i < nb; ++i) acc += w[i] * (uj - s[i]);
+                ga[j] += acc;
+            }}
+        }}
+        if (curv) for (i = 0; i < nb; ++i) c1 += w[i] * pr[i] * pr[i];
+        if (hess) {{
+            for (j = 0; j < {n}; ++j) {{
+                const {t} *restrict sj = {p}_SUPPORT + (long)j * {p}_M + blk;
+                for (l = 0; l <= j; ++l) {{
+                    const {t} *restrict sl = {p}_SUPPORT + (long)l * {p}_M + blk;
+                    const {a} uj = u[j], ul = u[l];
+                    {a} acc = 0;
+                    for (i = 0; i < nb; ++i) acc += w[i] * (uj - sj[i]) * (ul - sl[i]);
+                    hh[j * {n} + l] += acc;
+                }}
+            }}
+        }}
+    }}
+    if (grad) for (j = 0; j < {n}; ++j) grad[j] = -2 * g * ga[j] / {p}_SCALE[j];
+    if (curv) *curv = 4 * g * g * c1 - 2 * g * vv * wsum;
+    if (hess)
+        for (j = 0; j < {n}; ++j)
+            for (l = 0; l <= j; ++l) {{
+                const {a} h = (4 * g * g * hh[j * {n} + l] - (j == l ? 2 * g * wsum : 0))
+                              / ({p}_SCALE[j] * {p}_SCALE[l]);
+                hess[j * {n} + l] = h;
+                hess[l * {n} + j] = h;
+            }}
+    return wsum + {p}_INTERCEPT;
+}}
+
+{t} {p}_value(const {t} *q) {{ return ({t}){p}_svm(q, 0, 0, 0, 0); }}
+{t} {p}_value_gradient(const {t} *q, {t} *grad) {{ return ({t}){p}_svm(q, 0, grad, 0, 0); }}
+{t} {p}_value_gradient_hessian(const {t} *q, {t} *grad, {t} *hess)
+{{ return ({t}){p}_svm(q, 0, grad, 0, hess); }}
+{t} {p}_directional(const {t} *q, const {t} *dq, {t} *grad, {t} *curvature)
+{{ return ({t}){p}_svm(q, dq, grad, curvature, 0); }}
+""" + _sca_batch(ctx)
+    size = 8  # scratch arithmetic is double in both variants
+    stack = size * (3 * _SVM_BLOCK + 4 * n + n * n + 8)
+    return _Parts(f"RBF SVM, {m} support vectors", _sca_decls(ctx), "", body, stack)
+
+
+def _gen_jsdf_structured(model: Any, ctx: _Ctx) -> _Parts:
+    """Per-link networks + closed-form FK, from the evaluator's precomputed kernel tables
+    (:class:`~boundary_learn.export.jsdf._DirectionalKernel`: fixed joints collapsed, joints in
+    FK order)."""
+    from boundary_learn.robot.kinematics import PRISMATIC, REVOLUTE
+
+    dk = model._dk
+    p, t, a = ctx.prefix, ctx.t, ctx.a
+    n, nl = model.n_joints, model.n_links
+    tree = model.tree
+    jl = model.joint_link
+    order = np.asarray(dk.order, dtype=np.int64)
+    jt = tree.joint_type[jl[order]]
+    if np.any((jt != REVOLUTE) & (jt != PRISMATIC)):
+        raise CodegenError("structured JSDF: actuated joints must be revolute or prismatic")
+    basis = np.asarray(dk.basis).reshape(n, 3, 4, 4)[:, :, :3, :]  # (n, 3, 3, 4): rows of 3x4
+    axis = np.ascontiguousarray(tree.axis[jl[order]])
+    # link poses: pose(anchor) · const (first 3 rows, 4 columns)
+    const = np.asarray(dk.link_const)[:, :3, :4]
+    anchor = np.asarray(dk.link_anchor, dtype=np.int64) - 1  # FK position, −1: world
+    mask = np.asarray(dk.mask)  # (L, n) in FK order
+    base = np.asarray(model.base)
+    base_on = np.asarray(model.base_on)
+    maxw, sumw, maxin = _net_sizes(model.nets)
+    body = _source_prelude(ctx, maxw, sumw, maxin, 1, with_fwd=False)
+    for i, net in enumerate(model.nets):
+        body += _net_block(ctx, f"{p}_NET{i}", net)
+    body += f"static const {p}_net *const {p}_NETS[{nl}] = {{" + ", ".join(
+        f"&{p}_NET{i}" for i in range(nl)) + "};\n"
+    body += _int_array(f"{p}_ORDER", order)  # FK position → joint index
+    body += _int_array(f"{p}_PAR", dk.par)  # parent anchor FK position (−1: world)
+    body += _int_array(f"{p}_REV", (jt == REVOLUTE).astype(int))
+    body += _array(ctx.a, f"{p}_OFFSET", dk.offset)
+    body += _array(ctx.a, f"{p}_BASIS", basis)
+    body += _array(ctx.a, f"{p}_AXIS", axis)
+    body += _int_array(f"{p}_ANCHOR", anchor)
+    body += _array(ctx.a, f"{p}_LCONST", const)
+    body += _array(ctx.a, f"{p}_MASK", mask)
+    body += _int_array(f"{p}_BASE_ON", (base_on > 0).astype(int))
+    body += _array(ctx.a, f"{p}_BASE", base)
+    sq = "sqrt"
+    body += f"""
+typedef struct {{
+    {a} rot[{n}][9], org[{n}][3], om[{n}][3];   /* moved joint frames (FK order), world axes */
+    {a} lr[{nl}][9], lt[{nl}][3];              /* link poses R_i (row-major), t_i */
+}} {p}_fk_t;
+
+/* 3x4 affine product c = a · b (rows of [R | t]). */
+static void {p}_aff(const {a} *a, const {a} *b, {a} *c)
+{{
+    int r, k;
+    for (r = 0; r < 3; ++r) {{
+        for (k = 0; k < 4; ++k)
+            c[4 * r + k] = a[4 * r] * b[k] + a[4 * r + 1] * b[4 + k] + a[4 * r + 2] * b[8 + k]
+                           + (k == 3 ? a[4 * r + 3] : 0);
+    }}
+}}
+
+/* Forward kinematics: local_p = B0 + a B1 + b B2 (revolute a = sin θ, b = 1 − cos θ; prismatic
+   a = θ, b = 0), pose_p = pose_par(p) · local_p; link pose = pose_anchor · const. */
+static void {p}_fk(const {t} *q, {p}_fk_t *f)
+{{
+    {a} pose[{n}][12];
+    int j, i, r;
+    for (j = 0; j < {n}; ++j) {{
+        const {a} th = q[{p}_ORDER[j]] + {p}_OFFSET[j];
+        const {a} a = {p}_REV[j] ? {p}_SIN(th) : th;
+        const {a} b = {p}_REV[j] ? 1 - {p}_COS(th) : 0;
+        const {a} *bs = {p}_BASIS + 36 * j;
+        {a} loc[12];
+        for (r = 0; r < 12; ++r) loc[r] = bs[r] + a * bs[12 + r] + b * bs[24 + r];
+        if ({p}_PAR[j] < 0) {{
+            for (r = 0; r < 12; ++r) pose[j][r] = loc[r];
+        }} else {{
+            {p}_aff(pose[{p}_PAR[j]], loc, pose[j]);
+        }}
+        for (r = 0; r < 3; ++r) {{
+            f->rot[j][3 * r] = pose[j][4 * r];
+            f->rot[j][3 * r + 1] = pose[j][4 * r + 1];
+            f->rot[j][3 * r + 2] = pose[j][4 * r + 2];
+            f->org[j][r] = pose[j][4 * r + 3];
+            f->om[j][r] = pose[j][4 * r] * {p}_AXIS[3 * j] + pose[j][4 * r + 1] * {p}_AXIS[3 * j + 1]
+                          + pose[j][4 * r + 2] * {p}_AXIS[3 * j + 2];
+        }}
+    }}
+    for (i = 0; i < {nl}; ++i) {{
+        {a} lp[12];
+        const {a} *c = {p}_LCONST + 12 * i;
+        if ({p}_ANCHOR[i] < 0) {{
+            for (r = 0; r < 12; ++r) lp[r] = c[r];
+        }} else {{
+            {p}_aff(pose[{p}_ANCHOR[i]], c, lp);
+        }}
+        for (r = 0; r < 3; ++r) {{
+            f->lr[i][3 * r] = lp[4 * r];
+            f->lr[i][3 * r + 1] = lp[4 * r + 1];
+            f->lr[i][3 * r + 2] = lp[4 * r + 2];
+            f->lt[i][r] = lp[4 * r + 3];
+        }}
+    }}
+}}
+
+static void {p}_cross(const {a} *a, const {a} *b, {a} *c)
+{{
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}}
+
+/* One point x for all links (see boundary_learn.export.jsdf): pᵢ = Rᵢᵀ(x − tᵢ); Uⱼ = ωⱼ × (x − oⱼ)
+   (prismatic: ωⱼ); ∂Γᵢ/∂qⱼ = −gwᵢ·Uⱼ (gw = Rᵢ∇ₚ); along q̇: ṗʷ = −Σⱼ Mᵢⱼ q̇ⱼUⱼ and
+   cᵢ = ṗᵀ∇²ₚsdf ṗ + gw·Σₐ Mᵢₐ q̇ₐ ωₐ × (Vₐ + 2 Σ_(b strict ancestor of a) V_b), V = q̇U;
+   Hessian: Jₚᵀ∇²ₚJₚ + gw·(ω_a × U_b) (a the later joint, revolute). */
+static void {p}_point(const {p}_fk_t *f, const {t} *dq, const {t} *x, {t} *val, {t} *grad,
+                      {t} *curv, {t} *hess)
+{{
+    {a} U[{n}][3], V[{n}][3], anc[{n}][3], T[{n}][3];
+    int i, j, k, r;
+    for (j = 0; j < {n}; ++j) {{
+        if ({p}_REV[j]) {{
+            {a} d[3];
+            for (r = 0; r < 3; ++r) d[r] = x[r] - f->org[j][r];
+            {p}_cross(f->om[j], d, U[j]);
+        }} else {{
+            for (r = 0; r < 3; ++r) U[j][r] = f->om[j][r];
+        }}
+    }}
+    if (dq) {{
+        for (j = 0; j < {n}; ++j) {{
+            const {a} dj = dq[{p}_ORDER[j]];
+            const int a = {p}_PAR[j];
+            for (r = 0; r < 3; ++r) {{
+                V[j][r] = dj * U[j][r];
+                anc[j][r] = a >= 0 ? anc[a][r] + V[a][r] : 0;  /* Σ over strict ancestors */
+            }}
+        }}
+        for (j = 0; j < {n}; ++j) {{
+            {a} w[3];
+            const {a} dj = dq[{p}_ORDER[j]];
+            for (r = 0; r < 3; ++r) w[r] = V[j][r] + 2 * anc[j][r];
+            if ({p}_REV[j]) {{
+                {p}_cross(f->om[j], w, T[j]);
+                for (r = 0; r < 3; ++r) T[j][r] *= dj;
+            }} else {{
+                T[j][0] = T[j][1] = T[j][2] = 0;
+            }}
+        }}
+    }}
+    for (i = 0; i < {nl}; ++i) {{
+        const {a} *R = f->lr[i];
+        const {a} *M = {p}_MASK + {n} * i;
+        {a} dx[3], pl[3], gp[3], gw[3], pd[3], hp[9], cn = 0, y;
+        for (r = 0; r < 3; ++r) dx[r] = x[r] - f->lt[i][r];
+        for (r = 0; r < 3; ++r) pl[r] = R[r] * dx[0] + R[3 + r] * dx[1] + R[6 + r] * dx[2];
+        if (dq) {{
+            {a} pw[3] = {{0, 0, 0}};
+            for (j = 0; j < {n}; ++j)
+                for (r = 0; r < 3; ++r) pw[r] -= M[j] * V[j][r];
+            for (r = 0; r < 3; ++r) pd[r] = R[r] * pw[0] + R[3 + r] * pw[1] + R[6 + r] * pw[2];
+        }}
+        y = {p}_net1({p}_NETS[i], pl, dq ? pd : 0, (grad || curv || hess) ? gp : 0,
+                     dq ? &cn : 0, hess ? hp : 0);
+        if ({p}_BASE_ON[i]) {{
+            const {a} *bc = {p}_BASE + 5 * i;
+            {a} d[3], sb, ub[3];
+            for (r = 0; r < 3; ++r) d[r] = pl[r] - bc[r];
+            sb = {sq}(d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + bc[3] * bc[3]);
+            y += sb - bc[4];
+            for (r = 0; r < 3; ++r) ub[r] = d[r] / sb;
+            if (grad || curv || hess) for (r = 0; r < 3; ++r) gp[r] += ub[r];
+            if (dq) {{
+                const {a} up = ub[0] * pd[0] + ub[1] * pd[1] + ub[2] * pd[2];
+                cn += (pd[0] * pd[0] + pd[1] * pd[1] + pd[2] * pd[2] - up * up) / sb;
+            }}
+            if (hess)
+                for (r = 0; r < 3; ++r)
+                    for (k = 0; k < 3; ++k) hp[3 * r + k] += ((r == k) - ub[r] * ub[k]) / sb;
+        }}
+        val[i] = y;
+        if (!(grad || curv || hess)) continue;
+        for (r = 0; r < 3; ++r) gw[r] = R[3 * r] * gp[0] + R[3 * r + 1] * gp[1] + R[3 * r + 2] * gp[2];
+        if (grad)
+            for (j = 0; j < {n}; ++j)
+                grad[{n} * i + {p}_ORDER[j]] = -M[j] * (gw[0] * U[j][0] + gw[1] * U[j][1]
+                                                        + gw[2] * U[j][2]);
+        if (curv) {{
+            {a} s = 0;
+            for (j = 0; j < {n}; ++j)
+                s += M[j] * (gw[0] * T[j][0] + gw[1] * T[j][1] + gw[2] * T[j][2]);
+            curv[i] = cn + s;
+        }}
+        if (hess) {{
+            {a} jp[{n}][3], hj[3], gxo[3];
+            {t} *H = hess + {n} * {n} * i;
+            for (j = 0; j < {n}; ++j)
+                for (r = 0; r < 3; ++r)
+                    jp[j][r] = -M[j] * (R[r] * U[j][0] + R[3 + r] * U[j][1] + R[6 + r] * U[j][2]);
+            for (j = 0; j < {n}; ++j) {{
+                const int qj = {p}_ORDER[j];
+                for (r = 0; r < 3; ++r)
+                    hj[r] = hp[3 * r] * jp[j][0] + hp[3 * r + 1] * jp[j][1] + hp[3 * r + 2] * jp[j][2];
+                {p}_cross(gw, f->om[j], gxo);
+                for (k = 0; k <= j; ++k) {{
+                    const int qk = {p}_ORDER[k];
+                    {a} h = hj[0] * jp[k][0] + hj[1] * jp[k][1] + hj[2] * jp[k][2];
+                    if ({p}_REV[j])  /* j is the later joint (FK order): gw·(ω_j × U_k) */
+                        h += M[j] * M[k] * (gxo[0] * U[k][0] + gxo[1] * U[k][1] + gxo[2] * U[k][2]);
+                    H[{n} * qj + qk] = h;
+                    H[{n} * qk + qj] = h;
+                }}
+            }}
+        }}
+    }}
+}}
+
+static void {p}_eval(const {t} *q, const {t} *dq, size_t k, const {t} *x, {t} *val, {t} *grad,
+                     {t} *curv, {t} *hess)
+{{
+    {p}_fk_t f;
+    size_t i;
+    {p}_fk(q, &f);
+    for (i = 0; i < k; ++i)
+        {p}_point(&f, dq, x + 3 * i, val + {nl} * i, grad ? grad + {nl} * {n} * i : 0,
+                  curv ? curv + {nl} * i : 0, hess ? hess + {nl} * {n} * {n} * i : 0);
+}}
+""" + _jsdf_entry_points(ctx, f"{p}_eval")
+    size = 8  # scratch arithmetic is double in both variants
+    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin + 40 * n + 40 * nl + 64)
+    widths = sorted({"-".join(map(str, net.widths)) for net in model.nets})
+    return _Parts(f"structured: {nl} link networks {', '.join(widths)} + closed-form FK",
+                  _jsdf_decls(ctx), f"#define {p}_N_LINKS {nl}\n", body, stack, nl)
+
+
+def _gen_jsdf_monolithic(model: Any, ctx: _Ctx) -> _Parts:
+    net: MLPWeights = model.net
+    p, t, a = ctx.prefix, ctx.t, ctx.a
+    n, nl = model.n_joints, model.n_links
+    pairs = [(j, k) for j in range(n) for k in range(j, n)]
+    rows_h = 1 + n + len(pairs)
+    maxw, sumw, maxin = _net_sizes([net])
+    body = _source_prelude(ctx, maxw, sumw, maxin, max(rows_h, n + 3), with_fwd=True)
+    body += _net_block(ctx, f"{p}_NET", net)
+    # Hessian rows: first-order rows 1 + j (∂e/∂qⱼ); second-order row for (j, k), j ≤ k
+    body += _int_array(f"{p}_PJ", [1 + j for j, _ in pairs])
+    body += _int_array(f"{p}_PK", [1 + k for _, k in pairs])
+    ne = 2 * n + 3
+    body += f"""
+static const int {p}_DJ[1] = {{{n + 1}}};
+
+/* e = [sin q, cos q, x]: rows [e, ∂e/∂qⱼ (n rows), …]; directional: + ė = [cos q ⊙ q̇,
+   −sin q ⊙ q̇, 0] and ë = [−sin q ⊙ q̇², −cos q ⊙ q̇², 0] (its second-order row along ė);
+   Hessian: + ∂²e/∂qⱼ∂qₖ = δⱼₖ [−sin qⱼ, −cos qⱼ] per pair j ≤ k. */
+static void {p}_eval1(const {t} *q, const {t} *dq, const {t} *x, {t} *val, {t} *grad,
+                      {t} *curv, {t} *hess)
+{{
+    {a} rows[{p}_FWD_ROWS * {ne}], out[{p}_FWD_ROWS * {nl}], s[{n}], c[{n}];
+    int j, k, l, r_rows;
+    for (j = 0; j < {n}; ++j) {{ s[j] = {p}_SIN(q[j]); c[j] = {p}_COS(q[j]); }}
+    r_rows = hess ? {rows_h} : dq ? {n + 3} : (grad ? {n + 1} : 1);
+    for (j = 0; j < r_rows * {ne}; ++j) rows[j] = 0;
+    for (j = 0; j < {n}; ++j) {{ rows[j] = s[j]; rows[{n} + j] = c[j]; }}
+    for (j = 0; j < 3; ++j) rows[{2 * n} + j] = x[j];
+    if (r_rows > 1)
+        for (j = 0; j < {n}; ++j) {{
+            rows[(1 + j) * {ne} + j] = c[j];
+            rows[(1 + j) * {ne} + {n} + j] = -s[j];
+        }}
+    if (hess) {{
+        for (k = 0; k < {len(pairs)}; ++k)
+            if ({p}_PJ[k] == {p}_PK[k]) {{
+                j = {p}_PJ[k] - 1;
+                rows[({n + 1} + k) * {ne} + j] = -s[j];
+                rows[({n + 1} + k) * {ne} + {n} + j] = -c[j];
+            }}
+        {p}_fwd(&{p}_NET, r_rows, {n}, {p}_PJ, {p}_PK, rows, out);
+    }} else if (dq) {{
+        for (j = 0; j < {n}; ++j) {{
+            const {a} d = dq[j];
+            rows[{n + 1} * {ne} + j] = c[j] * d;
+            rows[{n + 1} * {ne} + {n} + j] = -s[j] * d;
+            rows[{n + 2} * {ne} + j] = -s[j] * d * d;
+            rows[{n + 2} * {ne} + {n} + j] = -c[j] * d * d;
+        }}
+        {p}_fwd(&{p}_NET, r_rows, {n + 1}, {p}_DJ, {p}_DJ, rows, out);
+    }} else {{
+        {p}_fwd(&{p}_NET, r_rows, r_rows - 1, 0, 0, rows, out);
+    }}
+    for (l = 0; l < {nl}; ++l) {{
+        val[l] = out[l];
+        if (grad) for (j = 0; j < {n}; ++j) grad[{n} * l + j] = out[(1 + j) * {nl} + l];
+        if (curv) curv[l] = out[{n + 2} * {nl} + l];
+        if (hess)
+            for (k = 0; k < {len(pairs)}; ++k) {{
+                const int a = {p}_PJ[k] - 1, b = {p}_PK[k] - 1;
+                const {a} h = out[({n + 1} + k) * {nl} + l];
+                hess[{n * n} * l + {n} * a + b] = h;
+                hess[{n * n} * l + {n} * b + a] = h;
+            }}
+    }}
+}}
+
+static void {p}_eval(const {t} *q, const {t} *dq, size_t k, const {t} *x, {t} *val, {t} *grad,
+                     {t} *curv, {t} *hess)
+{{
+    size_t i;
+    for (i = 0; i < k; ++i)
+        {p}_eval1(q, dq, x + 3 * i, val + {nl} * i, grad ? grad + {nl} * {n} * i : 0,
+                  curv ? curv + {nl} * i : 0, hess ? hess + {nl} * {n} * {n} * i : 0);
+}}
+""" + _jsdf_entry_points(ctx, f"{p}_eval")
+    size = 8  # scratch arithmetic is double in both variants
+    fr = max(rows_h, n + 3)
+    stack = size * (2 * fr * maxw + fr * (ne + nl) + 2 * n + 16)
+    return _Parts(f"monolithic Tanh MLP {'-'.join(map(str, net.widths))} on [sin q, cos q, x]",
+                  _jsdf_decls(ctx), f"#define {p}_N_LINKS {nl}\n", body, stack, nl)
+
+
+#: form key → generator(model, ctx) (see the module docstring)
+GENERATORS: dict[str, Callable[[Any, _Ctx], _Parts]] = {
+    "sca_mlp": _gen_sca_mlp,
+    "sca_svm": _gen_sca_svm,
+    "jsdf_structured": _gen_jsdf_structured,
+    "jsdf_monolithic": _gen_jsdf_monolithic,
+}
+
+
+def form_key(model: Any) -> str:
+    """The :data:`GENERATORS` key of a loaded evaluator (``sca_mlp``, ``sca_svm``, …)."""
+    kind = getattr(model, "kind", "")
+    if kind == "sca":
+        return "sca_mlp"
+    if kind == "sca_svm":
+        return "sca_svm"
+    if kind == "jsdf":
+        return f"jsdf_{getattr(model, 'form', '')}"
+    return f"{kind}_{getattr(model, 'form', '')}"
+
+
+def load_any(path: str | Path, *, check_limits: str = "warn") -> Any:
+    """The numpy evaluator of any model file (SCA, SVM SCA, JSDF)."""
+    from boundary_learn.export.evaluators import load_model
+    from boundary_learn.export.modelfile import read_model_file
+
+    p = Path(path)
+    meta, _ = read_model_file(p)
+    if meta.get("kind") == "sca_svm":
+        from boundary_learn.export.svm import load_svm
+
+        m = load_svm(p)
+        m.check_limits = check_limits
+        return m
+    return load_model(p, check_limits=check_limits)
+
+
+def file_sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def generate(model: Any, *, prefix: str | None = None, float_type: str = "double",
+             model_sha256: str | None = None) -> GeneratedCode:
+    """C header and source for a loaded evaluator (or a model file path).
+
+    Args:
+        model: a numpy evaluator (``load_model`` / ``load_svm``) or a model file path.
+        prefix: C symbol prefix (default: the file stem, sanitised).
+        float_type: ``"double"`` (default) or ``"float"`` scalars and weights.
+        model_sha256: SHA-256 of the model file (default: hashed from ``model.path``).
+
+    Raises:
+        ConfigError: unknown ``float_type`` or a prefix that is no C identifier.
+        CodegenError: a form without a generator.
+    """
+    if float_type not in FLOAT_TYPES:
+        raise ConfigError(f"--float must be one of {', '.join(FLOAT_TYPES)}, got {float_type!r}")
+    if isinstance(model, str | Path):
+        model = load_any(model)
+    if model_sha256 is None:
+        if model.path is None:
+            raise CodegenError("model has no file: pass model_sha256")
+        model_sha256 = file_sha256(model.path)
+    if prefix is None:
+        stem = Path(str(model.path)).stem if model.path is not None else "model"
+        prefix = sanitize_prefix(stem)
+    _check_prefix(prefix)
+    key = form_key(model)
+    gen = GENERATORS.get(key)
+    if gen is None:
+        raise CodegenError(f"no C generator for model form {key!r} (known: "
+                           f"{', '.join(GENERATORS)})")
+    ctx = _Ctx(prefix, float_type == "float")
+    parts = gen(model, ctx)
+    comment, defines = _identity_lines(model, model_sha256, ctx, parts.form_desc)
+    extra = parts.extra_defines + f"#define {prefix}_STACK_BYTES {parts.stack_bytes}\n"
+    header = _header(ctx, comment, defines, parts.decls, extra)
+    source = (comment + "\n" + parts.body + "\n" + _identity_source(model, ctx))
+    return GeneratedCode(prefix, header, source, str(model.kind), key, float_type, model_sha256,
+                         model.n_joints, parts.n_links, parts.stack_bytes)
