@@ -8,7 +8,8 @@ the float variant stores weights in single precision and accumulates in double).
 
 Network (``dims[0]`` inputs, ``n_layers`` affine layers, the last one linear):
 ``z_k = W_k a_{k-1} + b_k``, ``a_k = tanh z_k`` (hidden), ``y = W_o a_L + b_o``;
-weights row-major (out, in), exactly the model file's arrays.
+weights stored transposed, Wᵀ (in, out) row-major (the model file's values, exactly), so the
+forward layers are vectorisable axpy loops over the outputs and the reverse pass dot products.
 
 Routines (static, no allocation: every scratch array lives on the stack, sized by the model's
 widest layer ``@P@_MAXW``):
@@ -30,13 +31,13 @@ from __future__ import annotations
 
 CORE = r"""
 /* ------------------------------------------------------------------------------------------- */
-/* Tanh-MLP core (boundary_learn.export.c, the numpy core of boundary_learn.export.tanh_core).   */
+/* Tanh-MLP core (boundary_learn.export.c; the numpy core is boundary_learn.export.tanh_core)   */
 /* ------------------------------------------------------------------------------------------- */
 
 typedef struct {
     int n_layers;              /* affine layers, the last one linear */
     const int *dims;           /* n_layers + 1 widths: dims[0] inputs ... dims[n_layers] outputs */
-    const @W@ *const *w;       /* w[k]: dims[k + 1] x dims[k], row-major */
+    const @W@ *const *wt;      /* wt[k]: W_kᵀ, dims[k] x dims[k + 1], row-major */
     const @W@ *const *b;       /* b[k]: dims[k + 1] */
 } @P@_net;
 
@@ -49,7 +50,7 @@ static @A@ @P@_dot(const @W@ *restrict a, const @A@ *restrict b, int n)
 }
 
 /* One-output network at x (dims[0]): returns y; grad (dims[0]) if not NULL; along dx (if not
-   NULL) *curv = dxᵀ∇²y dx; hess (dims[0]²) if not NULL. */
+   NULL) *curv = dxᵀ∇²y dx; hess (dims[0]², row-major) if not NULL. */
 static @A@ @P@_net1(const @P@_net *net, const @A@ *restrict x, const @A@ *restrict dx,
                     @A@ *restrict grad, @A@ *restrict curv, @A@ *restrict hess)
 {
@@ -61,119 +62,133 @@ static @A@ @P@_net1(const @P@_net *net, const @A@ *restrict x, const @A@ *restri
     @A@ y;
     for (k = 0; k < nl - 1; ++k) {
         const int mi = net->dims[k], mo = net->dims[k + 1];
-        const @W@ *restrict w = net->w[k], *restrict b = net->b[k];
+        const @W@ *restrict wt = net->wt[k], *restrict b = net->b[k];
         @A@ *restrict a = act + off, *restrict s = slope + off;
-        for (o = 0; o < mo; ++o) {
-            const @W@ *restrict wo = w + (long)o * mi;
-            const @A@ z = b[o] + @P@_dot(wo, a_in, mi);
-            const @A@ t = @P@_TANH(z), so = 1 - t * t;
-            a[o] = t;
-            s[o] = so;
+        @A@ *restrict dn = da[cur], *restrict ddn = dda[cur];
+        /* z = W a + b (and ż = W ȧ, z̈ = W ä) as axpy over the outputs, then tanh per layer */
+        for (o = 0; o < mo; ++o) s[o] = b[o];
+        if (dx) for (o = 0; o < mo; ++o) { dn[o] = 0; ddn[o] = 0; }
+        for (i = 0; i < mi; ++i) {
+            const @W@ *restrict row = wt + (long)i * mo;
+            const @A@ ai = a_in[i];
+            for (o = 0; o < mo; ++o) s[o] += ai * row[o];
             if (dx) {
-                const @A@ zd = @P@_dot(wo, da_in, mi);
-                const @A@ zdd = dda_in ? @P@_dot(wo, dda_in, mi) : 0;
-                da[cur][o] = so * zd;
-                dda[cur][o] = so * (zdd - 2 * t * zd * zd);
+                const @A@ di = da_in[i], ddi = dda_in ? dda_in[i] : 0;
+                for (o = 0; o < mo; ++o) { dn[o] += di * row[o]; ddn[o] += ddi * row[o]; }
             }
         }
+        for (o = 0; o < mo; ++o) a[o] = @P@_TANH(s[o]);
+        for (o = 0; o < mo; ++o) s[o] = 1 - a[o] * a[o];
+        if (dx) {
+            /* ȧ = s ż, ä = s (z̈ − 2 a ż²) */
+            for (o = 0; o < mo; ++o) {
+                const @A@ zd = dn[o];
+                ddn[o] = s[o] * (ddn[o] - 2 * a[o] * zd * zd);
+                dn[o] = s[o] * zd;
+            }
+            da_in = dn;
+            dda_in = ddn;
+            cur ^= 1;
+        }
         a_in = a;
-        if (dx) { da_in = da[cur]; dda_in = dda[cur]; cur ^= 1; }
         off += mo;
     }
     {
         const int ml = net->dims[nl - 1];
-        const @W@ *wo = net->w[nl - 1];
+        const @W@ *wo = net->wt[nl - 1];  /* one output: the column W_oᵀ is contiguous */
         y = net->b[nl - 1][0] + @P@_dot(wo, a_in, ml);
         if (dx) *curv = dda_in ? @P@_dot(wo, dda_in, ml) : 0;
     }
     if (grad || hess) {
         /* reverse pass: g = ∂y/∂a_k from g = w_o; mu_k = g ⊙ s_k = ∂y/∂z_k (kept for hess) */
-        @A@ mu[@P@_SUMW + 1], g[3][@P@_MAXW];
-        const @A@ *gk = g[2];
+        @A@ mu[@P@_SUMW + 1], g[2][@P@_MAXW];
+        const @A@ *gk;
         int gc = 0;
-        for (i = 0; i < net->dims[nl - 1]; ++i) g[2][i] = net->w[nl - 1][i];
-        off = 0;
-        for (k = 0; k < nl - 1; ++k) off += net->dims[k + 1];
+        for (i = 0; i < net->dims[nl - 1]; ++i) g[1][i] = net->wt[nl - 1][i];
+        gk = g[1];
         for (k = nl - 2; k >= 0; --k) {
             const int mi = net->dims[k], mo = net->dims[k + 1];
-            const @W@ *restrict w = net->w[k];
-            @A@ *restrict gn = g[gc];
+            const @W@ *restrict wt = net->wt[k];
+            @A@ *restrict gn = g[gc], *restrict m = mu + off - mo;
             off -= mo;
-            for (i = 0; i < mi; ++i) gn[i] = 0;
-            for (o = 0; o < mo; ++o) {
-                const @A@ m = gk[o] * slope[off + o];
-                const @W@ *restrict wo = w + (long)o * mi;
-                mu[off + o] = m;
-                for (i = 0; i < mi; ++i) gn[i] += m * wo[i];
-            }
+            for (o = 0; o < mo; ++o) m[o] = gk[o] * slope[off + o];
+            for (i = 0; i < mi; ++i) gn[i] = @P@_dot(wt + (long)i * mo, m, mo);
             gk = gn;
             gc ^= 1;
         }
         if (grad) for (i = 0; i < n_in; ++i) grad[i] = gk[i];
         if (hess) {
-            /* ∇²y = Σ_k P_kᵀ diag(−2 a_k ⊙ mu_k) P_k, P_k = ∂z_k/∂x (mo x n_in, row-major) */
-            @A@ p[2][@P@_MAXW * @P@_MAXIN];
-            @A@ js[@P@_MAXW * @P@_MAXIN];
+            /* ∇²y = Σ_k P_kᵀ diag(−2 a_k ⊙ mu_k) P_k with P_k = ∂z_k/∂x, kept transposed
+               (n_in x m_k): P_1ᵀ = W_1ᵀ, P_kᵀ[j] = Σ_i s_(k−1)[i] P_(k−1)ᵀ[j][i] W_kᵀ[i] */
+            @A@ pt[2][@P@_MAXW * @P@_MAXIN], c[@P@_MAXW];
             int j, l, pc = 0;
             for (j = 0; j < n_in * n_in; ++j) hess[j] = 0;
             off = 0;
             for (k = 0; k < nl - 1; ++k) {
                 const int mi = net->dims[k], mo = net->dims[k + 1];
-                const @W@ *restrict w = net->w[k];
-                @A@ *restrict pk = p[pc];
+                const @W@ *restrict wt = net->wt[k];
+                @A@ *restrict pk = pt[pc];
                 if (k == 0) {
-                    for (j = 0; j < mo * n_in; ++j) pk[j] = w[j];
+                    for (j = 0; j < n_in * mo; ++j) pk[j] = wt[j];
                 } else {
-                    const @A@ *restrict pp = p[pc ^ 1];
+                    const @A@ *restrict pp = pt[pc ^ 1];
                     const @A@ *restrict sp = slope + off - mi;
-                    for (i = 0; i < mi; ++i)
-                        for (j = 0; j < n_in; ++j) js[i * n_in + j] = sp[i] * pp[i * n_in + j];
-                    for (o = 0; o < mo; ++o) {
-                        @A@ *restrict row = pk + o * n_in;
-                        const @W@ *restrict wo = w + (long)o * mi;
-                        for (j = 0; j < n_in; ++j) row[j] = 0;
+                    for (j = 0; j < n_in; ++j) {
+                        @A@ *restrict row = pk + j * mo;
+                        for (o = 0; o < mo; ++o) row[o] = 0;
                         for (i = 0; i < mi; ++i) {
-                            const @A@ wi = wo[i];
-                            for (j = 0; j < n_in; ++j) row[j] += wi * js[i * n_in + j];
+                            const @A@ ci = sp[i] * pp[j * mi + i];
+                            const @W@ *restrict wr = wt + (long)i * mo;
+                            for (o = 0; o < mo; ++o) row[o] += ci * wr[o];
                         }
                     }
                 }
-                for (o = 0; o < mo; ++o) {
-                    const @A@ c = -2 * act[off + o] * mu[off + o];
-                    const @A@ *restrict row = pk + o * n_in;
-                    for (j = 0; j < n_in; ++j) {
-                        const @A@ cj = c * row[j];
-                        for (l = 0; l < n_in; ++l) hess[j * n_in + l] += cj * row[l];
+                for (o = 0; o < mo; ++o) c[o] = -2 * act[off + o] * mu[off + o];
+                for (j = 0; j < n_in; ++j)
+                    for (l = 0; l <= j; ++l) {
+                        const @A@ *restrict rj = pk + j * mo, *restrict rl = pk + l * mo;
+                        @A@ h = 0;
+                        for (o = 0; o < mo; ++o) h += c[o] * rj[o] * rl[o];
+                        hess[j * n_in + l] += h;
                     }
-                }
                 off += mo;
                 pc ^= 1;
             }
+            for (j = 0; j < n_in; ++j)
+                for (l = j + 1; l < n_in; ++l) hess[j * n_in + l] = hess[l * n_in + j];
         }
     }
     return y;
 }
 
-/* Second-order forward mode over R stacked rows (see the module docstring). rows: R x dims[0]
-   (overwritten: scratch); pj, pk: for each second-order row r = nf + 1 + i, the first-order rows
-   (1 ... nf) it pairs; out: R x dims[n_layers]. */
+/* Second-order forward mode over R stacked rows (see the module docstring). rows: R x dims[0];
+   pj, pk: for each second-order row r = nf + 1 + i, the first-order rows (1 ... nf) it pairs;
+   out: R x dims[n_layers]. */
 static void @P@_fwd(const @P@_net *net, int r_rows, int nf, const int *pj, const int *pk,
                     const @A@ *rows, @A@ *restrict out)
 {
-    @A@ buf[2][@P@_FWD_ROWS * @P@_MAXW];
+    @A@ buf[2][@P@_FWD_ROWS * @P@_MAXW], tz[@P@_MAXW];
     const int nl = net->n_layers;
     const @A@ *a_in = rows;
-    int k, o, r, cur = 0;
-    for (k = 0; k < nl - 1; ++k) {
+    int k, o, r, i, cur = 0;
+    for (k = 0; k < nl; ++k) {
         const int mi = net->dims[k], mo = net->dims[k + 1];
-        const @W@ *restrict w = net->w[k], *restrict b = net->b[k];
-        @A@ *restrict z = buf[cur];
-        for (r = 0; r < r_rows; ++r)
-            for (o = 0; o < mo; ++o)
-                z[r * mo + o] = @P@_dot(w + (long)o * mi, a_in + (long)r * mi, mi);
+        const @W@ *restrict wt = net->wt[k], *restrict b = net->b[k];
+        @A@ *restrict z = k == nl - 1 ? out : buf[cur];
+        for (r = 0; r < r_rows * mo; ++r) z[r] = 0;
+        for (i = 0; i < mi; ++i) {  /* each weight row once, against every input row */
+            const @W@ *restrict row = wt + (long)i * mo;
+            for (r = 0; r < r_rows; ++r) {
+                const @A@ ar = a_in[(long)r * mi + i];
+                @A@ *restrict zr = z + (long)r * mo;
+                for (o = 0; o < mo; ++o) zr[o] += ar * row[o];
+            }
+        }
+        for (o = 0; o < mo; ++o) z[o] += b[o];
+        if (k == nl - 1) break;  /* linear output layer */
+        for (o = 0; o < mo; ++o) tz[o] = @P@_TANH(z[o]);
         for (o = 0; o < mo; ++o) {
-            const @A@ t = @P@_TANH(z[o] + b[o]), s = 1 - t * t, m2 = -2 * t * s;
-            int i;
+            const @A@ t = tz[o], s = 1 - t * t, m2 = -2 * t * s;
             for (i = 0; i < r_rows - 1 - nf; ++i) {
                 const int rr = nf + 1 + i;
                 z[rr * mo + o] = s * z[rr * mo + o] + m2 * z[pj[i] * mo + o] * z[pk[i] * mo + o];
@@ -183,14 +198,6 @@ static void @P@_fwd(const @P@_net *net, int r_rows, int nf, const int *pj, const
         }
         a_in = z;
         cur ^= 1;
-    }
-    {
-        const int mi = net->dims[nl - 1], mo = net->dims[nl];
-        const @W@ *restrict w = net->w[nl - 1], *restrict b = net->b[nl - 1];
-        for (r = 0; r < r_rows; ++r)
-            for (o = 0; o < mo; ++o)
-                out[r * mo + o] = (r == 0 ? b[o] : 0) + @P@_dot(w + (long)o * mi,
-                                                                a_in + (long)r * mi, mi);
     }
 }
 """

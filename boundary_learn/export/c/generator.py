@@ -191,7 +191,7 @@ def _net_block(ctx: _Ctx, tag: str, net: MLPWeights) -> str:
     p, t = ctx.prefix, ctx.t
     out = []
     for k, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
-        out.append(_array(f"{t}", f"{tag}_w{k}", w, ctx.single))
+        out.append(_array(f"{t}", f"{tag}_w{k}", np.ascontiguousarray(w.T), ctx.single))  # Wᵀ
         out.append(_array(f"{t}", f"{tag}_b{k}", b, ctx.single))
     nl = len(net.weights)
     out.append(_int_array(f"{tag}_dims", net.widths))
