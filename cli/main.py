@@ -16,6 +16,7 @@ from boundary_learn_cli._common import STATE, debug_enabled, one_line, report_er
 from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, simulate, train
 from boundary_learn_cli.commands import campaign as campaign_cmd
 from boundary_learn_cli.commands import certify as certify_cmd
+from boundary_learn_cli.commands import export as export_cmd
 from boundary_learn_cli.commands import refine as refine_cmd
 
 
@@ -85,6 +86,7 @@ app.command("demo")(demo.demo)
 app.command("campaign")(campaign_cmd.campaign)
 app.command("refine")(refine_cmd.refine)
 app.command("certify")(certify_cmd.certify)
+app.add_typer(export_cmd.app, name="export")
 
 
 def _version(value: bool) -> None:

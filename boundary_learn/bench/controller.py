@@ -285,6 +285,7 @@ def run(
     seed: int = 0,
     profile: RobotProfile | str = "panda",
     robot: RobotModel | None = None,
+    evaluator: str = "numpy",
 ) -> dict[str, Any]:
     """Run the benchmark (see the module docstring); return timings (µs), ratios, agreement.
 
@@ -298,6 +299,11 @@ def run(
     ``variants`` (same loop with the large models and with full Hessians; ``variants=False``
     skips them), run statistics (fallback levels, passive fraction, active constraints),
     ``evaluators`` and ``targets``.
+
+    ``evaluator="c"``: the learned models (not the analytic stand-ins) run on the compiled
+    back-end (generated C, :mod:`boundary_learn.export.c`); the same run then also times the
+    headline loop with the numpy evaluators (``variants.numpy_evaluators``), so the ratio is
+    measured on one machine state. ``evaluator_backend`` records the choice.
     """
     if iterations < 1 or cvxpy_iterations < 1 or cvxpy_rebuild_iterations < 1:
         raise ValueError("iterations, cvxpy_iterations and cvxpy_rebuild_iterations must be >= 1")
@@ -307,6 +313,17 @@ def run(
     dyn0 = PinocchioDynamics.from_robot(robot)
     home = prof.home_q(robot)
     sca, jsdf, desc = _load_evaluators(prof, robot, dyn0, home, sca_path, jsdf_path)
+    sca_np, jsdf_np = sca, jsdf
+    if evaluator != "numpy":
+        from boundary_learn.export.c.compiled import select_backend
+
+        for kind in ("sca", "jsdf"):
+            if desc[kind].startswith("model file"):
+                if kind == "sca":
+                    sca = select_backend(sca, evaluator)
+                else:
+                    jsdf = select_backend(jsdf, evaluator)
+                desc[kind] += f" ({evaluator} evaluator)"
     cfg = ControllerConfig()
     x_home = dyn0.compute(home, np.zeros(dyn0.n)).x
     ds = LinearDS(x_home + X_STAR_OFFSET, 5.0)
@@ -354,16 +371,22 @@ def run(
                 rebuild.append(time.perf_counter_ns() - t6)
                 diffs.append(float(np.max(np.abs(tau_r - tau_j))))
         # 3) the same loop with other evaluators (same run, same machine state)
+        runs: dict[str, tuple[Any, Any, dict[str, str]]] = {}
+        if evaluator != "numpy":  # the headline models on numpy, for the same-run ratio
+            runs["numpy_evaluators"] = (sca_np, jsdf_np, {k: v.split(" (")[0]
+                                                          for k, v in desc.items()})
         if variants:
-            n_var = max(iterations // 2, 1)
             sca_l, jsdf_l, desc_l = _load_evaluators(prof, robot, dyn0, home, None, None,
                                                      large=True)
             hess = directional_from_hessian
-            for name, (s_ev, j_ev, d_ev) in {
+            runs.update({
                 "large_models": (sca_l, jsdf_l, desc_l),
                 "headline_models_full_hessians": (hess(sca), hess(jsdf), desc),
                 "large_models_full_hessians": (hess(sca_l), hess(jsdf_l), desc_l),
-            }.items():
+            })
+        if runs:
+            n_var = max(iterations // 2, 1)
+            for name, (s_ev, j_ev, d_ev) in runs.items():
                 dyn_v, qp_v = controller_for(prof, ds, robot=robot, config=cfg, sca=s_ev,
                                              jsdf=j_ev, obstacles=[obstacle], solver=solver)
                 lv = _closed_loop(dyn_v, qp_v, q0, n_var, warmup)
@@ -399,6 +422,7 @@ def run(
         "control_rate_hz": 1000.0,
         "solver": qp.solver_name,
         "evaluators": desc,
+        "evaluator_backend": evaluator,
         "curvature": "directional (exact q̇ᵀ∇²h q̇ by second-order forward mode; no n×n Hessian)",
         "constraints": [b.name for b in qp.barriers] + ["torque_limits", "torque_rate"],
         "qp_size": {

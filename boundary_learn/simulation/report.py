@@ -143,7 +143,8 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
                  progress: Callable[[str], None] | None = None,
                  campaign_episodes: int = 0, profile: Any = None, robot: Any = None,
                  sca_model: str | Path | None = None,
-                 jsdf_model: str | Path | None = None) -> dict[str, Any]:
+                 jsdf_model: str | Path | None = None,
+                 evaluator: str = "numpy") -> dict[str, Any]:
     """Run every scenario with and without constraints, write ``out/report.md`` (+ per-run
     ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
 
@@ -158,6 +159,7 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
             name (default: the CLI's default robot); it places the scenarios.
         robot: its RobotModel (built from the profile when not given).
         sca_model, jsdf_model: model files instead of ``model_dir``'s.
+        evaluator: the learned models' back-end, ``"numpy"`` or ``"c"`` (generated C).
 
     Returns:
         {"report": path, "robot": name, "claims": [...], "passed": n, "failed": n,
@@ -181,7 +183,8 @@ def write_report(out: str | Path, model_dir: str | Path = DEFAULT_MODEL_DIR,
         res: dict[str, SimulationResult] = {}
         for key, s in (("with", sc), ("without", sc.without_constraints())):
             r = simulate(s, model_dir=model_dir, plant=plant, robot=robot, profile=prof,
-                         ground_truth=gt, sca_model=sca_model, jsdf_model=jsdf_model)
+                         ground_truth=gt, sca_model=sca_model, jsdf_model=jsdf_model,
+                         evaluator=evaluator)
             r.metrics = write_run(r, outp / name / key, plots=False)
             res[key] = r
             if progress:

@@ -232,6 +232,7 @@ class RunSetup:
     model_files: dict[str, str]
     arm_limits_in_controller: bool
     external_torque_estimate: bool
+    evaluator: str = "numpy"  #: evaluator back-end of the learned models: "numpy" | "c"
 
 
 def build_run(
@@ -248,6 +249,7 @@ def build_run(
     jsdf_model: str | Path | None = None,
     ground_truth: GroundTruth | None = None,
     arm_limits: bool = True,
+    evaluator: str = "numpy",
 ) -> RunSetup:
     """Phase 1 of :func:`simulate`: models, controller, plant and initial state (arguments as
     there). The controller's ε_SA is ``scenario.sa_floor``; without ``config`` its damping is
@@ -276,6 +278,10 @@ def build_run(
     need_sca, need_jsdf = "self_collision" in cons, "external_collision" in cons
     sca, jsdf = load_models(model_dir, robot, sca=need_sca, jsdf=need_jsdf, profile=prof,
                             sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model)
+    if evaluator != "numpy":  # the compiled (generated C) back-end, same metadata and margins
+        from boundary_learn.export.c.compiled import select_backend
+
+        sca, jsdf = select_backend(sca, evaluator), select_backend(jsdf, evaluator)
     files = {}
     if need_sca:
         kind = SCA_FORMS[sca_form]
@@ -317,7 +323,8 @@ def build_run(
     q0 = initial_configuration(scenario, dyn, lower, upper)
     sim.reset(q0)
     return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ds, ctrl, sim, q0, sca, jsdf,
-                    Path(model_dir), sca_form, files, arm_limits, external_torque_estimate)
+                    Path(model_dir), sca_form, files, arm_limits, external_torque_estimate,
+                    evaluator)
 
 
 @dataclass
@@ -512,6 +519,7 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "model_dir": str(setup.model_dir),
         "model_files": dict(setup.model_files),
         "sca_form": setup.sca_form if setup.sca is not None else None,
+        "evaluator": setup.evaluator,
         "steps": steps,
         "duration_s": scenario.duration_s,
         "control_rate_hz": 1.0 / DT,
@@ -580,6 +588,7 @@ def simulate(
     jsdf_model: str | Path | None = None,
     ground_truth: GroundTruth | None = None,
     arm_limits: bool = True,
+    evaluator: str = "numpy",
 ) -> SimulationResult:
     """Simulate ``scenario`` and measure it.
 
@@ -604,6 +613,9 @@ def simulate(
             (:class:`~boundary_learn.robot.limits.ArmLimits`) as QP constraints; False: only
             joint positions and torques (the controller before issue 11, for comparisons).
             The plant checks every limit either way.
+        evaluator: back-end of the learned models, ``"numpy"`` (default) or ``"c"`` (the
+            generated C of :mod:`boundary_learn.export.c`, compiled on demand; recorded as
+            the metric ``evaluator``).
 
     Metrics (units in the key names): robot, steps, duration_s, final_position_error_m,
     true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
@@ -623,7 +635,7 @@ def simulate(
     setup = build_run(scenario, model_dir=model_dir, plant=plant, config=config, robot=robot,
                       profile=profile, external_torque_estimate=external_torque_estimate,
                       sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model,
-                      ground_truth=ground_truth, arm_limits=arm_limits)
+                      ground_truth=ground_truth, arm_limits=arm_limits, evaluator=evaluator)
     rec = run_steps(setup, log_every)
     checks = step_checks(setup, rec, log_every)
     return SimulationResult(scenario, run_metrics(setup, rec, checks, log_every), rec.log)

@@ -189,6 +189,10 @@ def controller(
     urdf: UrdfOpt = None,
     srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    evaluator: Annotated[
+        str, typer.Option("--evaluator", help="numpy (default) | c: the model files evaluated "
+                          "by their generated C (then also timed with numpy, same run).")
+    ] = "numpy",
 ) -> None:
     """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY.
 
@@ -212,8 +216,14 @@ def controller(
             f"--cvxpy-solver {cvxpy_solver!r} is not installed; choose from "
             f"{sorted(cvxpy.installed_solvers())}"
         )
+    from boundary_learn.export.c.compiled import EVALUATOR_BACKENDS
+
+    if evaluator not in EVALUATOR_BACKENDS:
+        raise BoundaryLearnError(f"--evaluator must be one of {', '.join(EVALUATOR_BACKENDS)}, "
+                                 f"got {evaluator!r}")
     prof, robot_model = robot_from_options(robot, profile, urdf, srdf)
     res = b.run(
+        evaluator=evaluator,
         iterations=iterations,
         cvxpy_iterations=cvxpy_iterations,
         cvxpy_rebuild_iterations=cvxpy_rebuild_iterations,

@@ -31,6 +31,19 @@ JsdfModelOpt = Annotated[
     Path | None, typer.Option("--jsdf-model", help="JSDF model file (instead of --model-dir's).")
 ]
 PlantOpt = Annotated[str, typer.Option("--plant", help="mujoco (default) | pinocchio (ABA).")]
+EvaluatorOpt = Annotated[
+    str, typer.Option("--evaluator", help="numpy (default) | c: the learned models evaluated by "
+                      "their generated C (compiled on demand with the system compiler, cached).")
+]
+
+
+def _check_evaluator(evaluator: str) -> None:
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.export.c.compiled import EVALUATOR_BACKENDS
+
+    if evaluator not in EVALUATOR_BACKENDS:
+        raise ConfigError(f"--evaluator must be one of {', '.join(EVALUATOR_BACKENDS)}, got "
+                          f"{evaluator!r}")
 
 
 @guard
@@ -66,6 +79,7 @@ def simulate(
         bool, typer.Option("--gif", help="Also render run.gif offscreen (MUJOCO_GL=egl).")
     ] = False,
     force: ForceOpt = False,
+    evaluator: EvaluatorOpt = "numpy",
 ) -> None:
     """Simulate one of the paper's experiments on a robot (geometry from its profile's
     [scenarios.*] tables); write metrics.json, log.npz and figures."""
@@ -78,6 +92,7 @@ def simulate(
     from boundary_learn.simulation.runner import simulate as run_scenario
     from boundary_learn.simulation.scenarios import get_scenario
 
+    _check_evaluator(evaluator)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
@@ -95,7 +110,8 @@ def simulate(
         sc = sc.without_constraints()
     check_writable_dir(out)
     r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form, robot=rob,
-                     profile=prof, sca_model=sca_model, jsdf_model=jsdf_model)
+                     profile=prof, sca_model=sca_model, jsdf_model=jsdf_model,
+                     evaluator=evaluator)
     m = write_run(r, out, plots=not no_plots)
     clr = m["true_min_obstacle_clearance_m"]
     bal = m["passivity_min_balance_J"]
@@ -135,6 +151,7 @@ def report(
     campaign_episodes: Annotated[int, typer.Option(
         "--campaign-episodes", help="Add a randomized safety campaign of N episodes (0: none).",
     )] = 0,
+    evaluator: EvaluatorOpt = "numpy",
 ) -> None:
     """Run every scenario with and without constraints on a robot; write report.md (the paper's
     claims vs ours)."""
@@ -143,6 +160,7 @@ def report(
 
     if campaign_episodes < 0:
         raise ConfigError(f"--campaign-episodes must be >= 0, got {campaign_episodes}")
+    _check_evaluator(evaluator)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
     check_writable_dir(out)
@@ -150,7 +168,7 @@ def report(
     s = write_report(out, model_dir, quick, plant=plant,
                      progress=lambda line: console.print(line, highlight=False),
                      campaign_episodes=campaign_episodes, profile=prof, robot=rob,
-                     sca_model=sca_model, jsdf_model=jsdf_model)
+                     sca_model=sca_model, jsdf_model=jsdf_model, evaluator=evaluator)
     console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
