@@ -258,6 +258,40 @@ def controller(
                   f"{res['meets_targets']}")
 
 
+@app.command("codegen")
+@guard
+def codegen(
+    models: Annotated[
+        list[Path] | None, typer.Argument(help="Model files (default: every models/*.npz).")
+    ] = None,
+    batch: Annotated[int, typer.Option(min=10, help="Batch size of the Hessian timing.")] = 1000,
+    repeats: Annotated[int, typer.Option(min=5, help="Single-q calls timed per path.")] = 300,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Generated C vs the numpy evaluator per model form (same run): single-q value + gradient +
+    directional curvature, and batched Hessians."""
+    from boundary_learn.bench import codegen as b
+
+    paths = list(models) if models else sorted(Path("models").glob("*.npz"))
+    for p in paths:
+        if not p.is_file():
+            raise BoundaryLearnError(f"model file {p} does not exist")
+    res = b.run(paths, batch=batch, repeats=repeats)
+    if as_json:
+        print_json(res)
+        return
+    t = Table("model", "form", "numpy µs", "C (Python) µs", "C µs", "C vs numpy",
+              f"batch {batch} Hessian numpy/C ms",
+              title="single q: value + gradient + q̇ᵀ∇²Γq̇ (JSDF: all links, 1 point)")
+    for name, r in res["models"].items():
+        s = r["single_directional_us"]
+        bh = r[f"batch{batch}_hessian_ms"]
+        t.add_row(name, r["form"], f"{s['numpy']:.1f}", f"{s['c_from_python']:.1f}",
+                  f"{s['c']:.2f}", f"{r['single_directional_ratio']['c']:.1f}×",
+                  f"{bh['numpy']:.1f} / {bh['c']:.1f}")
+    console.print(t)
+
+
 @app.command("jsdf")
 @guard
 def jsdf(

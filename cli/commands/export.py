@@ -47,9 +47,9 @@ def export_c(
     """Generate one C99 header and source for MODEL (no allocation, libm only; value, gradient,
     Hessian, and the directional curvature q̇ᵀ∇²Γq̇ an ECBF needs; single and batched), with a
     CMake file and a pkg-config file. With --robot/--profile/--urdf the model must be for it."""
+    from boundary_learn.errors import ConfigError
     from boundary_learn.export.c.build import write_export
     from boundary_learn.export.c.generator import FLOAT_TYPES, generate, load_any
-    from boundary_learn.errors import ConfigError
 
     if float_type not in FLOAT_TYPES:
         raise ConfigError(f"--float must be one of {', '.join(FLOAT_TYPES)}, got {float_type!r}")

@@ -14,7 +14,8 @@
 :func:`build_shared` — the compiled back-end's shared library: the generated source compiled with
 the system C compiler (``$CC``, else ``cc``, ``gcc``, ``clang``) and cached under
 ``$XDG_CACHE_HOME/boundary_learn/c/<key>/`` (default ``~/.cache``), where the key hashes the
-model file's SHA-256, the generated source's SHA-256, the scalar type, the compiler and its flags, the machine and
+model file's SHA-256, the generated source's SHA-256, the scalar type, the compiler and its
+flags, the machine and
 :data:`~boundary_learn.export.c.generator.GENERATOR_VERSION`. A build goes to a temporary folder
 next to the cache entry and is renamed into place (atomic: a concurrent or interrupted build never
 leaves a half-written library).
@@ -203,7 +204,8 @@ libdir=${{prefix}}/lib
 includedir=${{prefix}}/include
 
 Name: {p}
-Description: boundary_learn generated evaluator ({gen.kind}/{gen.form}, model sha256 {gen.model_sha256[:16]}...)
+Description: boundary_learn generated evaluator ({gen.kind}/{gen.form}, \
+model sha256 {gen.model_sha256[:16]}...)
 Version: {__version__}
 Cflags: -I${{includedir}}
 Libs: -L${{libdir}} -l{p} -lm

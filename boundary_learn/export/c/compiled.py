@@ -301,7 +301,7 @@ def to_compiled(model: Any, *, float_type: str = "double", cache_dir: str | Path
                           "files: SCA, SVM SCA, structured / monolithic JSDF)")
     gen = generate(model, float_type=float_type, prefix="bl_model")
     path = build_shared(gen, cache_dir=cache_dir, cflags=cflags)
-    obj = cls.__new__(cls)
+    obj: Any = object.__new__(cls)
     obj.__dict__.update(model.__dict__)
     obj._lib = _Lib(path, gen.prefix, float_type, sca=gen.kind in ("sca", "sca_svm"))
     obj._tls = threading.local()

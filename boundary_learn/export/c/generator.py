@@ -1,4 +1,4 @@
-"""Generate a C99 header + source that evaluate an exported boundary model (no allocation, libm only).
+"""Generate a C99 header + source evaluating an exported boundary model (no allocation, libm only).
 
 One registry entry per model *form* (:data:`GENERATORS`): a new form adds one generator. Each
 generator reads the numpy evaluator of :func:`boundary_learn.export.load_model` /
@@ -9,7 +9,8 @@ reproduces its numbers:
 ``sca_mlp``
     Tanh-MLP SCA of any width/depth (classification and distance forms): Γ(q) = net(q), q in rad.
 ``sca_svm``
-    RBF-SVM SCA: u = (q − c) ⊘ s, Γ = Σᵢ αᵢ exp(−γ‖u − uᵢ‖²) + b (:mod:`~boundary_learn.export.svm`).
+    RBF-SVM SCA: u = (q − c) ⊘ s, Γ = Σᵢ αᵢ exp(−γ‖u − uᵢ‖²) + b
+    (:mod:`~boundary_learn.export.svm`).
 ``jsdf_structured``
     Per-link SDF networks composed with the closed-form FK stored in the model file,
     Γᵢ(q, x) = netᵢ(pᵢ) + bᵢ(pᵢ), pᵢ = Rᵢ(q)ᵀ(x − tᵢ(q)) (m); q-derivatives by the chain rule
@@ -382,8 +383,8 @@ void {p}_directional_batch(size_t count, const {t} *q, const {t} *dq, {t} *value
 
 def _jsdf_decls(ctx: _Ctx) -> str:
     p, t = ctx.prefix, ctx.t
-    return f"""/* Γᵢ(q, x) (m) for every link i at K points x (K x 3, m, world frame) of one configuration q
-   ({p}_N_JOINTS values). value: K x {p}_N_LINKS. */
+    return f"""/* Γᵢ(q, x) (m) for every link i at K points x (K x 3, m, world frame) of one
+   configuration q ({p}_N_JOINTS values). value: K x {p}_N_LINKS. */
 void {p}_value(const {t} *q, size_t k, const {t} *x, {t} *value);
 /* ... and ∂Γ/∂q (grad: K x {p}_N_LINKS x {p}_N_JOINTS, m per rad). */
 void {p}_value_gradient(const {t} *q, size_t k, const {t} *x, {t} *value, {t} *grad);
@@ -513,7 +514,8 @@ def _gen_sca_svm(model: Any, ctx: _Ctx) -> _Parts:
     n = model.n_joints
     m = model.support.shape[0]
     a = ctx.a
-    body = _prelude(ctx) + f"#define {p}_EXP exp\n#define {p}_M {m}\n#define {p}_BLOCK {_SVM_BLOCK}\n\n"
+    body = (_prelude(ctx) + f"#define {p}_EXP exp\n#define {p}_M {m}\n"
+            f"#define {p}_BLOCK {_SVM_BLOCK}\n\n")
     body += _array(t, f"{p}_SUPPORT", np.ascontiguousarray(model.support.T), ctx.single)
     body += _array(t, f"{p}_ALPHA", model.alpha, ctx.single)
     body += _array(a, f"{p}_CENTER", model.center)
@@ -683,7 +685,8 @@ static void {p}_fk(const {t} *q, {p}_fk_t *f)
             f->rot[j][3 * r + 1] = pose[j][4 * r + 1];
             f->rot[j][3 * r + 2] = pose[j][4 * r + 2];
             f->org[j][r] = pose[j][4 * r + 3];
-            f->om[j][r] = pose[j][4 * r] * {p}_AXIS[3 * j] + pose[j][4 * r + 1] * {p}_AXIS[3 * j + 1]
+            f->om[j][r] = pose[j][4 * r] * {p}_AXIS[3 * j]
+                          + pose[j][4 * r + 1] * {p}_AXIS[3 * j + 1]
                           + pose[j][4 * r + 2] * {p}_AXIS[3 * j + 2];
         }}
     }}
@@ -782,7 +785,8 @@ static void {p}_point(const {p}_fk_t *f, const {t} *dq, const {t} *x, {t} *val, 
         }}
         val[i] = y;
         if (!(grad || curv || hess)) continue;
-        for (r = 0; r < 3; ++r) gw[r] = R[3 * r] * gp[0] + R[3 * r + 1] * gp[1] + R[3 * r + 2] * gp[2];
+        for (r = 0; r < 3; ++r)
+            gw[r] = R[3 * r] * gp[0] + R[3 * r + 1] * gp[1] + R[3 * r + 2] * gp[2];
         if (grad)
             for (j = 0; j < {n}; ++j)
                 grad[{n} * i + {p}_ORDER[j]] = -M[j] * (gw[0] * U[j][0] + gw[1] * U[j][1]
@@ -802,7 +806,8 @@ static void {p}_point(const {p}_fk_t *f, const {t} *dq, const {t} *x, {t} *val, 
             for (j = 0; j < {n}; ++j) {{
                 const int qj = {p}_ORDER[j];
                 for (r = 0; r < 3; ++r)
-                    hj[r] = hp[3 * r] * jp[j][0] + hp[3 * r + 1] * jp[j][1] + hp[3 * r + 2] * jp[j][2];
+                    hj[r] = hp[3 * r] * jp[j][0] + hp[3 * r + 1] * jp[j][1]
+                            + hp[3 * r + 2] * jp[j][2];
                 {p}_cross(gw, f->om[j], gxo);
                 for (k = 0; k <= j; ++k) {{
                     const int qk = {p}_ORDER[k];
