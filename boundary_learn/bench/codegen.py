@@ -36,6 +36,45 @@ def _median_us(fn: Callable[[], Any], repeats: int) -> float:
     return float(np.median(ts) * 1e6)
 
 
+def _time_model(path: Path, batch: int, repeats: int, seed: int) -> dict[str, Any]:
+    """One model's timings and ratios (see the module docstring)."""
+    m = load_any(path, check_limits="ignore")
+    c = to_compiled(m)
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(m.q_low, m.q_high)
+    dq = rng.normal(size=m.n_joints)
+    qb = rng.uniform(m.q_low, m.q_high, (batch, m.n_joints))
+    dqb = rng.normal(size=(batch, m.n_joints))
+    lib = c._lib
+    if m.kind in ("sca", "sca_svm"):
+        t_np = _median_us(lambda: m.evaluate_directional(q, dq, checked=False), repeats)
+        t_py = _median_us(lambda: c.evaluate_directional(q, dq, checked=False), repeats)
+        t_raw = _median_us(lambda: c.directional_batch(qb, dqb), 10) / batch
+        t_bnp = _median_us(lambda: m.evaluate(qb), 3)
+        t_bc = _median_us(lambda: c.evaluate(qb), 3)
+    else:
+        x = np.array([[0.45, -0.15, 0.45]])
+        xb = rng.uniform(-0.5, 0.5, (batch, 3)) + np.array([0.3, 0.0, 0.45])
+        t_np = _median_us(lambda: m.evaluate_directional(q, dq, x, checked=False),
+                          repeats)
+        t_py = _median_us(lambda: c.evaluate_directional(q, dq, x, checked=False),
+                          repeats)
+        nl, n = m.n_links, m.n_joints
+        bufs = [np.empty((batch, nl)), np.empty((batch, nl, n)), np.empty((batch, nl))]
+        ptrs = [a.ctypes.data for a in (qb, dqb, xb, *bufs)]
+        t_raw = _median_us(lambda: lib.directional_batch(batch, *ptrs), 10) / batch
+        t_bnp = _median_us(lambda: m.evaluate(qb, xb), 3)
+        t_bc = _median_us(lambda: c.evaluate(qb, xb), 3)
+    return {
+        "form": form_key(m),
+        "single_directional_us": {"numpy": t_np, "c_from_python": t_py, "c": t_raw},
+        "single_directional_ratio": {"c_from_python": t_np / t_py, "c": t_np / t_raw},
+        f"batch{batch}_hessian_ms": {"numpy": t_bnp / 1e3, "c": t_bc / 1e3},
+        "batch_hessian_ratio": t_bnp / t_bc,
+        "meets_target": bool(t_np / t_raw >= TARGET_RATIO),
+    }
+
+
 def run(models: list[Path], *, batch: int = 1000, repeats: int = 300,
         seed: int = 0) -> dict[str, Any]:
     """Timings (µs) and ratios per model file (see the module docstring)."""
@@ -45,41 +84,7 @@ def run(models: list[Path], *, batch: int = 1000, repeats: int = 300,
     out: dict[str, Any] = {}
     try:
         for path in models:
-            m = load_any(path, check_limits="ignore")
-            c = to_compiled(m)
-            rng = np.random.default_rng(seed)
-            q = rng.uniform(m.q_low, m.q_high)
-            dq = rng.normal(size=m.n_joints)
-            qb = rng.uniform(m.q_low, m.q_high, (batch, m.n_joints))
-            dqb = rng.normal(size=(batch, m.n_joints))
-            lib = c._lib
-            if m.kind in ("sca", "sca_svm"):
-                t_np = _median_us(lambda: m.evaluate_directional(q, dq, checked=False), repeats)
-                t_py = _median_us(lambda: c.evaluate_directional(q, dq, checked=False), repeats)
-                t_raw = _median_us(lambda: c.directional_batch(qb, dqb), 10) / batch
-                t_bnp = _median_us(lambda: m.evaluate(qb), 3)
-                t_bc = _median_us(lambda: c.evaluate(qb), 3)
-            else:
-                x = np.array([[0.45, -0.15, 0.45]])
-                xb = rng.uniform(-0.5, 0.5, (batch, 3)) + np.array([0.3, 0.0, 0.45])
-                t_np = _median_us(lambda: m.evaluate_directional(q, dq, x, checked=False),
-                                  repeats)
-                t_py = _median_us(lambda: c.evaluate_directional(q, dq, x, checked=False),
-                                  repeats)
-                nl, n = m.n_links, m.n_joints
-                bufs = [np.empty((batch, nl)), np.empty((batch, nl, n)), np.empty((batch, nl))]
-                ptrs = [a.ctypes.data for a in (qb, dqb, xb, *bufs)]
-                t_raw = _median_us(lambda: lib.directional_batch(batch, *ptrs), 10) / batch
-                t_bnp = _median_us(lambda: m.evaluate(qb, xb), 3)
-                t_bc = _median_us(lambda: c.evaluate(qb, xb), 3)
-            out[Path(path).name] = {
-                "form": form_key(m),
-                "single_directional_us": {"numpy": t_np, "c_from_python": t_py, "c": t_raw},
-                "single_directional_ratio": {"c_from_python": t_np / t_py, "c": t_np / t_raw},
-                f"batch{batch}_hessian_ms": {"numpy": t_bnp / 1e3, "c": t_bc / 1e3},
-                "batch_hessian_ratio": t_bnp / t_bc,
-                "meets_target": bool(t_np / t_raw >= TARGET_RATIO),
-            }
+            out[Path(path).name] = _time_model(path, batch, repeats, seed)
     finally:
         if affinity:
             os.sched_setaffinity(0, affinity)
