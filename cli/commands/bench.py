@@ -190,6 +190,10 @@ def controller(
     urdf: UrdfOpt = None,
     srdf: SrdfOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    evaluator: Annotated[
+        str, typer.Option("--evaluator", help="numpy (default) | c: the model files evaluated "
+                          "by their generated C (then also timed with numpy, same run).")
+    ] = "numpy",
 ) -> None:
     """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY.
 
@@ -215,8 +219,14 @@ def controller(
             f"--cvxpy-solver {cvxpy_solver!r} is not installed; choose from "
             f"{sorted(cvxpy.installed_solvers())}"
         )
+    from boundary_learn.export.c.compiled import EVALUATOR_BACKENDS
+
+    if evaluator not in EVALUATOR_BACKENDS:
+        raise BoundaryLearnError(f"--evaluator must be one of {', '.join(EVALUATOR_BACKENDS)}, "
+                                 f"got {evaluator!r}")
     prof, robot_model = robot_from_options(robot, profile, urdf, srdf)
     res = b.run(
+        evaluator=evaluator,
         iterations=iterations,
         cvxpy_iterations=cvxpy_iterations,
         cvxpy_rebuild_iterations=cvxpy_rebuild_iterations,
@@ -249,6 +259,40 @@ def controller(
     console.print(f"max |τ_ours − τ_cvxpy|: {res['max_abs_tau_diff_Nm']:.2e} N·m; "
                   f"fallback levels: {res['fallback_levels']}; meets targets: "
                   f"{res['meets_targets']}")
+
+
+@app.command("codegen")
+@guard
+def codegen(
+    models: Annotated[
+        list[Path] | None, typer.Argument(help="Model files (default: every models/*.npz).")
+    ] = None,
+    batch: Annotated[int, typer.Option(min=10, help="Batch size of the Hessian timing.")] = 1000,
+    repeats: Annotated[int, typer.Option(min=5, help="Single-q calls timed per path.")] = 300,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Generated C vs the numpy evaluator per model form (same run): single-q value + gradient +
+    directional curvature, and batched Hessians."""
+    from boundary_learn.bench import codegen as b
+
+    paths = list(models) if models else sorted(Path("models").glob("*.npz"))
+    for p in paths:
+        if not p.is_file():
+            raise BoundaryLearnError(f"model file {p} does not exist")
+    res = b.run(paths, batch=batch, repeats=repeats)
+    if as_json:
+        print_json(res)
+        return
+    t = Table("model", "form", "numpy µs", "C (Python) µs", "C µs", "C vs numpy",
+              f"batch {batch} Hessian numpy/C ms",
+              title="single q: value + gradient + q̇ᵀ∇²Γq̇ (JSDF: all links, 1 point)")
+    for name, r in res["models"].items():
+        s = r["single_directional_us"]
+        bh = r[f"batch{batch}_hessian_ms"]
+        t.add_row(name, r["form"], f"{s['numpy']:.1f}", f"{s['c_from_python']:.1f}",
+                  f"{s['c']:.2f}", f"{r['single_directional_ratio']['c']:.1f}×",
+                  f"{bh['numpy']:.1f} / {bh['c']:.1f}")
+    console.print(t)
 
 
 @app.command("jsdf")
