@@ -85,3 +85,26 @@ def test_evaluate_reports_the_free_space_against_exact_labels(tmp_path):
     assert fs["rejected"] == int((free & (g <= m.margin)).sum())
     r = runner.invoke(app, ["evaluate", "panda_sca_paper_arch", "--data", str(data)])
     assert r.exit_code == 0 and "free space given away" in r.output
+
+
+def test_free_space_table_tool_covers_every_shipped_sca_model(tmp_path):
+    """``tools/free_space_table.py`` (which writes ``models/free_space.md``) runs and has a row
+    for every shipped SCA model of each robot, each safe at its margin on fresh uniform data."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    out = tmp_path / "fs.md"
+    r = subprocess.run([sys.executable, str(repo / "tools" / "free_space_table.py"), "--n", "600",
+                        "--seed", "2", "--workers", "1", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    res = json.loads(out.with_suffix(".json").read_text())
+    for block in res:
+        names = {m["model"] for m in block["models"]}
+        assert names == {p.name for p in (repo / "models").glob(f"{block['robot']}_sca*.npz")}
+        for m in block["models"]:
+            if m["margin_is_certified"]:
+                assert m["false_accepts"] == 0, m["model"]
+    assert "free refused" in out.read_text()
