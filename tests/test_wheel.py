@@ -97,6 +97,9 @@ def test_commands_from_outside_the_checkout(installed):
                          "--cvxpy-iterations", "20", "--cvxpy-rebuild-iterations", "5",
                          "--no-variants", "--json"], work, env).stdout)
     assert all("stand-in" not in v for v in b["evaluators"].values()), b["evaluators"]
+    _run([bl, "campaign", "--episodes", "1", "--duration", "3", "--out", "camp"], work, env)
+    c = json.loads((work / "camp" / "campaign.json").read_text())
+    assert c["aggregate"]["episodes"] == 1
     # the README's library example
     lib = _run([py, "-c", _readme_library_example()], work, env)
     assert "tau" in lib.stdout

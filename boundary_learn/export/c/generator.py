@@ -946,19 +946,11 @@ def form_key(model: Any) -> str:
 
 
 def load_any(path: str | Path, *, check_limits: str = "warn") -> Any:
-    """The numpy evaluator of any model file (SCA, SVM SCA, JSDF)."""
+    """The numpy evaluator of any model file (SCA, SVM SCA, JSDF), or of a bundled model by
+    name (:mod:`boundary_learn.models`)."""
     from boundary_learn.export.evaluators import load_model
-    from boundary_learn.export.modelfile import read_model_file
 
-    p = Path(path)
-    meta, _ = read_model_file(p)
-    if meta.get("kind") == "sca_svm":
-        from boundary_learn.export.svm import load_svm
-
-        m = load_svm(p)
-        m.check_limits = check_limits
-        return m
-    return load_model(p, check_limits=check_limits)
+    return load_model(path, check_limits=check_limits)
 
 
 def file_sha256(path: str | Path) -> str:
