@@ -35,6 +35,8 @@ from boundary_learn.export.base import (
     mlp_from_arrays,
     mlp_to_arrays,
 )
+from boundary_learn.export.input_map import PeriodicInputMap
+from boundary_learn.export.input_map import from_meta as input_map_from_meta
 from boundary_learn.export.modelfile import ModelFileError, read_model_file
 from boundary_learn.export.tanh_core import (
     DirectionalMLP,
@@ -61,9 +63,15 @@ class SCAModel(BoundaryModel):
 
     def __init__(self, meta: dict[str, Any], net: MLPWeights, path: Path | None = None):
         super().__init__(meta, path)
-        if net.n_in != self.n_joints or net.n_out != 1:
+        #: periodic input features (sin, cos) of full-turn joints, or None (raw q); see
+        #: :mod:`boundary_learn.export.input_map`
+        self.input_map: PeriodicInputMap | None = input_map_from_meta(meta, self.n_joints)
+        n_in = self.input_map.m if self.input_map is not None else self.n_joints
+        if net.n_in != n_in or net.n_out != 1:
             raise ModelFileError(
-                f"SCA network maps {net.n_in}→{net.n_out}, expected {self.n_joints}→1"
+                f"SCA network maps {net.n_in}→{net.n_out}, expected {n_in}→1"
+                + (f" ({self.n_joints} joints, {self.input_map.n_periodic} of them periodic)"
+                   if self.input_map is not None else "")
             )
         self.net = net
         self.form: str = meta.get("form", "classification")
@@ -79,12 +87,25 @@ class SCAModel(BoundaryModel):
 
     def value(self, q: np.ndarray) -> Any:
         qb, single = self._q(q)
-        v = mlp_value(self.net, qb)[:, 0]
+        u = qb if self.input_map is None else self.input_map.features(qb)
+        v = mlp_value(self.net, u)[:, 0]
         return float(v[0]) if single else v
+
+    def _net_evaluate(self, qb: np.ndarray, order: int
+                      ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The core's (value, ∇, ∇²) of the network, pulled back to q through the input map."""
+        im = self.input_map
+        if im is None:
+            return mlp_evaluate(self.net, qb, order=order)
+        v, gu, hu = mlp_evaluate(self.net, im.features(qb), order=order)
+        assert gu is not None
+        g = im.gradient(qb, gu)
+        h = im.hessian(qb, gu, hu) if hu is not None else None
+        return v, g, h
 
     def gradient(self, q: np.ndarray) -> np.ndarray:
         qb, single = self._q(q)
-        _, g, _ = mlp_evaluate(self.net, qb, order=1)
+        _, g, _ = self._net_evaluate(qb, order=1)
         assert g is not None
         return g[0, 0] if single else g[:, 0]
 
@@ -94,7 +115,7 @@ class SCAModel(BoundaryModel):
     def evaluate(self, q: np.ndarray) -> tuple[Any, np.ndarray, np.ndarray]:
         """(Γ, ∇Γ, ∇²Γ) in one pass: (B,), (B, n), (B, n, n) — or unbatched for q (n,)."""
         qb, single = self._q(q)
-        v, g, h = mlp_evaluate(self.net, qb, order=2)
+        v, g, h = self._net_evaluate(qb, order=2)
         assert g is not None and h is not None
         if single:
             return float(v[0, 0]), g[0, 0], h[0, 0]
@@ -116,7 +137,12 @@ class SCAModel(BoundaryModel):
         kern = self._directional
         if kern is None:
             kern = self._directional = DirectionalMLP(self.net)
-        return kern(q, dq)
+        im = self.input_map
+        if im is None:
+            return kern(q, dq)
+        u, du, ddu = im.directional(q, dq)
+        v, gu, cu = kern(u, du)
+        return v, im.gradient_one(q, gu), cu + float(gu @ ddu)
 
     def predict_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
         """Boolean 'free' prediction Γ(q) > margin (default: the model's zero-FNR margin)."""

@@ -2,7 +2,11 @@
 
 Inputs are normalised as ``u = (x − centre) / scale`` (joint limits for q: centre = mid-range,
 scale = half-range) and outputs scaled by ``out_scale``; both are folded into the first and last
-layers on export, so the exported network maps raw inputs (rad, m) to raw outputs.
+layers on export, so the exported network maps raw inputs (rad, m) to raw outputs. With
+``periodic`` joints the network's inputs are the features of
+:class:`~boundary_learn.export.input_map.PeriodicInputMap` ([normalised q_linear, sin q_periodic,
+cos q_periodic]); the export folds the normalisation of the linear joints only and maps the raw
+features, so the numpy evaluator applies the same map to raw q.
 """
 
 from __future__ import annotations
@@ -22,8 +26,11 @@ class TanhMLP(nn.Module):
 
     Args:
         widths: layer widths including input and output, e.g. ``(7, 80, 50, 30, 10, 2)``.
-        in_center, in_scale: input normalisation (length = widths[0]).
+        in_center, in_scale: input normalisation (one per raw input: widths[0], or the number
+            of joints with ``periodic``).
         out_scale: multiplies the outputs (e.g. a distance clip in metres).
+        periodic: indices of inputs fed as (sin, cos) (full-turn joints); widths[0] is then the
+            feature count, joints + len(periodic).
     """
 
     def __init__(
@@ -32,16 +39,22 @@ class TanhMLP(nn.Module):
         in_center: np.ndarray | None = None,
         in_scale: np.ndarray | None = None,
         out_scale: float = 1.0,
+        periodic: Sequence[int] = (),
     ) -> None:
         super().__init__()
         if len(widths) < 2 or min(widths) < 1:
             raise ValueError(f"invalid widths {widths}")
         self.widths = tuple(int(w) for w in widths)
+        n_raw = self.widths[0] - len(set(periodic))
+        self.periodic = tuple(sorted({int(j) for j in periodic}))
+        self.linear = tuple(j for j in range(n_raw) if j not in self.periodic)
+        if self.periodic and (self.periodic[0] < 0 or self.periodic[-1] >= n_raw):
+            raise ValueError(f"periodic inputs {self.periodic} outside 0..{n_raw - 1}")
         self.layers = nn.ModuleList(
             nn.Linear(a, b) for a, b in zip(self.widths[:-1], self.widths[1:], strict=True)
         )
-        c = np.zeros(widths[0]) if in_center is None else np.asarray(in_center, dtype=np.float64)
-        s = np.ones(widths[0]) if in_scale is None else np.asarray(in_scale, dtype=np.float64)
+        c = np.zeros(n_raw) if in_center is None else np.asarray(in_center, dtype=np.float64)
+        s = np.ones(n_raw) if in_scale is None else np.asarray(in_scale, dtype=np.float64)
         self.register_buffer("in_center", torch.tensor(c, dtype=torch.float32))
         self.register_buffer("in_scale", torch.tensor(s, dtype=torch.float32))
         self.register_buffer("out_scale", torch.tensor(float(out_scale), dtype=torch.float32))
@@ -59,6 +72,10 @@ class TanhMLP(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a = (x - self.in_center) / self.in_scale
+        if self.periodic:
+            lin_i, per_i = list(self.linear), list(self.periodic)
+            xp = x[:, per_i]
+            a = torch.cat([a[:, lin_i], torch.sin(xp), torch.cos(xp)], dim=1)
         for lin in self.layers[:-1]:
             a = torch.tanh(lin(a))
         return self.layers[-1](a) * self.out_scale
@@ -73,8 +90,14 @@ class TanhMLP(nn.Module):
         bs = [lin.bias.detach().cpu().double().numpy().copy() for lin in self.linears]
         c = self.in_center.detach().cpu().double().numpy()
         s = self.in_scale.detach().cpu().double().numpy()
-        ws[0] = ws[0] / s[None, :]
-        bs[0] = bs[0] - ws[0] @ c
+        if self.periodic:  # fold the normalisation of the linear joints (the first columns)
+            lin = list(self.linear)
+            nl = len(lin)
+            ws[0][:, :nl] = ws[0][:, :nl] / s[None, lin]
+            bs[0] = bs[0] - ws[0][:, :nl] @ c[lin]
+        else:
+            ws[0] = ws[0] / s[None, :]
+            bs[0] = bs[0] - ws[0] @ c
         k = float(self.out_scale)
         ws[-1] = ws[-1] * k
         bs[-1] = bs[-1] * k

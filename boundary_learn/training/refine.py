@@ -514,7 +514,9 @@ def _fine_tune(
     dev = pick_device(cfg.device)
     torch.manual_seed(cfg.seed * 1000 + r)
     scale = clip if form == "distance" else 1.0
-    net = tanh_mlp_from_weights(current.net, current.lower, current.upper, scale).to(dev)
+    periodic = tuple(int(j) for j in current.input_map.periodic) if current.input_map else ()
+    net = tanh_mlp_from_weights(current.net, current.lower, current.upper, scale,
+                                periodic).to(dev)
     qt = torch.tensor(q_tr, dtype=torch.float32, device=dev)
     qv = torch.tensor(q_va, dtype=torch.float32, device=dev)
     if form == "distance":

@@ -34,6 +34,7 @@ from boundary_learn._version import __version__
 from boundary_learn.dataset import load_dataset
 from boundary_learn.errors import ConfigError
 from boundary_learn.export.evaluators import SCAModel, mlp_to_arrays
+from boundary_learn.export.input_map import PeriodicInputMap, periodic_joints
 from boundary_learn.export.mlp import MLPWeights, mlp_value
 from boundary_learn.export.modelfile import write_model_file
 from boundary_learn.training.loop import LoopConfig, LoopState, pick_device, train_loop
@@ -56,6 +57,9 @@ class SCATrainConfig:
             under-estimates in the Huber loss (1 = the symmetric loss; 4–10 = conservative).
         val_fraction: share of the training rows held out for early stopping.
         max_rows: use at most this many training rows (None = all).
+        periodic: ``"auto"`` feeds every joint whose range spans a full turn (≥ 2π, or
+            continuous) as (sin q, cos q) — the boundary is then exactly periodic in it
+            (:mod:`boundary_learn.export.input_map`); ``"none"``: raw q for every joint.
         loop: optimisation settings.
     """
 
@@ -65,6 +69,7 @@ class SCATrainConfig:
     overestimate_weight: float = 1.0
     val_fraction: float = 0.02
     max_rows: int | None = None
+    periodic: str = "auto"
     loop: LoopConfig = field(default_factory=LoopConfig)
 
     def validate(self) -> None:
@@ -72,6 +77,8 @@ class SCATrainConfig:
             raise ConfigError(f"unknown SCA form {self.form!r}: classification or distance")
         if not self.hidden or min(self.hidden) < 1:
             raise ConfigError(f"invalid hidden widths {self.hidden}")
+        if self.periodic not in ("auto", "none"):
+            raise ConfigError(f"--periodic must be auto or none, got {self.periodic!r}")
         if not 0 < self.val_fraction < 0.5:
             raise ConfigError("validation fraction must be in (0, 0.5)")
         if self.distance_clip_m <= 0:
@@ -90,6 +97,8 @@ class SCATrainConfig:
         d["hidden"] = list(self.hidden)
         if d["overestimate_weight"] == 1.0:  # keep configs (and checkpoints) of older runs valid
             del d["overestimate_weight"]
+        if d["periodic"] == "auto":  # the default (arms without full-turn joints: as before)
+            del d["periodic"]
         return d
 
 
@@ -121,7 +130,8 @@ def conservative_huber(
 
 
 def tanh_mlp_from_weights(
-    net: MLPWeights, lower: np.ndarray, upper: np.ndarray, out_scale: float = 1.0
+    net: MLPWeights, lower: np.ndarray, upper: np.ndarray, out_scale: float = 1.0,
+    periodic: tuple[int, ...] = (),
 ) -> TanhMLP:
     """A trainable :class:`TanhMLP` that computes exactly the exported ``net`` (for fine-tuning).
 
@@ -133,11 +143,14 @@ def tanh_mlp_from_weights(
     """
     lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     c, s = 0.5 * (lower + upper), 0.5 * (upper - lower)
-    model = TanhMLP(net.widths, in_center=c, in_scale=s, out_scale=out_scale)
+    model = TanhMLP(net.widths, in_center=c, in_scale=s, out_scale=out_scale,
+                    periodic=periodic)
     ws = [np.array(w, dtype=np.float64) for w in net.weights]
     bs = [np.array(b, dtype=np.float64) for b in net.biases]
-    bs[0] = bs[0] + ws[0] @ c
-    ws[0] = ws[0] * s[None, :]
+    lin_j = list(model.linear)  # the normalised (non-periodic) joints: the first columns
+    nl = len(lin_j)
+    bs[0] = bs[0] + ws[0][:, :nl] @ c[lin_j]
+    ws[0][:, :nl] = ws[0][:, :nl] * s[None, lin_j]
     ws[-1] = ws[-1] / out_scale
     bs[-1] = bs[-1] / out_scale
     with torch.no_grad():
@@ -208,12 +221,15 @@ def train_sca(
     vi, ti = perm[:n_val], perm[n_val:]
     dev = pick_device(cfg.loop.device)
     n_out = 2 if cfg.form == "classification" else 1
+    periodic = periodic_joints(lower, upper) if cfg.periodic == "auto" else ()
+    imap = PeriodicInputMap(dof, periodic) if periodic else None
     torch.manual_seed(cfg.loop.seed)
     model = TanhMLP(
-        (dof, *cfg.hidden, n_out),
+        (dof + len(periodic), *cfg.hidden, n_out),
         in_center=0.5 * (lower + upper),
         in_scale=0.5 * (upper - lower),
         out_scale=cfg.distance_clip_m if cfg.form == "distance" else 1.0,
+        periodic=periodic,
     ).to(dev)
     clip = cfg.distance_clip_m
     train: tuple[torch.Tensor, ...] | SCABatches
@@ -281,8 +297,8 @@ def train_sca(
     net = export_sca(model.cpu(), cfg.form)
     metrics: dict[str, Any] = {"validation": state.history[-1] if state.history else {}}
     if uniform_test is not None and near_test is not None:
-        metrics.update(evaluate_sca_net(net, uniform_test, near_test, near_band_m))
-    meta = {
+        metrics.update(evaluate_sca_net(net, uniform_test, near_test, near_band_m, imap))
+    meta: dict[str, Any] = {
         "kind": "sca",
         "form": cfg.form,
         "robot": robot,
@@ -308,29 +324,35 @@ def train_sca(
         "metrics": metrics,
         "toolkit_version": __version__,
     }
+    if imap is not None:
+        meta["input_map"] = imap.to_meta()
+        meta["units"]["input"] = ("rad (periodic joints " + ", ".join(
+            robot["joint_names"][j] for j in periodic) + " enter as sin, cos)")
     write_model_file(out, mlp_to_arrays(net), meta)
     return {"out": str(out), "metrics": metrics, "training": meta["training"]}
 
 
 def evaluate_sca_net(
     net: MLPWeights | SCAModel, uniform_test: str | Path, near_test: str | Path,
-    near_band_m: float = 0.02,
+    near_band_m: float = 0.02, input_map: PeriodicInputMap | None = None,
 ) -> dict[str, Any]:
-    """SCA metrics of an exported network on independent test datasets (exact labels)."""
+    """SCA metrics of an exported network on independent test datasets (exact labels);
+    ``input_map``: the network's periodic input features (a model brings its own)."""
     w = net.net if isinstance(net, SCAModel) else net
+    imap = net.input_map if isinstance(net, SCAModel) else input_map
     u = ShardedRows(load_dataset(uniform_test))
     nb = ShardedRows(load_dataset(near_test))
     # Streamed in chunks from the memory-mapped shards (no whole-column copies).
     gu_l, cu_l, gn_l, cn_l = [], [], [], []
     for c in u.chunks(("q", "collided"), TEST_CHUNK):
-        gu_l.append(_gamma(w, np.asarray(c["q"])))
+        gu_l.append(_gamma(w, np.asarray(c["q"]), imap))
         cu_l.append(np.asarray(c["collided"], dtype=bool))
     for c in nb.chunks(("q", "collided", "min_distance"), TEST_CHUNK):
         d = np.asarray(c["min_distance"])
         if not np.all(np.isfinite(d)):
             raise ConfigError(f"{near_test} needs distances to select near-boundary rows")
         sel = np.abs(d) <= near_band_m
-        gn_l.append(_gamma(w, np.asarray(c["q"])[sel]))
+        gn_l.append(_gamma(w, np.asarray(c["q"])[sel], imap))
         cn_l.append(np.asarray(c["collided"], dtype=bool)[sel])
     gu, gn = np.concatenate([np.empty(0), *gu_l]), np.concatenate([np.empty(0), *gn_l])
     rep = sca_report(gu, np.concatenate([np.empty(0, bool), *cu_l]), gn,
@@ -344,9 +366,12 @@ def evaluate_sca_net(
     return rep
 
 
-def _gamma(net: MLPWeights, q: np.ndarray) -> np.ndarray:
+def _gamma(net: MLPWeights, q: np.ndarray, imap: PeriodicInputMap | None = None) -> np.ndarray:
+    def feats(x: np.ndarray) -> np.ndarray:
+        return x if imap is None else imap.features(x)
+
     return np.concatenate(
-        [mlp_value(net, q[s : s + 100_000])[:, 0] for s in range(0, len(q), 100_000)]
+        [mlp_value(net, feats(q[s : s + 100_000]))[:, 0] for s in range(0, len(q), 100_000)]
     ) if len(q) else np.empty(0)
 
 

@@ -79,6 +79,9 @@ def sca(
         Path | None, typer.Option(help="Independent dataset for the near-boundary test set.")
     ] = None,
     device: Annotated[str, typer.Option(help="cpu | cuda | auto")] = "auto",
+    periodic: Annotated[str, typer.Option(
+        "--periodic", help="auto: joints whose range spans a full turn (>= 2π, or continuous) "
+        "enter as (sin q, cos q), so Γ is exactly periodic in them | none: raw q.")] = "auto",
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
@@ -105,6 +108,8 @@ def sca(
                            what=f"--data {data}", dataset_dir=data)
     if form not in ("classification", "distance"):
         raise ConfigError(f"--form must be classification or distance, got {form!r}")
+    if periodic not in ("auto", "none"):
+        raise ConfigError(f"--periodic must be auto or none, got {periodic!r}")
     val.check_sca_classes(ds, max_rows, form)
     val.check_sca_test_sets(uniform_test, near_test, ds)
     val.check_checkpoint(out.with_name(out.name + ".ckpt.npz"))
@@ -113,6 +118,7 @@ def sca(
         hidden=hidden,
         distance_clip_m=distance_clip,
         max_rows=max_rows,
+        periodic=periodic,
         loop=LoopConfig(epochs=epochs, batch_size=batch_size, lr=lr, patience=patience,
                         minutes=minutes, seed=seed, device=device),
     )

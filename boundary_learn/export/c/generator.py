@@ -471,6 +471,60 @@ class _Parts:
     n_links: int = 0
 
 
+def _periodic_sca_body(model: Any, ctx: _Ctx) -> str:
+    """``P_sca`` for a network on periodic input features u = φ(q) (see
+    :mod:`boundary_learn.export.input_map`): u, u̇, ü from q, q̇; the network's value, ∇_u,
+    u̇ᵀ∇²_u u̇ and ∇²_u; pulled back to q (∇_q = Jᵀ∇_u, curvature + ∇_u·ü, ∇²_q = Jᵀ∇²_u J +
+    the diagonal sin/cos terms). J has one non-zero per row: column COL[r], factor from q."""
+    im = model.input_map
+    p, t, a = ctx.prefix, ctx.t, ctx.a
+    n, m, nl, np_ = im.n, im.m, int(im.linear.size), im.n_periodic
+    lin = [int(j) for j in im.linear]
+    per = [int(j) for j in im.periodic]
+    body = _int_array(f"{p}_COL", lin + per + per)
+    body += f"""
+/* periodic inputs: u = [q_linear ({nl}), sin q_periodic ({np_}), cos q_periodic ({np_})] */
+static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
+{{
+    {a} x[{m}], dx[{m}], ddx[{m}], jc[{m}], g[{m}], h[{m * m}], c = 0, y;
+    int r, r2, j;
+    for (r = 0; r < {m}; ++r) {{
+        const int col = {p}_COL[r];
+        const {a} qj = q[col], dj = dq ? dq[col] : 0;
+        if (r < {nl}) {{ x[r] = qj; jc[r] = 1; ddx[r] = 0; }}
+        else if (r < {nl + np_}) {{
+            x[r] = {p}_SIN(qj); jc[r] = {p}_COS(qj); ddx[r] = -x[r] * dj * dj;
+        }} else {{
+            x[r] = {p}_COS(qj); jc[r] = -{p}_SIN(qj); ddx[r] = -x[r] * dj * dj;
+        }}
+        dx[r] = jc[r] * dj;
+    }}
+    y = {p}_net1(&{p}_NET, x, dq ? dx : 0, (grad || dq || hess) ? g : 0, dq ? &c : 0,
+                 hess ? h : 0);
+    if (grad) {{
+        for (j = 0; j < {n}; ++j) grad[j] = 0;
+        for (r = 0; r < {m}; ++r) grad[{p}_COL[r]] += ({t})(jc[r] * g[r]);
+    }}
+    if (curv) {{
+        for (r = {nl}; r < {m}; ++r) c += g[r] * ddx[r];
+        *curv = ({t})c;
+    }}
+    if (hess) {{
+        {a} hq[{n * n}];
+        for (j = 0; j < {n * n}; ++j) hq[j] = 0;
+        for (r = 0; r < {m}; ++r)
+            for (r2 = 0; r2 < {m}; ++r2)
+                hq[{n} * {p}_COL[r] + {p}_COL[r2]] += jc[r] * h[{m} * r + r2] * jc[r2];
+        for (r = {nl}; r < {m}; ++r)  /* ∂²(sin q)/∂q² = −sin q, ∂²(cos q)/∂q² = −cos q */
+            hq[({n} + 1) * {p}_COL[r]] -= x[r] * g[r];
+        for (j = 0; j < {n * n}; ++j) hess[j] = ({t})hq[j];
+    }}
+    return y;
+}}
+"""
+    return body
+
+
 def _gen_sca_mlp(model: Any, ctx: _Ctx) -> _Parts:
     net: MLPWeights = model.net
     p, t = ctx.prefix, ctx.t
@@ -478,6 +532,14 @@ def _gen_sca_mlp(model: Any, ctx: _Ctx) -> _Parts:
     body = _source_prelude(ctx, maxw, sumw, maxin, 1, with_fwd=False)
     n = net.n_in
     a = ctx.a
+    if getattr(model, "input_map", None) is not None:
+        body += _net_block(ctx, f"{p}_NET", net) + _periodic_sca_body(model, ctx)
+        body += _sca_entry_points(ctx) + _sca_batch(ctx)
+        size = 8
+        stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin + 8 * n * n)
+        return _Parts(f"Tanh MLP {'-'.join(map(str, net.widths))} on periodic inputs "
+                      f"(sin, cos of joints {list(model.input_map.periodic)})",
+                      _sca_decls(ctx), "", body, stack)
     body += _net_block(ctx, f"{p}_NET", net) + f"""
 static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
 {{
@@ -490,7 +552,16 @@ static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
     if (hess) for (j = 0; j < {n * n}; ++j) hess[j] = ({t})h[j];
     return y;
 }}
+""" + _sca_entry_points(ctx) + _sca_batch(ctx)
+    size = 8  # scratch arithmetic is double in both variants
+    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin)
+    return _Parts(f"Tanh MLP {'-'.join(map(str, net.widths))}", _sca_decls(ctx), "", body, stack)
 
+
+def _sca_entry_points(ctx: _Ctx) -> str:
+    """The public single-q SCA functions over ``P_sca``."""
+    p, t = ctx.prefix, ctx.t
+    return f"""
 {t} {p}_value(const {t} *q) {{ return ({t}){p}_sca(q, 0, 0, 0, 0); }}
 
 {t} {p}_value_gradient(const {t} *q, {t} *grad) {{ return ({t}){p}_sca(q, 0, grad, 0, 0); }}
@@ -500,10 +571,7 @@ static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
 
 {t} {p}_directional(const {t} *q, const {t} *dq, {t} *grad, {t} *curvature)
 {{ return ({t}){p}_sca(q, dq, grad, curvature, 0); }}
-""" + _sca_batch(ctx)
-    size = 8  # scratch arithmetic is double in both variants
-    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin)
-    return _Parts(f"Tanh MLP {'-'.join(map(str, net.widths))}", _sca_decls(ctx), "", body, stack)
+"""
 
 
 _SVM_BLOCK = 64
