@@ -279,8 +279,9 @@ def test_cli_certify_user_errors(tmp_path):
     write_model_file(other, arrays, {k: v for k, v in meta.items() if k != "array_sha256"})
     _one_line_error(_run("certify", str(other), "--n", "10"), "trained for robot")
     _one_line_error(_run("certify", str(src), "--n", "10", "--robot", "ur5"), "trained for")
-    _one_line_error(_run("certify", str(MODELS / "panda_jsdf_compact.npz"), "--n", "10"),
-                    "SCA")
+    # a JSDF model is certified (boundary_learn.certify.jsdf); SCA-only options are refused
+    _one_line_error(_run("certify", str(MODELS / "panda_jsdf_compact.npz"), "--n", "10",
+                         "--level", "0.5"), "--level applies only to self-collision (SCA)")
 
 
 def test_certify_imports_no_torch():

@@ -531,7 +531,13 @@ def test_claims_use_the_scenarios_radius_and_floor():
               true_min_obstacle_centre_distance_m=0.045)
     off = dict(base, obstacles=on["obstacles"], true_min_obstacle_centre_distance_m=0.0)
     c = evaluate_claims("eca-jl", on, off)
-    assert "≥ 5 cm" in c[0].claim and c[0].passed  # 4.5 cm ≥ 5 cm − 1 cm tolerance
+    assert "≥ 5 cm" in c[0].claim and c[0].passed  # old metrics: 4.5 cm ≥ 5 cm − 1 cm tol.
+    # with the exact clearance recorded, any penetration of the ball fails the claim
+    c = evaluate_claims("eca-jl", dict(on, true_min_obstacle_clearance_m=-0.005), off)
+    assert not c[0].passed and "clearance -0.50" in c[0].ours
+    c = evaluate_claims("eca-perturbed", dict(on, true_min_obstacle_clearance_m=0.001,
+                                               true_min_obstacle_centre_distance_m=0.051), off)
+    assert c[0].passed
     on = dict(base, eps={"singularity": 0.02}, min_manipulability=0.019)
     off = dict(base, eps={"singularity": 0.02}, min_manipulability=0.021)
     c = evaluate_claims("sa-jl", on, off)

@@ -44,7 +44,10 @@ def model_card(path: str | Path, *, commands: list[str] | None = None,
     m = meta.get("metrics", {})
     lines += ["", "## Metrics (exact-geometry labels, held-out data never used in training)", ""]
     lines += _sca_metrics(m) if meta["kind"] == "sca" else _jsdf_metrics(m)
-    if meta.get("certification"):
+    if meta.get("certification", {}).get("kind") == "jsdf":
+        lines += ["", "## Certification (over-estimation near the links, exact geometry)", ""]
+        lines += jsdf_certification_lines(meta["certification"])
+    elif meta.get("certification"):
         lines += ["", "## Certification (level sets against exact geometry)", ""]
         lines += certification_lines(meta["certification"])
     if notes:
@@ -133,6 +136,31 @@ def certification_lines(c: dict[str, Any]) -> list[str]:
     out.append(f"- seed {cfg.get('seed')}, level-set tolerance {cfg.get('tol')}, "
                f"{c.get('seconds', 0):.0f} s; labels: mesh BVH collision, convex signed distance; "
                "bound: one-sided 95 % Clopper–Pearson")
+    return out
+
+
+def jsdf_certification_lines(c: dict[str, Any]) -> list[str]:
+    """Markdown of a JSDF ``certification`` record (:mod:`boundary_learn.certify.jsdf`)."""
+    cfg = c.get("config", {})
+    band = f"{_cm(cfg.get('band_min_m'))}–{_cm(cfg.get('band_max_m'))} cm"
+    out = [f"Over-estimation e = Γ − d (cm; d the exact distance, {cfg.get('n_per_link')} "
+           f"(q, x) per link at true distance {band}, q uniform in the {cfg.get('joint_range')} "
+           "joint range):", "",
+           "| link | max e | p50 / p90 / p99 / p99.9 e | p99 abs error | over-estimated |",
+           "|---|---|---|---|---|"]
+    rows = [*c.get("per_link", {}).items(), ("**all**", c.get("overall", {}))]
+    for name, s in rows:
+        qs = s["over_estimation_quantiles_m"]
+        out.append(f"| {name} | {_cm(s['max_over_estimation_m'])} | "
+                   + " / ".join(_cm(qs[k]) for k in ("p50", "p90", "p99", "p99.9"))
+                   + f" | {_cm(s['abs_error_quantiles_m']['p99'])} | "
+                   f"{_pct(s['over_estimated_fraction'])} |")
+    out += ["", f"Certified C3 margin ε\\* = **{100 * c['margin']:.3f} cm**: the largest "
+            "over-estimation measured; with 95 % confidence at most "
+            f"{c['exceed_ub95']:.2g} of each link's band (as sampled) is over-estimated by "
+            f"more than ε\\* (Clopper–Pearson, 0 of n). The controller's default ε_ECA; it "
+            f"covers spheres of radius {band}.",
+            f"- seed {cfg.get('seed')}, {c.get('seconds', 0):.0f} s"]
     return out
 
 

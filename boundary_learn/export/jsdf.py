@@ -93,6 +93,11 @@ class JSDFModel(BoundaryModel):
     def __init__(self, meta: dict[str, Any], path: Path | None = None) -> None:
         super().__init__(meta, path)
         self.link_names: list[str] = list(meta["link_names"])
+        # The certified C3 margin ε* (m; boundary_learn.certify.jsdf) when the file carries
+        # one: the largest over-estimation of distance near the links, the controller's ε_ECA.
+        cert = meta.get("certification") or {}
+        cm = cert.get("margin") if cert.get("kind") == "jsdf" else None
+        self.certified_margin: float | None = None if cm is None else float(cm)
 
     @property
     def n_links(self) -> int:

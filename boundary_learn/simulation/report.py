@@ -20,7 +20,7 @@ __all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "write_report"]
 
 #: Tolerances used by the claims (units in the names).
 CLAIM_TOLERANCES = {
-    "eca_clearance_m": 0.01,  # "≥ 10 cm minus a small tolerance"
+    "eca_clearance_m": 0.01,  # "≥ 10 cm minus a small tolerance" (metrics without clearance)
     "mi_floor_m3": 0.005,
     "convergence_m": 0.02,
     "passivity_J": 1e-3,
@@ -72,9 +72,15 @@ def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[
         c_on, c_off = (on["true_min_obstacle_centre_distance_m"],
                        off["true_min_obstacle_centre_distance_m"])
         r = _radius(on)
-        add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (tol "
-            f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
-            c_on >= r - tol["eca_clearance_m"])
+        clr = on.get("true_min_obstacle_clearance_m")
+        if clr is not None:  # exact geometry: no link inside the ball on any step
+            add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (exact "
+                "clearance ≥ 0 on every step)", f"min {_cm(c_on)} (clearance {_cm(clr)})",
+                clr >= 0)
+        else:  # metrics written before the clearance was recorded
+            add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (tol "
+                f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
+                c_on >= r - tol["eca_clearance_m"])
         add("the unconstrained run comes closer", f"min {_cm(c_off)} (vs {_cm(c_on)})",
             c_off < c_on)
     elif name == "sa-jl":

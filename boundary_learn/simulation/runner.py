@@ -233,6 +233,7 @@ class RunSetup:
     model_files: dict[str, str]
     arm_limits_in_controller: bool
     external_torque_estimate: bool
+    eca_margin: dict[str, Any] | None = None
 
 
 def build_run(
@@ -291,6 +292,12 @@ def build_run(
         # the model's zero-false-negative margin: Γ > margin ⇒ free on its test set
         # (for the distance form, in metres)
         cfg = dataclasses.replace(cfg, eps_sca=max(float(getattr(sca, "margin", 0.0)), 0.0))
+    eca_model_margin = getattr(jsdf, "certified_margin", None) if jsdf is not None else None
+    if eca_model_margin is not None and config is None:
+        # C3: h = Γ − r − ε with ε = the clearance kept beyond the sphere (the config's ε_ECA)
+        # + the model's certified margin (its largest over-estimation of distance near the
+        # links, boundary_learn.certify.jsdf): Γ − r − ε ≥ 0 ⇒ true clearance ≥ ε_ECA
+        cfg = dataclasses.replace(cfg, eps_eca=cfg.eps_eca + max(float(eca_model_margin), 0.0))
     dyn = PinocchioDynamics.from_robot(robot)
     lower = np.asarray(robot.lower, dtype=float)
     upper = np.asarray(robot.upper, dtype=float)
@@ -319,7 +326,33 @@ def build_run(
     sim.reset(q0)
     return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ds, ctrl, sim, q0, sca, jsdf,
                     None if model_dir is None else Path(model_dir), sca_form, files, arm_limits,
-                    external_torque_estimate)
+                    external_torque_estimate,
+                    eca_margin_info(jsdf, cfg, config is None, scenario.obstacles))
+
+
+def eca_margin_info(jsdf: Any, cfg: Any, applied: bool,
+                    obstacles: Any) -> dict[str, Any] | None:
+    """What C3's ε is made of (the run's ``eps_external_collision`` metrics): the clearance, the
+    JSDF model's certified margin (None: the file carries none), whether it was added, and
+    whether its distance band covers every sphere radius of the run. None without a JSDF."""
+    if jsdf is None:
+        return None
+    from boundary_learn.certify.jsdf import covers_radius
+
+    cert = (getattr(jsdf, "meta", None) or {}).get("certification") or {}
+    margin = getattr(jsdf, "certified_margin", None)
+    band = ([cert["config"]["band_min_m"], cert["config"]["band_max_m"]]
+            if margin is not None and "config" in cert else None)
+    added = bool(applied and margin is not None)
+    return {
+        "eps_m": float(cfg.eps_eca),
+        "clearance_m": float(cfg.eps_eca) - (max(float(margin or 0.0), 0.0) if added else 0.0),
+        "certified_model_margin_m": None if margin is None else float(margin),
+        "certified_margin_added": added,
+        "certified_band_m": band,
+        "band_covers_sphere_radii": (None if margin is None else
+                                     all(covers_radius(cert, float(r)) for _, r in obstacles)),
+    }
 
 
 @dataclass
@@ -555,6 +588,7 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "max_speed_m_s": scenario.max_speed,
         "eps": {"joint_limits": cfg.eps_jl, "self_collision": cfg.eps_sca,
                 "external_collision": cfg.eps_eca, "singularity": cfg.eps_sa},
+        "eps_external_collision": setup.eca_margin,
         "obstacles": [{"centre_m": list(c), "radius_m": r} for c, r in scenario.obstacles],
     }
     if scenario.obstacles:
@@ -565,6 +599,36 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         metrics["true_min_obstacle_clearance_per_link_m"] = {
             b: float(clear_all[:, :, i].min()) for i, b in enumerate(setup.gt.body_names)}
     return metrics
+
+
+def sphere_clearance_warning(metrics: dict[str, Any]) -> str | None:
+    """One line when a run with C3 had a link inside a sphere (exact geometry: the true
+    clearance went negative), saying what to change; None otherwise."""
+    clr = metrics.get("true_min_obstacle_clearance_m")
+    if (clr is None or clr >= 0 or not metrics.get("constrained")
+            or "external_collision" not in (metrics.get("constraints") or ())):
+        return None
+    per_link: dict[str, float] = metrics.get("true_min_obstacle_clearance_per_link_m") or {}
+    worst = min(per_link, key=lambda k: per_link[k]) if per_link else "a link"
+    eps = float((metrics.get("eps") or {}).get("external_collision", float("nan")))
+    info = metrics.get("eps_external_collision") or {}
+    f = (metrics.get("model_files") or {}).get("jsdf", "the JSDF model")
+    msg = (f"{worst} went {100 * -clr:.1f} cm inside a sphere (true clearance {clr:.4f} m, "
+           f"exact geometry) on {metrics.get('true_sphere_penetration_steps')} of "
+           f"{metrics.get('steps')} steps despite C3 (ε_ECA = {eps:.3g} m)")
+    if info.get("certified_model_margin_m") is None:
+        msg += (f"; the JSDF model {f} carries no certified margin: run `boundary-learn certify "
+                f"{f} --write` (or --out FILE) so that C3 allows for its error")
+    elif not info.get("band_covers_sphere_radii"):
+        band = info.get("certified_band_m") or [0.0, 0.0]
+        msg += (f"; its certified margin covers spheres of radius {band[0]:g}–{band[1]:g} m "
+                "only: certify it again with a --band that reaches the sphere radius")
+    elif not info.get("certified_margin_added"):
+        msg += "; the model's certified margin was not used (an explicit controller config)"
+    else:
+        msg += ("; C3 is soft and the QP relaxed it (see min_h): raise the clearance ε_ECA "
+                "or the slack weight")
+    return msg
 
 
 def simulate(

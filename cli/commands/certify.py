@@ -1,4 +1,5 @@
-"""``boundary-learn certify MODEL``: level-set certification of an SCA model (exact geometry)."""
+"""``boundary-learn certify MODEL``: level-set certification of an SCA model, or the certified
+C3 margin of a JSDF model (:mod:`boundary_learn_cli.commands.certify_jsdf`); exact geometry."""
 
 from __future__ import annotations
 
@@ -31,12 +32,13 @@ def _cm(x: float | None) -> str:
 
 
 def certify(
-    model: Annotated[Path, typer.Argument(help="SCA model file (.npz), or a bundled model's "
-                                         "name (panda_sca).")],
+    model: Annotated[Path, typer.Argument(help="SCA or JSDF model file (.npz), or a bundled "
+                                         "model's name (panda_sca).")],
     level: Annotated[
         float | None, typer.Option("--level", help="Level L to report (model units; default 0).")
     ] = None,
-    n: Annotated[int, typer.Option("--n", help="Level-set points per level.")] = 100_000,
+    n: Annotated[int, typer.Option("--n", help="Level-set points per level (JSDF models: (q, x) "
+                                    "samples per link).")] = 100_000,
     seed: Annotated[int, typer.Option("--seed", help="Master seed (fresh streams).")] = 0,
     n_search: Annotated[
         int | None,
@@ -65,6 +67,10 @@ def certify(
                                   "bundled model of an installed package).")
     ] = None,
     force: ForceOpt = False,
+    band: Annotated[
+        float | None, typer.Option("--band", help="JSDF models: certify at true distances "
+                                   "0..BAND m from each link (default 0.15).")
+    ] = None,
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
     urdf: UrdfOpt = None,
@@ -72,7 +78,9 @@ def certify(
 ) -> None:
     """Sample the learned level set {Γ = L}, label it with exact geometry (mesh BVH collision,
     convex signed distance) and search the certified margin ε* (smallest level with zero
-    colliding points among N samples of its level set)."""
+    colliding points among N samples of its level set). A JSDF model: measure its
+    over-estimation of distance at N (q, x) per link within --band of the link (exact mesh
+    distance) and derive the certified C3 margin (the controller's default ε_ECA)."""
     from boundary_learn.certify import certify as run_certify
     from boundary_learn.certify import write_certification
     from boundary_learn.export import load_model
@@ -90,6 +98,18 @@ def certify(
     model = _writable_target(model, write, out, force)
     backend, workers = resolve_backend(backend, ray_address, workers)
     ev = load_model(model)
+    if getattr(ev, "kind", "") == "jsdf":  # the certified C3 margin (boundary_learn.certify.jsdf)
+        from boundary_learn_cli.commands.certify_jsdf import certify_jsdf_model
+
+        certify_jsdf_model(
+            ev, model, n=n, seed=seed, band=band, workers=workers, as_json=as_json, write=write,
+            out=out, robot=robot, profile=profile, urdf=urdf, srdf=srdf,
+            sca_only={"--level": level is not None, "--n-search": n_search is not None,
+                      "--no-search": no_search, "--n-uniform": n_uniform != 100_000,
+                      "--n-near": n_near != 20_000, "--backend ray": backend != "local"})
+        return
+    if band is not None:
+        raise ConfigError("--band applies to JSDF models only")
     if getattr(ev, "kind", "") != "sca":
         raise ConfigError(
             f"{model} is a {getattr(ev, 'kind', '?').upper()} model; certify needs a "

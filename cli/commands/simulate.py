@@ -20,6 +20,7 @@ from boundary_learn_cli._common import (
     new_output_dir,
     refuse_nonempty_dir,
     robot_from_options,
+    warn,
 )
 
 ScaModelOpt = Annotated[
@@ -108,6 +109,11 @@ def simulate(
         + (f"min passivity balance {bal:.2e} J" if bal is not None else "no passive interval"),
         highlight=False,
     )
+    from boundary_learn.simulation.runner import sphere_clearance_warning
+
+    clr_warning = sphere_clearance_warning(m)
+    if clr_warning:
+        warn(clr_warning)
     if gif:
         from boundary_learn.simulation.render import render_gif
 
