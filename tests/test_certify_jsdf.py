@@ -182,3 +182,60 @@ def test_simulate_warns_when_the_sphere_is_entered_and_the_margin_prevents_it(tm
     assert m["eps"]["external_collision"] == pytest.approx(0.02 + margin)
     assert m["eps_external_collision"]["certified_margin_added"]
     assert m["true_min_obstacle_clearance_m"] >= 0
+
+
+@pytest.mark.slow
+def test_ur10_all_is_safe_or_warned_and_certified_keeps_the_clearance(tmp_path):
+    """Issue 21's UR10 case at small scale: a profile from `robot init`, a small SCA and a
+    poorly trained JSDF, `simulate --scenario all`: without a certification the run is safe or
+    warns (exit 0); `certify --write` stores the margin, and the run with it adds the margin to
+    C3's ε and ends with a non-negative true sphere clearance or the warning."""
+    from boundary_learn.robot.assets import example_robot_data_root
+
+    urdf = (example_robot_data_root() / "robots" / "ur_description" / "urdf"
+            / "ur10_joint_limited_robot.urdf")
+    prof = tmp_path / "ur10.toml"
+
+    def run(*args: object):
+        r = runner.invoke(app, [str(a) for a in args])
+        assert r.exit_code == 0, f"{' '.join(map(str, args))}\n{r.output}"
+        return r
+
+    run("robot", "init", "--urdf", urdf, "--out", prof)
+    p = ["--profile", prof]
+    run("sample", "self-collision", *p, "--n", 3000, "--strategy", "boundary", "--seed", 0,
+        "--workers", 1, "--out", tmp_path / "sca")
+    run("sample", "jsdf", *p, "--configs", 20, "--points-per-config", 400, "--seed", 0,
+        "--workers", 1, "--out", tmp_path / "jsdf")
+    run("train", "sca", "--data", tmp_path / "sca", "--out", tmp_path / "sca.npz", "--arch",
+        "16,16", "--epochs", 3, "--batch-size", 512, *p)
+    run("train", "jsdf", "--data", tmp_path / "jsdf", "--out", tmp_path / "jsdf.npz", "--arch",
+        "16,16", "--epochs", 4, "--batch-size", 2048, *p)
+
+    def simulate(tag: str) -> tuple[dict, list[str]]:
+        r = run("simulate", "--scenario", "all", *p, "--sca-model", tmp_path / "sca.npz",
+                "--jsdf-model", tmp_path / "jsdf.npz", "--duration", 1.5, "--no-plots",
+                "--out", tmp_path / tag)
+        warns = [ln for ln in r.stderr.splitlines()
+                 if ln.startswith("warning:") and "inside a sphere" in ln]
+        return json.loads((tmp_path / tag / "metrics.json").read_text()), warns
+
+    from boundary_learn.simulation.report import evaluate_claims
+
+    for tag in ("plain", "certified"):
+        if tag == "certified":
+            run("certify", tmp_path / "jsdf.npz", *p, "--n", 2000, "--write")
+        m, warns = simulate(tag)
+        clr = m["true_min_obstacle_clearance_m"]
+        claim = next(c for c in evaluate_claims("all", m, m) if "all constraints" in c.claim)
+        if clr < 0:  # never silent: one warning line, the claim fails
+            assert len(warns) == 1 and not claim.passed
+        else:
+            assert not warns
+        info = m["eps_external_collision"]
+        if tag == "certified":
+            margin = read_model_file(tmp_path / "jsdf.npz")[0]["certification"]["margin"]
+            assert info["certified_margin_added"]
+            assert m["eps"]["external_collision"] == pytest.approx(0.02 + margin)
+        else:
+            assert info["certified_model_margin_m"] is None

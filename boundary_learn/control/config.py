@@ -41,6 +41,9 @@ class ControllerConfig:
             the shipped classifiers' logits (≈ 20 at the Panda's home pose); for a distance-form
             SCA in metres it changes nothing measurable (h ≪ s).
         k1_eca, k2_eca, eps_eca: C3 external collision, h = Γ_JSDF,i(q, c) − r − ε_eca (m). Soft.
+            ``simulate`` (without an explicit config) adds the JSDF model's certified margin
+            (its largest over-estimation of distance near the links, ``certify``) to the 2-cm
+            clearance, so that the true clearance stays ≥ 2 cm wherever the certificate holds.
         k1_sa, k2_sa, eps_sa: C4 singularity, h = MI(q) − ε_sa, MI = √det(JJᵀ) in m³ for the
             3×n position Jacobian (Panda: ≈ 0.08 m³ at the home pose, → 0 at singularities). Soft.
 
