@@ -45,12 +45,16 @@ COMMANDS = {
         f"boundary-learn train jsdf --data {D}/panda_jsdf_train --out models/panda_jsdf.npz "
         "--form structured --arch 64,64,64 --epochs 100 --batch-size 8192 --lr 3e-3 --patience 15 "
         f"--minutes 45 --seed 0 --test {D}/panda_jsdf_test --device cpu",
+        "boundary-learn certify models/panda_jsdf.npz --n 100000 --seed 0 --out /tmp/panda_jsdf.npz && "
+        "cp /tmp/panda_jsdf.npz models/panda_jsdf.npz  # = --write",
     ],
     "panda_jsdf_compact.npz": [
         f"boundary-learn train jsdf --data {D}/panda_jsdf_train --out {D}/models/panda_jsdf_small.npz "
         "--form structured --arch 32,32,32 --epochs 100 --batch-size 8192 --lr 3e-3 --patience 15 "
         f"--minutes 40 --seed 0 --test {D}/panda_jsdf_test --device cpu",
         f"cp {D}/models/panda_jsdf_small.npz models/panda_jsdf_compact.npz",
+        "boundary-learn certify models/panda_jsdf_compact.npz --n 100000 --seed 0 --out /tmp/panda_jsdf_compact.npz && "
+        "cp /tmp/panda_jsdf_compact.npz models/panda_jsdf_compact.npz  # = --write",
     ],
     "panda_jsdf_monolithic.npz": [
         f"boundary-learn train jsdf --data {D}/panda_jsdf_train --out models/panda_jsdf_monolithic.npz "
@@ -71,6 +75,8 @@ COMMANDS = {
         f"--test {D}/ur5/ur5_jsdf_test --device cpu",
         "# (resumed once: a first run with --minutes 22 was stopped after base_link; the rerun "
         "continued every link from its checkpoint)",
+        "boundary-learn certify models/ur5_jsdf.npz --n 100000 --seed 0 --out /tmp/ur5_jsdf.npz && "
+        "cp /tmp/ur5_jsdf.npz models/ur5_jsdf.npz  # = --write",
     ],
 }
 

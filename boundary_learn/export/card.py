@@ -158,8 +158,8 @@ def jsdf_certification_lines(c: dict[str, Any]) -> list[str]:
     out += ["", f"Certified C3 margin ε\\* = **{100 * c['margin']:.3f} cm**: the largest "
             "over-estimation measured; with 95 % confidence at most "
             f"{c['exceed_ub95']:.2g} of each link's band (as sampled) is over-estimated by "
-            f"more than ε\\* (Clopper–Pearson, 0 of n). The controller's default ε_ECA; it "
-            f"covers spheres of radius {band}.",
+            f"more than ε\\* (Clopper–Pearson, 0 of n). `simulate` adds it to C3's clearance "
+            f"ε_ECA (2 cm); it covers spheres of radius {band}.",
             f"- seed {cfg.get('seed')}, {c.get('seconds', 0):.0f} s"]
     return out
 
