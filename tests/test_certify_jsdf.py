@@ -5,7 +5,6 @@ it, and the warning / failed claim when a run's true sphere clearance goes negat
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +36,14 @@ def _biased_copy(src: Path, out: Path, bias_m: float) -> Path:
         last = max(int(k.split("/b")[1]) for k in arrays if k.startswith(f"link{i}/b"))
         arrays[f"link{i}/b{last}"] = arrays[f"link{i}/b{last}"] + bias_m
     meta = {k: v for k, v in meta.items() if k not in ("array_sha256", "meta_sha256")}
-    write_model_file(out, arrays, meta)
+    write_model_file(out, arrays, meta)  # keeps the source's certification, of other weights
+    return out
+
+
+def _uncertified_copy(src: Path, out: Path) -> Path:
+    meta, arrays = read_model_file(src)
+    drop = ("array_sha256", "meta_sha256", "certification")
+    write_model_file(out, arrays, {k: v for k, v in meta.items() if k not in drop})
     return out
 
 
@@ -95,9 +101,11 @@ def test_write_reload_card_and_the_controllers_eps(panda, tmp_path):
     from boundary_learn.simulation.runner import build_run
     from boundary_learn.simulation.scenarios import get_scenario
 
-    model = tmp_path / "j.npz"
-    shutil.copy(COMPACT, model)
+    model = _uncertified_copy(COMPACT, tmp_path / "j.npz")
     assert load_model(model).certified_margin is None
+    # the shipped file is certified; a copy with other weights does not inherit that
+    assert load_model(COMPACT).certified_margin is not None
+    assert load_model(_biased_copy(COMPACT, tmp_path / "b.npz", 0.01)).certified_margin is None
     c = certify_jsdf(load_model(model), panda, n=150, seed=0)
     write_certification(model, c.to_dict())
     ev = load_model(model)
@@ -109,7 +117,8 @@ def test_write_reload_card_and_the_controllers_eps(panda, tmp_path):
     info = setup.eca_margin
     assert info["certified_margin_added"] and info["band_covers_sphere_radii"]
     assert info["certified_model_margin_m"] == pytest.approx(c.margin)
-    plain = build_run(sc, robot=panda, profile="panda", jsdf_model=COMPACT)
+    plain = build_run(sc, robot=panda, profile="panda",
+                      jsdf_model=_uncertified_copy(COMPACT, tmp_path / "u.npz"))
     assert plain.cfg.eps_eca == 0.02 and plain.eca_margin["certified_model_margin_m"] is None
 
 
@@ -136,13 +145,15 @@ def test_clearance_warning_text():
 
 def test_cli_certify_jsdf_out_and_errors(tmp_path):
     out = tmp_path / "cert.npz"
+    before = COMPACT.read_bytes()
     r = runner.invoke(app, ["certify", str(COMPACT), "--n", "100", "--band", "0.1", "--out",
                             str(out), "--json"])
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     assert d["kind"] == "jsdf" and d["config"]["band_max_m"] == 0.1
     assert read_model_file(out)[0]["certification"]["margin"] == d["margin"]
-    assert "certification" not in read_model_file(COMPACT)[0] or True  # source untouched
+    assert COMPACT.read_bytes() == before  # --out leaves the model as it is
+    assert load_model(out).certified_margin == pytest.approx(d["margin"])
     r = runner.invoke(app, ["certify", str(COMPACT), "--n", "100", "--out", str(out)])
     assert r.exit_code == 2 and "--force" in r.output
     for args, needle in ((["--band", "-0.1"], "--band"), (["--band", "inf"], "--band"),

@@ -84,6 +84,15 @@ def tree_from_arrays(arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> Kin
     )
 
 
+def _arrays_digest(meta: dict[str, Any]) -> str:
+    """SHA-256 over a model file's array digests (= boundary_learn.certify.model_digest)."""
+    import hashlib
+    import json
+
+    return hashlib.sha256(
+        json.dumps(meta.get("array_sha256", {}), sort_keys=True).encode()).hexdigest()
+
+
 class JSDFModel(BoundaryModel):
     """Base of the JSDF evaluators. ``Q`` (B, n) with ``X`` (B, 3), or q (n,) with x (3,)."""
 
@@ -95,8 +104,12 @@ class JSDFModel(BoundaryModel):
         self.link_names: list[str] = list(meta["link_names"])
         # The certified C3 margin ε* (m; boundary_learn.certify.jsdf) when the file carries
         # one: the largest over-estimation of distance near the links, the controller's ε_ECA.
+        # A certification of other weights (a file edited after certify) does not count.
         cert = meta.get("certification") or {}
         cm = cert.get("margin") if cert.get("kind") == "jsdf" else None
+        certified = (cert.get("model") or {}).get("arrays_sha256")
+        if cm is not None and certified is not None and certified != _arrays_digest(meta):
+            cm = None
         self.certified_margin: float | None = None if cm is None else float(cm)
 
     @property
