@@ -213,6 +213,7 @@ class RunSetup:
         model_dir, sca_form: the model folder searched first (None: the bundled models only)
             and the SCA form (for the metrics).
         model_files: {kind: path} of the model files used.
+        eca_margin: what C3's ε is made of (:func:`eca_margin_info`; None without a JSDF).
     """
 
     scenario: Scenario
@@ -253,7 +254,9 @@ def build_run(
 ) -> RunSetup:
     """Phase 1 of :func:`simulate`: models, controller, plant and initial state (arguments as
     there). The controller's ε_SA is ``scenario.sa_floor``; without ``config`` its damping is
-    ``scenario.damping`` and ε_SCA the SCA model's zero-false-negative margin."""
+    ``scenario.damping``, ε_SCA the SCA model's (certified, else zero-false-negative) margin and
+    ε_ECA the config's clearance plus the JSDF model's certified margin when its file carries
+    one (:mod:`boundary_learn.certify.jsdf`; recorded as ``eps_external_collision``)."""
     import dataclasses
 
     from boundary_learn.control import (
@@ -685,7 +688,10 @@ def simulate(
     reflex_steps, reflex_steps_by_kind, acceleration_reflex_steps_at_push_edges: the
     acceleration ones within ``PUSH_EDGE_WINDOW_S`` after the external force changed);
     settled (‖q̇‖ < 0.05 rad/s on every step of the last second), final_joint_speed_rad_s,
-    arm_limits (the limits used), model_files.
+    arm_limits (the limits used), model_files, eps (every constraint's ε) and
+    eps_external_collision (C3's ε: clearance + the JSDF's certified margin, see
+    :func:`eca_margin_info`). :func:`sphere_clearance_warning` gives the one-line warning for a
+    run whose true sphere clearance went negative.
     """
     setup = build_run(scenario, model_dir=model_dir, plant=plant, config=config, robot=robot,
                       profile=profile, external_torque_estimate=external_torque_estimate,
