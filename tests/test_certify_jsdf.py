@@ -199,8 +199,8 @@ def test_simulate_warns_when_the_sphere_is_entered_and_the_margin_prevents_it(tm
 def test_ur10_all_is_safe_or_warned_and_certified_keeps_the_clearance(tmp_path):
     """Issue 21's UR10 case at small scale: a profile from `robot init`, a small SCA and a
     poorly trained JSDF, `simulate --scenario all`: without a certification the run is safe or
-    warns (exit 0); `certify --write` stores the margin, and the run with it adds the margin to
-    C3's ε and ends with a non-negative true sphere clearance or the warning."""
+    warns (one line, exit 0, the claim fails); `certify --write` stores the margin, and the run
+    with it adds the margin to C3's ε and keeps the true sphere clearance ≥ 0."""
     from boundary_learn.robot.assets import example_robot_data_root
 
     urdf = (example_robot_data_root() / "robots" / "ur_description" / "urdf"
@@ -248,5 +248,7 @@ def test_ur10_all_is_safe_or_warned_and_certified_keeps_the_clearance(tmp_path):
             margin = read_model_file(tmp_path / "jsdf.npz")[0]["certification"]["margin"]
             assert info["certified_margin_added"]
             assert m["eps"]["external_collision"] == pytest.approx(0.02 + margin)
+            # measured: uncertified −4.5 cm (warned); certified ε* ≈ 30 cm, +23 cm clearance
+            assert clr >= 0
         else:
             assert info["certified_model_margin_m"] is None
