@@ -252,3 +252,21 @@ def test_ur10_all_is_safe_or_warned_and_certified_keeps_the_clearance(tmp_path):
             assert clr >= 0
         else:
             assert info["certified_model_margin_m"] is None
+
+
+def test_every_claim_with_a_sphere_fails_when_the_sphere_is_entered():
+    from boundary_learn.simulation.report import evaluate_claims
+
+    on = {"true_min_self_distance_m": 0.05, "joint_limit_violations": 0,
+          "min_joint_limit_margin_rad": 0.2, "final_position_error_m": 0.001,
+          "min_manipulability": 0.2, "eps": {"singularity": 0.1}, "passivity_min_balance_J": 0.0,
+          "passive_fraction": 0.5, "obstacles": [{"centre_m": [0, 0, 0], "radius_m": 0.1}],
+          "true_min_obstacle_centre_distance_m": 0.095, "true_min_obstacle_clearance_m": -0.005}
+    off = dict(on, true_min_obstacle_centre_distance_m=0.05)
+    for name, key in (("eca-jl", "ball centre"), ("eca-perturbed", "ball centre"),
+                      ("all", "all constraints"), ("perturb", "inside the sphere")):
+        c = next(c for c in evaluate_claims(name, on, off) if key in c.claim)
+        assert not c.passed, name
+        ok = dict(on, true_min_obstacle_clearance_m=0.001,
+                  true_min_obstacle_centre_distance_m=0.101)
+        assert next(c for c in evaluate_claims(name, ok, off) if key in c.claim).passed, name

@@ -102,10 +102,13 @@ def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[
             f"self {_cm(on['true_min_self_distance_m'])}, sphere {_cm(clr)}, "
             f"MI {on['min_manipulability']:.4f}", ok)
     elif name == "perturb":
-        ok = on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
-        add("zero hard-constraint violations under pushes (exact geometry)",
-            f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
-            f"{on['min_joint_limit_margin_rad']:.3f} rad", ok)
+        clr = on.get("true_min_obstacle_clearance_m")
+        ok = (on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
+              and (clr is None or clr >= 0))
+        add("zero hard-constraint violations under pushes, no link inside the sphere (exact "
+            "geometry)", f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
+            f"{on['min_joint_limit_margin_rad']:.3f} rad"
+            + (f", sphere {_cm(clr)}" if clr is not None else ""), ok)
         bal = on["passivity_min_balance_J"]
         add(f"passive when no constraint is active: balance ≥ −{tol['passivity_J']} J",
             "no passive interval" if bal is None else f"min {bal:.2e} J "
