@@ -229,6 +229,13 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         lines.append(f"| min h per constraint (controller's view) | "
                      f"{', '.join(f'{k} {_fmt(v)}' for k, v in on['min_h'].items())} | "
                      f"{', '.join(f'{k} {_fmt(v)}' for k, v in off['min_h'].items())} |")
+        eca = on.get("eps_external_collision")
+        if eca:
+            cm = eca.get("certified_model_margin_m")
+            lines.append(f"| C3's ε (m) | {_fmt(eca.get('eps_m'))} = clearance "
+                         f"{_fmt(eca.get('clearance_m'))} + "
+                         + (f"certified JSDF margin {_fmt(cm)}" if eca.get("certified_margin_added")
+                            else "no certified JSDF margin") + " | – |")
         lines.append("")
         for kind in ("h", "distances", "manipulability", "energy", "force"):
             if kind in figs:
