@@ -209,7 +209,9 @@ def test_eca_jl_keeps_its_radius(arm, tools):
     assert on["true_min_obstacle_centre_distance_m"] >= r - 0.01
     assert off["true_min_obstacle_centre_distance_m"] < on["true_min_obstacle_centre_distance_m"]
     assert on["joint_limit_violations"] == 0
-    assert on["final_position_error_m"] < 0.05
+    # still moving at 1.5 s: the certified JSDF margin (UR5 1.06 cm) widens C3's keep-out, so
+    # the UR5 is 5.5 cm from x* at 1.5 s (4.5 cm with C3's bare 2 cm) and 0.3 cm at 2 s
+    assert on["final_position_error_m"] < 0.065
 
 
 @pytest.mark.parametrize("arm", ARMS)
@@ -538,7 +540,13 @@ def test_claims_use_the_scenarios_radius_and_floor():
               true_min_obstacle_centre_distance_m=0.045)
     off = dict(base, obstacles=on["obstacles"], true_min_obstacle_centre_distance_m=0.0)
     c = evaluate_claims("eca-jl", on, off)
-    assert "≥ 5 cm" in c[0].claim and c[0].passed  # 4.5 cm ≥ 5 cm − 1 cm tolerance
+    assert "≥ 5 cm" in c[0].claim and c[0].passed  # old metrics: 4.5 cm ≥ 5 cm − 1 cm tol.
+    # with the exact clearance recorded, any penetration of the ball fails the claim
+    c = evaluate_claims("eca-jl", dict(on, true_min_obstacle_clearance_m=-0.005), off)
+    assert not c[0].passed and "clearance -0.50" in c[0].ours
+    c = evaluate_claims("eca-perturbed", dict(on, true_min_obstacle_clearance_m=0.001,
+                                               true_min_obstacle_centre_distance_m=0.051), off)
+    assert c[0].passed
     on = dict(base, eps={"singularity": 0.02}, min_manipulability=0.019)
     off = dict(base, eps={"singularity": 0.02}, min_manipulability=0.021)
     c = evaluate_claims("sa-jl", on, off)

@@ -20,7 +20,7 @@ __all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "write_report"]
 
 #: Tolerances used by the claims (units in the names).
 CLAIM_TOLERANCES = {
-    "eca_clearance_m": 0.01,  # "≥ 10 cm minus a small tolerance"
+    "eca_clearance_m": 0.01,  # "≥ 10 cm minus a small tolerance" (metrics without clearance)
     "mi_floor_m3": 0.005,
     "convergence_m": 0.02,
     "passivity_J": 1e-3,
@@ -72,9 +72,15 @@ def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[
         c_on, c_off = (on["true_min_obstacle_centre_distance_m"],
                        off["true_min_obstacle_centre_distance_m"])
         r = _radius(on)
-        add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (tol "
-            f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
-            c_on >= r - tol["eca_clearance_m"])
+        clr = on.get("true_min_obstacle_clearance_m")
+        if clr is not None:  # exact geometry: no link inside the ball on any step
+            add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (exact "
+                "clearance ≥ 0 on every step)", f"min {_cm(c_on)} (clearance {_cm(clr)})",
+                clr >= 0)
+        else:  # metrics written before the clearance was recorded
+            add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (tol "
+                f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
+                c_on >= r - tol["eca_clearance_m"])
         add("the unconstrained run comes closer", f"min {_cm(c_off)} (vs {_cm(c_on)})",
             c_off < c_on)
     elif name == "sa-jl":
@@ -96,10 +102,13 @@ def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[
             f"self {_cm(on['true_min_self_distance_m'])}, sphere {_cm(clr)}, "
             f"MI {on['min_manipulability']:.4f}", ok)
     elif name == "perturb":
-        ok = on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
-        add("zero hard-constraint violations under pushes (exact geometry)",
-            f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
-            f"{on['min_joint_limit_margin_rad']:.3f} rad", ok)
+        clr = on.get("true_min_obstacle_clearance_m")
+        ok = (on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
+              and (clr is None or clr >= 0))
+        add("zero hard-constraint violations under pushes, no link inside the sphere (exact "
+            "geometry)", f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
+            f"{on['min_joint_limit_margin_rad']:.3f} rad"
+            + (f", sphere {_cm(clr)}" if clr is not None else ""), ok)
         bal = on["passivity_min_balance_J"]
         add(f"passive when no constraint is active: balance ≥ −{tol['passivity_J']} J",
             "no passive interval" if bal is None else f"min {bal:.2e} J "
@@ -223,6 +232,13 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         lines.append(f"| min h per constraint (controller's view) | "
                      f"{', '.join(f'{k} {_fmt(v)}' for k, v in on['min_h'].items())} | "
                      f"{', '.join(f'{k} {_fmt(v)}' for k, v in off['min_h'].items())} |")
+        eca = on.get("eps_external_collision")
+        if eca:
+            cm = eca.get("certified_model_margin_m")
+            lines.append(f"| C3's ε (m) | {_fmt(eca.get('eps_m'))} = clearance "
+                         f"{_fmt(eca.get('clearance_m'))} + "
+                         + (f"certified JSDF margin {_fmt(cm)}" if eca.get("certified_margin_added")
+                            else "no certified JSDF margin") + " | – |")
         lines.append("")
         for kind in ("h", "distances", "manipulability", "energy", "force"):
             if kind in figs:
