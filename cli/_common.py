@@ -331,8 +331,9 @@ def profile_from_options(robot: str | None, profile: Path | None, urdf: Path | N
     _check_robot_options(robot, profile, urdf)
     if srdf is not None and not Path(srdf).is_file():
         from boundary_learn.errors import SrdfError
+        from boundary_learn.robot.profile import missing_file_message
 
-        raise SrdfError(f"SRDF file not found: {srdf}")
+        raise SrdfError(missing_file_message("SRDF", srdf))
     if urdf is not None:
         return RobotProfile.from_urdf(urdf, srdf)
     return resolve_profile(robot or default, profile=profile, srdf=srdf)

@@ -86,7 +86,8 @@ class ExactLabeler:
 
     def _parallel(self, q: np.ndarray, distance: bool) -> dict[str, np.ndarray] | None:
         remote = self.backend == "ray"
-        if (self.workers <= 1 and not remote) or len(q) < 2 * self.chunk:
+        # backend="ray" labels on Ray whatever the batch size (never silently on this machine)
+        if len(q) == 0 or (not remote and (self.workers <= 1 or len(q) < 2 * self.chunk)):
             return None
         from boundary_learn.sampling.backends import map_shards
 

@@ -120,7 +120,9 @@ class RobotModel:
         self.spec = spec
         urdf_path = Path(spec.urdf)
         if not urdf_path.is_file():
-            raise RobotModelError(f"URDF file not found: {urdf_path}")
+            from boundary_learn.robot.profile import missing_file_message
+
+            raise RobotModelError(missing_file_message("URDF", urdf_path))
         self.urdf_path = urdf_path.resolve()
         self.urdf_sha256 = sha256_file(urdf_path)
         try:

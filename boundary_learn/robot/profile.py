@@ -56,6 +56,8 @@ __all__ = [
     "SCENARIO_KEYS",
     "RobotProfile",
     "bundled_profiles",
+    "check_locked_joints",
+    "check_robot_name",
     "choose_home",
     "resolve_profile",
 ]
@@ -85,10 +87,40 @@ def bundled_profiles() -> list[str]:
     return sorted(p.stem for p in BUNDLED_DIR.glob("*.toml"))
 
 
-def _floats(v: Any, what: str) -> tuple[float, ...]:
-    if not isinstance(v, list | tuple) or not all(isinstance(x, int | float) for x in v):
+def _floats(v: Any, what: str, *, finite: bool = True) -> tuple[float, ...]:
+    if not isinstance(v, list | tuple) or not all(
+            isinstance(x, int | float) and not isinstance(x, bool) for x in v):
         raise ConfigError(f"{what} must be a list of numbers, got {v!r}")
-    return tuple(float(x) for x in v)
+    t = tuple(float(x) for x in v)
+    if finite and not all(math.isfinite(x) for x in t):
+        raise ConfigError(f"{what} must be finite numbers, got {v!r}")
+    return t
+
+
+#: ``[campaign]`` keys read as numbers (m, m³); others are left to their readers.
+_CAMPAIGN_NUMBERS = ("reach_m", "base_column_radius_m", "base_column_top_m", "min_target_z_m",
+                     "sa_floor")
+
+
+def _campaign_table(t: Any) -> dict[str, Any]:
+    if not isinstance(t, Mapping):
+        raise ConfigError("campaign must be a table")
+    for k in _CAMPAIGN_NUMBERS:
+        v = t.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)
+                              or not math.isfinite(v)):
+            raise ConfigError(f"campaign.{k} must be a finite number, got {v!r}")
+    return dict(t)
+
+
+def _locked_values(locked: Mapping[str, Any]) -> dict[str, float]:
+    out = {}
+    for k, v in locked.items():
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ConfigError(f"locked_joints.{k} must be a finite number (rad or m), got "
+                              f"{v!r}")
+        out[str(k)] = float(v)
+    return out
 
 
 def _vec3(v: Any, what: str) -> tuple[float, float, float]:
@@ -161,6 +193,10 @@ class RobotProfile:
     def load(cls, path: str | Path) -> RobotProfile:
         """Read a profile file (TOML). Raises :class:`ConfigError` naming the file and key."""
         p = Path(path)
+        if p.is_dir():
+            raise ConfigError(f"robot profile {p} is a directory, not a file; give the .toml "
+                              "file (write one with `boundary-learn robot init --urdf X --out "
+                              "FILE`)")
         if not p.is_file():
             raise ConfigError(f"robot profile {p} not found (write one with `boundary-learn "
                               "robot init --urdf X --out FILE`)")
@@ -191,7 +227,7 @@ class RobotProfile:
                 continue
             if k not in LIMIT_FIELDS:
                 raise ConfigError(f"unknown limit {k!r}; known: {', '.join(LIMIT_FIELDS)}")
-            vals = _floats(v, f"limits.{k}")
+            vals = _floats(v, f"limits.{k}", finite=False)
             if any(not (x > 0) for x in vals):
                 raise ConfigError(f"limits.{k} must be > 0 (omit a limit that is unknown)")
             limits[k] = vals
@@ -222,13 +258,13 @@ class RobotProfile:
             description=str(data.get("description", "")),
             end_effector=data.get("end_effector") or None,
             home=_floats(home, "home") if home is not None else None,
-            locked_joints={str(k): float(v) for k, v in locked.items()},
+            locked_joints=_locked_values(locked),
             package_dirs={str(k): str(v) for k, v in dict(data.get("package_dirs", {})).items()},
             limits=limits,
             models=models,
             sphere_links=tuple(sphere_links) if sphere_links is not None else None,
             scenarios=scen,
-            campaign=dict(data.get("campaign", {})),
+            campaign=_campaign_table(data.get("campaign", {})),
             source=source,
         )
 
@@ -243,11 +279,11 @@ class RobotProfile:
         """
         u = Path(urdf).resolve()
         if not u.is_file():
-            raise RobotModelError(f"URDF file not found: {urdf}")
+            raise RobotModelError(missing_file_message("URDF", urdf))
         if srdf is not None and not Path(srdf).is_file():
             from boundary_learn.errors import SrdfError
 
-            raise SrdfError(f"SRDF file not found: {srdf}")
+            raise SrdfError(missing_file_message("SRDF", srdf))
         robot_name = name or _urdf_robot_name(u)
         return cls(name=robot_name, urdf=str(u),
                    srdf=str(Path(srdf).resolve()) if srdf else None,
@@ -300,7 +336,10 @@ class RobotProfile:
 
         srdf = self.srdf_path
         if srdf is not None and not srdf.is_file():
-            raise RobotModelError(f"SRDF file not found: {srdf} (profile {self.name})")
+            raise RobotModelError(f"{missing_file_message('SRDF', srdf)} (profile {self.name})")
+        if self.urdf_path.is_dir():
+            raise RobotModelError(f"{missing_file_message('URDF', self.urdf_path)} (profile "
+                                  f"{self.name}: its 'urdf' must name the .urdf file)")
         return RobotModel(self.spec())
 
     def arm_limits(self, robot: RobotModel | None = None) -> ArmLimits:
@@ -509,6 +548,102 @@ def resolve_profile(robot: str | None = None, *, profile: str | Path | None = No
     else:
         p = RobotProfile.bundled(robot or "panda")
     return p.with_srdf(srdf) if srdf is not None else p
+
+
+def missing_file_message(what: str, path: str | Path) -> str:
+    """``"<what> file not found: PATH"``, or that PATH is a directory (a file was expected)."""
+    if Path(path).is_dir():
+        return f"{what} {path} is a directory, not a file; give the {what} file itself"
+    return f"{what} file not found: {path}"
+
+
+#: What a robot name may contain: it names files (``<name>_sca.npz``, ``<name>.srdf``) and is
+#: written into every dataset and model file.
+_NAME_OK = frozenset("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.")
+
+
+def check_robot_name(name: str, what: str = "--name") -> str:
+    """``name`` if it can name a robot (letters, digits, ``_``, ``-``, ``.``; not starting with
+    ``.`` or ``-``), else a one-line :class:`ConfigError` saying why and what to do."""
+    bad = sorted({c for c in name if c not in _NAME_OK})
+    if not name or bad or name[0] in ".-":
+        why = ("is empty" if not name else
+               f"contains {', '.join(repr(c) for c in bad)}" if bad else
+               f"starts with {name[0]!r}")
+        raise ConfigError(
+            f"{what} {name!r} {why}: a robot name names its model files (<name>_sca.npz) and "
+            "is written into every dataset; use letters, digits, '_', '-' and '.', e.g. "
+            f"{_suggest_name(name)!r}")
+    return name
+
+
+def _suggest_name(name: str) -> str:
+    s = "".join(c if c in _NAME_OK else "_" for c in name).lstrip(".-_")
+    return s or "my_robot"
+
+
+def check_locked_joints(urdf: str | Path, locked: Any, *, what: str = "--lock"
+                        ) -> dict[str, float]:
+    """Check joints to hold fixed against the URDF; return them as ``{joint: value}``.
+
+    ``locked``: a mapping joint → value, or a sequence of ``(joint, value)`` pairs (so that a
+    joint given twice is caught). Each joint must be a joint of the URDF that moves (revolute,
+    prismatic or continuous; not a mimic, which follows another joint), given once, with a
+    finite value inside its ``<limit lower upper>`` (continuous joints: any finite value).
+    Raises a one-line :class:`ConfigError` naming the joint, the problem and what to do.
+    Self-contained: reads only the URDF's ``<joint>`` elements.
+    """
+    import xml.etree.ElementTree as ET
+
+    items = list(locked.items()) if isinstance(locked, Mapping) else list(locked)
+    if not items:
+        return {}
+    try:
+        root = ET.parse(Path(urdf)).getroot()
+    except (ET.ParseError, OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"cannot check {what}: the URDF {urdf} does not parse ({e})") from None
+    joints = {j.get("name"): j for j in root.findall("joint") if j.get("name")}
+    movable = sorted(n for n, j in joints.items()
+                     if j.get("type") in ("revolute", "prismatic", "continuous")
+                     and j.find("mimic") is None)
+    out: dict[str, float] = {}
+    for name, value in items:
+        name = str(name)
+        if name in out:
+            raise ConfigError(f"{what}: joint {name!r} is given twice ({out[name]:g} and "
+                              f"{value}); give each joint once")
+        j = joints.get(name)
+        if j is None:
+            raise ConfigError(f"{what}: {name!r} is not a joint of {Path(urdf).name} (movable "
+                              f"joints: {', '.join(movable) or 'none'})")
+        jtype = j.get("type")
+        if jtype not in ("revolute", "prismatic", "continuous"):
+            raise ConfigError(f"{what}: joint {name!r} is {jtype!r}, not a movable joint; "
+                              "there is nothing to lock (leave it out)")
+        if j.find("mimic") is not None:
+            master = j.find("mimic").get("joint")  # type: ignore[union-attr]
+            raise ConfigError(f"{what}: joint {name!r} mimics {master!r} and follows it; lock "
+                              f"{master!r} instead")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            v = math.nan
+        if isinstance(value, bool) or not math.isfinite(v):
+            raise ConfigError(f"{what}: joint {name!r} needs a finite number (rad or m), got "
+                              f"{value!r}")
+        lim = j.find("limit")
+        if jtype != "continuous" and lim is not None and lim.get("lower") is not None \
+                and lim.get("upper") is not None:
+            try:
+                lo, hi = float(lim.get("lower", "")), float(lim.get("upper", ""))
+            except ValueError:
+                lo, hi = -math.inf, math.inf  # the robot check reports bad limits
+            if not lo - 1e-9 <= v <= hi + 1e-9:
+                unit = "m" if jtype == "prismatic" else "rad"
+                raise ConfigError(f"{what}: {name}={v:g} is outside the joint's limits "
+                                  f"[{lo:g}, {hi:g}] {unit}; choose a value inside them")
+        out[name] = v
+    return out
 
 
 def _urdf_robot_name(urdf: Path) -> str:

@@ -91,7 +91,39 @@ def check_backend(backend: str, address: str | None = None) -> Backend:
     b = validate_backend(backend, address)
     if b == "ray":
         import_ray()
+        if address is not None:
+            check_ray_address(address)
     return b
+
+
+#: Seconds to wait for a Ray head's port before giving up (``ray.init`` itself retries for
+#: minutes against an address where nothing listens).
+RAY_CONNECT_TIMEOUT_S = 5.0
+
+
+def check_ray_address(address: str, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Fail fast (one-line :class:`ConfigError`) when nothing answers at a ``HOST:PORT`` or
+    ``ray://HOST:PORT`` address within ``timeout_s``; ``auto`` is left to Ray (it reads the
+    address of a cluster started on this node)."""
+    import socket
+
+    a = address.strip()
+    if a == "auto" or a == "local":
+        return
+    hostport = a.removeprefix("ray://")
+    host, sep, port_s = hostport.rpartition(":")
+    if not sep or not host or not port_s.isdigit() or not 0 < int(port_s) < 65536:
+        raise ConfigError(f"--ray-address {address!r} is not auto, HOST:PORT or "
+                          "ray://HOST:PORT")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port_s)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        why = "timed out" if isinstance(e, TimeoutError) else (e.strerror or str(e))
+        raise ConfigError(
+            f"could not reach the Ray cluster at --ray-address {address}: {why} (after at most "
+            f"{timeout_s:g} s); start the head with `ray start --head`, check the address and "
+            "port, or leave --ray-address out for a local Ray") from None
 
 
 @dataclass
@@ -131,6 +163,7 @@ def ray_session(workers: int = 1, address: str | None = None) -> Iterator[RaySes
                               stacklevel=3)
             kwargs.update(address="local", num_cpus=max(1, min(int(workers), cores)))
         else:
+            check_ray_address(address)
             kwargs.update(address=address)
         try:
             ray.init(**kwargs)

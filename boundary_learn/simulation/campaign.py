@@ -68,12 +68,16 @@ __all__ = [
     "AGGREGATE_KEYS",
     "TARGET_KINDS",
     "CampaignConfig",
+    "CampaignFolder",
     "CampaignGeometry",
     "CampaignMismatchError",
     "Episode",
     "aggregate",
+    "check_campaign_folder",
     "episode_dir",
     "make_episode",
+    "prepare_campaign",
+    "read_episode",
     "run_campaign",
     "run_episode",
 ]
@@ -200,6 +204,11 @@ class CampaignConfig:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if not self.duration_s > 0 or not math.isfinite(self.duration_s):
             raise ConfigError(f"--duration must be > 0 s, got {self.duration_s}")
+        from boundary_learn.simulation.scenarios import check_duration
+
+        check_duration(self.duration_s)
+        if not isinstance(self.seed, int) or self.seed < 0:
+            raise ConfigError(f"--seed must be >= 0, got {self.seed}")
         shortest = self.push_start_s + self.quiet_s + 0.1
         if self.duration_s < shortest:
             raise ConfigError(f"--duration must be >= {shortest:g} s (pushes from "
@@ -640,7 +649,8 @@ def episode_dir(out: str | Path, index: int) -> Path:
 
 
 def run_episode(config: CampaignConfig, index: int, out: str | Path | None = None,
-                *, model_dir: str | Path | None = None) -> dict[str, Any]:
+                *, model_dir: str | Path | None = None,
+                fingerprint: dict[str, Any] | None = None) -> dict[str, Any]:
     """Draw and simulate episode ``index``; return its metrics (and write
     ``out/episode-NNNN/{log.npz, metrics.json}`` when ``out`` is given).
 
@@ -650,6 +660,9 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
         out: campaign folder, or None to write nothing.
         model_dir: folder holding the models under their standard names (default: the
             config's; :func:`run_campaign` passes its ``out/models`` copy).
+        fingerprint: the campaign's :meth:`CampaignConfig.fingerprint`, recorded in the
+            episode's metrics (``campaign_fingerprint``): a campaign folder whose
+            ``campaign.json`` is damaged is rebuilt from its episodes with it.
     """
     from boundary_learn.simulation.output import _jsonable
     from boundary_learn.simulation.runner import simulate
@@ -677,11 +690,15 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     metrics["flags"] = _flags(metrics)
     metrics["arm_limits"] = tools.limits.to_dict()
     metrics["wall_s"] = time.perf_counter() - t0
+    if fingerprint is not None:
+        metrics["campaign_fingerprint"] = fingerprint
     metrics = _jsonable(metrics)
     if out is not None:
         d = episode_dir(out, index)
         d.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(d / "log.npz", **log)  # type: ignore[arg-type]
+        tmp_log = d / f".log.{os.getpid()}.tmp.npz"
+        np.savez_compressed(tmp_log, **log)  # type: ignore[arg-type]
+        os.replace(tmp_log, d / "log.npz")  # atomic: a crash never leaves half a log
         tmp = d / ".metrics.json.tmp"
         tmp.write_text(json.dumps(metrics, indent=2) + "\n")
         os.replace(tmp, d / "metrics.json")  # written last: marks the episode finished
@@ -753,49 +770,241 @@ def usable_cpus() -> int:
         return os.cpu_count() or 1
 
 
-def _prepare_out(out: Path, fingerprint: dict[str, Any], force: bool) -> None:
+#: Keys every finished episode's metrics.json has (what the campaign's summary reads).
+_EPISODE_KEYS = ("episode", "flags", "steps", "qp_fallback_steps", "truth_source")
+#: Flags every finished episode's metrics.json has (:func:`_flags`).
+_FLAG_KEYS = ("true_self_collision", "sphere_penetration", "joint_limit_violation",
+              "velocity_limit_violation", "acceleration_limit_violation",
+              "torque_limit_violation", "torque_rate_violation", "reflex", "settled", "fallback")
+#: Arrays every episode's log.npz has.
+_LOG_KEYS = ("t", "q", "dq", "tau")
+
+
+def _read_json(p: Path) -> tuple[Any, str | None]:
+    """(content, None), or (None, why it cannot be read) for a JSON file."""
+    try:
+        text = p.read_text()
+    except UnicodeDecodeError:
+        return None, f"{p.name} is not text"
+    except OSError as e:
+        return None, f"{p.name} cannot be read ({e.strerror or e})"
+    if not text.strip():
+        return None, f"{p.name} is empty"
+    try:
+        return json.loads(text), None
+    except ValueError as e:
+        return None, f"{p.name} is not valid JSON ({e.msg} at byte {e.pos}: truncated?)"
+
+
+def read_episode(out: str | Path, index: int, n_joints: int | None = None
+                 ) -> tuple[dict[str, Any] | None, str | None]:
+    """Episode ``index`` of the campaign in ``out``: ``(metrics, None)`` when it is finished and
+    intact, ``(None, None)`` when it was not run (no ``metrics.json``), ``(None, why)`` when it
+    is damaged: ``metrics.json`` does not parse or lacks what the summary needs, or ``log.npz``
+    is missing, does not open, fails its CRC or lacks its arrays (``t``, ``q``, ``dq``, ``tau``;
+    ``q`` with ``n_joints`` columns when given)."""
+    d = episode_dir(out, index)
+    mp = d / "metrics.json"
+    if not mp.exists():
+        return None, None
+    m, why = _read_json(mp)
+    if why is not None:
+        return None, why
+    if not isinstance(m, dict):
+        return None, "metrics.json is not a JSON object"
+    missing = [k for k in _EPISODE_KEYS if k not in m]
+    ep = m.get("episode")
+    flags = m.get("flags")
+    if missing:
+        return None, f"metrics.json lacks {', '.join(missing)}"
+    if not isinstance(ep, dict) or ep.get("index") != index or not isinstance(
+            ep.get("spheres"), list) or not isinstance(ep.get("pushes"), list):
+        return None, "metrics.json describes another episode (or none)"
+    if not isinstance(flags, dict) or any(k not in flags for k in _FLAG_KEYS):
+        return None, "metrics.json has incomplete violation flags"
+    try:
+        int(m["steps"]), int(m["qp_fallback_steps"])
+    except (TypeError, ValueError):
+        return None, "metrics.json has no step counts"
+    lp = d / "log.npz"
+    if not lp.is_file():
+        return None, "log.npz is missing"
+    try:
+        with np.load(lp, allow_pickle=False) as z:
+            absent = [k for k in _LOG_KEYS if k not in z.files]
+            if absent:
+                return None, f"log.npz lacks {', '.join(absent)}"
+            arrays = {k: z[k] for k in z.files}  # reads every member: checks each CRC
+    except Exception as e:  # zipfile.BadZipFile, EOFError, ValueError, OSError, ...
+        return None, f"log.npz does not open ({type(e).__name__}: {str(e)[:80] or 'truncated'})"
+    t, q = arrays["t"], arrays["q"]
+    if t.ndim != 1 or q.ndim != 2 or q.shape[0] != t.shape[0] or (
+            n_joints is not None and q.shape[1] != n_joints):
+        return None, "log.npz has inconsistent arrays"
+    return m, None
+
+
+@dataclass
+class CampaignFolder:
+    """What :func:`check_campaign_folder` found in a campaign folder (nothing written yet).
+
+    Attributes:
+        out: the folder.
+        state: ``"new"`` (absent or empty), ``"resume"`` (campaign.json of this configuration),
+            ``"rebuild"`` (campaign.json damaged or missing; the finished episodes record this
+            configuration, or none is finished), ``"replace"`` (another campaign, ``force``).
+        finished: indices of the finished, intact episodes (< episodes).
+        damaged: index → why, for episodes to re-run.
+        note: why campaign.json is rebuilt (``state == "rebuild"``).
+    """
+
+    out: Path
+    state: str
+    finished: list[int]
+    damaged: dict[int, str]
+    note: str = ""
+
+    def todo(self, episodes: int) -> list[int]:
+        """Episodes to run: every index not finished (damaged ones included)."""
+        done = set(self.finished)
+        return [i for i in range(episodes) if i not in done]
+
+    def damaged_line(self) -> str | None:
+        """One warning line naming the damaged episodes (None: none)."""
+        if not self.damaged:
+            return None
+        items = [f"episode-{i:04d} ({why})" for i, why in sorted(self.damaged.items())]
+        shown = "; ".join(items[:5]) + (f"; … {len(items) - 5} more" if len(items) > 5 else "")
+        return (f"{len(items)} damaged episode(s) in {self.out} will be re-run (finished ones "
+                f"are kept): {shown}")
+
+
+def _episode_indices(out: Path) -> list[int]:
+    idx = []
+    for p in out.glob("episode-*"):
+        tail = p.name.removeprefix("episode-")
+        if p.is_dir() and tail.isdigit():
+            idx.append(int(tail))
+    return sorted(idx)
+
+
+def _fp_diff(old: Any, new: dict[str, Any]) -> list[str]:
+    old = old if isinstance(old, dict) else {}
+    return sorted(k for k in set(new) | set(old) if old.get(k) != new.get(k))
+
+
+def check_campaign_folder(out: str | Path, fingerprint: dict[str, Any], episodes: int, *,
+                          force: bool = False, n_joints: int | None = None) -> CampaignFolder:
+    """Validate a campaign folder before anything in it is written.
+
+    ``campaign.json`` must be this configuration's (``fingerprint``) — another one is refused
+    (:class:`CampaignMismatchError`) unless ``force``. A ``campaign.json`` that is damaged (not
+    JSON, truncated, no fingerprint) or missing beside episode folders is rebuilt when the
+    finished episodes record this configuration (``campaign_fingerprint`` in their metrics) or
+    none is finished; refused otherwise (with what to do). Every episode < ``episodes`` is read
+    (:func:`read_episode`): damaged ones are listed for re-running, finished ones kept. A folder
+    holding anything else is never touched, not even with ``force``.
+    """
+    out = Path(out)
+    new = json.loads(json.dumps(fingerprint))
+    if out.exists() and not out.is_dir():
+        raise CampaignMismatchError(f"--out {out} is a file, not a folder; choose another --out")
+    if not out.exists() or not any(out.iterdir()):
+        return CampaignFolder(out, "new", [], {})
     cj = out / "campaign.json"
-    if out.exists() and any(out.iterdir()):
-        if cj.is_file():
-            try:
-                old = json.loads(cj.read_text()).get("fingerprint")
-            except (OSError, ValueError):
-                old = None
-            new = json.loads(json.dumps(fingerprint))
+    indices = _episode_indices(out)
+    if not cj.exists() and not indices:
+        raise CampaignMismatchError(
+            f"{out} holds files that are not a campaign; --force only replaces a campaign "
+            "folder, choose another --out")
+    damaged_note = ""
+    if cj.exists():
+        content, why = _read_json(cj)
+        old = content.get("fingerprint") if isinstance(content, dict) else None
+        if why is None and not isinstance(old, dict):
+            why = "campaign.json has no configuration fingerprint"
+        if why is None:
             if old == new:
-                return
-            diff = sorted(k for k in set(new) | set(old or {})
-                          if (old or {}).get(k) != new.get(k))
-            what = ("a campaign made with another configuration, other models or other code "
-                    f"(differs in: {', '.join(diff)})")
+                return _episodes_state(out, "resume", new, episodes, n_joints)
+            diff = _fp_diff(old, new)
+            return _mismatch(out, "a campaign made with another configuration, other models or "
+                             f"other code (differs in: {', '.join(diff)})", force, episodes)
+        damaged_note = f"{cj} is damaged ({why})"
+    else:
+        damaged_note = f"{cj} is missing beside {len(indices)} episode folder(s)"
+    # campaign.json damaged or missing: recover the configuration from the episodes
+    recorded: list[Any] = []
+    unrecorded = 0
+    for i in indices:
+        m, _why = read_episode(out, i, n_joints)
+        if m is None:
+            continue
+        fp = m.get("campaign_fingerprint")
+        if isinstance(fp, dict):
+            recorded.append(fp)
         else:
-            what = "files that are not a campaign"
-        if not force:
-            raise CampaignMismatchError(
-                f"{out} holds {what}; use another --out, or --force to delete it and start over")
-        if cj.is_file():
-            for p in out.glob("episode-*"):
-                if p.is_dir():
-                    shutil.rmtree(p)
-            for p in (out / "models", out / "figures"):
-                if p.is_dir():
-                    shutil.rmtree(p)
-            cj.unlink()
-        else:
-            raise CampaignMismatchError(
-                f"{out} holds {what}; --force only replaces a campaign folder, choose another "
-                "--out")
-    out.mkdir(parents=True, exist_ok=True)
+            unrecorded += 1
+    others = [fp for fp in recorded if fp != new]
+    if others:
+        diff = _fp_diff(others[0], new)
+        return _mismatch(out, f"a campaign made with another configuration ({damaged_note}; "
+                         f"its episodes differ in: {', '.join(diff)})", force, episodes)
+    if unrecorded:
+        if force:
+            return _mismatch(out, damaged_note, True, episodes)
+        raise CampaignMismatchError(
+            f"{damaged_note} and {unrecorded} finished episode(s) do not record which "
+            "configuration made them, so it cannot be rebuilt; rerun the command that made "
+            f"them with --force to start over (it deletes them), or choose another --out")
+    how = (f"rebuilt from its {len(recorded)} finished episode(s) (same configuration)"
+           if recorded else "no episode was finished: starting the campaign afresh")
+    st = _episodes_state(out, "rebuild", new, episodes, n_joints)
+    st.note = f"{damaged_note}: {how}"
+    return st
 
 
-def _finished(out: Path, index: int) -> bool:
-    return (episode_dir(out, index) / "metrics.json").is_file()
+def _episodes_state(out: Path, state: str, fp: dict[str, Any], episodes: int,
+                    n_joints: int | None) -> CampaignFolder:
+    finished: list[int] = []
+    damaged: dict[int, str] = {}
+    for i in range(episodes):
+        if not episode_dir(out, i).exists():
+            continue
+        m, why = read_episode(out, i, n_joints)
+        if m is not None:
+            rec = m.get("campaign_fingerprint")
+            if isinstance(rec, dict) and rec != fp:
+                damaged[i] = "made with another configuration"
+            else:
+                finished.append(i)
+        elif why is not None:
+            damaged[i] = why
+    return CampaignFolder(out, state, finished, damaged)
 
 
-def _worker(config: CampaignConfig, index: int, out: str, model_dir: str
-            ) -> tuple[int, dict[str, Any]]:
+def _mismatch(out: Path, what: str, force: bool, episodes: int) -> CampaignFolder:
+    if not force:
+        raise CampaignMismatchError(
+            f"{out} holds {what}; use another --out, or --force to delete it and start over")
+    return CampaignFolder(out, "replace", [], {})
+
+
+def _clear_campaign(out: Path) -> None:
+    """Delete a campaign's files from ``out`` (``force``): episodes, models, figures and
+    campaign.json — nothing else."""
+    for p in out.glob("episode-*"):
+        if p.is_dir():
+            shutil.rmtree(p)
+    for p in (out / "models", out / "figures"):
+        if p.is_dir():
+            shutil.rmtree(p)
+    (out / "campaign.json").unlink(missing_ok=True)
+
+
+def _worker(config: CampaignConfig, index: int, out: str, model_dir: str,
+            fingerprint: dict[str, Any] | None = None) -> tuple[int, dict[str, Any]]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    return index, run_episode(config, index, out, model_dir=model_dir)
+    return index, run_episode(config, index, out, model_dir=model_dir, fingerprint=fingerprint)
 
 
 def _summary(m: dict[str, Any]) -> dict[str, Any]:
@@ -860,10 +1069,27 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def prepare_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
+                     ) -> tuple[dict[str, Path], dict[str, Any], CampaignFolder]:
+    """Every check of :func:`run_campaign`, nothing written: (model paths, fingerprint, what the
+    folder holds). Raises what :func:`run_campaign` raises before its first write."""
+    config.validate()
+    paths = _check_models(config)
+    sha = {k: sha256_file(p) for k, p in paths.items()}
+    fp = config.fingerprint(sha)
+    n = config.robot_profile().robot().n_joints
+    return paths, fp, check_campaign_folder(out, fp, config.episodes, force=force, n_joints=n)
+
+
 def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False,
-                 progress: Callable[[int, int, dict[str, Any] | None], None] | None = None
-                 ) -> dict[str, Any]:
+                 progress: Callable[[int, int, dict[str, Any] | None], None] | None = None,
+                 warn: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run (or resume) a campaign into ``out``; return ``campaign.json``'s content.
+
+    The folder is validated before anything in it is written (:func:`check_campaign_folder`):
+    damaged episodes are re-run (one ``warn`` line names them), finished ones kept; a damaged
+    ``campaign.json`` is rebuilt from the episodes or refused. ``campaign.json`` is rewritten
+    only when the run is complete (a new campaign gets a ``"running"`` header first), atomically.
 
     Args:
         config: what to draw and run (validated here).
@@ -871,31 +1097,49 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
         force: delete a different campaign found in ``out`` instead of refusing.
         progress: called as ``progress(done, total, episode_summary)`` once before the first
             episode (summary None) and after each finished one.
+        warn: called with one line per warning (damaged episodes, a rebuilt campaign.json);
+            default :func:`warnings.warn`.
 
     Raises:
         ConfigError: bad values. ModelNotFoundError / RobotMismatchError: model files.
-        CampaignMismatchError: ``out`` holds another campaign (and not ``force``).
+        CampaignMismatchError: ``out`` holds another campaign (and not ``force``), or a damaged
+            one that cannot be rebuilt.
     """
-    config.validate()
+    if warn is None:
+        import warnings
+
+        def warn(msg: str) -> None:
+            warnings.warn(msg, stacklevel=3)
+
     out = Path(out)
-    paths = _check_models(config)
-    sha = {k: sha256_file(p) for k, p in paths.items()}
-    fp = config.fingerprint(sha)
-    _prepare_out(out, fp, force)
+    paths, fp, folder = prepare_campaign(config, out, force=force)
+    # ---- every check passed: from here on the folder is written
+    if folder.state == "replace":
+        _clear_campaign(out)
+    if folder.note:
+        warn(folder.note)
+    line = folder.damaged_line()
+    if line:
+        warn(line)
+    out.mkdir(parents=True, exist_ok=True)
     _copy_models(paths, out / "models", config.robot_profile())
     model_dir = out / "models"
     t0 = time.perf_counter()
     header = {"config": config.to_dict(), "fingerprint": fp, "status": "running",
               "models": {k: str(p) for k, p in paths.items()}}
-    _write_json(out / "campaign.json", header)
-    todo = [i for i in range(config.episodes) if not _finished(out, i)]
+    if folder.state != "resume":  # a finished campaign.json stays until this run is complete
+        _write_json(out / "campaign.json", header)
+    todo = folder.todo(config.episodes)
+    for i in todo:
+        if i in folder.damaged:  # no longer "finished" until its rerun writes metrics.json
+            (episode_dir(out, i) / "metrics.json").unlink(missing_ok=True)
     done = config.episodes - len(todo)
     if progress:
         progress(done, config.episodes, None)
     workers = max(1, min(config.workers, usable_cpus(), len(todo) or 1))
     if workers == 1 or len(todo) <= 1:
         for i in todo:
-            m = run_episode(config, i, out, model_dir=model_dir)
+            m = run_episode(config, i, out, model_dir=model_dir, fingerprint=fp)
             done += 1
             if progress:
                 progress(done, config.episodes, _summary(m))
@@ -903,14 +1147,22 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
         import multiprocessing as mp
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(_worker, config, i, str(out), str(model_dir)) for i in todo]
+            futs = [ex.submit(_worker, config, i, str(out), str(model_dir), fp) for i in todo]
             for fu in as_completed(futs):
                 _, m = fu.result()
                 done += 1
                 if progress:
                     progress(done, config.episodes, _summary(m))
-    summaries = [_summary(json.loads((episode_dir(out, i) / "metrics.json").read_text()))
-                 for i in range(config.episodes)]
+    n_joints = config.robot_profile().robot().n_joints
+    metrics = []
+    for i in range(config.episodes):
+        m, why = read_episode(out, i, n_joints)
+        if m is None:  # pragma: no cover - written by this run a moment ago
+            raise CampaignMismatchError(f"{episode_dir(out, i)}: {why or 'not written'} after "
+                                        "the run (was the folder changed meanwhile?); re-run "
+                                        "the same command")
+        metrics.append(m)
+    summaries = [_summary(m) for m in metrics]
     agg = aggregate(summaries)
     prof = config.robot_profile()
     limits = prof.arm_limits().to_dict()
@@ -918,9 +1170,7 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
                   robot=prof.name,
                   episodes=summaries, workers_used=workers, ran_episodes=len(todo),
                   runtime_s=time.perf_counter() - t0,
-                  truth_source=sorted({json.loads((episode_dir(out, i) / "metrics.json")
-                                                  .read_text())["truth_source"]
-                                       for i in range(config.episodes)}))
+                  truth_source=sorted({m["truth_source"] for m in metrics}))
     _write_json(out / "campaign.json", result)
     return result
 
@@ -928,6 +1178,9 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
 def _write_json(p: Path, obj: Any) -> None:
     from boundary_learn.simulation.output import _jsonable
 
-    tmp = p.with_name(f".{p.name}.tmp")
-    tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
-    os.replace(tmp, p)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_text(json.dumps(_jsonable(obj), indent=2) + "\n")
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)

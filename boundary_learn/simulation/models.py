@@ -90,5 +90,14 @@ def load_models(model_dir: str | Path | None, robot: RobotModel, *, sca: bool, j
         m = load_model(p, robot=robot, joint_names=list(robot.joint_names))
         if getattr(m, "kind", kind) != kind:
             raise ConfigError(f"{p} holds a {m.kind!r} model, expected {kind!r}")
+        form = getattr(m, "form", None)
+        if kind == "sca" and form is not None and form != sca_form:
+            other = next((f for f in SCA_FORMS if f == form), None)
+            hint = (f"pass --sca-form {other}" if other is not None else
+                    f"give a {sca_form}-form model")
+            raise ConfigError(
+                f"{p} is a {form}-form SCA model (its metadata), not the {sca_form} form "
+                f"asked for (--sca-form {sca_form}): its Γ would be read in the wrong units; "
+                f"{hint}")
         out.append(m)
     return out[0], out[1]

@@ -95,6 +95,27 @@ def random_pushes(duration: float, *, max_force: float = 15.0, period: float = 1
     return ForceSchedule(tuple(pulses))
 
 
+#: Longest simulated run (s): one hour of 1-kHz steps (3.6 M steps; the log, the per-step checks
+#: and the wall time grow with it). Split longer experiments into several runs.
+MAX_DURATION_S = 3600.0
+
+
+def check_duration(duration_s: float, what: str = "--duration") -> float:
+    """``duration_s`` as a float, or a one-line :class:`ConfigError` unless it is a finite number
+    of seconds in (0, :data:`MAX_DURATION_S`]."""
+    import math
+
+    try:
+        d = float(duration_s)
+    except (TypeError, ValueError):
+        d = math.nan
+    if not math.isfinite(d) or not 0 < d <= MAX_DURATION_S:
+        raise ConfigError(f"{what} must be > 0 s, finite and at most {MAX_DURATION_S:g} s, "
+                          f"got {duration_s} (a simulated hour is 3.6 M control steps; split "
+                          "longer runs)")
+    return d
+
+
 @dataclass(frozen=True)
 class Scenario:
     """One simulated experiment.
@@ -154,8 +175,7 @@ class Scenario:
 
     def with_duration(self, duration_s: float) -> Scenario:
         """Same scenario for ``duration_s`` s (force pulses scaled only for ``perturb``)."""
-        if not duration_s > 0:
-            raise ConfigError(f"duration must be > 0 s, got {duration_s}")
+        check_duration(duration_s, "duration")
         forces = self.forces
         if self.name == "perturb":
             forces = self.forces.scaled_in_time(duration_s / self.duration_s)

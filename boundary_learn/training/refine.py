@@ -212,11 +212,17 @@ def _visited_configs(paths: list[Path], robot: RobotModel) -> np.ndarray:
             raise ConfigError(f"visited log not found: {p}")
         try:
             with np.load(p, allow_pickle=False) as z:
+                if not hasattr(z, "files"):
+                    raise ValueError("a single array, not an .npz archive")
                 if "q" not in z.files:
                     raise ConfigError(f"{p} has no 'q' array (a closed-loop log.npz has one)")
                 q = np.asarray(z["q"], dtype=np.float64)
-        except (ValueError, OSError) as e:
-            raise ConfigError(f"{p} is not a readable .npz log ({e})") from None
+        except ConfigError:
+            raise
+        except Exception as e:  # BadZipFile (truncated), EOFError, CRC errors, ValueError, ...
+            raise ConfigError(f"--visited {p} is not a readable .npz log ({type(e).__name__}: "
+                              f"{str(e)[:120] or 'truncated?'}); give an intact log.npz of a "
+                              "simulate or campaign run") from None
         if q.ndim != 2 or q.shape[1] != robot.n_joints or not np.isfinite(q).all():
             raise ConfigError(f"{p}: 'q' must be a finite (T, {robot.n_joints}) array")
         qs.append(q)

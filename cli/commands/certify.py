@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -95,6 +96,9 @@ def certify(
             f"{model} is a {getattr(ev, 'kind', '?').upper()} model; certify needs a "
             "self-collision (SCA) model"
         )
+    _check_level_range(ev, level)
+    if write:
+        _check_replaces_no_stronger(ev, model, n, no_search, force)
     # The robot the model names (bundled), or the one the options give; checked against it.
     _, rob = robot_for_artifact(ev.meta["robot"], robot, profile, urdf, srdf,
                                 what=f"model {model}", check=ev.check_robot)
@@ -121,9 +125,9 @@ def certify(
             console.print(f"wrote the certification into {written}", highlight=False)
     d = cert.to_dict()
     if as_json:
-        print_json(d)
+        print_json(dict(d, margin_searched=not no_search))
         return
-    _print(d, model, ev.units, write or out is not None)
+    _print(d, model, ev.units, write or out is not None, searched=not no_search)
 
 
 certify = guard(certify)
@@ -142,6 +146,11 @@ def _writable_target(model: Path, write: bool, out: Path | None, force: bool) ->
     if write and bundled.is_installed_bundle(path):
         raise ConfigError(f"{model} is a bundled model inside the installed package, which "
                           "certify never modifies; pass --out FILE to write a certified copy")
+    if write and path.is_file() and not (os.access(path, os.W_OK)
+                                         and os.access(path.parent, os.W_OK)):
+        raise ConfigError(f"{path} is read-only (or its folder is), and --write rewrites it; "
+                          "pass --out FILE to write a certified copy instead, or make it "
+                          "writable")
     if out is not None:
         if out.resolve() == path.resolve():
             raise ConfigError("--out is the model itself; use --write to store the result in it")
@@ -153,7 +162,52 @@ def _writable_target(model: Path, write: bool, out: Path | None, force: bool) ->
     return path
 
 
-def _print(d: dict[str, Any], model: Path, units: str, wrote: bool) -> None:
+def _check_level_range(ev: Any, level: float | None, n_probe: int = 2000) -> None:
+    """Refuse a ``--level`` far outside the values Γ takes (its level set is empty; projecting
+    onto it overflows): measured on ``n_probe`` seeded uniform configurations."""
+    import numpy as np
+
+    if level is None:
+        return
+    lo, hi = np.asarray(ev.lower, dtype=float), np.asarray(ev.upper, dtype=float)
+    q = lo + np.random.default_rng(0).random((n_probe, lo.size)) * (hi - lo)
+    v = np.asarray(ev.value(q), dtype=float).reshape(-1)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return
+    vmin, vmax = float(v.min()), float(v.max())
+    span = max(vmax - vmin, 1e-9)
+    if not vmin - span <= level <= vmax + span:
+        raise ConfigError(
+            f"--level {level:g} is far outside the values Γ takes on this model ({vmin:.4g} … "
+            f"{vmax:.4g} over {n_probe} uniform configurations), so its level set is empty; "
+            f"choose a level between {vmin:.4g} and {vmax:.4g}")
+
+
+def _check_replaces_no_stronger(ev: Any, model: Path, n: int, no_search: bool,
+                                force: bool) -> None:
+    """``--write`` must not silently replace a stronger certification (more points per level,
+    or a certified ε* that this run does not search)."""
+    old = ev.meta.get("certification") if isinstance(getattr(ev, "meta", None), dict) else None
+    if not isinstance(old, dict) or force:
+        return
+    old_n = (old.get("config") or {}).get("n")
+    old_m = old.get("margin")
+    eps = f"ε* {old_m:.4g}" if isinstance(old_m, int | float) else "no ε*"
+    why = None
+    if isinstance(old_n, int) and n < old_n:
+        why = (f"over {old_n} level-set points per level ({eps}); this run (--n {n}) would "
+               f"replace it with one over {n}")
+    elif no_search and old_m is not None:
+        why = (f"with a certified margin ({eps}, {old_n} points per level); --no-search would "
+               "replace it with one without ε*")
+    if why:
+        raise ConfigError(f"{model} already carries a certification {why}; pass --force to "
+                          "replace it, or --out FILE to write a certified copy")
+
+
+def _print(d: dict[str, Any], model: Path, units: str, wrote: bool, *,
+           searched: bool = True) -> None:
     from rich.table import Table
 
     t = Table(title=f"level sets of {model.name} (Γ in {units or 'model units'})")
@@ -170,9 +224,16 @@ def _print(d: dict[str, Any], model: Path, units: str, wrote: bool) -> None:
                   _cm(p["p90"]), f"{100 * s['converged_fraction']:.0f} %")
     console.print(t)
     m = d["margin"]
-    console.print(f"certified margin ε* = {m:.4g}" if m is not None else
-                  "certified margin ε*: not found (no level without colliding points)",
-                  highlight=False)
+    if not searched:
+        ls = d["level_set"]
+        console.print(f"certified margin ε*: not searched (--no-search); the level set Γ = "
+                      f"{ls['level']:.4g} has {ls['colliding']} colliding of {ls['n']} points"
+                      + (" (none collides: a candidate margin; certify without --no-search to "
+                         "search ε*)" if ls["colliding"] == 0 else ""), highlight=False)
+    else:
+        console.print(f"certified margin ε* = {m:.4g}" if m is not None else
+                      "certified margin ε*: not found (no level without colliding points)",
+                      highlight=False)
     for key in ("uniform", "near_boundary"):
         a = d["accuracy"].get(key)
         if not a:

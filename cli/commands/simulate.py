@@ -81,9 +81,9 @@ def simulate(
     sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
     if duration is not None:
-        if not duration > 0:
-            raise ConfigError(f"--duration must be > 0 s, got {duration}")
-        sc = sc.with_duration(duration)
+        from boundary_learn.simulation.scenarios import check_duration
+
+        sc = sc.with_duration(check_duration(duration))
     if max_speed is not None:
         if not max_speed > 0:
             raise ConfigError(f"--max-speed must be > 0 m/s, got {max_speed}")
