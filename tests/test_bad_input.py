@@ -194,7 +194,124 @@ def env(tmp_path_factory) -> dict[str, Any]:
     (base / "ck").mkdir()
     (base / "ck" / "m.npz.ckpt.npz").write_bytes(b"PK\x03\x04 truncated checkpoint")
     p["ck_out"] = str(base / "ck" / "m.npz")
+    _damaged_files(base, p)
     return p
+
+
+def _fake_episode(d: Path, index: int, fingerprint: dict[str, Any] | None = None) -> None:
+    """A finished-looking campaign episode (metrics.json + log.npz) without running it."""
+    flags = ("true_self_collision", "sphere_penetration", "joint_limit_violation",
+             "velocity_limit_violation", "acceleration_limit_violation",
+             "torque_limit_violation", "torque_rate_violation", "reflex", "settled", "fallback")
+    d.mkdir(parents=True, exist_ok=True)
+    m: dict[str, Any] = {"episode": {"index": index, "kind": "workspace", "spheres": [],
+                                     "pushes": []},
+                         "flags": dict.fromkeys(flags, False), "steps": 3000,
+                         "qp_fallback_steps": 0, "truth_source": "fake"}
+    if fingerprint is not None:
+        m["campaign_fingerprint"] = fingerprint
+    (d / "metrics.json").write_text(json.dumps(m))
+    np.savez_compressed(d / "log.npz", t=np.zeros(3), q=np.zeros((3, 7)), dq=np.zeros((3, 7)),
+                        tau=np.zeros((3, 7)))
+
+
+def _damaged_files(base: Path, p: dict[str, Any]) -> None:
+    """Damaged files of every kind the toolkit reads (issue 21): models, shards, manifests,
+    profiles, logs, campaign and report folders."""
+    from boundary_learn.robot.assets import example_robot_data_root
+
+    dmg = base / "damaged"
+    dmg.mkdir()
+    sca = (MODELS / "panda_sca.npz").read_bytes()
+    (dmg / "trunc_sca.npz").write_bytes(sca[: len(sca) // 2])
+    flipped = bytearray(sca)
+    flipped[len(sca) // 2] ^= 0xFF
+    (dmg / "flip_sca.npz").write_bytes(bytes(flipped))
+    (dmg / "empty.npz").write_bytes(b"")
+    (dmg / "cert_sca.npz").write_bytes(sca)  # carries a certification over 100 000 points
+    np.save(dmg / "array.npy", np.zeros(3))
+    np.savez(dmg / "notmodel.npz", w=np.zeros(3))  # an .npz that is not a model file
+    log = dmg / "log.npz"
+    np.savez_compressed(log, t=np.arange(50) * 1e-3, q=np.zeros((50, 7)))
+    b = log.read_bytes()
+    (dmg / "trunc_log.npz").write_bytes(b[: len(b) // 2])
+    np.savez_compressed(dmg / "noq_log.npz", t=np.arange(5) * 1e-3)
+    np.savez_compressed(dmg / "badq_log.npz", q=np.zeros((5, 3)))
+    for k in ("trunc_sca", "flip_sca", "empty", "cert_sca", "notmodel", "trunc_log",
+              "noq_log", "badq_log"):
+        p[k] = str(dmg / f"{k}.npz")
+    p["array_npy"] = str(dmg / "array.npy")
+    # datasets: a truncated shard, a missing shard, a manifest that is a list, an edited kind
+    for name in ("trunc_shard", "missing_shard", "manifest_list", "manifest_kind",
+                 "manifest_noshards"):
+        shutil.copytree(p["nod"], dmg / name)
+        p[name] = str(dmg / name)
+    sh = dmg / "trunc_shard" / "shard-00000.npy"
+    sh.write_bytes(sh.read_bytes()[:200])
+    (dmg / "missing_shard" / "shard-00001.npy").unlink()
+    (dmg / "manifest_list" / "manifest.json").write_text("[1, 2, 3]")
+    for name, edit in (("manifest_kind", lambda m: m.update(kind="teleport")),
+                       ("manifest_noshards", lambda m: m.update(shards="many"))):
+        mp = dmg / name / "manifest.json"
+        m = json.loads(mp.read_text())
+        edit(m)
+        mp.write_text(json.dumps(m))
+    # robot profiles (UR5 copies with one bad entry each)
+    import copy
+
+    from boundary_learn.robot.profile import RobotProfile, _dump_toml
+
+    erd = example_robot_data_root()
+    p["ur5_urdf"] = str(erd / "robots/ur_description/urdf/ur5_robot.urdf")
+    ur5 = RobotProfile.bundled("ur5").to_dict()
+    rob = rob_dir(base)
+
+    def edited(**changes: Any) -> str:
+        d = copy.deepcopy(ur5)
+        for k, v in changes.items():
+            if v is None:
+                d.pop(k, None)
+            elif isinstance(v, dict) and isinstance(d.get(k), dict):
+                d[k].update(v)
+            else:
+                d[k] = v
+        return _dump_toml(d)
+
+    profiles = {
+        "lockstr": edited(locked_joints={"wrist_3_joint": "zero"}),
+        "lockbool": edited(locked_joints={"wrist_3_joint": True}),
+        "homestr": edited(home=["zero", 0.0, 0.0, 0.0, 0.0, 0.0]),
+        "homelen": edited(home=[0.0, 0.0]),
+        "urdfdir": edited(urdf=str(rob)),
+        "srdfdir": edited(srdf=str(rob)),
+        "campstr": edited(campaign={"sa_floor": "high"}),
+        "modelpath": edited(models={"sca": "../elsewhere/x.npz"}),
+        "badlimit": edited(limits={"velocity": [-1.0, 1.0, 1.0, 1.0, 1.0, 1.0]}),
+        "unknownkey": edited(colour="red"),
+        "noname": edited(name=None),
+    }
+    for k, text in profiles.items():
+        (dmg / f"{k}.toml").write_text(text)
+    (dmg / "binary.toml").write_bytes(b"\x00\xff\xfe\x80 binary")
+    for k in (*profiles, "binary"):
+        p[f"{k}_profile"] = str(dmg / f"{k}.toml")
+    # campaign folders
+    trunc = dmg / "camp_trunc"  # campaign.json cut short; the episode does not record its config
+    _fake_episode(trunc / "episode-0000", 0)
+    (trunc / "campaign.json").write_text('{"config": {"episodes": 1, "seed": 0}, "finger')
+    p["camp_trunc"] = str(trunc)
+    other = dmg / "camp_other"  # campaign.json of another configuration
+    _fake_episode(other / "episode-0000", 0)
+    (other / "campaign.json").write_text(json.dumps({"fingerprint": {"seed": 99}}))
+    p["camp_other"] = str(other)
+    eps_other = dmg / "camp_eps_other"  # campaign.json missing; its episode: another config
+    _fake_episode(eps_other / "episode-0000", 0, fingerprint={"seed": 99})
+    p["camp_eps_other"] = str(eps_other)
+    notcamp = dmg / "rep_notcamp"  # a report folder whose campaign/ holds someone's files
+    (notcamp / "campaign").mkdir(parents=True)
+    (notcamp / "campaign" / "precious.txt").write_text("keep")
+    (notcamp / "report.md").write_text("an earlier report")
+    p["rep_notcamp"] = str(notcamp)
 
 
 @dataclasses.dataclass
@@ -502,6 +619,217 @@ CASES = [
     # ---- root
     C("root-unknown-command", "usage", "frobnicate", "No such command"),
     C("root-unknown-option", "usage", "--frobnicate", "No such option"),
+]
+
+# ---- issue 21: the cases a new user found, damaged files of every kind, every command's options
+NPZ = NEW + ".npz"
+INIT = "{base}/init_{id}"  # robot init outputs: neither INIT.toml nor INIT.srdf may be left
+CASES += [
+    # simulate / report / campaign options
+    C("simulate-duration-inf", "option", "simulate --scenario sca-jl --duration inf --out " + NEW,
+      "--duration must be > 0|finite", absent=NEW),
+    C("simulate-duration-nan", "option", "simulate --scenario sca-jl --duration nan --out " + NEW,
+      "--duration must be > 0|finite", absent=NEW),
+    C("simulate-duration-huge", "option", "simulate --scenario sca-jl --duration 1e300 --out "
+      + NEW, "--duration|at most 3600", absent=NEW),
+    C("simulate-plant-bogus", "option", "simulate --scenario sca-jl --plant bullet --out " + NEW,
+      "--plant|bullet", absent=NEW),
+    C("simulate-sca-form-bogus", "option", "simulate --scenario sca-jl --sca-form fuzzy --out "
+      + NEW, "--sca-form|fuzzy", absent=NEW),
+    C("simulate-sca-form-mismatch", "file", "simulate --scenario sca-jl --duration 0.01 "
+      "--sca-form distance --sca-model {models}/panda_sca_paper_arch.npz --no-plots --out " + NEW,
+      "classification-form|--sca-form classification", absent=NEW),
+    C("simulate-sca-model-is-jsdf", "file", "simulate --scenario sca-jl --duration 0.01 "
+      "--sca-model {models}/panda_jsdf.npz --no-plots --out " + NEW, "holds a 'jsdf' model",
+      absent=NEW),
+    C("simulate-jsdf-model-is-sca", "file", "simulate --scenario eca-jl --duration 0.01 "
+      "--jsdf-model {models}/panda_sca.npz --no-plots --out " + NEW, "holds a 'sca' model",
+      absent=NEW),
+    C("simulate-sca-model-truncated", "file", "simulate --scenario sca-jl --duration 0.01 "
+      "--sca-model {trunc_sca} --no-plots --out " + NEW, "trunc_sca.npz", absent=NEW),
+    C("simulate-sca-model-flipped-byte", "file", "simulate --scenario sca-jl --duration 0.01 "
+      "--sca-model {flip_sca} --no-plots --out " + NEW, "flip_sca.npz", absent=NEW),
+    C("simulate-profile-urdf-dir", "file", "simulate --scenario sca-jl --profile "
+      "{urdfdir_profile} --out " + NEW, "is a directory", absent=NEW),
+    C("report-plant-bogus", "option", "report --quick --plant bullet --out " + NEW,
+      "--plant|bullet", absent=NEW),
+    C("report-campaign-episodes-negative", "option", "report --quick --campaign-episodes -1 "
+      "--out " + NEW, "--campaign-episodes must be >= 0", absent=NEW),
+    C("report-campaign-folder-not-a-campaign", "overwrite", "report --quick --force "
+      "--campaign-episodes 1 --out {rep_notcamp}", "not a campaign",
+      absent="{rep_notcamp}/sca-jl"),
+    C("campaign-episodes-zero", "option", "campaign --episodes 0 --out " + NEW,
+      "--episodes must be >= 1", absent=NEW),
+    C("campaign-seed-negative", "option", "campaign --episodes 1 --seed -1 --out " + NEW,
+      "--seed must be >= 0", absent=NEW),
+    C("campaign-duration-nan", "option", "campaign --episodes 1 --duration nan --out " + NEW,
+      "--duration", absent=NEW),
+    C("campaign-duration-huge", "option", "campaign --episodes 1 --duration 1e300 --out " + NEW,
+      "--duration|at most 3600", absent=NEW),
+    C("campaign-workers-zero", "option", "campaign --episodes 1 --workers 0 --out " + NEW,
+      "--workers must be >= 1", absent=NEW),
+    C("campaign-plant-bogus", "option", "campaign --episodes 1 --duration 3 --plant bullet "
+      "--out " + NEW, "unknown plant|bullet", absent=NEW),
+    C("campaign-robot-conflict", "option", "campaign --episodes 1 --robot panda --profile "
+      "{ur5_profile} --out " + NEW, "give one of --robot", absent=NEW),
+    C("campaign-no-models-for-urdf", "file", "campaign --episodes 1 --duration 3 --urdf "
+      "{ok_urdf} --srdf {empty_srdf} --out " + NEW, "model file|not found", absent=NEW),
+    C("campaign-sca-model-is-jsdf", "file", "campaign --episodes 1 --duration 3 --sca-model "
+      "{models}/panda_jsdf.npz --out " + NEW, "holds a 'jsdf' model", absent=NEW),
+    C("campaign-sca-model-garbage", "file", "campaign --episodes 1 --duration 3 --sca-model "
+      "{existing_model} --out " + NEW, "not a readable model file", absent=NEW),
+    C("campaign-out-is-file", "overwrite", "campaign --episodes 1 --duration 3 --out {afile}",
+      "is a file"),
+    C("campaign-json-truncated-unrecoverable", "overwrite", "campaign --episodes 1 --duration 3 "
+      "--out {camp_trunc}", "campaign.json is damaged|do not record|--force"),
+    C("campaign-json-other-config", "overwrite", "campaign --episodes 1 --duration 3 --out "
+      "{camp_other}", "another configuration|--force"),
+    C("campaign-episodes-other-config", "overwrite", "campaign --episodes 1 --duration 3 --out "
+      "{camp_eps_other}", "campaign.json is missing|another configuration|seed"),
+    C("campaign-not-a-campaign-force", "overwrite", "campaign --episodes 1 --duration 3 --force "
+      "--out {notds}", "not a campaign"),
+    # robot init: validated before anything is written
+    Case("robot-init-name-slash-space", "option", ["robot", "init", "--urdf", "{ok_urdf}",
+         "--name", "my/ur5 arm", "--out", INIT + ".toml"], "--name 'my/ur5 arm'|'/'|letters",
+         absent=INIT + ".srdf"),
+    Case("robot-init-name-empty", "option", ["robot", "init", "--urdf", "{ok_urdf}", "--name",
+         "", "--out", INIT + ".toml"], "--name ''|empty", absent=INIT + ".srdf"),
+    C("robot-init-ee-base", "option", "robot init --urdf {ok_urdf} --end-effector base --out "
+      + INIT + ".toml", "--end-effector 'base'|not moved by any joint", absent=INIT + ".srdf"),
+    C("robot-init-lock-outside-limits", "option", "robot init --urdf {ok_urdf} --lock j1=9.0 "
+      "--out " + INIT + ".toml", "j1=9|outside the joint's limits", absent=INIT + ".srdf"),
+    C("robot-init-lock-fixed-joint", "option", "robot init --urdf {ur5_urdf} --lock "
+      "ee_fixed_joint=0 --out " + INIT + ".toml", "ee_fixed_joint|'fixed'|not a movable",
+      absent=INIT + ".srdf"),
+    C("robot-init-lock-twice", "option", "robot init --urdf {ok_urdf} --lock j1=0.1 --lock "
+      "j1=0.2 --out " + INIT + ".toml", "'j1' is given twice", absent=INIT + ".srdf"),
+    C("robot-init-lock-unknown", "option", "robot init --urdf {ok_urdf} --lock elbow=0 --out "
+      + INIT + ".toml", "'elbow' is not a joint|j1", absent=INIT + ".srdf"),
+    C("robot-init-lock-not-number", "option", "robot init --urdf {ok_urdf} --lock j1=zero "
+      "--out " + INIT + ".toml", "--lock must be JOINT=VALUE", absent=INIT + ".srdf"),
+    C("robot-init-lock-every-joint", "robot", "robot init --urdf {ok_urdf} --lock j1=0 --lock "
+      "j2=0 --out " + INIT + ".toml", "no movable joints", absent=INIT + ".srdf"),
+    C("robot-init-urdf-dir", "file", "robot init --urdf {base}/robots --out " + INIT + ".toml",
+      "is a directory", absent=INIT + ".srdf"),
+    C("robot-init-out-not-toml", "option", "robot init --urdf {ok_urdf} --out " + INIT + ".yaml",
+      "--out must name a .toml", absent=INIT + ".srdf"),
+    # robot profiles with one bad entry
+    C("robot-info-profile-lock-string", "file", "robot info --profile {lockstr_profile}",
+      "locked_joints.wrist_3_joint|finite number"),
+    C("robot-info-profile-lock-bool", "file", "robot info --profile {lockbool_profile}",
+      "locked_joints.wrist_3_joint|finite number"),
+    C("robot-info-profile-home-string", "file", "robot info --profile {homestr_profile}",
+      "home must be a list of numbers"),
+    C("robot-info-profile-home-length", "file", "robot info --profile {homelen_profile}",
+      "home has 2 values|6 joints"),
+    C("robot-info-profile-urdf-dir", "file", "robot info --profile {urdfdir_profile}",
+      "is a directory"),
+    C("robot-info-profile-srdf-dir", "file", "robot info --profile {srdfdir_profile}",
+      "is a directory"),
+    C("robot-info-profile-campaign-string", "file", "robot info --profile {campstr_profile}",
+      "campaign.sa_floor|finite number"),
+    C("robot-info-profile-model-path", "file", "robot info --profile {modelpath_profile}",
+      "models.sca must be a file name"),
+    C("robot-info-profile-negative-limit", "file", "robot info --profile {badlimit_profile}",
+      "limits.velocity must be > 0"),
+    C("robot-info-profile-unknown-key", "file", "robot info --profile {unknownkey_profile}",
+      "unknown key|colour"),
+    C("robot-info-profile-no-name", "file", "robot info --profile {noname_profile}",
+      "'name'|required"),
+    C("robot-info-profile-binary", "file", "robot info --profile {binary_profile}",
+      "binary.toml|not valid TOML"),
+    C("robot-info-profile-is-dir", "file", "robot info --profile {base}/robots",
+      "is a directory"),
+    C("robot-info-urdf-dir", "file", "robot info --urdf {base}/robots", "is a directory"),
+    C("robot-info-srdf-dir", "file", "robot info --robot ur5 --srdf {base}/robots",
+      "is a directory"),
+    C("robot-pairs-urdf-dir", "file", "robot pairs --urdf {base}/robots --out {base}/p.srdf",
+      "is a directory", absent="{base}/p.srdf"),
+    # Ray: fail fast on an address where nothing listens (never hang, never run locally)
+    C("sample-ray-unreachable", "option", "sample self-collision --n 10 --backend ray "
+      "--ray-address 127.0.0.1:1 --out " + NEW, "could not reach|127.0.0.1:1", absent=NEW),
+    C("sample-ray-address-malformed", "option", "sample self-collision --n 10 --backend ray "
+      "--ray-address nowhere --out " + NEW, "--ray-address 'nowhere'|HOST:PORT", absent=NEW),
+    C("sample-ray-address-without-ray", "option", "sample self-collision --n 10 --ray-address "
+      "127.0.0.1:1 --out " + NEW, "needs --backend ray", absent=NEW),
+    C("certify-ray-unreachable", "option", "certify {models}/panda_sca.npz --backend ray "
+      "--ray-address 127.0.0.1:1 --n 10", "could not reach|127.0.0.1:1"),
+    # certify
+    C("certify-level-huge", "option", "certify {models}/panda_sca.npz --level 1e30 --n 10",
+      "--level 1e+30|far outside"),
+    C("certify-level-nan", "option", "certify {models}/panda_sca.npz --level nan --n 10",
+      "--level must be a finite"),
+    C("certify-n-zero", "option", "certify {models}/panda_sca.npz --n 0", "--n must be"),
+    C("certify-n-search-zero", "option", "certify {models}/panda_sca.npz --n 10 --n-search 0",
+      "--n-search must be positive"),
+    C("certify-n-uniform-negative", "option", "certify {models}/panda_sca.npz --n 10 "
+      "--n-uniform -1", "--n-uniform"),
+    C("certify-workers-zero", "option", "certify {models}/panda_sca.npz --n 10 --workers 0",
+      "--workers must be >= 1"),
+    C("certify-backend-bogus", "option", "certify {models}/panda_sca.npz --n 10 --backend dask",
+      "--backend|dask"),
+    C("certify-write-fewer-points", "overwrite", "certify {cert_sca} --write --n 3000",
+      "100000|3000|--force"),
+    C("certify-write-no-search", "overwrite", "certify {cert_sca} --write --n 100000 "
+      "--no-search", "--no-search|--force"),
+    C("certify-out-existing", "overwrite", "certify {models}/panda_sca.npz --n 10 --out "
+      "{existing_model}", "already exists|--force"),
+    C("certify-truncated-model", "file", "certify {trunc_sca} --n 10", "trunc_sca.npz"),
+    C("certify-flipped-byte-model", "file", "certify {flip_sca} --n 10", "flip_sca.npz"),
+    C("certify-empty-model", "file", "certify {empty} --n 10", "empty.npz"),
+    C("certify-npy-as-model", "file", "certify {array_npy} --n 10", "array.npy"),
+    # refine
+    C("refine-visited-truncated", "file", "refine --model {models}/panda_sca.npz --data {sc} "
+      "--out " + NPZ + " --visited {trunc_log}", "--visited|trunc_log.npz|not a readable",
+      absent=NPZ),
+    C("refine-visited-no-q", "file", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --visited {noq_log}", "no 'q' array", absent=NPZ),
+    C("refine-visited-wrong-width", "file", "refine --model {models}/panda_sca.npz --data {sc} "
+      "--out " + NPZ + " --visited {badq_log}", "(T, 7)", absent=NPZ),
+    C("refine-visited-missing", "file", "refine --model {models}/panda_sca.npz --data {sc} "
+      "--out " + NPZ + " --visited {base}/none.npz", "visited log not found", absent=NPZ),
+    C("refine-visited-npy", "file", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --visited {array_npy}", "not a readable", absent=NPZ),
+    C("refine-rounds-zero", "option", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --rounds 0", "--rounds must be", absent=NPZ),
+    C("refine-levels-bad", "option", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --levels a,b", "--levels", absent=NPZ),
+    C("refine-model-missing", "file", "refine --model {base}/none.npz --data {sc} --out " + NPZ,
+      "model file not found", absent=NPZ),
+    C("refine-data-missing", "file", "refine --model {models}/panda_sca.npz --data {base}/none "
+      "--out " + NPZ, "dataset directory not found", absent=NPZ),
+    C("refine-jsdf-model", "file", "refine --model {models}/panda_jsdf.npz --data {sc} --out "
+      + NPZ, "refine needs", absent=NPZ),
+    C("refine-truncated-model", "file", "refine --model {trunc_sca} --data {sc} --out " + NPZ,
+      "trunc_sca.npz", absent=NPZ),
+    C("refine-out-is-model", "option", "refine --model {cert_sca} --data {sc} --out {cert_sca}",
+      "--out must differ"),
+    # damaged model files and datasets read by evaluate / train / dataset
+    C("evaluate-truncated-model", "file", "evaluate {trunc_sca} --data {sc}", "trunc_sca.npz"),
+    C("evaluate-flipped-byte-model", "file", "evaluate {flip_sca} --data {sc}", "flip_sca.npz"),
+    C("evaluate-empty-model", "file", "evaluate {empty} --data {sc}", "empty.npz"),
+    C("evaluate-npz-not-a-model", "file", "evaluate {notmodel} --data {sc}", "notmodel.npz"),
+    C("evaluate-truncated-shard", "manifest", "evaluate {models}/panda_sca.npz --data "
+      "{trunc_shard}", "shard-00000.npy"),
+    C("dataset-truncated-shard", "manifest", "dataset info {trunc_shard}", "shard-00000.npy"),
+    C("dataset-missing-shard", "manifest", "dataset info {missing_shard}", "shard-00001.npy"),
+    C("dataset-manifest-is-list", "manifest", "dataset info {manifest_list}",
+      "manifest.json|not a JSON object"),
+    C("dataset-manifest-kind-edited", "manifest", "dataset info {manifest_kind}", "teleport"),
+    C("dataset-manifest-shards-edited", "manifest", "dataset info {manifest_noshards}",
+      "manifest.json|shards"),
+    C("train-truncated-shard", "manifest", "train sca --data {trunc_shard} --out " + NPZ,
+      "shard-00000.npy", absent=NPZ),
+    C("train-manifest-is-list", "manifest", "train sca --data {manifest_list} --out " + NPZ,
+      "manifest.json|not a JSON object", absent=NPZ),
+    # bench
+    C("bench-controller-sca-model-is-jsdf", "file", "bench controller --sca-model "
+      "{models}/panda_jsdf.npz --iterations 10", "jsdf"),
+    C("bench-controller-sca-model-truncated", "file", "bench controller --sca-model "
+      "{trunc_sca} --iterations 10", "trunc_sca.npz"),
+    C("bench-evaluator-truncated", "file", "bench evaluator --sca {trunc_sca}", "trunc_sca.npz"),
+    C("bench-sampling-ray-unreachable", "option", "bench sampling --n 1000 --n-naive 10 "
+      "--backend ray --ray-address 127.0.0.1:1", "could not reach|127.0.0.1:1"),
 ]
 
 

@@ -16,8 +16,8 @@ import numpy as np
 
 from boundary_learn.simulation.report import _fmt
 
-__all__ = ["TARGETS", "campaign_markdown", "campaign_section", "compare_markdown",
-           "plot_campaign"]
+__all__ = ["TARGETS", "campaign_config", "campaign_markdown", "campaign_section",
+           "compare_markdown", "plot_campaign"]
 
 #: Issue 11's campaign targets: (aggregate key, label, test on (value, episodes)).
 TARGETS: tuple[tuple[str, str, Callable[[float, int], bool], str], ...] = (
@@ -170,22 +170,13 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
     return "\n".join(lines)
 
 
-def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Path | None = None,
-                     plant: str = "mujoco", quick: bool = False, seed: int = 0,
-                     rel_prefix: str = "campaign/", force: bool = False,
-                     progress: Callable[[str], None] | None = None, profile: Any = None,
-                     sca_model: str | Path | None = None,
-                     jsdf_model: str | Path | None = None) -> str:
-    """Run (or resume) a campaign of ``episodes`` into ``out_dir`` and return its section.
-
-    ``quick``: 3-s episodes instead of the default 5 s. ``progress`` gets one line per
-    finished episode. ``force``: replace a different campaign found in ``out_dir``.
-    ``profile``: the robot's profile (bundled name or
-    :class:`~boundary_learn.robot.profile.RobotProfile`; a profile read from a file is passed
-    on by its path; default: the CLI's default robot). ``sca_model``/``jsdf_model``: model
-    files instead of ``model_dir``'s.
-    """
-    from boundary_learn.simulation.campaign import CampaignConfig, run_campaign
+def campaign_config(episodes: int, *, model_dir: str | Path | None = None,
+                    plant: str = "mujoco", quick: bool = False, seed: int = 0,
+                    profile: Any = None, sca_model: str | Path | None = None,
+                    jsdf_model: str | Path | None = None) -> Any:
+    """The :class:`~boundary_learn.simulation.campaign.CampaignConfig` of a report's campaign
+    section (arguments as :func:`campaign_section`)."""
+    from boundary_learn.simulation.campaign import CampaignConfig
 
     cfg = CampaignConfig(episodes=int(episodes), seed=seed,
                          model_dir=str(model_dir) if model_dir is not None else None,
@@ -196,13 +187,37 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
         import dataclasses
 
         cfg = dataclasses.replace(cfg, duration_s=3.0)
+    return cfg
+
+
+def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Path | None = None,
+                     plant: str = "mujoco", quick: bool = False, seed: int = 0,
+                     rel_prefix: str = "campaign/", force: bool = False,
+                     progress: Callable[[str], None] | None = None, profile: Any = None,
+                     sca_model: str | Path | None = None,
+                     jsdf_model: str | Path | None = None,
+                     warn: Callable[[str], None] | None = None) -> str:
+    """Run (or resume) a campaign of ``episodes`` into ``out_dir`` and return its section.
+
+    ``quick``: 3-s episodes instead of the default 5 s. ``progress`` gets one line per
+    finished episode. ``force``: replace a different campaign found in ``out_dir``.
+    ``profile``: the robot's profile (bundled name or
+    :class:`~boundary_learn.robot.profile.RobotProfile`; a profile read from a file is passed
+    on by its path; default: the CLI's default robot). ``sca_model``/``jsdf_model``: model
+    files instead of ``model_dir``'s. ``warn``: one line per warning (damaged episodes re-run,
+    a rebuilt campaign.json; see :func:`~.campaign.run_campaign`).
+    """
+    from boundary_learn.simulation.campaign import run_campaign
+
+    cfg = campaign_config(episodes, model_dir=model_dir, plant=plant, quick=quick, seed=seed,
+                          profile=profile, sca_model=sca_model, jsdf_model=jsdf_model)
 
     def tick(done: int, total: int, s: dict[str, Any] | None) -> None:
         if progress and s is not None:
             progress(f"campaign episode {s['index']} ({done}/{total}): "
                      f"{'settled' if s['flags']['settled'] else 'not settled'}")
 
-    result = run_campaign(cfg, out_dir, progress=tick, force=force)
+    result = run_campaign(cfg, out_dir, progress=tick, force=force, warn=warn)
     return campaign_markdown(result, out_dir, rel_prefix)
 
 

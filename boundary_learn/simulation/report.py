@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from boundary_learn.robot.srdf import atomic_write_text
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR
 from boundary_learn.simulation.output import _jsonable, write_run
 from boundary_learn.simulation.runner import SimulationResult, simulate
@@ -158,9 +159,14 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
                  progress: Callable[[str], None] | None = None,
                  campaign_episodes: int = 0, profile: Any = None, robot: Any = None,
                  sca_model: str | Path | None = None,
-                 jsdf_model: str | Path | None = None) -> dict[str, Any]:
+                 jsdf_model: str | Path | None = None,
+                 warn: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run every scenario with and without constraints, write ``out/report.md`` (+ per-run
     ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
+
+    With a campaign, its folder ``out/campaign`` is checked before anything is written (models,
+    configuration, damaged episodes: :func:`~.campaign.prepare_campaign`); ``report.md`` and
+    ``summary.json`` are written last, atomically.
 
     Args:
         out: output folder. model_dir: folder searched first for the profile's model files
@@ -174,6 +180,7 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
             name (default: the CLI's default robot); it places the scenarios.
         robot: its RobotModel (built from the profile when not given).
         sca_model, jsdf_model: model files instead of ``model_dir``'s.
+        warn: one line per warning of the campaign (damaged episodes re-run).
 
     Returns:
         {"report": path, "robot": name, "claims": [...], "passed": n, "failed": n,
@@ -185,9 +192,16 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
 
     t0 = time.perf_counter()
     outp = Path(out)
-    outp.mkdir(parents=True, exist_ok=True)
     robot, prof = profile_for(robot, profile)
     scenarios = scenarios_for(prof, robot=robot)
+    if campaign_episodes > 0:  # every check of the campaign before the first file is written
+        from boundary_learn.simulation.campaign import prepare_campaign
+        from boundary_learn.simulation.campaign_report import campaign_config
+
+        prepare_campaign(campaign_config(campaign_episodes, model_dir=model_dir, plant=plant,
+                                         quick=quick, profile=prof, sca_model=sca_model,
+                                         jsdf_model=jsdf_model), outp / "campaign", force=True)
+    outp.mkdir(parents=True, exist_ok=True)
     gt = GroundTruth(robot)
     claims: list[Claim] = []
     runs: dict[str, dict[str, Any]] = {}
@@ -232,7 +246,8 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         sections.append(campaign_section(outp / "campaign", campaign_episodes,
                                          model_dir=model_dir, plant=plant, quick=quick,
                                          progress=progress, force=True, profile=prof,
-                                         sca_model=sca_model, jsdf_model=jsdf_model))
+                                         sca_model=sca_model, jsdf_model=jsdf_model,
+                                         warn=warn))
     runtime = time.perf_counter() - t0
     n_pass = sum(c.passed for c in claims)
     limits = prof.arm_limits(robot)
@@ -294,7 +309,7 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         "",
     ]
     text = "\n".join(head + sections + notes)
-    (outp / "report.md").write_text(text)
+    atomic_write_text(outp / "report.md", text)
     summary = {
         "report": str(outp / "report.md"),
         "robot": prof.name,
@@ -305,7 +320,7 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         "quick": quick,
         "runs": runs,
     }
-    (outp / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    atomic_write_text(outp / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n")
     return summary
 
 

@@ -20,6 +20,7 @@ from boundary_learn_cli._common import (
     guard,
     print_json,
     profile_from_options,
+    warn,
 )
 
 
@@ -83,7 +84,7 @@ def campaign(
         err_console.print(f"note: --workers {workers} capped at the {usable_cpus()} usable "
                           "cores", highlight=False)
     if as_json:
-        result = run_campaign(cfg, out, force=force)
+        result = run_campaign(cfg, out, force=force, warn=warn)
         print_json(dict(result["aggregate"], out=str(out), seed=seed,
                         runtime_s=result["runtime_s"], ran_episodes=result["ran_episodes"]))
         return
@@ -116,7 +117,7 @@ def campaign(
                    description=f"episodes with a violation: {counts['bad']}")
 
     try:
-        result = run_campaign(cfg, out, force=force, progress=progress)
+        result = run_campaign(cfg, out, force=force, progress=progress, warn=warn)
     finally:
         bar.stop()
     a = result["aggregate"]

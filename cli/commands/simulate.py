@@ -20,6 +20,7 @@ from boundary_learn_cli._common import (
     new_output_dir,
     refuse_nonempty_dir,
     robot_from_options,
+    warn,
 )
 
 ScaModelOpt = Annotated[
@@ -77,6 +78,15 @@ def simulate(
     from boundary_learn.simulation.scenarios import get_scenario
 
     check_model_dir(model_dir)
+    _check_plant(plant)
+    from boundary_learn.simulation.models import SCA_FORMS
+
+    if sca_form not in SCA_FORMS:
+        raise ConfigError(f"--sca-form must be one of {', '.join(SCA_FORMS)}, got {sca_form!r}")
+    if duration is not None:
+        from boundary_learn.simulation.scenarios import check_duration
+
+        check_duration(duration)  # before the robot is read
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
@@ -143,13 +153,14 @@ def report(
     if campaign_episodes < 0:
         raise ConfigError(f"--campaign-episodes must be >= 0, got {campaign_episodes}")
     check_model_dir(model_dir)
+    _check_plant(plant)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
     with new_output_dir(out):
         s = write_report(out, model_dir, quick, plant=plant,
                          progress=lambda line: console.print(line, highlight=False),
                          campaign_episodes=campaign_episodes, profile=prof, robot=rob,
-                         sca_model=sca_model, jsdf_model=jsdf_model)
+                         sca_model=sca_model, jsdf_model=jsdf_model, warn=warn)
     console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
@@ -157,3 +168,11 @@ def report(
             if not c["passed"]:
                 console.print(f"  fail: {c['scenario']}: {c['claim']} — ours {c['ours']}",
                               highlight=False)
+
+
+def _check_plant(plant: str) -> None:
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.simulation.plant import PLANTS
+
+    if plant not in PLANTS:
+        raise ConfigError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
