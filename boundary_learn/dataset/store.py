@@ -268,12 +268,46 @@ def _read_manifest(path: str | Path) -> dict[str, Any]:
         m = json.loads(mp.read_text())
     except json.JSONDecodeError as e:
         raise DatasetCorruptedError(f"{mp} is not valid JSON: {e}") from None
+    if not isinstance(m, dict):
+        raise DatasetCorruptedError(f"{mp} is not a JSON object (a dataset manifest is one); "
+                                    "the file was replaced or edited: regenerate the dataset")
     if m.get("schema_version") != SCHEMA_VERSION:
         raise DatasetError(
             f"{p}: dataset schema version {m.get('schema_version')} is not supported "
             f"(this toolkit reads version {SCHEMA_VERSION})"
         )
+    _check_manifest_shape(mp, m)
     return m
+
+
+#: Dataset kinds this toolkit writes (``DatasetWriter(kind=...)``).
+DATASET_KINDS = ("self_collision", "jsdf")
+
+
+def _check_manifest_shape(mp: Path, m: dict[str, Any]) -> None:
+    """The manifest's structure (an edited or damaged file is a one-line error, not a crash)."""
+    def bad(what: str) -> DatasetCorruptedError:
+        return DatasetCorruptedError(f"{mp}: {what} (the manifest was edited or damaged); "
+                                     "regenerate the dataset with the command that made it")
+
+    if m.get("kind") not in DATASET_KINDS:
+        raise bad(f"unknown dataset kind {m.get('kind')!r} (known: {', '.join(DATASET_KINDS)})")
+    robot = m.get("robot")
+    if not isinstance(robot, dict) or not isinstance(robot.get("joint_names", []), list):
+        raise bad("'robot' must be an object (with the joint_names list)")
+    fields = m.get("fields")
+    if not isinstance(fields, list) or not all(
+            isinstance(f, dict) and isinstance(f.get("name"), str) and "dtype" in f
+            for f in fields):
+        raise bad("'fields' must be a list of {name, dtype, ...} objects")
+    shards = m.get("shards")
+    if not isinstance(shards, list) or not all(
+            isinstance(sh, dict) and isinstance(sh.get("index"), int)
+            and isinstance(sh.get("file"), str) and isinstance(sh.get("rows"), int)
+            for sh in shards):
+        raise bad("'shards' must be a list of {index, file, rows, ...} objects")
+    if "counts" in m and not isinstance(m["counts"], dict):
+        raise bad("'counts' must be an object")
 
 
 class Dataset:
@@ -361,6 +395,10 @@ def load_dataset(
     """
     p = Path(path)
     m = read_manifest(p)
+    if not isinstance(m["robot"].get("joint_names"), list) or any(
+            not isinstance(sh.get("sha256"), str) for sh in m["shards"]):
+        raise DatasetCorruptedError(f"{p / MANIFEST}: no joint names or shard checksums (the "
+                                    "manifest was edited or damaged); regenerate the dataset")
     if not m.get("complete") and not allow_incomplete:
         raise DatasetError(
             f"dataset {p} is incomplete ({len(m['shards'])}/{m['n_shards']} shards); "

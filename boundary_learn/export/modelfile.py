@@ -106,7 +106,11 @@ def read_model_file(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndar
     if not p.is_file():
         raise ModelFileError(f"model file not found: {p}")
     try:
-        with np.load(p, allow_pickle=False) as z:
+        z = np.load(p, allow_pickle=False)
+        if not isinstance(z, np.lib.npyio.NpzFile):  # a bare .npy array
+            raise ModelFileError(f"{p} holds a single array (.npy), not a boundary_learn model "
+                                 "file (.npz written by `train` or `export`)")
+        with z:
             data = {k: z[k] for k in z.files}
     except (ValueError, OSError, zipfile.BadZipFile, EOFError) as e:
         raise ModelFileError(f"{p} is not a readable model file ({e})") from None

@@ -781,19 +781,19 @@ _LOG_KEYS = ("t", "q", "dq", "tau")
 
 
 def _read_json(p: Path) -> tuple[Any, str | None]:
-    """(content, None), or (None, why it cannot be read) for a JSON file."""
+    """(content, None), or (None, what is wrong: "empty", "not valid JSON (…)", …)."""
     try:
         text = p.read_text()
     except UnicodeDecodeError:
-        return None, f"{p.name} is not text"
+        return None, "not text"
     except OSError as e:
-        return None, f"{p.name} cannot be read ({e.strerror or e})"
+        return None, f"unreadable ({e.strerror or e})"
     if not text.strip():
-        return None, f"{p.name} is empty"
+        return None, "empty"
     try:
         return json.loads(text), None
-    except ValueError as e:
-        return None, f"{p.name} is not valid JSON ({e.msg} at byte {e.pos}: truncated?)"
+    except json.JSONDecodeError as e:
+        return None, f"not valid JSON ({e.msg} at byte {e.pos}: truncated?)"
 
 
 def read_episode(out: str | Path, index: int, n_joints: int | None = None
@@ -809,7 +809,7 @@ def read_episode(out: str | Path, index: int, n_joints: int | None = None
         return None, None
     m, why = _read_json(mp)
     if why is not None:
-        return None, why
+        return None, f"metrics.json is {why}"
     if not isinstance(m, dict):
         return None, "metrics.json is not a JSON object"
     missing = [k for k in _EPISODE_KEYS if k not in m]
@@ -922,7 +922,7 @@ def check_campaign_folder(out: str | Path, fingerprint: dict[str, Any], episodes
         content, why = _read_json(cj)
         old = content.get("fingerprint") if isinstance(content, dict) else None
         if why is None and not isinstance(old, dict):
-            why = "campaign.json has no configuration fingerprint"
+            why = "without a configuration fingerprint"
         if why is None:
             if old == new:
                 return _episodes_state(out, "resume", new, episodes, n_joints)
@@ -953,9 +953,9 @@ def check_campaign_folder(out: str | Path, fingerprint: dict[str, Any], episodes
         if force:
             return _mismatch(out, damaged_note, True, episodes)
         raise CampaignMismatchError(
-            f"{damaged_note} and {unrecorded} finished episode(s) do not record which "
-            "configuration made them, so it cannot be rebuilt; rerun the command that made "
-            f"them with --force to start over (it deletes them), or choose another --out")
+            f"{damaged_note}, and its {unrecorded} finished episode(s) do not record which "
+            "configuration made them, so campaign.json cannot be rebuilt: restore campaign.json, "
+            "choose another --out, or pass --force to delete the episodes and start over")
     how = (f"rebuilt from its {len(recorded)} finished episode(s) (same configuration)"
            if recorded else "no episode was finished: starting the campaign afresh")
     st = _episodes_state(out, "rebuild", new, episodes, n_joints)

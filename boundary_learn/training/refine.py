@@ -211,9 +211,10 @@ def _visited_configs(paths: list[Path], robot: RobotModel) -> np.ndarray:
         if not Path(p).is_file():
             raise ConfigError(f"visited log not found: {p}")
         try:
-            with np.load(p, allow_pickle=False) as z:
-                if not hasattr(z, "files"):
-                    raise ValueError("a single array, not an .npz archive")
+            z = np.load(p, allow_pickle=False)
+            if not isinstance(z, np.lib.npyio.NpzFile):
+                raise ValueError("a single .npy array, not an .npz archive")
+            with z:
                 if "q" not in z.files:
                     raise ConfigError(f"{p} has no 'q' array (a closed-loop log.npz has one)")
                 q = np.asarray(z["q"], dtype=np.float64)

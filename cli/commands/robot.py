@@ -391,15 +391,21 @@ def _check_end_effector_moves(m: Any, given: bool) -> None:
     """Refuse an end effector that no joint moves (the base, a world link): its Jacobian is zero,
     so there is no task space, no manipulability and no home pose to choose."""
     tree = m.tree
-    i = tree.link_index(m.end_effector)
-    while i > 0:
-        if tree.q_index[i] >= 0 or tree.mimic_index[i] >= 0:
-            return
-        i = int(tree.parent[i])
+    if _moved(tree, tree.link_index(m.end_effector)):
+        return
     opt = f"--end-effector {m.end_effector!r}" if given else f"the end effector {m.end_effector!r}"
+    moving = [n for k, n in enumerate(tree.link_names) if _moved(tree, k)]
     raise ConfigError(f"{opt} is not moved by any joint (it is rigidly attached to the base); "
                       "choose a link at the end of the arm, e.g. "
-                      f"{', '.join(tree.link_names[-3:])}")
+                      f"{', '.join(moving[-3:]) or 'one after the last joint'}")
+
+
+def _moved(tree: Any, i: int) -> bool:
+    while i > 0:
+        if tree.q_index[i] >= 0 or tree.mimic_index[i] >= 0:
+            return True
+        i = int(tree.parent[i])
+    return False
 
 
 def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None,
