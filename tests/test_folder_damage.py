@@ -138,7 +138,7 @@ def test_check_campaign_folder_states(tmp_path: Path) -> None:
     st = check_campaign_folder(out, FP, 3, n_joints=7)
     assert st.state == "rebuild" and "campaign.json is missing" in st.note
     # ... refused when they record another one, or none
-    with pytest.raises(CampaignMismatchError, match=r"another configuration.*differs in: seed"):
+    with pytest.raises(CampaignMismatchError, match=r"another configuration.*differ in: seed"):
         check_campaign_folder(out, dict(FP, seed=1), 3, n_joints=7)
     _fake_episode(out, 0, fingerprint=None)
     (out / "campaign.json").write_text('{"fingerprint": {"seed"')
@@ -262,11 +262,7 @@ def test_unrecoverable_campaign_json_is_refused_and_nothing_changes(campaign: di
     (err,) = _errors(r)
     assert "campaign.json is damaged" in err and "do not record" in err and "--force" in err
     assert "differs in" not in err  # not "another configuration differs in every key"
-    assert _sha(out) == before
-    # --force: the user's choice, stated in the message: start over
-    r = _resume(campaign, out, "--force")
-    assert r.exit_code == 0, r.output
-    assert json.loads(r.stdout)["ran_episodes"] == 2
+    assert _sha(out) == before  # (--force then starts over: check_campaign_folder's "replace")
 
 
 def test_a_run_that_fails_overwrites_nothing(campaign: dict[str, Any], tmp_path: Path,
