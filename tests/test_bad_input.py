@@ -322,7 +322,7 @@ class Case:
     needle: str
     code: int = 2
     setup: Callable[[dict[str, Any]], None] | None = None
-    absent: str | None = None  # a path (template) that must not exist afterwards
+    absent: str | None = None  # path templates (";"-separated) that must not exist afterwards
 
 
 def C(id: str, category: str, cmd: str, needle: str, **kw: Any) -> Case:
@@ -624,6 +624,7 @@ CASES = [
 # ---- issue 21: the cases a new user found, damaged files of every kind, every command's options
 NPZ = NEW + ".npz"
 INIT = "{base}/init_{id}"  # robot init outputs: neither INIT.toml nor INIT.srdf may be left
+INIT_BOTH = INIT + ".toml;" + INIT + ".srdf"
 CASES += [
     # simulate / report / campaign options
     C("simulate-duration-inf", "option", "simulate --scenario sca-jl --duration inf --out " + NEW,
@@ -691,28 +692,28 @@ CASES += [
     # robot init: validated before anything is written
     Case("robot-init-name-slash-space", "option", ["robot", "init", "--urdf", "{ok_urdf}",
          "--name", "my/ur5 arm", "--out", INIT + ".toml"], "--name 'my/ur5 arm'|'/'|letters",
-         absent=INIT + ".srdf"),
+         absent=INIT_BOTH),
     Case("robot-init-name-empty", "option", ["robot", "init", "--urdf", "{ok_urdf}", "--name",
-         "", "--out", INIT + ".toml"], "--name ''|empty", absent=INIT + ".srdf"),
+         "", "--out", INIT + ".toml"], "--name ''|empty", absent=INIT_BOTH),
     C("robot-init-ee-base", "option", "robot init --urdf {ok_urdf} --end-effector base --out "
-      + INIT + ".toml", "--end-effector 'base'|not moved by any joint", absent=INIT + ".srdf"),
+      + INIT + ".toml", "--end-effector 'base'|not moved by any joint", absent=INIT_BOTH),
     C("robot-init-lock-outside-limits", "option", "robot init --urdf {ok_urdf} --lock j1=9.0 "
-      "--out " + INIT + ".toml", "j1=9|outside the joint's limits", absent=INIT + ".srdf"),
+      "--out " + INIT + ".toml", "j1=9|outside the joint's limits", absent=INIT_BOTH),
     C("robot-init-lock-fixed-joint", "option", "robot init --urdf {ur5_urdf} --lock "
       "ee_fixed_joint=0 --out " + INIT + ".toml", "ee_fixed_joint|'fixed'|not a movable",
-      absent=INIT + ".srdf"),
+      absent=INIT_BOTH),
     C("robot-init-lock-twice", "option", "robot init --urdf {ok_urdf} --lock j1=0.1 --lock "
-      "j1=0.2 --out " + INIT + ".toml", "'j1' is given twice", absent=INIT + ".srdf"),
+      "j1=0.2 --out " + INIT + ".toml", "'j1' is given twice", absent=INIT_BOTH),
     C("robot-init-lock-unknown", "option", "robot init --urdf {ok_urdf} --lock elbow=0 --out "
-      + INIT + ".toml", "'elbow' is not a joint|j1", absent=INIT + ".srdf"),
+      + INIT + ".toml", "'elbow' is not a joint|j1", absent=INIT_BOTH),
     C("robot-init-lock-not-number", "option", "robot init --urdf {ok_urdf} --lock j1=zero "
-      "--out " + INIT + ".toml", "--lock must be JOINT=VALUE", absent=INIT + ".srdf"),
+      "--out " + INIT + ".toml", "--lock must be JOINT=VALUE", absent=INIT_BOTH),
     C("robot-init-lock-every-joint", "robot", "robot init --urdf {ok_urdf} --lock j1=0 --lock "
-      "j2=0 --out " + INIT + ".toml", "no movable joints", absent=INIT + ".srdf"),
+      "j2=0 --out " + INIT + ".toml", "no movable joints", absent=INIT_BOTH),
     C("robot-init-urdf-dir", "file", "robot init --urdf {base}/robots --out " + INIT + ".toml",
-      "is a directory", absent=INIT + ".srdf"),
+      "is a directory", absent=INIT_BOTH),
     C("robot-init-out-not-toml", "option", "robot init --urdf {ok_urdf} --out " + INIT + ".yaml",
-      "--out must name a .toml", absent=INIT + ".srdf"),
+      "--out must name a .toml", absent=INIT + ".yaml;" + INIT + ".srdf"),
     # robot profiles with one bad entry
     C("robot-info-profile-lock-string", "file", "robot info --profile {lockstr_profile}",
       "locked_joints.wrist_3_joint|finite number"),
@@ -847,8 +848,8 @@ def test_bad_input_table(case: Case, env: dict[str, Any]) -> None:
     after = sha_tree(env["base"], *USED_MODELS)
     for path, digest in before.items():
         assert after.get(path) == digest, f"{path} changed or vanished"
-    if case.absent:
-        assert not Path(case.absent.format(**fill)).exists()
+    for gone in (case.absent or "").split(";"):
+        assert not gone or not Path(gone.format(**fill)).exists(), f"{gone} was left behind"
     assert took < 30, f"{case.id} took {took:.1f} s to refuse"
 
 
@@ -863,6 +864,59 @@ def test_table_covers_every_group_and_category() -> None:
     conflicts = {c.args[0] for c in CASES if c.needle.startswith("give one of --robot")}
     assert {"robot", "sample", "dataset", "train", "certify", "bench"} <= conflicts
     assert len(CASES) >= 60
+
+
+def test_issue21_rows_cover_every_command_and_damaged_file_kind() -> None:
+    """Issue 21: >= 190 rows; every command group; every kind of damaged file the toolkit
+    reads (model .npz truncated / flipped byte / empty / not a model, dataset shard and
+    manifest, profile TOML, log.npz, campaign and report folders)."""
+    assert len(CASES) >= 190
+    assert len({c.id for c in CASES}) == len(CASES)
+    groups = {c.args[0] for c in CASES}
+    assert {"robot", "sample", "dataset", "train", "evaluate", "simulate", "report", "campaign",
+            "bench", "demo", "certify", "refine"} <= groups
+    ids = " ".join(c.id for c in CASES)
+    for kind in ("truncated-model", "flipped-byte", "empty-model", "not-a-model",
+                 "truncated-shard", "missing-shard", "manifest", "profile", "visited-truncated",
+                 "campaign-json-truncated", "campaign-folder"):
+        assert kind in ids, kind
+
+
+def test_certify_no_search_says_not_searched(env: dict[str, Any]) -> None:
+    """--no-search does not claim "ε*: not found" (nothing was searched); a level whose sampled
+    level set has no colliding point is reported as such."""
+    r = run("certify", str(MODELS / "panda_sca.npz"), "--no-search", "--level", "14",
+            "--n", "60", "--n-uniform", "0", "--n-near", "0")
+    assert r.exit_code == 0, r.output
+    out = " ".join(r.stdout.split())
+    assert "not found" not in out
+    assert "ε*: not searched (--no-search)" in out
+    assert "Γ = 14 has 0 colliding of 60 points (none collides" in out
+    r = run("certify", str(MODELS / "panda_sca.npz"), "--no-search", "--level", "14",
+            "--n", "60", "--n-uniform", "0", "--n-near", "0", "--json")
+    d = json.loads(r.stdout)
+    assert d["margin"] is None and d["margin_searched"] is False
+
+
+def test_check_locked_joints_api(env: dict[str, Any]) -> None:
+    """The check robot init (and profile loading) use: joint of the URDF that moves, given
+    once, a finite value inside its limits."""
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.robot.profile import check_locked_joints
+
+    ur5 = env["ur5_urdf"]
+    assert check_locked_joints(ur5, {}) == {}
+    assert check_locked_joints(ur5, {"wrist_3_joint": 0.5}) == {"wrist_3_joint": 0.5}
+    assert check_locked_joints(ur5, [("elbow_joint", 3.14159)]) == {"elbow_joint": 3.14159}
+    for bad, needle in (([("elbow_joint", 9.0)], "outside the joint's limits"),
+                        ([("elbow_joint", 0.0), ("elbow_joint", 0.1)], "given twice"),
+                        ({"ee_fixed_joint": 0.0}, "'fixed'"),
+                        ({"nope": 0.0}, "not a joint"),
+                        ({"elbow_joint": "zero"}, "finite number"),
+                        ({"elbow_joint": float("nan")}, "finite number"),
+                        ({"elbow_joint": True}, "finite number")):
+        with pytest.raises(ConfigError, match=needle):
+            check_locked_joints(ur5, bad)
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])

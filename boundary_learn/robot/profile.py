@@ -602,7 +602,7 @@ def check_locked_joints(urdf: str | Path, locked: Any, *, what: str = "--lock"
         root = ET.parse(Path(urdf)).getroot()
     except (ET.ParseError, OSError, UnicodeDecodeError) as e:
         raise ConfigError(f"cannot check {what}: the URDF {urdf} does not parse ({e})") from None
-    joints = {j.get("name"): j for j in root.findall("joint") if j.get("name")}
+    joints = {str(j.get("name")): j for j in root.findall("joint") if j.get("name")}
     movable = sorted(n for n, j in joints.items()
                      if j.get("type") in ("revolute", "prismatic", "continuous")
                      and j.find("mimic") is None)

@@ -1154,14 +1154,14 @@ def run_campaign(config: CampaignConfig, out: str | Path, *, force: bool = False
                 if progress:
                     progress(done, config.episodes, _summary(m))
     n_joints = config.robot_profile().robot().n_joints
-    metrics = []
+    metrics: list[dict[str, Any]] = []
     for i in range(config.episodes):
-        m, why = read_episode(out, i, n_joints)
-        if m is None:  # pragma: no cover - written by this run a moment ago
+        mi, why = read_episode(out, i, n_joints)
+        if mi is None:  # pragma: no cover - written by this run a moment ago
             raise CampaignMismatchError(f"{episode_dir(out, i)}: {why or 'not written'} after "
                                         "the run (was the folder changed meanwhile?); re-run "
                                         "the same command")
-        metrics.append(m)
+        metrics.append(mi)
     summaries = [_summary(m) for m in metrics]
     agg = aggregate(summaries)
     prof = config.robot_profile()
