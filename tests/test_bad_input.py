@@ -831,6 +831,66 @@ CASES += [
     C("bench-evaluator-truncated", "file", "bench evaluator --sca {trunc_sca}", "trunc_sca.npz"),
     C("bench-sampling-ray-unreachable", "option", "bench sampling --n 1000 --n-naive 10 "
       "--backend ray --ray-address 127.0.0.1:1", "could not reach|127.0.0.1:1"),
+    C("bench-controller-iterations-zero", "usage", "bench controller --iterations 0",
+      "--iterations"),
+    # more options of every command (a demanding user's tries)
+    C("certify-seed-negative", "option", "certify {models}/panda_sca.npz --n 10 --seed -1",
+      "--seed must be >= 0"),
+    C("certify-svm-model", "file", "certify {models}/panda_sca_svm.npz --n 10",
+      "SCA_SVM|certify needs"),
+    C("refine-lr-nan", "option", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --lr nan", "learning rate (finite)", absent=NPZ),
+    C("refine-minutes-nan", "option", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --minutes-per-round nan", "--minutes-per-round must be a finite", absent=NPZ),
+    C("refine-uniform-test-missing", "testset", "refine --model {models}/panda_sca.npz --data "
+      "{sc} --out " + NPZ + " --uniform-test {base}/none --near-test {sc}",
+      "--uniform-test|not found", absent=NPZ),
+    C("refine-uniform-test-jsdf", "testset", "refine --model {models}/panda_sca.npz --data {sc} "
+      "--out " + NPZ + " --uniform-test {jsdf} --near-test {sc}", "--uniform-test|jsdf dataset",
+      absent=NPZ),
+    C("refine-per-round-zero", "option", "refine --model {models}/panda_sca.npz --data {sc} "
+      "--out " + NPZ + " --per-round 0", "--per-round must be at least 10", absent=NPZ),
+    C("refine-exploit-two", "option", "refine --model {models}/panda_sca.npz --data {sc} --out "
+      + NPZ + " --exploit 2", "fractions must be in [0, 1)", absent=NPZ),
+    C("refine-level-shares-mismatch", "option", "refine --model {models}/panda_sca.npz --data "
+      "{sc} --out " + NPZ + " --level-shares 1,1", "one per level fraction", absent=NPZ),
+    C("refine-device-bogus", "option", "refine --model {models}/panda_sca.npz --data {sc} "
+      "--out " + NPZ + " --device tpu", "--device must be", absent=NPZ),
+    C("refine-overestimate-classification", "option", "refine --model {models}/panda_sca.npz "
+      "--data {sc} --out " + NPZ + " --overestimate-weight 2", "distance-form models only",
+      absent=NPZ),
+    C("refine-data-jsdf", "testset", "refine --model {models}/panda_sca.npz --data {jsdf} "
+      "--out " + NPZ, "jsdf dataset|self_collision", absent=NPZ),
+    C("train-epochs-zero", "usage", "train sca --data {sc} --out " + NPZ + " --epochs 0",
+      "--epochs", absent=NPZ),
+    C("train-minutes-negative", "option", "train sca --data {sc} --out " + NPZ + " --minutes -1",
+      "--minutes must be a finite", absent=NPZ),
+    C("train-jsdf-form-bogus", "option", "train jsdf --data {jsdf} --urdf {ok_urdf} --srdf "
+      "{empty_srdf} --out " + NPZ + " --form blob", "--form must be structured", absent=NPZ),
+    C("evaluate-near-band-negative", "option", "evaluate {models}/panda_sca.npz --data {sc} "
+      "--near-band -1", "--near-band must be"),
+    C("jsdf-configs-per-shard-zero", "option", "sample jsdf --configs 2 --configs-per-shard 0 "
+      "--out " + NEW, "--configs-per-shard must be positive", absent=NEW),
+    C("sample-near-low-negative", "option", "sample self-collision --n 10 --near-low -1 --out "
+      + NEW, "--near-low", absent=NEW),
+    C("demo-n-negative", "option", "demo --n -1 --out " + NEW, "--n must be >= 1000",
+      absent=NEW),
+    C("simulate-max-speed-nan", "option", "simulate --scenario sca-jl --max-speed nan --out "
+      + NEW, "--max-speed", absent=NEW),
+    C("simulate-model-of-other-robot", "file", "simulate --scenario all --robot ur5 --sca-model "
+      "{models}/panda_sca.npz --duration 0.01 --no-plots --out " + NEW,
+      "trained for robot 'panda'", absent=NEW),
+    C("campaign-model-of-other-robot", "file", "campaign --episodes 1 --duration 3 --robot ur5 "
+      "--sca-model {models}/panda_sca.npz --out " + NEW, "trained for robot 'panda'",
+      absent=NEW),
+    C("report-model-of-other-robot", "file", "report --quick --robot ur5 --sca-model "
+      "{models}/panda_sca.npz --out " + NEW, "trained for robot 'panda'", absent=NEW),
+    C("dataset-other-pair-set", "file", "dataset info {nod} --robot panda --srdf {empty_srdf}",
+      "another set of checked link pairs"),
+    C("robot-init-seed-negative", "option", "robot init --urdf {ok_urdf} --seed -1 --out "
+      + INIT + ".toml", "--seed must be >= 0", absent=INIT_BOTH),
+    C("robot-init-srdf-other-robot", "robot", "robot init --urdf {ok_urdf} --srdf {ur5_srdf} "
+      "--out " + INIT + ".toml", "names links the URDF does not have", absent=INIT_BOTH),
 ]
 
 

@@ -227,6 +227,10 @@ def test_cli_certify_small_panda_run_and_write(tmp_path):
     shutil.copy(MODELS / "panda_sca_paper_arch.npz", model)
     r = _run("certify", str(model), "--n", "300", "--n-search", "150", "--n-uniform", "1000",
              "--n-near", "100", "--seed", "2", "--json", "--write")
+    # it carries a certification over 100 000 points: replacing it needs --force (issue 21)
+    _one_line_error(r, "already carries a certification over 100000")
+    r = _run("certify", str(model), "--n", "300", "--n-search", "150", "--n-uniform", "1000",
+             "--n-near", "100", "--seed", "2", "--json", "--write", "--force")
     assert r.exit_code == 0, r.output
     d = json.loads(r.stdout)
     ls = d["level_set"]

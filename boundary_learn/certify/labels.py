@@ -86,8 +86,12 @@ class ExactLabeler:
 
     def _parallel(self, q: np.ndarray, distance: bool) -> dict[str, np.ndarray] | None:
         remote = self.backend == "ray"
-        # backend="ray" labels on Ray whatever the batch size (never silently on this machine)
-        if len(q) == 0 or (not remote and (self.workers <= 1 or len(q) < 2 * self.chunk)):
+        if len(q) == 0:
+            return None
+        # A named cluster (address) labels every batch, whatever its size: never silently on
+        # this machine. Locally (pool or a private Ray) small batches stay in-process.
+        if not (remote and self.address is not None) and (
+                (self.workers <= 1 and not remote) or len(q) < 2 * self.chunk):
             return None
         from boundary_learn.sampling.backends import map_shards
 

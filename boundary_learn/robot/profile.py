@@ -588,8 +588,9 @@ def check_locked_joints(urdf: str | Path, locked: Any, *, what: str = "--lock"
 
     ``locked``: a mapping joint → value, or a sequence of ``(joint, value)`` pairs (so that a
     joint given twice is caught). Each joint must be a joint of the URDF that moves (revolute,
-    prismatic or continuous; not a mimic, which follows another joint), given once, with a
-    finite value inside its ``<limit lower upper>`` (continuous joints: any finite value).
+    prismatic or continuous; a mimic joint may be locked too, e.g. the second finger of a
+    gripper), given once, with a finite value inside its ``<limit lower upper>`` (continuous
+    joints: any finite value).
     Raises a one-line :class:`ConfigError` naming the joint, the problem and what to do.
     Self-contained: reads only the URDF's ``<joint>`` elements.
     """
@@ -604,8 +605,7 @@ def check_locked_joints(urdf: str | Path, locked: Any, *, what: str = "--lock"
         raise ConfigError(f"cannot check {what}: the URDF {urdf} does not parse ({e})") from None
     joints = {str(j.get("name")): j for j in root.findall("joint") if j.get("name")}
     movable = sorted(n for n, j in joints.items()
-                     if j.get("type") in ("revolute", "prismatic", "continuous")
-                     and j.find("mimic") is None)
+                     if j.get("type") in ("revolute", "prismatic", "continuous"))
     out: dict[str, float] = {}
     for name, value in items:
         name = str(name)
@@ -614,16 +614,13 @@ def check_locked_joints(urdf: str | Path, locked: Any, *, what: str = "--lock"
                               f"{value}); give each joint once")
         j = joints.get(name)
         if j is None:
-            raise ConfigError(f"{what}: {name!r} is not a joint of {Path(urdf).name} (movable "
-                              f"joints: {', '.join(movable) or 'none'})")
+            raise ConfigError(f"{what}: locked joints not in the URDF: {name!r} is not a joint "
+                              f"of {Path(urdf).name} (movable joints: "
+                              f"{', '.join(movable) or 'none'})")
         jtype = j.get("type")
         if jtype not in ("revolute", "prismatic", "continuous"):
             raise ConfigError(f"{what}: joint {name!r} is {jtype!r}, not a movable joint; "
                               "there is nothing to lock (leave it out)")
-        if j.find("mimic") is not None:
-            master = j.find("mimic").get("joint")  # type: ignore[union-attr]
-            raise ConfigError(f"{what}: joint {name!r} mimics {master!r} and follows it; lock "
-                              f"{master!r} instead")
         try:
             v = float(value)
         except (TypeError, ValueError):

@@ -36,9 +36,16 @@ Output folder::
     DIR/episode-NNNN/metrics.json  simulate()'s metrics + the episode's draw + violation flags
     DIR/episode-NNNN/log.npz       t, q, dq, x, tau, f_ext, self_distance, obstacle_clearance, …
 
-An episode is finished when its ``metrics.json`` exists (written last, atomically); rerunning
-the same campaign skips finished episodes. A folder made with another configuration is refused
-(:class:`CampaignMismatchError`) unless ``force=True``, which deletes the old run's files.
+An episode is finished when its ``metrics.json`` exists (written last, atomically, after an
+atomic ``log.npz``); rerunning the same campaign skips finished episodes. Before anything in the
+folder is written, :func:`check_campaign_folder` validates it: every episode's ``metrics.json``
+(parses, complete, this episode's) and ``log.npz`` (opens, every member's CRC, its arrays) —
+damaged episodes are named in one warning and re-run, finished ones kept — and
+``campaign.json``: another configuration's is refused (:class:`CampaignMismatchError`) unless
+``force=True``, which deletes the old run's files; a damaged or missing one is rebuilt from the
+episodes (each records its campaign's fingerprint, ``campaign_fingerprint``) or, when they do
+not record it, refused with what to do. ``campaign.json`` is rewritten only when the run is
+complete, so a run that fails leaves it as it was.
 """
 
 from __future__ import annotations

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -45,7 +46,12 @@ from boundary_learn._version import __version__
 from boundary_learn.certify import ExactLabeler, sample_level_set
 from boundary_learn.certify.certify import certify
 from boundary_learn.dataset import DatasetWriter, check_robot, load_dataset, read_manifest
-from boundary_learn.errors import ConfigError, DatasetError, RobotMismatchError
+from boundary_learn.errors import (
+    BoundaryLearnError,
+    ConfigError,
+    DatasetError,
+    RobotMismatchError,
+)
 from boundary_learn.export.evaluators import SCAModel, load_model, mlp_to_arrays
 from boundary_learn.export.modelfile import read_model_file, write_model_file
 from boundary_learn.robot.model import RobotModel
@@ -134,11 +140,15 @@ class RefineConfig:
             raise ConfigError("neighbour sigma must be positive")
         if self.certify_n < 10:
             raise ConfigError("certify_n must be at least 10")
-        if self.epochs_per_round < 1 or self.lr <= 0 or self.batch_size < 1 or \
+        if self.epochs_per_round < 1 or not 0 < self.lr < math.inf or self.batch_size < 1 or \
                 self.new_repeat < 1 or self.replay_rows < 0:
-            raise ConfigError("epochs, learning rate, batch size, repeat must be positive")
-        if self.minutes_per_round is not None and self.minutes_per_round <= 0:
-            raise ConfigError("--minutes-per-round must be positive")
+            raise ConfigError("epochs, learning rate (finite), batch size, repeat must be "
+                              "positive, replay rows >= 0")
+        if self.minutes_per_round is not None and not 0 < self.minutes_per_round < math.inf:
+            raise ConfigError(f"--minutes-per-round must be a finite number > 0, got "
+                              f"{self.minutes_per_round}")
+        if not math.isfinite(self.overestimate_weight):
+            raise ConfigError("--overestimate-weight must be a finite number >= 1")
         if not self.overestimate_weight >= 1.0:
             raise ConfigError("over-estimate weight must be >= 1")
         if not 0 < self.val_fraction < 0.5:
@@ -292,6 +302,16 @@ def refine(
         raise ConfigError(f"{data} is a {man.get('kind')} dataset; refine needs self_collision")
     check_robot(man["robot"], robot.identity(), what=f"dataset {data}")
     vis = _visited_configs(list(visited or []), robot)
+    for opt, tp in (("--uniform-test", uniform_test), ("--near-test", near_test)):
+        if tp is not None:  # checked before the first round, not after it
+            try:
+                tm = read_manifest(tp)
+            except BoundaryLearnError as e:
+                raise ConfigError(f"{opt}: {e}") from None
+            if tm.get("kind") != "self_collision":
+                raise ConfigError(f"{opt} {tp} is a {tm.get('kind')} dataset; it must be "
+                                  "self_collision")
+            check_robot(tm["robot"], robot.identity(), what=f"{opt} dataset {tp}")
     work, ddir = _round_paths(out)
     ddir = Path(data_out) if data_out is not None else ddir
     if ddir.resolve() == data.resolve():

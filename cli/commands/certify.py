@@ -88,6 +88,8 @@ def certify(
         raise ConfigError("--n-uniform and --n-near must be >= 0")
     if workers < 1:
         raise ConfigError(f"--workers must be >= 1, got {workers}")
+    if seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {seed}")
     model = _writable_target(model, write, out, force)
     backend, workers = resolve_backend(backend, ray_address, workers)
     ev = load_model(model)
