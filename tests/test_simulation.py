@@ -345,9 +345,11 @@ def test_cli_bad_duration(app, tmp_path):
 
 
 def test_cli_missing_model_file(app, tmp_path):
+    # a --model-dir that is not a folder is a one-line error (an empty folder falls back to the
+    # bundled models; a robot without models: test_cli_profile_... "myarm_sca.npz not found")
     r = _cli(app, "simulate", "--scenario", "sca-jl", "--model-dir", str(tmp_path / "empty"),
              "--out", str(tmp_path / "o"))
-    _assert_user_error(r, "panda_sca.npz not found")
+    _assert_user_error(r, "--model-dir")
     r = _cli(app, "report", "--quick", "--model-dir", str(tmp_path / "empty"),
              "--out", str(tmp_path / "o2"))
     _assert_user_error(r, "not found")
@@ -569,6 +571,7 @@ def test_cli_simulate_ur5_and_an_arm_without_tables(app, tmp_path):
 @needs_models
 def test_cli_sca_model_option(app, tmp_path):
     """--sca-model names the file directly (no --model-dir needed)."""
+    (tmp_path / "empty").mkdir()
     r = _cli(app, "simulate", "--scenario", "sca-jl", "--duration", "0.05", "--no-plots",
              "--model-dir", str(tmp_path / "empty"), "--sca-model",
              str(MODEL_DIR / "panda_sca.npz"), "--out", str(tmp_path / "o"))

@@ -82,7 +82,8 @@ def simulate(
     from boundary_learn.simulation.models import SCA_FORMS
 
     if sca_form not in SCA_FORMS:
-        raise ConfigError(f"--sca-form must be one of {', '.join(SCA_FORMS)}, got {sca_form!r}")
+        raise ConfigError(f"unknown SCA form {sca_form!r} (--sca-form); choose one of "
+                          f"{', '.join(SCA_FORMS)}")
     if duration is not None:
         from boundary_learn.simulation.scenarios import check_duration
 
@@ -175,4 +176,4 @@ def _check_plant(plant: str) -> None:
     from boundary_learn.simulation.plant import PLANTS
 
     if plant not in PLANTS:
-        raise ConfigError(f"--plant must be one of {', '.join(PLANTS)}, got {plant!r}")
+        raise ConfigError(f"unknown plant {plant!r} (--plant); choose one of {', '.join(PLANTS)}")
