@@ -93,13 +93,23 @@ def simulate(
 
     check_model_dir(model_dir)
     _check_evaluator(evaluator)
+    _check_plant(plant)
+    from boundary_learn.simulation.models import SCA_FORMS
+
+    if sca_form not in SCA_FORMS:
+        raise ConfigError(f"unknown SCA form {sca_form!r} (--sca-form); choose one of "
+                          f"{', '.join(SCA_FORMS)}")
+    if duration is not None:
+        from boundary_learn.simulation.scenarios import check_duration
+
+        check_duration(duration)  # before the robot is read
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
     if duration is not None:
-        if not duration > 0:
-            raise ConfigError(f"--duration must be > 0 s, got {duration}")
-        sc = sc.with_duration(duration)
+        from boundary_learn.simulation.scenarios import check_duration
+
+        sc = sc.with_duration(check_duration(duration))
     if max_speed is not None:
         if not max_speed > 0:
             raise ConfigError(f"--max-speed must be > 0 m/s, got {max_speed}")
@@ -167,13 +177,15 @@ def report(
         raise ConfigError(f"--campaign-episodes must be >= 0, got {campaign_episodes}")
     check_model_dir(model_dir)
     _check_evaluator(evaluator)
+    _check_plant(plant)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
     with new_output_dir(out):
         s = write_report(out, model_dir, quick, plant=plant,
                          progress=lambda line: console.print(line, highlight=False),
                          campaign_episodes=campaign_episodes, profile=prof, robot=rob,
-                         sca_model=sca_model, jsdf_model=jsdf_model, evaluator=evaluator)
+                         sca_model=sca_model, jsdf_model=jsdf_model, evaluator=evaluator,
+                         warn=warn)
     console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
@@ -181,3 +193,11 @@ def report(
             if not c["passed"]:
                 console.print(f"  fail: {c['scenario']}: {c['claim']} — ours {c['ours']}",
                               highlight=False)
+
+
+def _check_plant(plant: str) -> None:
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.simulation.plant import PLANTS
+
+    if plant not in PLANTS:
+        raise ConfigError(f"unknown plant {plant!r} (--plant); choose one of {', '.join(PLANTS)}")
