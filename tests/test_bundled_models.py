@@ -141,10 +141,10 @@ def test_commands_find_the_bundled_models_from_any_directory(tmp_path, monkeypat
     info = json.loads(r.output)["profile"]
     assert Path(info["bundled_models"]["sca"]) == bundled.path("ur5_sca")
     r = run("simulate", "--scenario", "sca-jl", "--duration", "0.05", "--out",
-            str(tmp_path / "sim2"), "--sca-model", "panda_sca_refined", "--no-plots")
+            str(tmp_path / "sim2"), "--sca-model", "panda_sca_wide", "--no-plots")
     assert r.exit_code == 0, r.output
     m = json.loads((tmp_path / "sim2" / "metrics.json").read_text())
-    assert Path(m["model_files"]["sca"]) == bundled.path("panda_sca_refined")
+    assert Path(m["model_files"]["sca"]) == bundled.path("panda_sca_wide")
     assert not any(tmp_path.glob("models*"))
 
 
@@ -156,7 +156,7 @@ def test_model_dir_searched_first_and_checked(tmp_path, monkeypatch):
     assert not (tmp_path / "s").exists()  # refused before anything was written
     mine = tmp_path / "mine"
     mine.mkdir()
-    shutil.copyfile(bundled.path("panda_sca_refined"), mine / "panda_sca.npz")
+    shutil.copyfile(bundled.path("panda_sca_wide"), mine / "panda_sca.npz")
     r = run("simulate", "--scenario", "sca-jl", "--duration", "0.05", "--out",
             str(tmp_path / "s"), "--model-dir", str(mine), "--no-plots")
     assert r.exit_code == 0, r.output
