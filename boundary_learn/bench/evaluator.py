@@ -82,8 +82,12 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
     qb = rng.uniform(sca.lower, sca.upper, size=(batch, sca.n_joints))
     res: dict[str, Any] = {"batch": batch, "torch_threads": 1, "torch_dtype": "float32"}
     f = _torch_mlp(sca.net, torch.float32)
+    imap = getattr(sca, "input_map", None)
 
     def sca_f(q: torch.Tensor) -> torch.Tensor:
+        if imap is not None:  # periodic inputs: the same features in torch
+            qp = q[list(imap.periodic)]
+            q = torch.cat([q[list(imap.linear)], torch.sin(qp), torch.cos(qp)])
         return f(q[None])[0, 0]
 
     qt = torch.tensor(q1, dtype=torch.float32)
@@ -114,7 +118,8 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
     grad_v = torch.func.vmap(torch.func.grad(sca_f))
     res["sca_batch_ours_us_per_q"] = _median_us(lambda: sca.evaluate(qb), 5) / batch
     res["sca_batch_autograd_us_per_q"] = _median_us(
-        lambda: (f(qbt), grad_v(qbt), hess_v(qbt)), 5) / batch
+        lambda: (f(qbt) if imap is None else torch.func.vmap(sca_f)(qbt), grad_v(qbt),
+                 hess_v(qbt)), 5) / batch
     # JSDF: one (q, x), all links.
     x1 = np.array([0.4, -0.2, 0.5])
     jf = torch_structured(jsdf, torch.float32) if isinstance(jsdf, StructuredJSDF) else None

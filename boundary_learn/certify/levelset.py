@@ -30,7 +30,11 @@ def value_and_gradient(evaluator: Any, q: np.ndarray) -> tuple[np.ndarray, np.nd
     """(Γ (B,), ∇Γ (B, n)) of a generic evaluator at configurations ``q`` (B, n)."""
     net = getattr(evaluator, "net", None)
     if isinstance(net, MLPWeights) and net.n_out == 1:
-        return mlp_value_grad(net, q)
+        imap = getattr(evaluator, "input_map", None)
+        if imap is None:
+            return mlp_value_grad(net, q)
+        v, gu = mlp_value_grad(net, imap.features(q))  # periodic inputs: chain rule to q
+        return v, imap.gradient(q, gu)
     vg = getattr(evaluator, "value_and_gradient", None)
     if callable(vg):
         v, g = vg(q)
@@ -44,7 +48,9 @@ def value_only(evaluator: Any, q: np.ndarray) -> np.ndarray:
     """Γ (B,) of a generic evaluator (a forward pass only for exported MLPs)."""
     net = getattr(evaluator, "net", None)
     if isinstance(net, MLPWeights) and net.n_out == 1:
-        return mlp_value(net, q.astype(net.weights[0].dtype, copy=False))[:, 0]
+        imap = getattr(evaluator, "input_map", None)
+        u = q if imap is None else imap.features(q)
+        return mlp_value(net, u.astype(net.weights[0].dtype, copy=False))[:, 0]
     return value_and_gradient(evaluator, q)[0]
 
 
@@ -98,6 +104,8 @@ def _float32_twin(evaluator: Any) -> _Float32MLP | None:
     net = getattr(evaluator, "net", None)
     if not (isinstance(net, MLPWeights) and net.n_out == 1):
         return None
+    if getattr(evaluator, "input_map", None) is not None:
+        return None  # periodic inputs: the float64 path (which applies the map)
     hit = _F32_CACHE.get(id(net))
     if hit is None or hit[0] is not net:
         if len(_F32_CACHE) > 8:
