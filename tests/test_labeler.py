@@ -46,7 +46,16 @@ def test_convex_labels_and_signed_distances_vs_coal(panda, q5000, convex_labeler
     q = q5000[:2000]
     d_ours = convex_labeler.min_distance(q)
     d_ref = pinocchio_min_distance(prc, q)
-    err = np.abs(d_ours - d_ref)
+    # where the hulls touch but the meshes are apart our distance is the (positive) mesh
+    # distance, not the hull depth coal reports: its sign follows the mesh label
+    hit = mesh_labeler.collided(q)
+    hull_only = (d_ref <= 0) & ~hit
+    assert np.all(d_ours[hull_only] > 0) and hull_only.mean() < 0.01
+    assert np.all((d_ours > 0) == ~hit)
+    # penetrating rows: the depth of the pairs whose meshes intersect (coal: of every pair
+    # whose hulls do), so never deeper than coal's
+    assert np.all(d_ours[d_ref <= 0] >= d_ref[d_ref <= 0] - 1e-4)
+    err = np.abs(d_ours - d_ref)[d_ref > 0]
     # python-fcl's GJK (libccd) occasionally stops early; measured: >= 99.9 % within 1e-4 m,
     # worst case ~0.6 mm on far (> 10 cm) pairs. Penetrating rows carry depths (negative).
     assert (err <= 1e-4).mean() >= 0.999

@@ -16,11 +16,12 @@ The result can be written as an SRDF (:func:`boundary_learn.robot.write_srdf`) t
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from boundary_learn.errors import ConfigError
-from boundary_learn.robot.model import RobotModel
+from boundary_learn.robot.model import RobotModel, RobotSpec
 from boundary_learn.robot.srdf import DisabledPair, pair_key
 
 
@@ -148,3 +149,61 @@ def disable_always_colliding(
         (a, b, "Always") for (a, b) in sorted(found)
     )
     return RobotModel(replace(robot.spec, extra_disabled=extra))
+
+
+#: Bumped when :func:`compute_disabled_pairs`'s defaults or rules change (part of the cache key
+#: of :func:`computed_pairs_srdf`).
+_PAIRS_CACHE_VERSION = "1"
+
+
+def pairs_cache_dir() -> Path:
+    """Folder of the computed pair sets: ``$XDG_CACHE_HOME/boundary_learn/pairs`` (default
+    ``~/.cache/boundary_learn/pairs``)."""
+    import os
+
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "boundary_learn" / "pairs"
+
+
+def computed_pairs_srdf(spec: RobotSpec, cache_dir: str | Path | None = None) -> Path:
+    """The SRDF of the pairs :func:`compute_disabled_pairs` computes (defaults: 10 000 samples,
+    seed 0) for the robot ``spec`` describes (its own SRDF, if any, ignored), cached.
+
+    Every stage given the same URDF without an SRDF (``--urdf X`` alone, or a profile that names
+    none) must check the same link pairs — a dataset, the model trained on it and the simulation
+    that loads the model all record and compare the pair set. The computation is deterministic,
+    and its result is written once to ``cache_dir/<key>.srdf`` (atomically), ``key`` = SHA-256
+    of the URDF's and every collision mesh's content, the locked joints, the robot name and the
+    rules' version; later calls (any stage, any process) read that file.
+    """
+    import dataclasses
+    import hashlib
+    import json
+
+    from boundary_learn.robot.assets import sha256_file
+    from boundary_learn.robot.srdf import write_srdf
+
+    base = dataclasses.replace(spec, srdf=None)
+    robot = RobotModel(base)
+    meshes = sorted({sha256_file(src) for g in robot.geometry.values() for src in g.sources
+                     if Path(src).is_file()})
+    key = hashlib.sha256(json.dumps({
+        "urdf": robot.urdf_sha256, "meshes": meshes, "name": robot.name,
+        "locked": sorted((k, float(v)) for k, v in spec.locked_joints.items()),
+        "version": _PAIRS_CACHE_VERSION,
+    }, sort_keys=True).encode()).hexdigest()
+    folder = Path(cache_dir) if cache_dir is not None else pairs_cache_dir()
+    path = folder / f"{key[:32]}.srdf"
+    if path.is_file():
+        return path
+    rep = compute_disabled_pairs(robot)
+    try:
+        write_srdf(path, robot.name, rep.disabled,
+                   comment=f"boundary-learn: pairs computed from {robot.urdf_path.name} "
+                   f"(MoveIt style, {rep.n_samples} samples, seed 0), cache key {key[:32]}")
+    except OSError as e:
+        raise ConfigError(
+            f"cannot write the computed link pairs of {robot.name} to {folder} ({e.strerror}); "
+            "set XDG_CACHE_HOME to a writable folder, or give the robot an SRDF (--srdf, or "
+            "`boundary-learn robot pairs --urdf X --out X.srdf`)") from None
+    return path

@@ -295,13 +295,23 @@ class RobotProfile:
         )
 
     def robot(self) -> RobotModel:
-        """The :class:`~boundary_learn.robot.model.RobotModel` (read from the URDF/SRDF)."""
+        """The :class:`~boundary_learn.robot.model.RobotModel` (read from the URDF/SRDF).
+
+        A profile without an SRDF (``--urdf X`` alone, or no ``srdf`` key) checks the pairs
+        computed from the geometry (:func:`~boundary_learn.robot.pairs.computed_pairs_srdf`:
+        deterministic and cached by URDF/mesh content), so every stage given the same URDF
+        checks the same pairs."""
         from boundary_learn.robot.model import RobotModel
 
         srdf = self.srdf_path
         if srdf is not None and not srdf.is_file():
             raise RobotModelError(f"SRDF file not found: {srdf} (profile {self.name})")
-        return RobotModel(self.spec())
+        spec = self.spec()
+        if srdf is None:
+            from boundary_learn.robot.pairs import computed_pairs_srdf
+
+            spec = dataclasses.replace(spec, srdf=str(computed_pairs_srdf(spec)))
+        return RobotModel(spec)
 
     def arm_limits(self, robot: RobotModel | None = None) -> ArmLimits:
         """The arm's physical limits: the profile's ``[limits]`` over the URDF's defaults."""

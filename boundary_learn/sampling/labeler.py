@@ -66,16 +66,15 @@ class SelfCollisionLabeler:
                 self._objs.append([fcl.CollisionObject(fcl_bvh(g.mesh))])
             else:
                 self._objs.append([fcl.CollisionObject(fcl_convex(p)) for p in g.pieces])
-        # pairs whose hulls overlap while the meshes are apart (RobotModel.hull_unreliable_pairs):
-        # their distance is the mesh distance whenever the meshes do not touch
-        self._mesh_pairs: dict[tuple[int, int], tuple[Any, Any]] = {}
+        # convex mode: where two hulls touch or overlap the meshes may still be apart (the hull
+        # of a non-convex link fills its concavities: the UR10's forearm around the wrist), so
+        # the signed distance of such a pair is checked on the meshes and, when they do not
+        # touch, is their exact (positive) mesh distance. The sign of the distance then equals
+        # the mesh collision label for every pair (a hull contains its mesh: hulls apart ⇒
+        # meshes apart); the hull depth is kept where the meshes do intersect.
+        self._mesh_objs: list[fcl.CollisionObject] = []
         if geometry == "convex":
-            for a, b in getattr(robot, "hull_unreliable_pairs", {}):
-                if a in li and b in li:
-                    oa = fcl.CollisionObject(fcl_bvh(robot.geometry[a].mesh))
-                    ob = fcl.CollisionObject(fcl_bvh(robot.geometry[b].mesh))
-                    self._mesh_pairs[(li[a], li[b])] = (oa, ob)
-                    self._mesh_pairs[(li[b], li[a])] = (ob, oa)
+            self._mesh_objs = [fcl.CollisionObject(fcl_bvh(g.mesh)) for g in geoms]
         self._poses_now: dict[int, np.ndarray] = {}
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest(enable_signed_distance=True)
@@ -90,7 +89,7 @@ class SelfCollisionLabeler:
         t = fcl.Transform(tf[:3, :3], tf[:3, 3])
         for o in self._objs[link]:
             o.setTransform(t)
-        if self._mesh_pairs:
+        if self._mesh_objs:
             self._poses_now[link] = tf
 
     def _collide_pair(self, a: int, b: int) -> bool:
@@ -108,8 +107,8 @@ class SelfCollisionLabeler:
                 self.stats["fcl_calls"] += 1
                 d = fcl.distance(oa, ob, self._dreq, fcl.DistanceResult())
                 best = min(best, d)
-        if best <= 0 and (a, b) in self._mesh_pairs:
-            ma, mb = self._mesh_pairs[(a, b)]
+        if best <= 0 and self._mesh_objs:
+            ma, mb = self._mesh_objs[a], self._mesh_objs[b]
             ta, tb = self._poses_now[a], self._poses_now[b]
             ma.setTransform(fcl.Transform(ta[:3, :3], ta[:3, 3]))
             mb.setTransform(fcl.Transform(tb[:3, :3], tb[:3, 3]))
@@ -117,6 +116,7 @@ class SelfCollisionLabeler:
             if fcl.collide(ma, mb, self._creq, fcl.CollisionResult()) == 0:
                 self.stats["fcl_calls"] += 1
                 best = float(fcl.distance(ma, mb, fcl.DistanceRequest(), fcl.DistanceResult()))
+                best = max(best, 1e-9)  # apart: positive, however close
         return float(best)
 
     # ------------------------------------------------------------------ public API

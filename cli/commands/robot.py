@@ -21,6 +21,7 @@ from boundary_learn_cli._common import (
     console,
     guard,
     print_json,
+    profile_from_options,
     refuse_existing_file,
     robot_from_options,
 )
@@ -169,7 +170,10 @@ def pairs(
     if seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {seed}")
     check_writable_dir(out.parent)
-    _, m = robot_from_options(robot, profile, urdf, None)
+    from boundary_learn.robot.model import RobotModel
+
+    # the robot's own (or cached computed) SRDF is not read: every pair is checked here
+    m = RobotModel(profile_from_options(robot, profile, urdf, None).spec())
     with console.status(f"checking {len(m.all_pairs)} pairs in {samples} configurations…"):
         rep = compute_disabled_pairs(m, n_samples=samples, seed=seed)
     write_srdf(
