@@ -80,7 +80,8 @@ class SphereJSDF:
             from boundary_learn.robot.pinocchio_model import ConfigurationMap
 
             self._cfg = ConfigurationMap(self.model)
-        self.joint_names = tuple(self.model.names[i] for i in range(1, self.model.njoints))
+        self.joint_names = tuple(self.model.names[i] for i in range(1, self.model.njoints)
+                                 if self.model.joints[i].nv > 0)  # mimic joints: none
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         # support mask: joint column k moves frame l iff joint k is an ancestor of its parent joint
         n = self.model.nv

@@ -212,7 +212,8 @@ class PinocchioDynamics:
         second_order: also compute dJ, Jdot, Jddot (needed by the singularity constraint).
     """
 
-    def __init__(self, model: Any, ee_frame: str, *, second_order: bool = True) -> None:
+    def __init__(self, model: Any, ee_frame: str, *, second_order: bool = True,
+                 mimic: Any = None) -> None:
         import pinocchio as pin
 
         self._pin = pin
@@ -228,19 +229,31 @@ class PinocchioDynamics:
         self.ee_frame = ee_frame
         self.frame_id = model.getFrameId(ee_frame)
         self.second_order = second_order
-        self.n = int(model.nv)
-        self.joint_names = tuple(model.names[i] for i in range(1, model.njoints))
+        # mimic: a MimicMap when the model keeps mimic joints that follow a moving master
+        # (Baxter's fingers): q (n) ↦ the model's coordinates; H, nle, G, J are projected
+        self._mimic = mimic
+        self.n = int(model.nv) if mimic is None else int(mimic.P.shape[1])
+        names = [model.names[i] for i in range(1, model.njoints)]
         if self._cfg is None:
-            self.lower = np.array(model.lowerPositionLimit, dtype=float)
-            self.upper = np.array(model.upperPositionLimit, dtype=float)
+            lower = np.array(model.lowerPositionLimit, dtype=float)
+            upper = np.array(model.upperPositionLimit, dtype=float)
         else:
-            self.lower, self.upper = self._cfg.limits(model)
-        self.effort = np.array(model.effortLimit, dtype=float)
+            lower, upper = self._cfg.limits(model)
+        effort = np.array(model.effortLimit, dtype=float)
+        if mimic is not None:
+            cols = [int(np.flatnonzero(mimic.P[:, k] == 1.0)[0]) for k in range(self.n)]
+            by_v = {model.joints[i].idx_v: model.names[i] for i in range(1, model.njoints)}
+            names = [by_v[c] for c in cols]
+            lower, upper, effort = lower[cols], upper[cols], effort[cols]
+        self.joint_names = tuple(names)
+        self.lower, self.upper, self.effort = lower, upper, effort
         self._lwa = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
     def pin_q(self, q: np.ndarray) -> np.ndarray:
         """Pinocchio's configuration (nq,) of q (nv,): q itself unless there are continuous
         joints, whose angle θ becomes (cos θ, sin θ)."""
+        if self._mimic is not None:
+            q = self._mimic.q(q)
         return q if self._cfg is None else self._cfg.to_pinocchio(q)
 
     @classmethod
@@ -250,7 +263,7 @@ class PinocchioDynamics:
 
         pr = build_pinocchio(robot)
         ee = robot.end_effector
-        return cls(pr.model, ee, second_order=second_order)
+        return cls(pr.model, ee, second_order=second_order, mimic=pr.mimic)
 
     def compute(
         self,
@@ -265,27 +278,40 @@ class PinocchioDynamics:
         m, d = self.model, self.data
         q = as_vector("q", q, self.n)
         dq = as_vector("dq", dq, self.n)
-        qp = q if self._cfg is None else self._cfg.to_pinocchio(q)
-        pin.computeAllTerms(m, d, qp, dq)
+        qp = self.pin_q(q)
+        mim = self._mimic
+        dqm = dq if mim is None else mim.v(dq)
+        pin.computeAllTerms(m, d, qp, dqm)
         fid = self.frame_id
         if self.second_order:
-            pin.computeJointJacobiansTimeVariation(m, d, qp, dq)
+            pin.computeJointJacobiansTimeVariation(m, d, qp, dqm)
         pin.updateFramePlacement(m, d, fid)
-        H = _sym_upper(d.M)
-        minv = _sym_upper(pin.computeMinverse(m, d, qp))
         J6 = pin.getFrameJacobian(m, d, fid, self._lwa)
-        Jv, Jw = J6[:3], J6[3:]
-        jdot = jddot = None
+        jj = None
         if self.second_order:
             jj = np.concatenate((J6, pin.getFrameJacobianTimeVariation(m, d, fid, self._lwa)))
-            jdot = jj[6:9]
-            jddot = point_jacobian_second_rate(jj, dq)
+        if mim is None:
+            H = _sym_upper(d.M)
+            minv = _sym_upper(pin.computeMinverse(m, d, qp))
+            nle, G = d.nle.copy(), d.g.copy()
+        else:  # project onto q: H = PᵀH_mP, nle = Pᵀnle_m, J = J_mP (P constant)
+            P = mim.P
+            H = P.T @ _sym_upper(d.M) @ P
+            H = 0.5 * (H + H.T)
+            minv = np.linalg.inv(H)
+            nle, G = P.T @ d.nle, P.T @ d.g
+        Jv, Jw = (J6[:3], J6[3:]) if mim is None else (J6[:3] @ mim.P, J6[3:] @ mim.P)
+        jdot = jddot = None
+        if jj is not None:
+            jdot = jj[6:9] if mim is None else jj[6:9] @ mim.P
+            jddot = (point_jacobian_second_rate(jj, dq) if mim is None
+                     else point_jacobian_second_rate(jj, dqm) @ mim.P)
         return RobotState(
             q=q,
             dq=dq,
             H=H,
-            nle=d.nle.copy(),
-            G=d.g.copy(),
+            nle=nle,
+            G=G,
             x=d.oMf[fid].translation.copy(),
             J=Jv,
             Minv=minv,
@@ -299,7 +325,10 @@ class PinocchioDynamics:
 
     def forward_dynamics(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
         """q̈ = H⁻¹(τ − C q̇ − G) by the articulated-body algorithm (for simulating a plant)."""
-        return np.array(self._pin.aba(self.model, self.data, self.pin_q(q), dq, tau))
+        if self._mimic is None:
+            return np.array(self._pin.aba(self.model, self.data, self.pin_q(q), dq, tau))
+        st = self.compute(q, dq)
+        return np.asarray(np.linalg.solve(st.H, np.asarray(tau, dtype=float) - st.nle))
 
     def frame_jacobian(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
         """(6, n) world-aligned Jacobian of ``frame`` (default: the task frame) at q."""
@@ -307,7 +336,8 @@ class PinocchioDynamics:
         fid = self.frame_id if frame is None else self.model.getFrameId(frame)
         pin.computeJointJacobians(self.model, self.data, self.pin_q(q))
         pin.updateFramePlacements(self.model, self.data)
-        return np.array(pin.getFrameJacobian(self.model, self.data, fid, self._lwa))
+        J = np.array(pin.getFrameJacobian(self.model, self.data, fid, self._lwa))
+        return J if self._mimic is None else J @ self._mimic.P
 
     def frame_position(self, q: np.ndarray, frame: str | None = None) -> np.ndarray:
         """(3,) world position of ``frame``'s origin (m) at q."""

@@ -223,14 +223,26 @@ class RobotModel:
         unknown = sorted(set(locked) - known_joints)
         if unknown:
             raise RobotModelError(f"locked joints not in the URDF: {', '.join(unknown)}")
-        actuated: list[Any] = []
-        for n in order[1:]:
-            j = joints_by_child[n]
-            if j.type in ("revolute", "continuous", "prismatic") and j.mimic is None:
-                if j.name not in locked:
-                    actuated.append(j)
-            elif j.type not in ("revolute", "continuous", "prismatic", "fixed"):
+        by_name = {j.name: j for j in robot.joints}
+        for name, val in locked.items():
+            _check_lock(by_name[name], val)
+        for j in robot.joints:
+            if j.type not in ("revolute", "continuous", "prismatic", "fixed"):
                 raise RobotModelError(f"joint {j.name}: type {j.type!r} is not supported")
+        # q order: depth first with each link's child joints in name order — the order
+        # Pinocchio's URDF reader gives (one order for every back-end; on a serial chain it is
+        # simply the URDF's). Mimic joints follow their master and are not in q.
+        child_joints: dict[str, list[Any]] = {n: [] for n in links}
+        for j in robot.joints:
+            child_joints[j.parent].append(j)
+        actuated: list[Any] = []
+        jstack = sorted(child_joints[roots[0]], key=lambda jj: jj.name)
+        while jstack:
+            j = jstack.pop(0)
+            if (j.type in ("revolute", "continuous", "prismatic") and j.mimic is None
+                    and j.name not in locked):
+                actuated.append(j)
+            jstack = sorted(child_joints[j.child], key=lambda jj: jj.name) + jstack
         self.joint_names: tuple[str, ...] = tuple(j.name for j in actuated)
         qi = {name: i for i, name in enumerate(self.joint_names)}
         lo, hi, eff, vel = [], [], [], []
@@ -750,6 +762,29 @@ class RobotModel:
         span = self.upper - self.lower
         lo, hi = self.lower - margin * span, self.upper + margin * span
         return lo + rng.random((n, self.n_joints)) * (hi - lo)
+
+
+def _check_lock(j: Any, value: float) -> None:
+    """A locked joint must be movable (revolute, continuous or prismatic), not a mimic joint,
+    and held at a finite value inside its URDF limits (continuous joints: any angle)."""
+    if not isinstance(value, int | float) or not np.isfinite(value):
+        raise RobotModelError(f"locked joint {j.name}: value must be a finite number (rad or m), "
+                              f"got {value!r}")
+    if j.type not in ("revolute", "continuous", "prismatic"):
+        raise RobotModelError(f"locked joint {j.name} is a {j.type} joint: only revolute, "
+                              "continuous and prismatic joints can be locked; remove it from the "
+                              "locked joints")
+    if j.mimic is not None:
+        raise RobotModelError(f"locked joint {j.name} follows {j.mimic.joint} (mimic): lock "
+                              f"{j.mimic.joint} instead")
+    lim = j.limit
+    if j.type != "continuous" and lim is not None and lim.lower is not None \
+            and lim.upper is not None:
+        lo, hi = float(lim.lower), float(lim.upper)
+        if not lo - 1e-9 <= float(value) <= hi + 1e-9:
+            unit = "m" if j.type == "prismatic" else "rad"
+            raise RobotModelError(f"locked joint {j.name} = {value:g} {unit} is outside its "
+                                  f"limits [{lo:g}, {hi:g}] {unit}; give a value inside them")
 
 
 @contextlib.contextmanager

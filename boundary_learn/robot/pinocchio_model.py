@@ -43,6 +43,8 @@ class ConfigurationMap:
         plain_q, plain_v, cont_q, cont_v = [], [], [], []
         for i in range(1, model.njoints):
             j = model.joints[i]
+            if j.nq == j.nv == 0:  # a mimic joint: moves with its master, no coordinate
+                continue
             if j.nq == j.nv == 1:
                 plain_q.append(j.idx_q)
                 plain_v.append(j.idx_v)
@@ -96,6 +98,68 @@ class ConfigurationMap:
         return lo, hi
 
 
+def _mimic_joints(robot: RobotModel) -> dict[str, tuple[str, float, float]]:
+    """URDF mimic joints of ``robot``: name → (master, multiplier, offset)."""
+    tree = robot.tree
+    out = {}
+    for i in range(1, tree.n_links):
+        if tree.mimic_index[i] >= 0:
+            master = robot.joint_names[int(tree.mimic_index[i])]
+            out[tree.joint_names[i]] = (master, float(tree.mimic_multiplier[i]),
+                                        float(tree.offset[i]))
+    # mimic joints of locked masters: the tree folded them into a constant offset
+    import xml.etree.ElementTree as ET
+
+    try:
+        root = ET.parse(robot.urdf_path).getroot()
+    except (ET.ParseError, OSError):  # pragma: no cover - the model was read from it
+        return out
+    for j in root.iter("joint"):
+        mim = j.find("mimic")
+        name = j.get("name", "")
+        if mim is not None and name not in out and mim.get("joint") in robot.spec.locked_joints:
+            out[name] = (str(mim.get("joint")), float(mim.get("multiplier", 1.0)),
+                         float(mim.get("offset", 0.0)))
+    return out
+
+
+@dataclass(frozen=True)
+class MimicMap:
+    """q (n,) of the toolkit → the velocity-space coordinates (nv,) of a Pinocchio model that
+    keeps mimic joints as joints of their own: v_model = P q̇, q_model = P q + b (a mimic joint
+    = multiplier · master + offset). Exact for the coupled system: H = PᵀH_mP, nle = Pᵀnle_m,
+    J = J_mP.
+
+    Attributes:
+        P: (nv, n) selection/coupling matrix. b: (nv,) offsets (rad / m).
+    """
+
+    P: np.ndarray
+    b: np.ndarray
+
+    @classmethod
+    def of(cls, model: Any, joint_names: list[str],
+           coupled: dict[str, tuple[str, float, float]]) -> MimicMap:
+        k = {n: i for i, n in enumerate(joint_names)}
+        P = np.zeros((int(model.nv), len(joint_names)))
+        b = np.zeros(int(model.nv))
+        for i in range(1, model.njoints):
+            name, iv = model.names[i], model.joints[i].idx_v
+            if name in k:
+                P[iv, k[name]] = 1.0
+            else:
+                master, mult, off = coupled[name]
+                P[iv, k[master]] = mult
+                b[iv] = off
+        return cls(P, b)
+
+    def q(self, q: np.ndarray) -> np.ndarray:
+        return np.asarray(q, dtype=np.float64) @ self.P.T + self.b
+
+    def v(self, dq: np.ndarray) -> np.ndarray:
+        return np.asarray(dq, dtype=np.float64) @ self.P.T
+
+
 @dataclass
 class PinocchioRobot:
     """Pinocchio model, data and collision geometry of a robot.
@@ -105,6 +169,8 @@ class PinocchioRobot:
         config: q ↔ Pinocchio configuration map (continuous joints: cos/sin).
         geom_model, geom_data: collision geometry with the allowed pairs only.
         pair_links: (link_a, link_b) of each collision pair, in ``geom_model`` pair order.
+        mimic: None, or how q maps onto the model's coordinates when it keeps mimic joints that
+            follow a moving master (``model.nv`` > len(q); :class:`MimicMap`).
     """
 
     model: Any
@@ -113,6 +179,12 @@ class PinocchioRobot:
     geom_data: Any
     pair_links: list[tuple[str, str]]
     config: ConfigurationMap
+    mimic: MimicMap | None = None
+
+    def pin_q(self, q: np.ndarray) -> np.ndarray:
+        """Pinocchio configurations (..., nq) of toolkit configurations q (..., n)."""
+        q = np.asarray(q, dtype=np.float64)
+        return self.config.to_pinocchio(self.mimic.q(q) if self.mimic is not None else q)
 
 
 def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobot:
@@ -127,13 +199,21 @@ def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobo
         pkg_dirs.append(str(example_robot_data_root().parent))
     except Exception:  # pragma: no cover
         pass
+    # A URDF mimic joint is an independent joint in this model (Pinocchio's JointModelMimic is
+    # not supported by computeAllTerms/ABA): one whose master is locked is locked with it at
+    # multiplier·value + offset; one whose master moves stays, and ``mimic`` maps q onto it.
     full = pin.buildModelFromUrdf(urdf)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         gfull = pin.buildGeomFromUrdf(full, urdf, pin.GeometryType.COLLISION, pkg_dirs)
     lock_ids = []
     qref = pin.neutral(full)
-    for name, val in robot.spec.locked_joints.items():
+    locks = dict(robot.spec.locked_joints)
+    follows = _mimic_joints(robot)
+    for name, (master, mult, off) in follows.items():
+        if master in locks:
+            locks[name] = mult * float(locks[master]) + off
+    for name, val in locks.items():
         if full.existJointName(name):
             jid = full.getJointId(name)
             lock_ids.append(jid)
@@ -147,8 +227,10 @@ def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobo
     else:
         model, gmodel = full, gfull
     names = [model.names[i] for i in range(1, model.njoints)]
-    if names != list(robot.joint_names):
+    coupled = {n: f for n, f in follows.items() if n in names}
+    if [n for n in names if n not in coupled] != list(robot.joint_names):
         raise RuntimeError(f"Pinocchio joint order {names} != {list(robot.joint_names)}")
+    mimic = MimicMap.of(model, list(robot.joint_names), coupled) if coupled else None
     if convex:
         for go in gmodel.geometryObjects:
             g = go.geometry
@@ -169,7 +251,7 @@ def build_pinocchio(robot: RobotModel, *, convex: bool = False) -> PinocchioRobo
         a, b = sorted((link_of[cp.first], link_of[cp.second]))
         pair_links.append((a, b))
     return PinocchioRobot(model, model.createData(), gmodel, pin.GeometryData(gmodel), pair_links,
-                          ConfigurationMap(model))
+                          ConfigurationMap(model), mimic)
 
 
 def pinocchio_collided(pr: PinocchioRobot, q: np.ndarray) -> np.ndarray:
@@ -177,7 +259,7 @@ def pinocchio_collided(pr: PinocchioRobot, q: np.ndarray) -> np.ndarray:
     import pinocchio as pin
 
     out = np.zeros(len(q), dtype=bool)
-    for k, qk in enumerate(pr.config.to_pinocchio(np.asarray(q, dtype=np.float64))):
+    for k, qk in enumerate(pr.pin_q(q)):
         out[k] = pin.computeCollisions(pr.model, pr.data, pr.geom_model, pr.geom_data, qk, True)
     return out
 
@@ -187,7 +269,7 @@ def pinocchio_min_distance(pr: PinocchioRobot, q: np.ndarray) -> np.ndarray:
     import pinocchio as pin
 
     out = np.empty(len(q))
-    for k, qk in enumerate(pr.config.to_pinocchio(np.asarray(q, dtype=np.float64))):
+    for k, qk in enumerate(pr.pin_q(q)):
         pin.computeDistances(pr.model, pr.data, pr.geom_model, pr.geom_data, qk)
         out[k] = min(r.min_distance for r in pr.geom_data.distanceResults)
     return out
@@ -200,6 +282,6 @@ def pinocchio_collided_parallel(pr: PinocchioRobot, q: np.ndarray, threads: int 
     pool = pin.GeometryPool(pr.model, pr.geom_model, threads)
     res = pin.computeCollisionsInParallel(
         threads, pool,
-        np.ascontiguousarray(pr.config.to_pinocchio(np.asarray(q, dtype=np.float64)).T), True
+        np.ascontiguousarray(pr.pin_q(q).T), True
     )
     return np.asarray(res, dtype=bool)

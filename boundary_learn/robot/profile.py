@@ -215,6 +215,10 @@ class RobotProfile:
         locked = data.get("locked_joints", {})
         if not isinstance(locked, Mapping):
             raise ConfigError("locked_joints must be a table joint = value")
+        for k, v in locked.items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ConfigError(f"locked_joints.{k} must be a finite number (rad or m), got "
+                                  f"{v!r}")
         return cls(
             name=str(data["name"]),
             urdf=str(data["urdf"]),

@@ -139,14 +139,16 @@ def _rewrite_urdf(robot: RobotModel, options: MjcfOptions) -> str:
         if fn:
             m.set("filename", str(mujoco_mesh_file(_resolve(robot, fn))))
     locked = dict(robot.spec.locked_joints)
+    for j in root.findall("joint"):  # a mimic joint of a locked master is locked with it
+        mim = j.find("mimic")
+        if mim is not None and mim.get("joint") in locked:
+            locked[j.get("name", "")] = (float(mim.get("multiplier", 1.0))
+                                         * float(locked[str(mim.get("joint"))])
+                                         + float(mim.get("offset", 0.0)))
     for j in root.findall("joint"):
         name = j.get("name", "")
         if name in locked:
-            if abs(float(locked[name])) > 0.0:
-                raise RobotModelError(
-                    f"locked joint {name!r} at {locked[name]} != 0 is not supported by the MJCF "
-                    "generator (only joints locked at 0 become fixed)"
-                )
+            _fix_joint_at(j, float(locked[name]))
             j.set("type", "fixed")
             for tag in ("mimic", "limit", "axis", "dynamics"):
                 for el in j.findall(tag):
@@ -154,10 +156,121 @@ def _rewrite_urdf(robot: RobotModel, options: MjcfOptions) -> str:
         if not options.joint_damping:
             for el in j.findall("dynamics"):
                 j.remove(el)
+    _repair_inertias(root)
     mj = ET.SubElement(root, "mujoco")
     ET.SubElement(mj, "compiler", {"fusestatic": "false", "discardvisual": "true",
                                    "balanceinertia": "true", "strippath": "false"})
     return ET.tostring(root, encoding="unicode")
+
+
+def _fix_joint_at(j: ET.Element, value: float) -> None:
+    """Fold a locked joint's value into its ``<origin>`` (revolute/continuous: a rotation by
+    ``value`` rad about the axis; prismatic: a translation by ``value`` m along it), so the
+    joint can become ``fixed`` with the child where the locked value puts it."""
+    if value == 0.0:
+        return
+    o = j.find("origin")
+    if o is None:
+        o = ET.SubElement(j, "origin")
+    xyz = np.fromstring(o.get("xyz", "0 0 0"), sep=" ")
+    rpy = np.fromstring(o.get("rpy", "0 0 0"), sep=" ")
+    ax = j.find("axis")
+    axis = np.fromstring(ax.get("xyz", "1 0 0"), sep=" ") if ax is not None else np.eye(3)[0]
+    axis = axis / np.linalg.norm(axis)
+    R = _rpy_matrix(rpy)
+    if j.get("type") == "prismatic":
+        xyz = xyz + R @ (axis * value)
+    else:
+        K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        Ra = np.eye(3) + np.sin(value) * K + (1 - np.cos(value)) * K @ K
+        R = R @ Ra
+    o.set("xyz", _fmt(xyz))
+    o.set("rpy", _fmt(_matrix_rpy(R)))
+
+
+def _rpy_matrix(rpy: np.ndarray) -> np.ndarray:
+    """URDF roll-pitch-yaw → rotation matrix, R = Rz(y)·Ry(p)·Rx(r)."""
+    r, p, y = (float(a) for a in rpy)
+    cx, sx, cy, sy, cz, sz = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    Rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    Ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    Rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    return np.asarray(Rz @ Ry @ Rx)
+
+
+def _matrix_rpy(R: np.ndarray) -> np.ndarray:
+    """Rotation matrix → URDF roll-pitch-yaw (inverse of :func:`_rpy_matrix`)."""
+    p = float(np.arctan2(-R[2, 0], np.hypot(R[0, 0], R[1, 0])))
+    if abs(np.cos(p)) < 1e-12:  # gimbal lock: put everything in yaw
+        return np.array([0.0, p, float(np.arctan2(-R[0, 1], R[1, 1]))])
+    return np.array([float(np.arctan2(R[2, 1], R[2, 2])), p,
+                     float(np.arctan2(R[1, 0], R[0, 0]))])
+
+
+#: Smallest principal moment of inertia (kg·m²) given to a body whose URDF inertia MuJoCo
+#: rejects (relative to its largest moment; absolute floor for an all-zero tensor).
+_INERTIA_REL_FLOOR = 1e-3
+_INERTIA_ABS_FLOOR = 1e-9
+#: Relative margin kept on the triangle inequality (MuJoCo rejects A + B = C to rounding: the
+#: TIAGo's ``arm_1_link`` has A + B − C = 2e-12 kg·m²).
+_TRIANGLE_SLACK = 1e-6
+
+
+def _repair_inertias(root: ET.Element) -> list[str]:
+    """Make every link's ``<inertial>`` one MuJoCo accepts, and say which were changed.
+
+    MuJoCo refuses a body whose inertia tensor is not positive definite or whose principal
+    moments violate the triangle inequality (TIAGo's ``base_antenna_left_link``: "inertia must
+    have positive eigenvalues"; ``arm_1_link``: A + B ≥ C by 2e-12 only). Each such tensor is
+    replaced by its principal moments clipped from below at 1e-3 × the largest, then raised to
+    satisfy the triangle inequality with a relative slack of 1e-6, in the same principal
+    axes (a tensor of zeros is a massless frame and stays). The controller's Pinocchio model
+    keeps the URDF's values: the change is far below what moves an arm. One warning lists the
+    repaired links."""
+    repaired = []
+    for link in root.findall("link"):
+        inertial = link.find("inertial")
+        if inertial is None:
+            continue
+        mass_el = inertial.find("mass")
+        ine = inertial.find("inertia")
+        if mass_el is None or ine is None:
+            continue
+        try:
+            vals = {k: float(ine.get(k, "0")) for k in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")}
+        except ValueError:
+            continue
+        inertia = np.array([[vals["ixx"], vals["ixy"], vals["ixz"]],
+                      [vals["ixy"], vals["iyy"], vals["iyz"]],
+                      [vals["ixz"], vals["iyz"], vals["izz"]]])
+        w, V = np.linalg.eigh(inertia)
+        if not np.any(w > 0):  # no inertia at all: a frame (MuJoCo accepts it as such)
+            continue
+        floor = max(_INERTIA_REL_FLOOR * float(w.max()), _INERTIA_ABS_FLOOR)
+        slack = 1 + _TRIANGLE_SLACK
+        ok_tri = all(w[i] + w[(i + 1) % 3] >= w[(i + 2) % 3] * slack for i in range(3))
+        if w.min() > 0 and ok_tri:
+            continue
+        w2 = np.maximum(w, floor)
+        for _ in range(4):  # triangle inequality (with slack): each moment < the other two
+            for i in range(3):
+                others = w2[(i + 1) % 3] + w2[(i + 2) % 3]
+                if w2[i] * slack > others:
+                    w2[(i + 1) % 3] += 0.5 * (w2[i] * slack - others)
+                    w2[(i + 2) % 3] += 0.5 * (w2[i] * slack - others)
+        fixed = V @ np.diag(w2) @ V.T
+        for k, (a, b) in {"ixx": (0, 0), "ixy": (0, 1), "ixz": (0, 2), "iyy": (1, 1),
+                          "iyz": (1, 2), "izz": (2, 2)}.items():
+            ine.set(k, repr(float(fixed[a, b])))
+        repaired.append(f"{link.get('name')} (moments {', '.join(f'{x:.3g}' for x in w)} → "
+                        f"{', '.join(f'{x:.3g}' for x in w2)} kg·m²)")
+    if repaired:
+        import warnings
+
+        warnings.warn("MuJoCo plant: inertias MuJoCo rejects were made valid (smallest principal "
+                      "moment raised, triangle inequality restored; the controller keeps the "
+                      f"URDF's): {'; '.join(repaired)}", stacklevel=2)
+    return repaired
 
 
 def _rpy_quat(rpy: np.ndarray) -> np.ndarray:
@@ -176,13 +289,13 @@ def _fmt(v: np.ndarray) -> str:
     return " ".join(repr(float(a)) for a in v)
 
 
-def _exact_body_frames(root: ET.Element, urdf_path: str) -> None:
+def _exact_body_frames(root: ET.Element, urdf_xml: str) -> None:
     """Overwrite body pos/quat and joint axes with full-precision values from the URDF.
 
     ``mj_saveLastXML`` writes 6 significant digits, which puts MuJoCo's forward kinematics ~1e-6
     off the URDF's; the joint origins are re-derived here so both agree to machine precision.
     """
-    urdf = ET.parse(urdf_path).getroot()
+    urdf = ET.fromstring(urdf_xml)
     frames: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray | None]] = {}
     for j in urdf.findall("joint"):
         child = j.find("child")
@@ -230,7 +343,7 @@ def build_mjcf(
         mujoco.mj_saveLastXML(dst, m)
         mjcf = Path(dst).read_text()
     root = ET.fromstring(mjcf)
-    _exact_body_frames(root, str(robot.urdf_path))
+    _exact_body_frames(root, urdf_xml)
     # options
     for el in root.findall("option"):
         root.remove(el)

@@ -62,25 +62,47 @@ class MuJoCoPlant:
         self.substeps = int(substeps)
         names = [mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_JOINT, i)
                  for i in range(self.model.njnt)]
-        if tuple(names) != tuple(robot.joint_names):
-            raise ConfigError(f"MuJoCo joint order {names} != robot {robot.joint_names}")
+        # MuJoCo keeps the URDF's joint order and the mimic joints (coupled to their master by
+        # the importer's <equality><joint>); q, q̇ and τ are the robot's joints, in its order
+        mimic = _mimic_of(robot)
+        extra = [n for n in names if n not in robot.joint_names]
+        if sorted(set(names) - set(extra)) != sorted(robot.joint_names) or any(
+                n not in mimic or mimic[n][0] not in robot.joint_names for n in extra):
+            raise ConfigError(f"MuJoCo joints {names} do not match robot {robot.joint_names}")
+        jid = {n: i for i, n in enumerate(names)}
+        self._qadr = np.array([self.model.jnt_qposadr[jid[n]] for n in robot.joint_names])
+        self._dadr = np.array([self.model.jnt_dofadr[jid[n]] for n in robot.joint_names])
+        k = {n: i for i, n in enumerate(robot.joint_names)}
+        self._P = np.zeros((self.model.nv, robot.n_joints))  # full dofs ← robot joints
+        self._b = np.zeros(self.model.nq)
+        self._P[self._dadr, np.arange(robot.n_joints)] = 1.0
+        for n in extra:
+            master, mult, off = mimic[n]
+            self._P[self.model.jnt_dofadr[jid[n]], k[master]] = mult
+            self._b[self.model.jnt_qposadr[jid[n]]] = off
+        self._plain = not extra and bool(np.all(self._qadr == np.arange(robot.n_joints)))
         self.ee_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, robot.end_effector)
         if self.ee_body < 0:
             raise ConfigError(f"end effector {robot.end_effector!r} is not a MuJoCo body")
 
     @property
     def q(self) -> np.ndarray:
-        return np.array(self.data.qpos)
+        return np.array(self.data.qpos) if self._plain else self.data.qpos[self._qadr].copy()
 
     @property
     def dq(self) -> np.ndarray:
-        return np.array(self.data.qvel)
+        return np.array(self.data.qvel) if self._plain else self.data.qvel[self._dadr].copy()
 
     def reset(self, q: np.ndarray, dq: np.ndarray | None = None) -> None:
         mj = self._mj
         mj.mj_resetData(self.model, self.data)
-        self.data.qpos[:] = q
-        self.data.qvel[:] = 0.0 if dq is None else dq
+        v = np.zeros(len(self._qadr)) if dq is None else np.asarray(dq, dtype=float)
+        if self._plain:
+            self.data.qpos[:] = q
+            self.data.qvel[:] = v
+        else:  # hinge/slide joints only: qpos and dof addresses coincide in P's rows
+            self.data.qpos[:] = self._P @ np.asarray(q, dtype=float) + self._b
+            self.data.qvel[:] = self._P @ v
         mj.mj_forward(self.model, self.data)
 
     def mass_matrix(self) -> np.ndarray:
@@ -90,12 +112,16 @@ class MuJoCoPlant:
         n = self.model.nv
         M = np.zeros((n, n))
         mj.mj_fullM(self.model, self.data, M)  # MuJoCo 4 signature (m, d, dst)
-        return M
+        return M if self._plain else self._P.T @ M @ self._P
 
     def step(self, tau: np.ndarray, f_ee: np.ndarray) -> None:
         """Apply τ (N·m) and the world-frame EE force (N) for one control period."""
         mj, m, d = self._mj, self.model, self.data
-        d.qfrc_applied[:] = tau
+        if self._plain:
+            d.qfrc_applied[:] = tau
+        else:
+            d.qfrc_applied[:] = 0.0
+            d.qfrc_applied[self._dadr] = tau
         for _ in range(self.substeps):
             if np.any(f_ee):
                 mj.mj_kinematics(m, d)
@@ -105,6 +131,15 @@ class MuJoCoPlant:
             else:
                 d.xfrc_applied[self.ee_body] = 0.0
             mj.mj_step(m, d)
+
+
+def _mimic_of(robot: RobotModel) -> dict[str, tuple[str, float, float]]:
+    """Mimic joints of ``robot`` that follow a joint of q: name → (master, multiplier,
+    offset)."""
+    tree = robot.tree
+    return {tree.joint_names[i]: (robot.joint_names[int(tree.mimic_index[i])],
+                                  float(tree.mimic_multiplier[i]), float(tree.offset[i]))
+            for i in range(1, tree.n_links) if tree.mimic_index[i] >= 0}
 
 
 class PinocchioPlant:

@@ -248,6 +248,9 @@ def _parse_locks(locks: list[str] | None) -> dict[str, float]:
             v = math.nan
         if not sep or not name or not math.isfinite(v):
             raise ConfigError(f"--lock must be JOINT=VALUE (rad or m), got {s!r}")
+        if name.strip() in out:
+            raise ConfigError(f"--lock {name.strip()} is given twice ({out[name.strip()]:g} and "
+                              f"{v:g}); lock each joint once")
         out[name.strip()] = v
     return out
 
