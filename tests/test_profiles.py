@@ -184,7 +184,12 @@ def test_cli_resolver_refuses_conflicts_and_reads_once(tmp_path):
     prof, m = robot_from_options(None, f, None, None)
     assert prof.name == m.name == "ur5" and m.n_joints == 6
     prof, m = robot_from_options(None, None, UR5_URDF, None)
-    assert prof.name == m.name == "ur5" and m.srdf_path is None
+    # --urdf alone: the pairs computed from the geometry (cached, shared by every stage)
+    from boundary_learn.robot.pairs import pairs_cache_dir
+
+    assert prof.name == m.name == "ur5" and prof.srdf is None
+    assert m.srdf_path is not None and m.srdf_path.parent == pairs_cache_dir().resolve()
+    assert robot_from_options(None, None, UR5_URDF, None)[1].pair_set_sha256 == m.pair_set_sha256
     assert profile_from_options(None, None, None, None).name == "panda"
     with pytest.raises(RobotModelError, match="URDF file not found"):
         profile_from_options(None, None, tmp_path / "none.urdf", None)

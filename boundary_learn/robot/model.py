@@ -225,7 +225,7 @@ class RobotModel:
             raise RobotModelError(f"locked joints not in the URDF: {', '.join(unknown)}")
         by_name = {j.name: j for j in robot.joints}
         for name, val in locked.items():
-            _check_lock(by_name[name], val)
+            _check_lock(by_name[name], val, locked)
         for j in robot.joints:
             if j.type not in ("revolute", "continuous", "prismatic", "fixed"):
                 raise RobotModelError(f"joint {j.name}: type {j.type!r} is not supported")
@@ -764,9 +764,10 @@ class RobotModel:
         return lo + rng.random((n, self.n_joints)) * (hi - lo)
 
 
-def _check_lock(j: Any, value: float) -> None:
-    """A locked joint must be movable (revolute, continuous or prismatic), not a mimic joint,
-    and held at a finite value inside its URDF limits (continuous joints: any angle)."""
+def _check_lock(j: Any, value: float, locked: dict[str, float]) -> None:
+    """A locked joint must be movable (revolute, continuous or prismatic) and held at a finite
+    value inside its URDF limits (continuous joints: any angle); a mimic joint only together
+    with its master, at the value the master's gives it (the Panda's two fingers)."""
     if not isinstance(value, int | float) or not np.isfinite(value):
         raise RobotModelError(f"locked joint {j.name}: value must be a finite number (rad or m), "
                               f"got {value!r}")
@@ -775,8 +776,17 @@ def _check_lock(j: Any, value: float) -> None:
                               "continuous and prismatic joints can be locked; remove it from the "
                               "locked joints")
     if j.mimic is not None:
-        raise RobotModelError(f"locked joint {j.name} follows {j.mimic.joint} (mimic): lock "
-                              f"{j.mimic.joint} instead")
+        master = j.mimic.joint
+        mult = float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0)
+        off = float(j.mimic.offset if j.mimic.offset is not None else 0.0)
+        if master not in locked:
+            raise RobotModelError(f"locked joint {j.name} follows {master} (mimic): lock "
+                                  f"{master} instead")
+        want = mult * float(locked[master]) + off
+        if abs(float(value) - want) > 1e-9:
+            raise RobotModelError(f"locked joint {j.name} = {value:g} disagrees with its master "
+                                  f"{master} = {locked[master]:g} (mimic: {want:g}); lock "
+                                  f"{master} only")
     lim = j.limit
     if j.type != "continuous" and lim is not None and lim.lower is not None \
             and lim.upper is not None:

@@ -21,7 +21,9 @@ File format (TOML; units rad, m, s, N·m; every key but ``name`` and ``urdf`` op
     [models]                   # sca, sca_distance, jsdf, sca_control, jsdf_control file names
     [jsdf] sphere_links = [...]  # bodies of the analytic sphere JSDF (tests, benchmarks)
     [scenarios.NAME]           # x_star, x0, q0, obstacles = [[cx, cy, cz, r], ...], sa_floor
-    [campaign]                 # reach_m, base_column_radius_m, sa_floor
+    [campaign]                 # reach_m, base_column_radius_m, base_column_top_m,
+                               # min_target_z_m, sa_floor, start_mi_margin, start_self_margin_m,
+                               # start_sphere_margin_m, sphere_radius_m = [min, max]
 
 Resolution of the CLI's robot options (:func:`resolve_profile`): ``--profile FILE`` >
 ``--urdf X [--srdf Y]`` (a profile built from the URDF alone, defaults everywhere) >
@@ -56,6 +58,7 @@ __all__ = [
     "SCENARIO_KEYS",
     "RobotProfile",
     "bundled_profiles",
+    "campaign_table",
     "choose_home",
     "resolve_profile",
 ]
@@ -73,6 +76,11 @@ MODEL_KINDS = ("sca", "sca_distance", "jsdf", "sca_control", "jsdf_control")
 #: Keys a ``[scenarios.NAME]`` table may set.
 SCENARIO_KEYS = ("x_star", "x0", "q0", "obstacles", "sa_floor", "eca_links", "damping",
                  "max_speed", "ds_gain")
+
+#: Keys a ``[campaign]`` table may set (m, m³; see ``boundary_learn.simulation.campaign``).
+CAMPAIGN_KEYS = ("reach_m", "base_column_radius_m", "base_column_top_m", "min_target_z_m",
+                 "sa_floor", "start_mi_margin", "start_self_margin_m", "start_sphere_margin_m",
+                 "sphere_radius_m")
 
 _TOP_KEYS = {"name", "description", "urdf", "srdf", "end_effector", "home", "locked_joints",
              "limits", "models", "jsdf", "scenarios", "campaign", "package_dirs"}
@@ -212,6 +220,18 @@ class RobotProfile:
                 not isinstance(sphere_links, list)
                 or not all(isinstance(x, str) for x in sphere_links)):
             raise ConfigError("jsdf.sphere_links must be a list of link names")
+        campaign = dict(data.get("campaign", {}))
+        for k, v in campaign.items():
+            if k not in CAMPAIGN_KEYS:
+                raise ConfigError(f"campaign: unknown key {k!r}; known: {', '.join(CAMPAIGN_KEYS)}")
+            vals = v if k == "sphere_radius_m" else [v]
+            if (not isinstance(vals, list) or len(vals) != (2 if k == "sphere_radius_m" else 1)
+                    or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                               and math.isfinite(x) and (x >= 0 if k == "start_mi_margin"
+                                                         else x > 0) for x in vals)):
+                raise ConfigError(f"campaign.{k} must be " + (
+                    "[min, max] radii > 0 (m)" if k == "sphere_radius_m" else
+                    "a finite number > 0") + f", got {v!r}")
         locked = data.get("locked_joints", {})
         if not isinstance(locked, Mapping):
             raise ConfigError("locked_joints must be a table joint = value")
@@ -232,7 +252,7 @@ class RobotProfile:
             models=models,
             sphere_links=tuple(sphere_links) if sphere_links is not None else None,
             scenarios=scen,
-            campaign=dict(data.get("campaign", {})),
+            campaign=campaign,
             source=source,
         )
 
@@ -602,3 +622,79 @@ def choose_home(robot: RobotModel, *, n_samples: int = 2048, seed: int = 0,
         f"distance >= {min_self_distance_m} m, end effector >= {min_height_m} m above the base); "
         "set `home = [...]` in the profile"
     )
+
+
+def campaign_table(robot: RobotModel, home: np.ndarray, *, n_samples: int = 2048, seed: int = 0,
+                   joint_margin_rad: float = 0.15) -> tuple[dict[str, Any], dict[str, float]]:
+    """A ``[campaign]`` table for an arm, measured on its own samples (``robot init``).
+
+    ``n_samples`` seeded uniform configurations ``joint_margin_rad`` inside the limits (the
+    campaign's start region); of the collision-free ones (meshes) the position manipulability
+    MI = √det(JJᵀ) of the end effector (central differences of the numpy FK) and the exact self
+    distance. Then:
+
+    * ``sa_floor`` (C4's ε_SA) = the 10th percentile of MI, ``start_mi_margin`` = half the gap to
+      the median (starts need MI ≥ floor + margin: about 70 % of the free samples pass);
+    * ``start_self_margin_m`` = min(3 cm, half the median self distance);
+    * ``reach_m`` = the largest shoulder–end-effector distance (shoulder: the origin of the link
+      the second joint moves, at ``home``), and from it the target region and sphere sizes:
+      ``base_column_radius_m`` and ``min_target_z_m`` = min(0.1 m, 0.12·reach),
+      ``start_sphere_margin_m`` = min(5 cm, 0.06·reach), ``sphere_radius_m`` = [min(5 cm,
+      0.06·reach), min(12 cm, 0.14·reach)] (the Panda's values at its 0.85 m reach).
+
+    Returns (table, facts: ``free_fraction``, ``mi_median_m3``, ``self_distance_median_m``).
+    Raises :class:`RobotModelError` when no sample is collision-free.
+    """
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    rng = np.random.default_rng([seed, 7])
+    lo = np.where(np.isfinite(robot.lower), robot.lower, -math.pi)
+    hi = np.where(np.isfinite(robot.upper), robot.upper, math.pi)
+    lo_s, hi_s = lo + joint_margin_rad, hi - joint_margin_rad
+    lo_s, hi_s = np.where(lo_s < hi_s, lo_s, lo), np.where(lo_s < hi_s, hi_s, hi)
+    q = lo_s + rng.random((n_samples, robot.n_joints)) * (hi_s - lo_s)
+    free = ~SelfCollisionLabeler(robot, "mesh").collided(q) if robot.allowed_pairs else \
+        np.ones(n_samples, dtype=bool)
+    if not free.any():
+        raise RobotModelError(f"{robot.name}: none of {n_samples} random configurations is free "
+                              "of self-collision; check the SRDF / locked joints")
+    qf = q[free]
+    ee = [robot.tree.link_index(robot.end_effector)]
+
+    def pos(qq: np.ndarray) -> np.ndarray:
+        return np.asarray(robot.tree.forward(qq, ee)[:, 0, :3, 3])
+
+    h = 1e-6
+    J = np.empty((len(qf), 3, robot.n_joints))
+    for j in range(robot.n_joints):
+        dq = np.zeros(robot.n_joints)
+        dq[j] = h
+        J[:, :, j] = (pos(qf + dq) - pos(qf - dq)) / (2 * h)
+    mi = np.sqrt(np.maximum(np.linalg.det(J @ np.swapaxes(J, 1, 2)), 0.0))
+    sd = (SelfCollisionLabeler(robot, "convex").min_distance(qf[:512]) if robot.allowed_pairs
+          else np.full(1, 0.1))
+    tree = robot.tree
+    link = tree.link_names[int(np.flatnonzero(np.asarray(tree.q_index) ==
+                                              min(1, robot.n_joints - 1))[0])]
+    shoulder = robot.fk(np.asarray(home, dtype=float), [link])[0][:3, 3]
+    qa = robot.sample_uniform(np.random.default_rng(0), 2000)
+    reach = float(np.linalg.norm(robot.fk(qa, [robot.end_effector])[:, 0, :3, 3] - shoulder,
+                                 axis=1).max())
+
+    def r3(x: float) -> float:
+        return float(f"{x:.3g}")
+
+    floor, med = float(np.quantile(mi, 0.1)), float(np.median(mi))
+    table = {
+        "reach_m": round(reach, 3),
+        "base_column_radius_m": round(min(0.1, 0.12 * reach), 3),
+        "min_target_z_m": round(min(0.1, 0.12 * reach), 3),
+        "sa_floor": r3(floor),
+        "start_mi_margin": r3(0.5 * (med - floor)),
+        "start_self_margin_m": round(min(0.03, 0.5 * float(np.median(sd))), 4),
+        "start_sphere_margin_m": round(min(0.05, 0.06 * reach), 3),
+        "sphere_radius_m": [round(min(0.05, 0.06 * reach), 3), round(min(0.12, 0.14 * reach), 3)],
+    }
+    facts = {"free_fraction": float(free.mean()), "mi_median_m3": med,
+             "self_distance_median_m": float(np.median(sd))}
+    return table, facts

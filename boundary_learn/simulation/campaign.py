@@ -84,6 +84,11 @@ TARGET_KINDS = ("inside_body", "behind_sphere", "workspace")
 #: Control period of the runner (s).
 DT = 1e-3
 
+#: CampaignConfig fields an arm's profile may set in its ``[campaign]`` table (``robot init``
+#: writes them, measured on the arm): they replace the config's values.
+ARM_KEYS = ("start_self_margin_m", "start_sphere_margin_m", "start_mi_margin",
+            "sphere_radius_m")
+
 #: The per-step truth keys this module needs from ``simulate()``'s metrics.
 STEP_METRIC_KEYS = (
     "max_joint_speed_ratio", "max_joint_acceleration_ratio", "max_torque_ratio",
@@ -232,6 +237,17 @@ class CampaignConfig:
             return float(self.sa_floor)
         return float(self.robot_profile().campaign_value("sa_floor", 0.05))
 
+    def arm_value(self, key: str) -> Any:
+        """``key`` (one of :data:`ARM_KEYS`: the start clearances, the MI margin, the sphere
+        radii) as this arm uses it: the profile's ``[campaign]`` entry when it has one
+        (``robot init`` measures them on the arm), else this config's field."""
+        if key not in ARM_KEYS:
+            raise KeyError(key)
+        v = self.robot_profile().campaign_value(key, None)
+        if v is None:
+            return getattr(self, key)
+        return tuple(float(x) for x in v) if isinstance(v, list | tuple) else float(v)
+
     def model_paths(self) -> dict[str, Path]:
         """{"sca": path, "jsdf": path} of the model files the episodes use."""
         prof = self.robot_profile()
@@ -240,8 +256,16 @@ class CampaignConfig:
                 "jsdf": Path(self.jsdf_model) if self.jsdf_model else prof.model_path("jsdf", d)}
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
-                for f in dataclasses.fields(self)}
+        """The fields, with :data:`ARM_KEYS` as the arm uses them (:meth:`arm_value`)."""
+        d = {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+             for f in dataclasses.fields(self)}
+        try:
+            for k in ARM_KEYS:
+                v = self.arm_value(k)
+                d[k] = list(v) if isinstance(v, tuple) else v
+        except BoundaryLearnError:  # an unreadable profile is reported where it is used
+            pass
+        return d
 
     def fingerprint(self, model_sha256: dict[str, str]) -> dict[str, Any]:
         """What must match for two runs to share an output folder: every field but
@@ -409,6 +433,10 @@ def _workspace_point(rng: np.random.Generator, geo: CampaignGeometry) -> np.ndar
             return p
 
 
+#: Start poses drawn before a campaign gives up (one line naming the requirement that failed).
+_START_DRAWS = 20_000
+
+
 def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
                   ) -> tuple[np.ndarray, float, float, int]:
     from boundary_learn.control import manipulability
@@ -416,26 +444,54 @@ def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
     lo = np.asarray(tools.robot.lower, dtype=float) + cfg.start_joint_margin_rad
     hi = np.asarray(tools.robot.upper, dtype=float) - cfg.start_joint_margin_rad
     eps_sca = max(float(getattr(tools.sca, "margin", 0.0)), 0.0) if tools.sca else 0.0
-    for draws in range(1, 100_001):
+    if np.any(lo >= hi):
+        bad = [n for n, a, b in zip(tools.robot.joint_names, lo, hi, strict=True) if a >= b]
+        raise ConfigError(f"campaign: no start pose can lie {cfg.start_joint_margin_rad:g} rad "
+                          f"inside the limits of {', '.join(bad)} (range too small); lower "
+                          "start_joint_margin_rad")
+    need_mi = cfg.floor() + float(cfg.arm_value("start_mi_margin"))
+    need_sd = float(cfg.arm_value("start_self_margin_m"))
+    failed = {"mi": 0, "self": 0, "sca": 0}
+    best_mi = 0.0
+    for draws in range(1, _START_DRAWS + 1):
         q = rng.uniform(lo, hi)
         mi = manipulability(tools.dyn.frame_jacobian(q)[:3])
-        if mi < cfg.floor() + cfg.start_mi_margin:
+        best_mi = max(best_mi, float(mi))
+        if mi < need_mi:
+            failed["mi"] += 1
             continue
         sd = float(tools.gt.self_distance(q)[0])
-        if sd <= cfg.start_self_margin_m:
+        if sd <= need_sd:
+            failed["self"] += 1
             continue
         if cfg.start_in_safe_set and tools.sca is not None:
             if float(np.asarray(tools.sca.value(q)).reshape(-1)[0]) - eps_sca <= 0:
+                failed["sca"] += 1
                 continue
         return q, sd, mi, draws
-    raise RuntimeError("no admissible start pose in 100 000 draws")  # pragma: no cover
+    n = _START_DRAWS
+    if failed["mi"] == n:
+        why = (f"the manipulability floor: MI ≥ sa_floor {cfg.floor():.3g} + start_mi_margin "
+               f"{need_mi - cfg.floor():.3g} m³ was reached by none (best {best_mi:.3g} m³); "
+               "lower sa_floor / start_mi_margin in the profile's [campaign] table (`robot "
+               "init` measures them on the arm)")
+    elif failed["self"] >= failed["sca"]:
+        why = (f"the start self distance: {failed['self']} of the {n - failed['mi']} poses above "
+               f"the MI floor are closer than start_self_margin_m {need_sd:g} m to "
+               "self-collision; lower it in the profile's [campaign] table")
+    else:
+        why = (f"the SCA model's safe set: {failed['sca']} poses that pass the other tests have "
+               f"Γ(q) − margin {eps_sca:g} ≤ 0 (the model refuses them); use a better-trained "
+               "or certified SCA model")
+    raise ConfigError(f"campaign: no admissible start pose for {tools.robot.name} in {n} "
+                      f"draws: {why}")
 
 
 def _sphere_ok(c: np.ndarray, r: float, q0: np.ndarray, cfg: CampaignConfig,
                tools: _Tools) -> float | None:
     """Exact min clearance of the start pose to sphere (c, r), or None if below the margin."""
     clr = float(tools.gt.obstacle_clearance(q0, [(c, r)]).min())
-    return clr if clr > cfg.start_sphere_margin_m else None
+    return clr if clr > float(cfg.arm_value("start_sphere_margin_m")) else None
 
 
 def make_episode(config: CampaignConfig, index: int, *, model_dir: str | Path | None = None
@@ -470,7 +526,7 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
         elif kind == "workspace":
             x_star = _workspace_point(rng, geo)
         else:
-            r = float(rng.uniform(*cfg.sphere_radius_m))
+            r = float(rng.uniform(*cfg.arm_value("sphere_radius_m")))
             d = _workspace_point(rng, geo) - x0
             d /= max(float(np.linalg.norm(d)), 1e-9)
             c = x0 + d * (r + rng.uniform(0.08, 0.25))
@@ -490,7 +546,7 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
     for _ in range(200):  # the remaining spheres, near the straight path x0 → x*
         if len(spheres) >= n_sph:
             break
-        r = float(rng.uniform(*cfg.sphere_radius_m))
+        r = float(rng.uniform(*cfg.arm_value("sphere_radius_m")))
         c = x0 + rng.uniform(0.3, 0.8) * (x_star - x0) + rng.normal(scale=0.05, size=3)
         clr = _sphere_ok(c, r, q0, cfg, tools)
         if clr is not None:

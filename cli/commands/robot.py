@@ -82,6 +82,13 @@ def info(
                 "continuous_joints": continuous_joints(m),
                 "collision_links": m.collision_links,
                 "allowed_pairs": [list(p) for p in m.allowed_pairs],
+                "pair_counts": {
+                    "total": len(m.all_pairs),
+                    "disabled": len(m.all_pairs) - len(m.allowed_pairs),
+                    "allowed": len(m.allowed_pairs),
+                    "srdf_entries_without_geometry": len(set(m.disabled_pairs)
+                                                         - set(m.all_pairs)),
+                },
                 "disabled_pairs": {f"{a} {b}": r for (a, b), r in m.disabled_pairs.items()},
                 "auto_disabled_pairs": {
                     f"{a} {b}": r for (a, b), r in m.auto_disabled_pairs.items()
@@ -123,9 +130,13 @@ def info(
         lt.add_row(n, str(len(g.pieces)), str(len(g.mesh.faces)), "yes" if closed else "[red]no[/]",
                    Path(g.sources[0]).name)
     console.print(lt)
+    n_all, n_ok = len(m.all_pairs), len(m.allowed_pairs)
+    geomless = len(set(m.disabled_pairs) - set(m.all_pairs))
     console.print(
-        f"pairs: {len(m.all_pairs)} total, {len(m.disabled_pairs)} disabled, "
-        f"[bold]{len(m.allowed_pairs)} allowed[/] (checked):"
+        f"pairs of collision links: {n_all} total, {n_all - n_ok} disabled, "
+        f"[bold]{n_ok} allowed[/] (checked)"
+        + (f"; {geomless} further SRDF entries name links without collision geometry"
+           if geomless else "") + ":"
     )
     for a, b in m.allowed_pairs:
         console.print(f"  {a} — {b}")
@@ -349,6 +360,9 @@ def init(
     from boundary_learn.robot.profile import choose_home
 
     home_q, home_facts = choose_home(m, seed=seed)
+    from boundary_learn.robot.profile import campaign_table
+
+    camp, camp_facts = campaign_table(m, home_q, seed=seed)
     prof = RobotProfile(
         name=m.name,
         description=f"{m.name}, {m.n_joints} DoF, from {m.urdf_path.name} (boundary-learn robot "
@@ -361,16 +375,18 @@ def init(
         limits=limits,
         models=models,
         sphere_links=tuple(moving_collision_links(m)),
+        campaign=camp,
     )
     prof.save(out, force=force)
     back = RobotProfile.load(out)
     if back.to_dict() != prof.to_dict():  # pragma: no cover - a writer bug, not user input
         raise RuntimeError(f"{out} does not read back as written")
-    _intake_report(m, prof, out, rep, gen_srdf, limit_notes, home_facts)
+    _intake_report(m, prof, out, rep, gen_srdf, limit_notes, home_facts, camp_facts)
 
 
 def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None,
-                   limit_notes: list[str], home_facts: dict[str, float]) -> None:
+                   limit_notes: list[str], home_facts: dict[str, float],
+                   camp_facts: dict[str, float]) -> None:
     console.print(f"wrote [bold]{out}[/]: robot {m.name}, {m.n_joints} joints "
                   f"({', '.join(m.joint_names)}), end effector {m.end_effector}", highlight=False)
     if rep is not None:
@@ -414,6 +430,13 @@ def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None
         f"{home_facts['ee_height_m']:.2f} m above the base); edit `home` to taste",
         highlight=False)
     console.print(f"JSDF sphere bodies: {', '.join(prof.sphere_links or ())}", highlight=False)
+    c = prof.campaign
+    console.print(
+        f"campaign (measured on {100 * camp_facts['free_fraction']:.0f} % collision-free "
+        f"samples): reach {c['reach_m']} m, MI floor {c['sa_floor']} m³ (10th percentile; "
+        f"median {camp_facts['mi_median_m3']:.3g}) + start margin {c['start_mi_margin']}, start "
+        f"self distance ≥ {c['start_self_margin_m']} m, spheres {c['sphere_radius_m']} m",
+        highlight=False)
     console.print("model files: " + ", ".join(sorted(set(prof.models.values()))),
                   highlight=False)
     console.print(f"next: boundary-learn robot info --profile {out}; boundary-learn sample "
