@@ -57,7 +57,7 @@ def _stages(tmp: Path, robot_args: list[str], *, campaign: bool) -> dict[str, ob
     run("sample", "jsdf", *robot_args, "--configs", 12, "--points-per-config", 200,
         "--seed", 0, "--workers", 1, "--out", tmp / "jsdf")
     run("train", "sca", "--data", tmp / "sca", "--out", tmp / "sca.npz", "--arch", "16,16",
-        "--epochs", 3, "--batch-size", 512, "--uniform-test", tmp / "uni", *robot_args)
+        "--epochs", 3, "--batch-size", 512, *robot_args)
     run("train", "jsdf", "--data", tmp / "jsdf", "--out", tmp / "jsdf.npz", "--arch", "8,8",
         "--epochs", 2, "--batch-size", 2048, *robot_args)
     r = run("evaluate", tmp / "sca.npz", "--data", tmp / "uni", "--json", *robot_args)
