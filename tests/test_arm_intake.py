@@ -52,7 +52,7 @@ def test_lock_given_twice_is_refused(tmp_path):
 def test_profile_lock_value_must_be_a_number(tmp_path):
     p = tmp_path / "p.toml"
     p.write_text(f'name = "ur10"\nurdf = "{UR10}"\n[locked_joints]\nwrist_3_joint = "zero"\n')
-    with pytest.raises(ConfigError, match="locked_joints.wrist_3_joint must be a finite number"):
+    with pytest.raises(ConfigError, match=r"locked_joints\.wrist_3_joint must be a finite number"):
         RobotProfile.load(p)
     p.write_text(f'name = "ur10"\nurdf = "{UR10}"\n[locked_joints]\nwrist_3_joint = 7.0\n')
     with pytest.raises(RobotModelError, match="outside its limits"):
@@ -62,8 +62,8 @@ def test_profile_lock_value_must_be_a_number(tmp_path):
 def test_mimic_lock_follows_its_master():
     with pytest.raises(RobotModelError, match="lock l_gripper_l_finger_joint instead"):
         RobotModel.from_urdf(BAXTER, BAXTER_SRDF, locked_joints={"l_gripper_r_finger_joint": 0})
-    m = RobotModel.from_urdf(BAXTER, BAXTER_SRDF, locked_joints={"l_gripper_l_finger_joint": 0.01,
-                                                                  "l_gripper_r_finger_joint": -0.01})
+    locks = {"l_gripper_l_finger_joint": 0.01, "l_gripper_r_finger_joint": -0.01}
+    m = RobotModel.from_urdf(BAXTER, BAXTER_SRDF, locked_joints=locks)
     assert "l_gripper_l_finger_joint" not in m.joint_names
 
 
@@ -76,8 +76,9 @@ def test_tiago_inertias_are_repaired_with_one_warning():
 
     from boundary_learn.simulation.plant import MuJoCoPlant
 
-    m = RobotModel.from_urdf(TIAGO, locked_joints={"wheel_left_joint": 0.0, "wheel_right_joint": 0.0,
-                                                   "head_1_joint": 0.3, "head_2_joint": -0.2})
+    locks = {"wheel_left_joint": 0.0, "wheel_right_joint": 0.0, "head_1_joint": 0.3,
+             "head_2_joint": -0.2}
+    m = RobotModel.from_urdf(TIAGO, locked_joints=locks)
     with pytest.warns(UserWarning, match="base_antenna_left_link") as rec:
         plant = MuJoCoPlant(m)
     assert len([w for w in rec if "inertias MuJoCo rejects" in str(w.message)]) == 1
@@ -171,7 +172,7 @@ def test_campaign_without_admissible_start_names_the_requirement(tmp_path):
     p.write_text(f'name = "ur10"\nurdf = "{UR10}"\nsrdf = "ur10.srdf"\n'
                  '[campaign]\nsa_floor = 5.0\n')
     cfg = CampaignConfig(episodes=1, profile=str(p), start_in_safe_set=False)
-    with pytest.raises(BoundaryLearnError, match="manipulability floor.*lower sa_floor"):
+    with pytest.raises(BoundaryLearnError, match=r"manipulability floor.*lower sa_floor"):
         make_episode(cfg, 0)
 
 

@@ -74,7 +74,8 @@ def _stages(tmp: Path, robot_args: list[str], *, campaign: bool) -> dict[str, ob
                 "--out", tmp / "campaign")
         out["campaign"] = json.loads(r.stdout[r.stdout.index("{"):])
     run("bench", "controller", *robot_args, "--sca-model", tmp / "sca.npz", "--jsdf-model",
-        tmp / "jsdf.npz", "--iterations", 20, "--cvxpy-iterations", 2, "--cvxpy-rebuild-iterations", 1,
+        tmp / "jsdf.npz", "--iterations", 20, "--cvxpy-iterations", 2,
+        "--cvxpy-rebuild-iterations", 1,
         "--no-variants",
         "--json")
     return out
@@ -144,3 +145,41 @@ def test_xarm7_urdf_alone_pairs_agree(tmp_path: Path) -> None:
         "8", "--epochs", 1, "--urdf", urdf)
     run("simulate", "--scenario", "sca-jl", "--urdf", urdf, "--sca-model", tmp_path / "sca.npz",
         "--duration", 0.05, "--no-plots", "--out", tmp_path / "sim")
+
+
+SIGN_ARMS = {
+    "panda": None, "ur5": None,
+    "kinova": (_R / "kinova_description/robots/kinova.urdf",
+               _R / "kinova_description/srdf/kinova.srdf", {}),
+    "xarm7": (_R / "xarm_description/urdf/xarm7.urdf", _R / "xarm_description/srdf/xarm7.srdf",
+              {}),
+    "z1": (_R / "z1_description/urdf/z1.urdf", _R / "z1_description/srdf/z1.srdf", {}),
+    "so100": (_R / "so_arm_description/urdf/so100.urdf", None, {}),
+    "tiago": (ARMS["tiago"][0], None, {"wheel_left_joint": 0.0, "wheel_right_joint": 0.0,
+                                       "head_1_joint": 0.0, "head_2_joint": 0.0}),
+    "ur10": (ARMS["ur10"][0], None, {}),
+    "so101": (ARMS["so101"][0], None, {"gripper": 0.0}),
+    "baxter": (ARMS["baxter"][0], ARMS["baxter"][1], {}),
+}
+
+
+@pytest.mark.parametrize("arm", sorted(SIGN_ARMS))
+def test_signed_distance_sign_is_the_mesh_label(arm: str) -> None:
+    """On every bundled and tested arm the sign of the signed self distance equals the mesh
+    collision label on >= 99.9 % of uniform samples (hulls of non-convex links overlap where the
+    meshes are apart: those pairs are measured on the meshes)."""
+    from boundary_learn.robot import RobotModel
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+
+    spec = SIGN_ARMS[arm]
+    if spec is None:
+        m = RobotModel.from_preset(arm)
+    else:
+        urdf, srdf, locks = spec
+        m = RobotModel.from_urdf(urdf, srdf, locked_joints=locks)
+    q = m.sample_uniform(np.random.default_rng(11), 1000)
+    hit = SelfCollisionLabeler(m, "mesh").collided(q)
+    d = SelfCollisionLabeler(m, "convex").min_distance(q)
+    agree = float(np.mean((d > 0) == ~hit))
+    print(f"{arm}: sign agreement {100 * agree:.2f} % ({hit.mean():.3f} collided)")
+    assert agree >= 0.999

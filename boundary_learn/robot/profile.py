@@ -224,11 +224,11 @@ class RobotProfile:
         for k, v in campaign.items():
             if k not in CAMPAIGN_KEYS:
                 raise ConfigError(f"campaign: unknown key {k!r}; known: {', '.join(CAMPAIGN_KEYS)}")
-            vals = v if k == "sphere_radius_m" else [v]
-            if (not isinstance(vals, list) or len(vals) != (2 if k == "sphere_radius_m" else 1)
+            cvals: Any = v if k == "sphere_radius_m" else [v]
+            if (not isinstance(cvals, list) or len(cvals) != (2 if k == "sphere_radius_m" else 1)
                     or not all(isinstance(x, int | float) and not isinstance(x, bool)
                                and math.isfinite(x) and (x >= 0 if k == "start_mi_margin"
-                                                         else x > 0) for x in vals)):
+                                                         else x > 0) for x in cvals)):
                 raise ConfigError(f"campaign.{k} must be " + (
                     "[min, max] radii > 0 (m)" if k == "sphere_radius_m" else
                     "a finite number > 0") + f", got {v!r}")
