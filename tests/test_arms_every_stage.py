@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 from boundary_learn.robot.assets import example_robot_data_root
 from boundary_learn_cli.main import app
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 _R = example_robot_data_root() / "robots"
 

@@ -72,9 +72,9 @@ class SelfCollisionLabeler:
         # touch, is their exact (positive) mesh distance. The sign of the distance then equals
         # the mesh collision label for every pair (a hull contains its mesh: hulls apart ⇒
         # meshes apart); the hull depth is kept where the meshes do intersect.
-        self._mesh_objs: list[fcl.CollisionObject] = []
-        if geometry == "convex":
-            self._mesh_objs = [fcl.CollisionObject(fcl_bvh(g.mesh)) for g in geoms]
+        # (built on first use: a BVH of a detailed mesh takes a while, most links never need it)
+        self._mesh_objs: dict[int, fcl.CollisionObject] = {}
+        self._mesh_check = geometry == "convex"
         self._poses_now: dict[int, np.ndarray] = {}
         self._creq = fcl.CollisionRequest()
         self._dreq = fcl.DistanceRequest(enable_signed_distance=True)
@@ -89,8 +89,14 @@ class SelfCollisionLabeler:
         t = fcl.Transform(tf[:3, :3], tf[:3, 3])
         for o in self._objs[link]:
             o.setTransform(t)
-        if self._mesh_objs:
+        if self._mesh_check:
             self._poses_now[link] = tf
+
+    def _mesh_obj(self, link: int) -> fcl.CollisionObject:
+        if link not in self._mesh_objs:
+            self._mesh_objs[link] = fcl.CollisionObject(
+                fcl_bvh(self.robot.geometry[self.links[link]].mesh))
+        return self._mesh_objs[link]
 
     def _collide_pair(self, a: int, b: int) -> bool:
         for oa in self._objs[a]:
@@ -107,8 +113,8 @@ class SelfCollisionLabeler:
                 self.stats["fcl_calls"] += 1
                 d = fcl.distance(oa, ob, self._dreq, fcl.DistanceResult())
                 best = min(best, d)
-        if best <= 0 and self._mesh_objs:
-            ma, mb = self._mesh_objs[a], self._mesh_objs[b]
+        if best <= 0 and self._mesh_check:
+            ma, mb = self._mesh_obj(a), self._mesh_obj(b)
             ta, tb = self._poses_now[a], self._poses_now[b]
             ma.setTransform(fcl.Transform(ta[:3, :3], ta[:3, 3]))
             mb.setTransform(fcl.Transform(tb[:3, :3], tb[:3, 3]))
