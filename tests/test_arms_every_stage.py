@@ -69,7 +69,7 @@ def _stages(tmp: Path, robot_args: list[str], *, campaign: bool) -> dict[str, ob
             "--out", tmp / f"sim-{scen}")
         out[scen] = json.loads((tmp / f"sim-{scen}" / "metrics.json").read_text())
     if campaign:
-        r = run("campaign", "--episodes", 3, "--seed", 0, "--duration", 2.8, *robot_args,
+        r = run("campaign", "--episodes", 3, "--seed", 0, "--duration", 3.0, *robot_args,
                 "--sca-model", tmp / "sca.npz", "--jsdf-model", tmp / "jsdf.npz", "--json",
                 "--out", tmp / "campaign")
         out["campaign"] = json.loads(r.stdout[r.stdout.index("{"):])
