@@ -43,7 +43,8 @@ class JointLimitsConfig(ConstraintConfig):
 
 @register_constraint("joint_limits", JointLimitsConfig)
 class JointLimitBarrier(Barrier):
-    """Keep q⁻ + ε ≤ q ≤ q⁺ − ε (hard).
+    """Keep q⁻ + ε ≤ q ≤ q⁺ − ε (hard); a joint whose range is under 4ε keeps a quarter of
+    its range on each side instead (ε_j = min(ε, range_j / 4)).
 
     Args:
         lower, upper: (n,) limits (rad or m); ``±inf`` (a continuous joint) = no row.
@@ -70,9 +71,13 @@ class JointLimitBarrier(Barrier):
             raise ValueError("lower and upper must be (n,) vectors of the same length")
         if np.isnan(self.lower).any() or np.isnan(self.upper).any():
             raise ValueError("joint limits must not be NaN (use ±inf for a continuous joint)")
-        if np.any(self.upper - self.lower <= 2 * eps):
-            raise ValueError("every joint range must be wider than 2·eps")
+        span = self.upper - self.lower
+        if np.any(span <= 0):
+            raise ValueError("every joint range must be non-empty (upper > lower)")
         self.eps = float(eps)
+        # a joint narrower than 4ε (Baxter's 2-cm finger slides against ε = 5 cm) keeps a
+        # quarter of its range on each side instead: ε_j = min(ε, range_j / 4)
+        self.eps_per_joint = np.minimum(self.eps, np.where(np.isfinite(span), span / 4, np.inf))
         n = self.lower.shape[0]
         names = list(joint_names) if joint_names is not None else [f"q{j}" for j in range(n)]
         up = np.flatnonzero(np.isfinite(self.upper))
@@ -83,7 +88,8 @@ class JointLimitBarrier(Barrier):
         self._grad = np.vstack((-eye[up], eye[lo]))
         self._zeros = np.zeros(self._grad.shape[0])
         # h = ∇h·q + off
-        self._off = np.concatenate((self.upper[up], -self.lower[lo])) - self.eps
+        self._off = (np.concatenate((self.upper[up], -self.lower[lo]))
+                     - np.concatenate((self.eps_per_joint[up], self.eps_per_joint[lo])))
 
     @classmethod
     def from_config(cls, config: JointLimitsConfig, ctx: ConstraintContext) -> JointLimitBarrier:
