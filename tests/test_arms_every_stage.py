@@ -36,7 +36,10 @@ ARMS: dict[str, tuple[Path, Path | None, list[str]]] = {
               ["--lock", "gripper=0", "--samples", 2000]),
     "baxter": (_R / "baxter_description/urdf/baxter.urdf",
                _R / "baxter_description/srdf/baxter_manipulation.srdf",
-               ["--end-effector", "right_gripper"]),
+               # fingers locked (the structured JSDF has no mimic joints in q; the mimic
+               # fingers in q are covered by test_arm_with_its_urdf_alone and the fast tests)
+               ["--end-effector", "right_gripper", "--lock", "l_gripper_l_finger_joint=0",
+                "--lock", "r_gripper_l_finger_joint=0"]),
 }
 #: arms whose campaign (3 episodes) is part of the issue's target
 CAMPAIGN_ARMS = ("tiago", "ur10", "so101")

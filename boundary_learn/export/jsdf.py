@@ -245,7 +245,13 @@ class StructuredJSDF(JSDFModel):
         self.link_idx = [tree.link_index(n) for n in self.link_names]
         n = self.n_joints
         if np.any(tree.mimic_index >= 0):
-            raise ModelFileError("structured JSDF does not support mimic joints in q")
+            names = self.meta.get("robot", {}).get("joint_names") or []
+            masters = sorted({str(names[int(i)]) if int(i) < len(names) else f"q{int(i)}"
+                              for i in tree.mimic_index[tree.mimic_index >= 0]})
+            raise ModelFileError(
+                "the structured JSDF does not support mimic joints that follow a joint of q "
+                f"(masters: {', '.join(masters)}); lock them (`robot init --lock JOINT=VALUE`, "
+                "or [locked_joints] in the profile), as the Panda's fingers are")
         # Child link (tree index) of every actuated joint, joint types, chain masks.
         self.joint_link = np.full(n, -1, dtype=np.int64)
         for li in range(tree.n_links):
