@@ -31,8 +31,8 @@ def cli(*args: object):
 
 # ------------------------------------------------------------------------------ locked joints
 @pytest.mark.parametrize("lock, needle", [
-    ("elbow_joint=9.0", "outside its limits"),          # UR10 limits ±π
-    ("ee_fixed_joint=0", "fixed joint"),                 # a fixed joint
+    ("elbow_joint=9.0", "outside the joint's limits"),  # UR10 limits ±π
+    ("ee_fixed_joint=0", "not a movable joint"),         # a fixed joint
     ("nope_joint=0", "not in the URDF"),
 ])
 def test_locks_outside_limits_or_on_fixed_joints_are_refused(lock, needle, tmp_path):
