@@ -68,12 +68,14 @@ def test_names_that_are_not_bundled(tmp_path, monkeypatch):
 
 def test_resolution_order_model_dir_then_bundled(tmp_path):
     prof = RobotProfile.bundled("panda")
-    assert prof.model_path("sca") == bundled.path("panda_sca")
-    # a folder that lacks the file: the bundled one
-    assert prof.model_path("sca", tmp_path) == bundled.path("panda_sca")
+    assert prof.find_model("sca") == prof.model_path("sca") == bundled.path("panda_sca")
+    # a folder that lacks the file: the bundled one is found; model_path stays the folder's
+    # place (a destination must never resolve into the bundled models)
+    assert prof.find_model("sca", tmp_path) == bundled.path("panda_sca")
+    assert prof.model_path("sca", tmp_path) == tmp_path / "panda_sca.npz"
     # a folder that holds it: that one
     shutil.copyfile(bundled.path("panda_sca"), tmp_path / "panda_sca.npz")
-    assert prof.model_path("sca", tmp_path) == tmp_path / "panda_sca.npz"
+    assert prof.find_model("sca", tmp_path) == tmp_path / "panda_sca.npz"
     # neither holds it: the folder's candidate, so a "not found" error names a real place
     assert bundled.resolve("nothing.npz", tmp_path) == tmp_path / "nothing.npz"
 

@@ -429,9 +429,19 @@ class RobotProfile:
         return f"{self.name}_{kind}.npz"
 
     def model_path(self, kind: str, model_dir: str | Path | None = None) -> Path:
-        """Where model ``kind``'s file (:meth:`model_file`) is taken from: ``model_dir`` when
-        given and it holds the file, else the bundled models (:func:`boundary_learn.models.
-        resolve`; a path that does not exist when neither has it)."""
+        """``model_dir / model_file(kind)`` — the file's place in that folder (to write a model
+        there, or to read it) — or, without ``model_dir``, the bundled model of that name. To
+        *find* a model (a folder first, then the bundled models) use :meth:`find_model`."""
+        if model_dir is not None:
+            return Path(model_dir) / self.model_file(kind)
+        from boundary_learn.models import resolve
+
+        return resolve(self.model_file(kind))
+
+    def find_model(self, kind: str, model_dir: str | Path | None = None) -> Path:
+        """Where model ``kind``'s file is read from: ``model_dir`` when given and it holds the
+        file, else the bundled models (:func:`boundary_learn.models.resolve`; a path that does
+        not exist when neither has it). Never a place to write to."""
         from boundary_learn.models import resolve
 
         return resolve(self.model_file(kind), model_dir)

@@ -268,8 +268,8 @@ class CampaignConfig:
         """{"sca": path, "jsdf": path} of the model files the episodes use."""
         prof = self.robot_profile()
         d = self.model_dir
-        return {"sca": Path(self.sca_model) if self.sca_model else prof.model_path("sca", d),
-                "jsdf": Path(self.jsdf_model) if self.jsdf_model else prof.model_path("jsdf", d)}
+        return {"sca": Path(self.sca_model) if self.sca_model else prof.find_model("sca", d),
+                "jsdf": Path(self.jsdf_model) if self.jsdf_model else prof.find_model("jsdf", d)}
 
     def to_dict(self) -> dict[str, Any]:
         """The fields, with :data:`ARM_KEYS` as the arm uses them (:meth:`arm_value`)."""

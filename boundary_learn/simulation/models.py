@@ -41,7 +41,7 @@ def model_path(model_dir: str | Path | None, which: str, profile: RobotProfile,
         from boundary_learn.models import as_path
 
         return as_path(override)  # a file, or a bundled model's name
-    return profile.model_path(which, model_dir)
+    return profile.find_model(which, model_dir)
 
 
 def load_models(model_dir: str | Path | None, robot: RobotModel, *, sca: bool, jsdf: bool,

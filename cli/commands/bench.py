@@ -141,8 +141,8 @@ def evaluator(
 
     prof = profile_from_options(robot, profile, urdf, srdf)
     check_model_dir(model_dir)
-    sca_model = sca_model or prof.model_path("sca", model_dir)
-    jsdf_model = jsdf_model or prof.model_path("jsdf", model_dir)
+    sca_model = sca_model or prof.find_model("sca", model_dir)
+    jsdf_model = jsdf_model or prof.find_model("jsdf", model_dir)
     sca, jsdf_m = load_model(sca_model), load_model(jsdf_model)
     if robot is not None or profile is not None or urdf is not None:
         rob = prof.robot()

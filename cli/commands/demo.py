@@ -59,7 +59,7 @@ def demo(
     if not skip_simulation:
         check_model_dir(model_dir)
         for kind in ("sca", "jsdf"):
-            if not prof.model_path(kind, model_dir).is_file():
+            if not prof.find_model(kind, model_dir).is_file():
                 where = f"--model-dir {model_dir} nor the" if model_dir is not None else "the"
                 raise ConfigError(
                     f"neither {where} bundled models hold {prof.model_file(kind)} (needed for "
