@@ -17,6 +17,7 @@ from boundary_learn_cli.commands import bench, dataset, demo, robot, sample, sim
 from boundary_learn_cli.commands import campaign as campaign_cmd
 from boundary_learn_cli.commands import certify as certify_cmd
 from boundary_learn_cli.commands import export as export_cmd
+from boundary_learn_cli.commands import pairwise as pairwise_cmd
 from boundary_learn_cli.commands import refine as refine_cmd
 
 
@@ -74,6 +75,8 @@ app = typer.Typer(
     "export → control).",
     pretty_exceptions_enable=False,
 )
+sample.app.command("pairs")(pairwise_cmd.sample_pairs)
+train.app.command("sca-pairwise")(pairwise_cmd.train_pairwise_cmd)
 app.add_typer(robot.app, name="robot")
 app.add_typer(sample.app, name="sample")
 app.add_typer(dataset.app, name="dataset")
@@ -86,6 +89,7 @@ app.command("demo")(demo.demo)
 app.command("campaign")(campaign_cmd.campaign)
 app.command("refine")(refine_cmd.refine)
 app.command("certify")(certify_cmd.certify)
+app.command("certify-pairs")(pairwise_cmd.certify_pairs_cmd)
 app.add_typer(export_cmd.app, name="export")
 
 

@@ -175,7 +175,11 @@ def load_model(
     meta, arrays = read_model_file(p)
     kind = meta.get("kind")
     model: BoundaryModel
-    if kind == "sca":
+    if kind == "sca" and meta.get("form") == "pairwise":
+        from boundary_learn.export.pairwise import pairwise_from_file
+
+        model = pairwise_from_file(meta, arrays, p)
+    elif kind == "sca":
         model = SCAModel(meta, mlp_from_arrays(arrays), p)
     elif kind == "sca_svm":
         from boundary_learn.export.svm import load_svm

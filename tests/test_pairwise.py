@@ -1,0 +1,258 @@
+"""The pairwise SCA form: relative-pose kinematics, heads, smooth minimum, per-pair certification.
+
+Derivatives are checked against torch autograd (float64, pytorch-kinematics FK — an independent
+implementation of the kinematics) and central finite differences; certification against a toy
+whose boundary is known exactly; the whole path through the CLI with CliRunner.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from boundary_learn import load_model
+from boundary_learn.certify.pairwise import certify_pairs, write_pair_margins
+from boundary_learn.export.pair_kinematics import PairKinematics
+from boundary_learn.export.pairwise import smooth_min
+from boundary_learn.sampling.pair_data import PairData, generate_pair_data
+from boundary_learn.training.pairwise import PairwiseConfig, train_pairwise
+from boundary_learn_cli.main import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def tiny(panda, tmp_path_factory):
+    """A pairwise Panda model trained for a few steps on a small seeded data set."""
+    d = tmp_path_factory.mktemp("pairwise")
+    data = generate_pair_data(panda, n_uniform=3000, n_focused=300, seed=0, workers=1)
+    test = generate_pair_data(panda, n_uniform=1500, n_focused=200, seed=1, workers=1)
+    model, rec = train_pairwise(data, panda, d / "pw.npz",
+                                PairwiseConfig(hidden=(16, 16), steps=60, batch=256, seed=0))
+    return {"dir": d, "data": data, "test": test, "model": model, "record": rec,
+            "path": d / "pw.npz"}
+
+
+def _pairs(panda):
+    t = panda.tree
+    return [(t.link_index(a), t.link_index(b)) for a, b in panda.allowed_pairs]
+
+
+def test_pair_kinematics_derivatives_match_finite_differences(panda):
+    pk = PairKinematics(panda.tree, _pairs(panda), panda.n_joints)
+    rng = np.random.default_rng(0)
+    q = panda.sample_uniform(rng, 3)
+    f, jq, hq = pk.hessian(q)
+    e = 1e-6
+    eye = np.eye(panda.n_joints)
+    jfd = np.stack([(pk.features(q + e * eye[k]) - pk.features(q - e * eye[k])) / (2 * e)
+                    for k in range(panda.n_joints)], -1)
+    assert np.abs(jq - jfd).max() < 1e-8
+    hfd = np.stack([(pk.jacobian(q + e * eye[k])[1] - pk.jacobian(q - e * eye[k])[1]) / (2 * e)
+                    for k in range(panda.n_joints)], -1)
+    assert np.abs(hq - hfd).max() < 1e-7
+    dq = rng.normal(size=panda.n_joints)
+    f1, j1, fd, fdd = pk.directional(q[0], dq)
+    np.testing.assert_allclose(f1, f[0], atol=1e-14)
+    np.testing.assert_allclose(fd, jq[0] @ dq, atol=1e-12)
+    np.testing.assert_allclose(fdd, np.einsum("pfnm,n,m->pf", hq[0], dq, dq), atol=1e-11)
+
+
+def test_relative_pose_matches_pytorch_kinematics(panda):
+    pk = PairKinematics(panda.tree, _pairs(panda), panda.n_joints)
+    q = panda.sample_uniform(np.random.default_rng(1), 4)
+    tw = panda.fk_torch(torch.tensor(q, dtype=torch.float64)).numpy()
+    li = {n: i for i, n in enumerate(panda.collision_links)}
+    ref = np.stack([np.linalg.inv(tw[:, li[a]]) @ tw[:, li[b]]
+                    for a, b in panda.allowed_pairs], axis=1)[..., :3, :]
+    np.testing.assert_allclose(pk.features(q), ref.reshape(4, -1, 12), atol=1e-12)
+
+
+def test_head_gradient_is_zero_outside_its_chain(tiny, panda):
+    m = tiny["model"]
+    q = panda.sample_uniform(np.random.default_rng(2), 5)
+    _, g = m.pair_value_and_gradient(q)
+    for p in range(m.n_pairs):
+        outside = [j for j in range(panda.n_joints) if j not in m.kin.chain_q[p]]
+        assert np.all(g[:, p, outside] == 0.0)
+    # finger–link5 moves with joints 6 and 7 only
+    k = m.pair_links.index(("panda_leftfinger", "panda_link5"))
+    assert m.kin.chain_q[k] == [5, 6]
+
+
+def test_smooth_min_bound_holds_on_random_inputs():
+    rng = np.random.default_rng(3)
+    for tau in (1e-3, 0.01, 0.1):
+        x = rng.normal(scale=0.1, size=(2000, 17))
+        s, w = smooth_min(x, tau)
+        mn = x.min(axis=1)
+        assert np.all(s <= mn + 1e-15)
+        assert np.all(s >= mn - tau * np.log(17) - 1e-12)
+        np.testing.assert_allclose(w.sum(axis=1), 1.0)
+
+
+def _torch_gamma(m, panda):
+    """Γ(q) of a pairwise model rebuilt in torch (pytorch-kinematics FK, autograd)."""
+    li = {n: i for i, n in enumerate(panda.collision_links)}
+    margins = torch.tensor(m.pair_margin)
+
+    def gamma(q: torch.Tensor) -> torch.Tensor:
+        t = panda.fk_torch(q)
+        vals = []
+        for p, (a, b) in enumerate(m.pair_links):
+            f = (torch.linalg.inv(t[li[a]]) @ t[li[b]])[:3, :].reshape(12)
+            x = f
+            net = m.heads[p]
+            for k, (w, bb) in enumerate(zip(net.weights, net.biases, strict=True)):
+                x = torch.tensor(w) @ x + torch.tensor(bb)
+                if k < len(net.weights) - 1:
+                    x = torch.tanh(x)
+            vals.append(x[0])
+        v = torch.stack(vals) - margins
+        return -m.tau * torch.logsumexp(-v / m.tau, dim=0)
+
+    return gamma
+
+
+def test_value_gradient_hessian_match_autograd_float64(tiny, panda):
+    m = tiny["model"]
+    gamma = _torch_gamma(m, panda)
+    rng = np.random.default_rng(4)
+    for q in panda.sample_uniform(rng, 3):
+        qt = torch.tensor(q, dtype=torch.float64, requires_grad=True)
+        v_t = gamma(qt)
+        (g_t,) = torch.autograd.grad(v_t, qt)
+        h_t = torch.autograd.functional.hessian(gamma, qt)
+        v, g, h = m.evaluate(q)
+        assert abs(v - float(v_t)) < 1e-12
+        np.testing.assert_allclose(g, g_t.numpy(), atol=1e-10)
+        np.testing.assert_allclose(h, h_t.numpy(), atol=1e-8)
+        dq = rng.normal(size=panda.n_joints)
+        v1, g1, c1 = m.evaluate_directional(q, dq)
+        assert abs(v1 - v) < 1e-12
+        np.testing.assert_allclose(g1, g, atol=1e-12)
+        assert abs(c1 - dq @ h @ dq) < 1e-8 * max(1.0, abs(c1))
+
+
+def test_batched_equals_single(tiny, panda):
+    m = tiny["model"]
+    q = panda.sample_uniform(np.random.default_rng(5), 6)
+    v, g = m.value_and_gradient(q)
+    vb, gb, hb = m.evaluate(q)
+    np.testing.assert_allclose(v, vb, atol=1e-13)
+    np.testing.assert_allclose(g, gb, atol=1e-12)
+    for k in range(len(q)):
+        assert abs(m.value(q[k]) - v[k]) < 1e-13
+        np.testing.assert_allclose(m.gradient(q[k]), g[k], atol=1e-12)
+
+
+def test_model_file_roundtrip_records_pairs_and_identity(tiny, panda):
+    m = load_model(tiny["path"], robot=panda)
+    assert m.kind == "sca" and m.form == "pairwise" and m.units == "m"
+    assert m.pair_links == list(panda.allowed_pairs)
+    assert m.meta["robot"]["urdf_sha256"] == panda.urdf_sha256
+    assert m.joint_names == list(panda.joint_names)
+    assert len(m.meta["training"]["pairs"]) == m.n_pairs
+
+
+def test_certification_finds_a_known_margin(tiny, panda):
+    """Toy: the 'true' distance of pair p is its own head minus b_p, so the pair collides exactly
+    where ĥ_p ≤ b_p: the certified margin must land in [b_p, b_p + step]."""
+    m = tiny["model"]
+    b = np.linspace(-0.02, 0.03, m.n_pairs)
+    evs = {}
+
+    def toy_distance(q: np.ndarray, p: int) -> np.ndarray:
+        from boundary_learn.certify.pairwise import PairEvaluator
+
+        ev = evs.setdefault(p, PairEvaluator(m, p))
+        return ev.value(q) - b[p]
+
+    # toy data: the rows labelled with the toy distance
+    data = tiny["test"]
+    qs = data.uniform_q
+    ud = np.stack([toy_distance(qs, p) for p in range(m.n_pairs)], axis=1)
+    fd = np.array([toy_distance(data.focused_q[k:k + 1], int(data.focused_pair[k]))[0]
+                   for k in range(0, len(data.focused_q))])
+    toy = PairData(data.pairs, qs, ud, data.focused_q, fd, data.focused_pair, data.manifest)
+    rec = certify_pairs(m, panda, toy, n_level=300, step_m=0.002, seed=0,
+                        pair_distance=toy_distance)
+    eps = np.asarray(rec["pair_margin_m"])
+    assert np.all(eps >= b) and np.all(eps <= b + 0.002 + 1e-3)
+    assert rec["certified"]
+    for r in rec["pairs"]:
+        assert r["level_colliding"] == 0 and r["false_accepts_rows"] == 0
+
+
+def test_certified_margins_written_and_used(tiny, panda, tmp_path):
+    m = tiny["model"]
+    rec = certify_pairs(m, panda, tiny["test"], n_level=200, seed=0, max_rounds=3)
+    out = write_pair_margins(tiny["path"], tmp_path / "cert.npz", rec)
+    mc = load_model(out, robot=panda)
+    np.testing.assert_allclose(mc.pair_margin, rec["pair_margin_m"])
+    assert mc.meta["certification_pairs"]["n_level"] == 200
+    q = panda.sample_uniform(np.random.default_rng(6), 50)
+    x = m.pair_distances(q) - mc.pair_margin
+    np.testing.assert_allclose(mc.value(q), smooth_min(x, mc.tau)[0], atol=1e-13)
+
+
+def test_controller_steps_with_a_pairwise_model(tiny, panda):
+    from boundary_learn.control.ds import LinearDS
+    from boundary_learn.control.factory import controller_for
+    from boundary_learn.control.interfaces import SCAEvaluator
+
+    m = tiny["model"]
+    assert isinstance(m, SCAEvaluator)
+    dyn, qp = controller_for("panda", LinearDS(np.array([0.4, -0.2, 0.4]), 5.0), robot=panda,
+                             sca=m)
+    q = np.array([0.0, -0.785398, 0.0, -2.35619, 0.0, 1.5707, 0.785398])
+    dq = np.zeros(7)
+    for _ in range(50):
+        tau, diag = qp.step(dyn.compute(q, dq))
+        assert np.isfinite(tau).all() and diag.fallback_level < 2
+        dq = dq + 1e-3 * dyn.forward_dynamics(q, dq, tau)
+        q = q + 1e-3 * dq
+
+
+def _run(*args: str):
+    return runner.invoke(app, list(args), env={"COLUMNS": "150"})
+
+
+def test_cli_sample_train_certify(tmp_path):
+    d = tmp_path / "d.npz"
+    r = _run("sample", "pairs", "--out", str(d), "--n-uniform", "1500", "--n-focused", "100",
+             "--workers", "1")
+    assert r.exit_code == 0, r.output
+    t = tmp_path / "t.npz"
+    r = _run("sample", "pairs", "--out", str(t), "--n-uniform", "800", "--n-focused", "100",
+             "--workers", "1", "--seed", "1")
+    assert r.exit_code == 0, r.output
+    mo = tmp_path / "m.npz"
+    r = _run("train", "sca-pairwise", "--data", str(d), "--out", str(mo), "--arch", "8,8",
+             "--steps", "20", "--batch", "64")
+    assert r.exit_code == 0, r.output
+    # certification on the training seed is refused
+    r = _run("certify-pairs", str(mo), "--data", str(d), "--out", str(tmp_path / "c.npz"))
+    assert r.exit_code != 0 and "fresh" in r.output and "Traceback" not in r.output
+    r = _run("certify-pairs", str(mo), "--data", str(t), "--out", str(tmp_path / "c.npz"),
+             "--n-level", "100")
+    assert r.exit_code == 0, r.output
+    assert load_model(tmp_path / "c.npz").meta["certification_pairs"]["n_level"] == 100
+    # an existing output is not overwritten without --force
+    before = (tmp_path / "c.npz").read_bytes()
+    r = _run("certify-pairs", str(mo), "--data", str(t), "--out", str(tmp_path / "c.npz"))
+    assert r.exit_code != 0 and "Traceback" not in r.output
+    assert (tmp_path / "c.npz").read_bytes() == before
+
+
+def test_cli_bad_inputs(tmp_path):
+    r = _run("sample", "pairs", "--out", str(tmp_path / "x.txt"))
+    assert r.exit_code != 0 and ".npz" in r.output and "Traceback" not in r.output
+    r = _run("train", "sca-pairwise", "--data", str(tmp_path / "missing.npz"),
+             "--out", str(tmp_path / "m.npz"))
+    assert r.exit_code != 0 and "not found" in r.output and "Traceback" not in r.output
+    r = _run("certify-pairs", "panda_sca", "--data", str(tmp_path / "x.npz"),
+             "--out", str(tmp_path / "c.npz"))
+    assert r.exit_code != 0 and "not a pairwise" in r.output and "Traceback" not in r.output
