@@ -214,6 +214,25 @@ class SelfCollisionLabeler:
         self.stats["configs"] += b
         return (out, arg) if return_pair else out
 
+    def pair_distance(self, q: np.ndarray, pair: int = 0) -> np.ndarray:
+        """(B,) signed distance (m) of the one pair ``self.pairs[pair]`` (convex mode; the mesh
+        distance where the hulls touch but the meshes are apart, as in :meth:`pair_distances`).
+        Only that pair's two links are posed: the fast path for one pair in many
+        configurations (:mod:`boundary_learn.robot.never_pairs`)."""
+        if self.geometry != "convex":
+            raise ValueError("signed distances need geometry='convex'")
+        a, c = int(self.ia[pair]), int(self.ib[pair])
+        qb = self.robot.check_q(q)
+        poses = self.robot.tree.forward(qb, [self._link_idx[a], self._link_idx[c]])
+        out = np.empty(poses.shape[0])
+        for k in range(poses.shape[0]):
+            self._pose(a, poses[k, 0])
+            self._pose(c, poses[k, 1])
+            out[k] = self._distance_pair(a, c)
+        self.stats["configs"] += poses.shape[0]
+        self.stats["pair_checks"] += poses.shape[0]
+        return out
+
     def pair_distances(self, q: np.ndarray) -> np.ndarray:
         """(B, P) signed distance of every allowed pair (convex mode; no pruning)."""
         if self.geometry != "convex":

@@ -66,11 +66,14 @@ def info(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Profile (home, limits, end effector, model files), joints, collision links, pairs."""
+    from boundary_learn.robot.never_pairs import never_colliding_pairs
     from boundary_learn.robot.pairs import always_colliding_pairs
 
     prof, m = robot_from_options(robot, profile, urdf, srdf)
     facts = profile_facts(prof, m)
     always = always_colliding_pairs(m)
+    # proofs (branch and bound over the joints between the links, cached by URDF/mesh content)
+    never = never_colliding_pairs(m)
     if as_json:
         print_json(
             {
@@ -95,6 +98,9 @@ def info(
                 },
                 "always_colliding_allowed_pairs": {f"{a} {b}": f for (a, b), f in
                                                    always.items()},
+                # allowed pairs proven never in collision anywhere in the joint range (at most
+                # 2 joints between the links; boundary_learn.robot.never_pairs): their proofs
+                "never_colliding_pairs": [p.to_dict() for p in never],
                 "end_effector": m.end_effector,
                 "profile": facts,
             }
@@ -140,6 +146,11 @@ def info(
     )
     for a, b in m.allowed_pairs:
         console.print(f"  {a} — {b}")
+    console.print("allowed pairs proven never in collision in the joint range (≤ 2 joints "
+                  "between the links; each with a proven lower bound of its distance): "
+                  f"{len(never)}" + (":" if never else ""), highlight=False)
+    for p in never:
+        console.print(f"  {p.line()}", highlight=False)
     for (a, b), why in m.auto_disabled_pairs.items():
         console.print(f"[yellow]disabled automatically[/]: {a} — {b}: {why}", highlight=False)
     for (a, b), f in always.items():
