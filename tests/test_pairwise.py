@@ -54,7 +54,7 @@ def test_pair_kinematics_derivatives_match_finite_differences(panda):
                     for k in range(panda.n_joints)], -1)
     assert np.abs(hq - hfd).max() < 1e-7
     dq = rng.normal(size=panda.n_joints)
-    f1, j1, fd, fdd = pk.directional(q[0], dq)
+    f1, _j1, fd, fdd = pk.directional(q[0], dq)
     np.testing.assert_allclose(f1, f[0], atol=1e-14)
     np.testing.assert_allclose(fd, jq[0] @ dq, atol=1e-12)
     np.testing.assert_allclose(fdd, np.einsum("pfnm,n,m->pf", hq[0], dq, dq), atol=1e-11)
@@ -67,7 +67,8 @@ def test_relative_pose_matches_pytorch_kinematics(panda):
     li = {n: i for i, n in enumerate(panda.collision_links)}
     ref = np.stack([np.linalg.inv(tw[:, li[a]]) @ tw[:, li[b]]
                     for a, b in panda.allowed_pairs], axis=1)[..., :3, :]
-    np.testing.assert_allclose(pk.features(q), ref.reshape(4, -1, 12), atol=1e-12)
+    # pytorch-kinematics parses the URDF constants in float32 (see test_robot)
+    np.testing.assert_allclose(pk.features(q), ref.reshape(4, -1, 12), atol=1e-6)
 
 
 def test_head_gradient_is_zero_outside_its_chain(tiny, panda):
@@ -94,15 +95,18 @@ def test_smooth_min_bound_holds_on_random_inputs():
 
 
 def _torch_gamma(m, panda):
-    """Γ(q) of a pairwise model rebuilt in torch (pytorch-kinematics FK, autograd)."""
-    li = {n: i for i, n in enumerate(panda.collision_links)}
+    """Γ(q) of a pairwise model rebuilt in torch (the tree's FK in torch, autograd)."""
+    from boundary_learn.training.torch_fk import torch_forward
+
+    tree = panda.tree
     margins = torch.tensor(m.pair_margin)
 
     def gamma(q: torch.Tensor) -> torch.Tensor:
-        t = panda.fk_torch(q)
+        t = torch_forward(tree, q[None], list(range(tree.n_links)))[0]
         vals = []
         for p, (a, b) in enumerate(m.pair_links):
-            f = (torch.linalg.inv(t[li[a]]) @ t[li[b]])[:3, :].reshape(12)
+            ia, ib = tree.link_index(a), tree.link_index(b)
+            f = (torch.linalg.inv(t[ia]) @ t[ib])[:3, :].reshape(12)
             x = f
             net = m.heads[p]
             for k, (w, bb) in enumerate(zip(net.weights, net.biases, strict=True)):
@@ -126,7 +130,7 @@ def test_value_gradient_hessian_match_autograd_float64(tiny, panda):
         (g_t,) = torch.autograd.grad(v_t, qt)
         h_t = torch.autograd.functional.hessian(gamma, qt)
         v, g, h = m.evaluate(q)
-        assert abs(v - float(v_t)) < 1e-12
+        assert abs(v - float(v_t.detach())) < 1e-12
         np.testing.assert_allclose(g, g_t.numpy(), atol=1e-10)
         np.testing.assert_allclose(h, h_t.numpy(), atol=1e-8)
         dq = rng.normal(size=panda.n_joints)
@@ -140,7 +144,7 @@ def test_batched_equals_single(tiny, panda):
     m = tiny["model"]
     q = panda.sample_uniform(np.random.default_rng(5), 6)
     v, g = m.value_and_gradient(q)
-    vb, gb, hb = m.evaluate(q)
+    vb, gb, _hb = m.evaluate(q)
     np.testing.assert_allclose(v, vb, atol=1e-13)
     np.testing.assert_allclose(g, gb, atol=1e-12)
     for k in range(len(q)):
@@ -161,7 +165,9 @@ def test_certification_finds_a_known_margin(tiny, panda):
     """Toy: the 'true' distance of pair p is its own head minus b_p, so the pair collides exactly
     where ĥ_p ≤ b_p: the certified margin must land in [b_p, b_p + step]."""
     m = tiny["model"]
-    b = np.linspace(-0.02, 0.03, m.n_pairs)
+    data = tiny["test"]
+    # b_p inside the range of ĥ_p on the data, so every pair has colliding rows
+    b = np.quantile(m.pair_distances(data.uniform_q), 0.05, axis=0)
     evs = {}
 
     def toy_distance(q: np.ndarray, p: int) -> np.ndarray:
@@ -171,7 +177,6 @@ def test_certification_finds_a_known_margin(tiny, panda):
         return ev.value(q) - b[p]
 
     # toy data: the rows labelled with the toy distance
-    data = tiny["test"]
     qs = data.uniform_q
     ud = np.stack([toy_distance(qs, p) for p in range(m.n_pairs)], axis=1)
     fd = np.array([toy_distance(data.focused_q[k:k + 1], int(data.focused_pair[k]))[0]
@@ -256,3 +261,15 @@ def test_cli_bad_inputs(tmp_path):
     r = _run("certify-pairs", "panda_sca", "--data", str(tmp_path / "x.npz"),
              "--out", str(tmp_path / "c.npz"))
     assert r.exit_code != 0 and "not a pairwise" in r.output and "Traceback" not in r.output
+
+
+def test_subset_pairs_keeps_each_pairs_own_rows(tiny):
+    from boundary_learn.training.pairwise import subset_pairs
+
+    d = tiny["data"]
+    pick = [d.pairs[5], d.pairs[2]]
+    s = subset_pairs(d, pick)
+    for i, p in enumerate((5, 2)):
+        a, b = s.rows(i), d.rows(p)
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])

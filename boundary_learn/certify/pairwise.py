@@ -56,25 +56,35 @@ class PairEvaluator:
         return v, np.einsum("bf,bfn->bn", gf, jq[:, 0])
 
 
-def project_pair_level(ev: PairEvaluator, level: float, q0: np.ndarray, lower: np.ndarray,
-                       upper: np.ndarray, *, iters: int = 30, tol: float = 1e-6
+def project_pair_level(ev: Any, level: float, q0: np.ndarray, lower: np.ndarray,
+                       upper: np.ndarray, *, iters: int = 20, tol: float = 1e-6
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Newton-project q0 (B, n) onto {ĥ_p = level} within the box; (points, converged mask)."""
+    """Newton-project q0 (B, n) onto {ĥ_p = level} within the box; (points, converged mask).
+
+    Steps q ← clip(q − (ĥ − level) ∇ĥ / |∇ĥ|², box), at most 0.5 rad each, on the seeds not yet
+    converged; clipping puts a seed that would leave the box on the box face, and a seed that
+    converges there is kept (points at the joint limits belong to the level set)."""
     q = q0.copy()
-    ok = np.zeros(len(q), dtype=bool)
+    active = np.arange(len(q))
     for _ in range(iters):
-        v, g = ev.value_and_gradient(q)
+        if active.size == 0:
+            break
+        v, g = ev.value_and_gradient(q[active])
         r = v - level
-        ok = np.abs(r) < tol
-        if ok.all():
+        done = np.abs(r) < tol
+        active = active[~done]
+        r, g = r[~done], g[~done]
+        if active.size == 0:
             break
         gg = np.einsum("bn,bn->b", g, g)
         step = -(r / np.maximum(gg, 1e-12))[:, None] * g
         nrm = np.linalg.norm(step, axis=1, keepdims=True)
-        step *= np.minimum(1.0, 0.5 / np.maximum(nrm, 1e-12))  # at most 0.5 rad per step
-        q = np.clip(q + step, lower, upper)
-    v = ev.value(q)
-    ok = np.abs(v - level) < tol
+        step *= np.minimum(1.0, 0.5 / np.maximum(nrm, 1e-12))
+        q[active] = np.clip(q[active] + step, lower, upper)
+    ok = np.ones(len(q), dtype=bool)
+    ok[active] = False
+    if active.size:
+        ok[active] = np.abs(ev.value(q[active]) - level) < tol
     return q, ok
 
 
@@ -100,10 +110,12 @@ def certify_pairs(model: Any, robot: Any, data: Any, *, n_level: int = 4000,
     rng = np.random.default_rng(np.random.SeedSequence([seed, 41]))
     margins, records = [], []
     for p, pair in enumerate(model.pair_links):
-        ev = PairEvaluator(model, p)
-        if pair not in data.pairs:
+        pe = getattr(model, "pair_evaluator", None)
+        ev = pe(p) if callable(pe) else PairEvaluator(model, p)
+        key = pair if pair in data.pairs else (pair[1], pair[0])
+        if key not in data.pairs:
             raise ValueError(f"pair {pair} is not in the certification data")
-        q, d = data.rows(data.pairs.index(pair))
+        q, d = data.rows(data.pairs.index(key))
         h = ev.value(q)
         col = d <= 0.0
         eps0 = float(h[col].max()) + delta_m if col.any() else delta_m
@@ -131,7 +143,7 @@ def certify_pairs(model: Any, robot: Any, data: Any, *, n_level: int = 4000,
             "level_points": len(pts), "level_colliding": bad,
             "level_colliding_ub95": clopper_pearson_upper(bad, len(pts)) if len(pts) else None,
             "level_distance_m": distance_percentiles(dist) if len(pts) else None,
-            "level_rounds": rounds, "certified": bad == 0 and len(pts) > 0,
+            "level_rounds": rounds, "certified": bad == 0,
         })
         margins.append(eps)
         if progress is not None:

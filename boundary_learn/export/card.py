@@ -44,6 +44,9 @@ def model_card(path: str | Path, *, commands: list[str] | None = None,
     m = meta.get("metrics", {})
     lines += ["", "## Metrics (exact-geometry labels, held-out data never used in training)", ""]
     lines += _sca_metrics(m) if meta["kind"] == "sca" else _jsdf_metrics(m)
+    if meta.get("certification_pairs"):
+        lines += ["", "## Per-pair certification (exact per-pair geometry)", ""]
+        lines += pair_certification_lines(meta["certification_pairs"])
     if meta.get("certification", {}).get("kind") == "jsdf":
         lines += ["", "## Certification (over-estimation near the links, exact geometry)", ""]
         lines += jsdf_certification_lines(meta["certification"])
@@ -143,6 +146,28 @@ def certification_lines(c: dict[str, Any]) -> list[str]:
     out.append(f"- seed {cfg.get('seed')}, level-set tolerance {cfg.get('tol')}, "
                f"{c.get('seconds', 0):.0f} s; labels: mesh BVH collision, convex signed distance; "
                "bound: one-sided 95 % Clopper–Pearson")
+    return out
+
+
+def pair_certification_lines(c: dict[str, Any]) -> list[str]:
+    """Markdown of a pairwise model's ``certification_pairs`` record
+    (:mod:`boundary_learn.certify.pairwise`)."""
+    out = ["| pair | joints between | margin ε_p cm (superlevel start) | level set: colliding / N "
+           "(95 % UB) | true distance on it p10 / p50 / p90 cm | data rows: colliding / false "
+           "accepts |", "|---|---|---|---|---|---|"]
+    for r in c["pairs"]:
+        d = r.get("level_distance_m") or {}
+        ub = r.get("level_colliding_ub95")
+        out.append(f"| {r['pair'][0]}–{r['pair'][1]} | {len(r['chain_joints'])} | "
+                   f"{_cm(r['margin_m'])} ({_cm(r['superlevel_margin_m'])}) | "
+                   f"{r['level_colliding']} / {r['level_points']} "
+                   f"({'—' if ub is None else f'{ub:.2g}'}) | {_cm(d.get('p10'))} / "
+                   f"{_cm(d.get('p50'))} / {_cm(d.get('p90'))} | {r['rows_colliding']} / "
+                   f"{r['false_accepts_rows']} |")
+    out += ["", f"All pairs certified: **{c['certified']}**. Covers: {c.get('covers', '')}.",
+            f"- seed {c.get('seed')}, {c.get('n_level')} level-set points per pair, margin step "
+            f"{_cm(c.get('step_m'))} cm, {c.get('seconds', 0):.0f} s; data: "
+            f"{json.dumps(c.get('data', {}))}"]
     return out
 
 

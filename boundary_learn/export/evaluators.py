@@ -175,7 +175,11 @@ def load_model(
     meta, arrays = read_model_file(p)
     kind = meta.get("kind")
     model: BoundaryModel
-    if kind == "sca" and meta.get("form") == "pairwise":
+    if kind == "sca" and meta.get("form") == "pairwise_sdf":
+        from boundary_learn.export.pairwise_sdf import pairwise_sdf_from_file
+
+        model = pairwise_sdf_from_file(meta, arrays, p)
+    elif kind == "sca" and meta.get("form") == "pairwise":
         from boundary_learn.export.pairwise import pairwise_from_file
 
         model = pairwise_from_file(meta, arrays, p)

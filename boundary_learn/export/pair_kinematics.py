@@ -144,16 +144,36 @@ class PairKinematics:
         tab = _inv(t[:, self.ia]) @ t[:, self.ib]
         return tab[..., :3, :].reshape(tab.shape[0], self.n_pairs, N_FEATURES)
 
+    def joint_derivatives(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(features (B, P, 12), ∂features/∂θ per pair joint (B, P, nj, 12)), from twist
+        vectors: with joint i's world twist (ω, v) (revolute ω = R_i a_i, v = −ω × p_i;
+        prismatic ω = 0, v = R_i a_i), its twist in a's frame is ω' = R_aᵀ ω,
+        v' = R_aᵀ(ω × p_a + v), and ∂T_ab/∂θ_i = s_i [ω'× R_ab | ω' × t_ab + v']."""
+        qb = np.atleast_2d(q)
+        t = self._poses(qb)
+        rot, pos = t[..., :3, :3], t[..., :3, 3]
+        ax = np.einsum("blij,lj->bli", rot, self.tree.axis)  # world joint axes (B, L, 3)
+        rev = self.tree.joint_type == 1
+        w = ax * rev[None, :, None]
+        v = np.where(rev[None, :, None], -_cross(w, pos), ax)
+        ra, pa = rot[:, self.ia], pos[:, self.ia]  # (B, P, 3, 3), (B, P, 3)
+        tab = _inv(t[:, self.ia]) @ t[:, self.ib]
+        wj, vj = w[:, self.joints], v[:, self.joints]  # (B, P, nj, 3)
+        wa = wj @ ra  # rows: (R_aᵀ ω)ᵀ
+        va = (_cross(wj, pa[:, :, None]) + vj) @ ra
+        rab, tab_t = tab[:, :, :3, :3], tab[:, :, :3, 3]
+        b, p, nj = wj.shape[:3]
+        d = np.empty((b, p, nj, 3, 4))
+        for k in range(3):
+            d[..., :, k] = _cross(wa, rab[:, :, None, :, k])
+        d[..., :, 3] = _cross(wa, tab_t[:, :, None]) + va
+        d *= self.sign[None, :, :, None, None]
+        return tab[..., :3, :].reshape(b, p, N_FEATURES), d.reshape(b, p, nj, N_FEATURES)
+
     def jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(features (B, P, 12), ∂features/∂q (B, P, 12, n))."""
-        qb = np.atleast_2d(q)
-        tab, ya, yb = self._frames(qb)
-        y = np.concatenate([ya, yb], axis=2) * self.sign[None, :, :, None, None]
-        d = (y @ tab[:, :, None])[..., :3, :]  # (B, P, nj, 3, 4) per pair joint
-        b, p, nj = d.shape[:3]
-        dfd = d.reshape(b, p, nj, N_FEATURES)
-        jq = np.einsum("bpjf,pjn->bpfn", dfd, self.jact)
-        return tab[..., :3, :].reshape(b, p, N_FEATURES), jq
+        f, dth = self.joint_derivatives(q)
+        return f, np.swapaxes(dth, -1, -2) @ self.jact
 
     def hessian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(features (B,P,12), Jacobian (B,P,12,n), Hessian (B,P,12,n,n)) at q (B, n)."""
@@ -215,6 +235,13 @@ class PairKinematics:
         return f, jq, fd, fdd
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product over the last axis (broadcasting), without np.cross's overhead."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
 def _inv(t: np.ndarray) -> np.ndarray:
     """Inverse of rigid transforms (..., 4, 4)."""
     out = np.zeros_like(t)
@@ -224,3 +251,74 @@ def _inv(t: np.ndarray) -> np.ndarray:
     out[..., :3, 3] = -(rt @ t[..., :3, 3:4])[..., 0]
     out[..., 3, 3] = 1.0
     return out
+
+
+class DirectionalPairKernel:
+    """The control-loop path of :meth:`PairKinematics.directional` for one q: the same math,
+    with the per-call index arithmetic precomputed and fewer, larger numpy operations.
+
+    ``__call__(q, dq)`` returns (f (P, 12), ḟ (P, 12), f̈ (P, 12), ∂f/∂θ per pair joint
+    (P, nj, 12)); the q-gradient of a function of f is ``(g_f · ∂f/∂θ) @ jact`` (see
+    :meth:`grad_q`)."""
+
+    def __init__(self, kin: PairKinematics) -> None:
+        t = kin.tree
+        self.kin = kin
+        self.na = kin.na
+        k1, k2, rev, pri = t.motion_basis
+        self.k1, self.k2 = k1, k2
+        self.rev, self.pri = rev, pri
+        self.origin = t.origin
+        self.parent = [int(p) for p in t.parent]
+        self.kj = kin._k1  # joint generators (L, 4, 4)
+        self.joints = kin.joints
+        self.sign = kin.sign
+        self.absign = np.abs(kin.sign)
+        self.jact = kin.jact  # (P, nj, n)
+        self.act = kin.act  # (L, n)
+        self.offset = t.offset
+        self.ia, self.ib = kin.ia, kin.ib
+        self.n_links = t.n_links
+
+    def poses(self, q: np.ndarray) -> np.ndarray:
+        th = self.offset + self.act @ q
+        a = np.where(self.rev, np.sin(th), np.where(self.pri, th, 0.0))
+        b = np.where(self.rev, 1.0 - np.cos(th), 0.0)
+        local = self.origin @ (np.eye(4) + a[:, None, None] * self.k1
+                               + b[:, None, None] * self.k2)
+        world = np.empty_like(local)
+        world[0] = local[0]
+        par = self.parent
+        for i in range(1, self.n_links):
+            np.matmul(world[par[i]], local[i], out=world[i])
+        return world
+
+    def __call__(self, q: np.ndarray, dq: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        t = self.poses(q)
+        ti = _inv(t)
+        x = t @ self.kj @ ti  # world twists (L, 4, 4)
+        ta_inv, ta = ti[self.ia], t[self.ia]
+        tab = ta_inv @ t[self.ib]
+        y = ta_inv[:, None] @ x[self.joints] @ ta[:, None]  # (P, nj, 4, 4)
+        thd = self.act @ dq
+        v = (thd[self.joints] * self.sign)[:, :, None, None] * y  # signed θ̇ Y
+        na = self.na
+        va, vb = -v[:, :na], v[:, na:]  # unsigned θ̇ Y per side
+        om_a, om_b = va.sum(axis=1), vb.sum(axis=1)
+        wa = np.cumsum(va, axis=1) - va
+        wb = np.cumsum(vb, axis=1) - vb
+        big_s = ((va @ (va + 2.0 * wa)).sum(axis=1) + ((2.0 * wb + vb) @ vb).sum(axis=1)
+                 - 2.0 * (om_a @ om_b))
+        p = tab.shape[0]
+        f = tab[:, :3, :].reshape(p, N_FEATURES)
+        fd = ((om_b - om_a) @ tab)[:, :3, :].reshape(p, N_FEATURES)
+        fdd = (big_s @ tab)[:, :3, :].reshape(p, N_FEATURES)
+        dth = ((y * self.sign[:, :, None, None]) @ tab[:, None])[:, :, :3, :].reshape(
+            p, -1, N_FEATURES)
+        return f, fd, fdd, dth
+
+    def grad_q(self, gf: np.ndarray, dth: np.ndarray) -> np.ndarray:
+        """(P, n) q-gradients of per-pair functions with feature gradients gf (P, 12)."""
+        gth = (dth @ gf[:, :, None])[:, :, 0]  # (P, nj)
+        return (gth[:, None, :] @ self.jact)[:, 0]

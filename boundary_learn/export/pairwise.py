@@ -32,7 +32,11 @@ import numpy as np
 
 from boundary_learn.export.base import BoundaryModel, mlp_from_arrays, mlp_to_arrays
 from boundary_learn.export.modelfile import ModelFileError
-from boundary_learn.export.pair_kinematics import N_FEATURES, PairKinematics
+from boundary_learn.export.pair_kinematics import (
+    N_FEATURES,
+    DirectionalPairKernel,
+    PairKinematics,
+)
 from boundary_learn.export.tanh_core import MLPWeights, StackedMLP, stacked_evaluate
 from boundary_learn.robot.kinematics import KinematicTree
 
@@ -80,6 +84,7 @@ class PairwiseSCAModel(BoundaryModel):
         cert = (meta.get("certification") or {}).get("margin")
         self.margin: float = float(cert) if cert is not None else 0.0
         self.input_map = None
+        self._kernel: _HeadsKernel | None = None
 
     @property
     def n_pairs(self) -> int:
@@ -126,10 +131,11 @@ class PairwiseSCAModel(BoundaryModel):
         vs, gs = [], []
         for s in range(0, len(qb), 2048):
             qc = qb[s:s + 2048]
-            f, jq = self.kin.jacobian(qc)
+            f, dth = self.kin.joint_derivatives(qc)
             v, gf, _ = self._heads(f, 1)
             gam, w = smooth_min(v - self.pair_margin, self.tau)
-            g = np.einsum("bp,bpf,bpfn->bn", w, gf, jq)
+            gth = (dth @ (gf * w[:, :, None])[..., None])[..., 0]  # (B, P, nj)
+            g = (gth[:, :, None, :] @ self.kin.jact)[:, :, 0].sum(axis=1)
             vs.append(gam)
             gs.append(g)
         return np.concatenate(vs), np.concatenate(gs)
@@ -172,41 +178,62 @@ class PairwiseSCAModel(BoundaryModel):
         the relative-pose features and every head at once, then the smooth minimum."""
         if checked:
             q, dq = self._q_dq(q, dq)
-        f, jq, fd, fdd = self.kin.directional(q, dq)
-        st = self.stack
-        nl = len(st.weights) - 1
-        a, ad, add = f, fd, fdd  # (P, I)
-        acts, slopes = [], []
-        for k in range(nl):
-            w = st.weights[k]  # (P, out, in)
-            z = np.einsum("poi,pi->po", w, a) + st.biases[k]
-            zd = np.einsum("poi,pi->po", w, ad)
-            zdd = np.einsum("poi,pi->po", w, add)
-            a = np.tanh(z)
-            s = 1.0 - a * a
-            ad, add = s * zd, -2.0 * a * s * zd * zd + s * zdd
-            acts.append(a)
-            slopes.append(s)
-        wo = st.weights[-1][:, 0, :]  # (P, m)
-        y = np.einsum("pm,pm->p", wo, a) + st.biases[-1][:, 0]
-        ydd = np.einsum("pm,pm->p", wo, add)
-        g = wo
-        for k in range(nl - 1, -1, -1):
-            g = np.einsum("po,poi->pi", g * slopes[k], st.weights[k])
-        gq = np.einsum("pf,pfn->pn", g, jq)  # (P, n) per-pair ∇ĥ_p
-        x = y - self.pair_margin
-        m = float(x.min())
-        e = np.exp(-(x - m) / self.tau)
-        w_ = e / e.sum()
-        gam = m - self.tau * float(np.log(e.sum()))
-        grad = w_ @ gq
-        yd = gq @ dq
-        curv = float(w_ @ ydd) - (float(w_ @ (yd * yd)) - float(grad @ dq) ** 2) / self.tau
-        return gam, grad, curv
+        kern = self._kernel
+        if kern is None:
+            kern = self._kernel = _HeadsKernel(self)
+        return kern(q, dq)
 
     def predict_free(self, q: np.ndarray, margin: float | None = None) -> np.ndarray:
         m = self.margin if margin is None else margin
         return np.asarray(self.value(q)) > m
+
+
+class _HeadsKernel:
+    """(Γ, ∇Γ, q̇ᵀ∇²Γq̇) at one q: relative-pose features and their first and second directional
+    derivatives (:class:`DirectionalPairKernel`), every head in second-order forward mode at
+    once (value, tangent and curvature stacked as three columns of one batched matmul per layer),
+    the heads' feature gradients by one adjoint pass, then the smooth minimum."""
+
+    def __init__(self, model: PairwiseSCAModel) -> None:
+        self.kin = DirectionalPairKernel(model.kin)
+        st = model.stack
+        self.w = st.weights[:-1]  # (P, out, in)
+        self.b = [b[:, :, None] for b in st.biases[:-1]]
+        self.wo = st.weights[-1][:, 0, :]  # (P, m)
+        self.wo3 = st.weights[-1]  # (P, 1, m)
+        self.bo = st.biases[-1][:, 0]
+        self.margin = model.pair_margin
+        self.tau = model.tau
+        self.pick = np.array([1.0, 0.0, 0.0])[None, None, :]
+
+    def __call__(self, q: np.ndarray, dq: np.ndarray) -> tuple[float, np.ndarray, float]:
+        f, fd, fdd, dth = self.kin(q, dq)
+        u = np.stack([f, fd, fdd], axis=2)  # (P, I, 3): value, tangent, second derivative
+        slopes = []
+        for w, b in zip(self.w, self.b, strict=True):
+            z = w @ u + b * self.pick
+            a = np.tanh(z[:, :, 0])
+            s = 1.0 - a * a
+            zd, zdd = z[:, :, 1], z[:, :, 2]
+            u = np.stack([a, s * zd, s * zdd - 2.0 * a * s * zd * zd], axis=2)
+            slopes.append(s)
+        y = np.einsum("pm,pm->p", self.wo, u[:, :, 0]) + self.bo
+        ydd = np.einsum("pm,pm->p", self.wo, u[:, :, 2])
+        g = self.wo3
+        for k in range(len(self.w) - 1, -1, -1):
+            g = (g * slopes[k][:, None, :]) @ self.w[k]
+        gf = g[:, 0]  # (P, I) feature gradients of every head
+        yd = np.einsum("pf,pf->p", gf, fd)
+        x = y - self.margin
+        m = float(x.min())
+        e = np.exp(-(x - m) / self.tau)
+        se = float(e.sum())
+        wt = e / se
+        gq = self.kin.grad_q(gf, dth)  # (P, n)
+        grad = wt @ gq
+        gd = float(wt @ yd)
+        curv = float(wt @ ydd) - (float(wt @ (yd * yd)) - gd * gd) / self.tau
+        return m - self.tau * float(np.log(se)), grad, curv
 
 
 def pairwise_arrays(tree: KinematicTree, heads: list[MLPWeights],

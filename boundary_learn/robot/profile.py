@@ -73,7 +73,7 @@ LIMIT_FIELDS = ("velocity", "acceleration", "jerk", "torque", "torque_rate")
 
 #: Model kinds of ``[models]``: the classification SCA (paper), the distance-form SCA (m), the
 #: JSDF, and the smaller SCA/JSDF the real-time controller benchmarks use.
-MODEL_KINDS = ("sca", "sca_distance", "jsdf", "sca_control", "jsdf_control")
+MODEL_KINDS = ("sca", "sca_distance", "sca_pairwise", "jsdf", "sca_control", "jsdf_control")
 
 #: Keys a ``[scenarios.NAME]`` table may set.
 SCENARIO_KEYS = ("x_star", "x0", "q0", "obstacles", "sa_floor", "eca_links", "damping",

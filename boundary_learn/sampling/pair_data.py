@@ -52,9 +52,19 @@ class PairData:
         return (np.concatenate([self.uniform_q, self.focused_q[sel]]),
                 np.concatenate([self.uniform_d[:, p], self.focused_d[sel]]))
 
+    def array_digests(self) -> dict[str, str]:
+        """sha256 of every array (what a dataset card records to check a regeneration)."""
+        import hashlib
+
+        return {k: hashlib.sha256(np.ascontiguousarray(getattr(self, k)).tobytes()).hexdigest()
+                for k in ("uniform_q", "uniform_d", "focused_q", "focused_d", "focused_pair")}
+
     def save(self, path: str | Path) -> Path:
+        """Write ``path`` (.npz, no pickle) atomically, with the arrays' sha256 in the
+        manifest."""
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
+        self.manifest["array_sha256"] = self.array_digests()
         blob = np.frombuffer(json.dumps(self.manifest).encode(), dtype=np.uint8)
         tmp = p.with_name(p.name + ".tmp.npz")
         np.savez(tmp, manifest=blob, uniform_q=self.uniform_q, uniform_d=self.uniform_d,

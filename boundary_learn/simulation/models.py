@@ -25,7 +25,7 @@ __all__ = ["DEFAULT_MODEL_DIR", "SCA_FORMS", "ModelNotFoundError", "load_models"
 DEFAULT_MODEL_DIR: Path | None = None
 
 #: SCA forms → model kind (:data:`boundary_learn.robot.profile.MODEL_KINDS`).
-SCA_FORMS = {"classification": "sca", "distance": "sca_distance"}
+SCA_FORMS = {"classification": "sca", "distance": "sca_distance", "pairwise": "sca_pairwise"}
 
 
 class ModelNotFoundError(BoundaryLearnError):
@@ -56,8 +56,9 @@ def load_models(model_dir: str | Path | None, robot: RobotModel, *, sca: bool, j
         robot: the robot the models must have been trained for (URDF/SRDF identity checked).
         sca, jsdf: which models are needed.
         profile: the robot's profile (file names).
-        sca_form: ``"classification"`` (the paper's, kind ``sca``) or ``"distance"`` (metres,
-            kind ``sca_distance``).
+        sca_form: ``"classification"`` (the paper's, kind ``sca``), ``"distance"`` (metres,
+            kind ``sca_distance``) or ``"pairwise"`` (metres, one head per link pair with
+            certified pair margins, kind ``sca_pairwise``).
         sca_model, jsdf_model: explicit files (``--sca-model``/``--jsdf-model``), instead of
             ``model_dir``'s.
 

@@ -36,7 +36,7 @@ from boundary_learn.export.pairwise import (
 from boundary_learn.export.tanh_core import MLPWeights
 from boundary_learn.sampling.pair_data import PairData
 
-__all__ = ["PairwiseConfig", "StackedHeads", "train_pairwise"]
+__all__ = ["PairwiseConfig", "StackedHeads", "subset_pairs", "train_pairwise"]
 
 _OUT_SCALE = 0.1  # network output unit: 10 cm
 
@@ -183,10 +183,7 @@ def train_pairwise(data: PairData, robot: Any, out: str | Path, cfg: PairwiseCon
     missing = [p for p in use if p not in all_pairs]
     if missing:
         raise ConfigError(f"pairs {missing} are not in the pair data")
-    keep = [all_pairs.index(p) for p in use]
-    sub = PairData(use, data.uniform_q, data.uniform_d[:, keep], data.focused_q,
-                   _remap(data.focused_d, data.focused_pair, keep)[0],
-                   _remap(data.focused_d, data.focused_pair, keep)[1], data.manifest)
+    sub = subset_pairs(data, use)
     tree = robot.tree
     kin = PairKinematics(tree, [(tree.link_index(a), tree.link_index(b)) for a, b in use],
                          robot.n_joints)
@@ -252,13 +249,22 @@ def train_pairwise(data: PairData, robot: Any, out: str | Path, cfg: PairwiseCon
     return load_model(path, robot=robot), record
 
 
-def _remap(d: np.ndarray, pair: np.ndarray, keep: list[int]) -> tuple[np.ndarray, np.ndarray]:
+def subset_pairs(data: PairData, pairs: list[tuple[str, str]]) -> PairData:
+    """The rows of ``data`` for ``pairs`` only (in that order)."""
+    keep = [data.pairs.index(p) for p in pairs]
+    sel, newp = _remap(data.focused_pair, keep)
+    return PairData(list(pairs), data.uniform_q, data.uniform_d[:, keep], data.focused_q[sel],
+                    data.focused_d[sel], newp, data.manifest)
+
+
+def _remap(pair: np.ndarray, keep: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """(rows kept (bool), their new pair indices) for focused rows of pairs ``keep``."""
     lut = np.full(int(pair.max(initial=-1)) + 2, -1, dtype=np.int64)
     for new, old in enumerate(keep):
         lut[old] = new
     newp = lut[pair]
     sel = newp >= 0
-    return d[sel], newp[sel]
+    return sel, newp[sel]
 
 
 def _meta(robot: Any, tree: Any, pairs: list[tuple[str, str]], cfg: PairwiseConfig,

@@ -31,11 +31,9 @@ def _pairs_to_learn(robot, exclude_never: bool) -> tuple[list[tuple[str, str]], 
     pairs = list(robot.allowed_pairs)
     if not exclude_never:
         return pairs, []
-    try:
-        from boundary_learn.robot.never_pairs import learnable_pairs
-    except ImportError:
-        return pairs, []
-    keep = list(learnable_pairs(robot))
+    from boundary_learn.robot.never_pairs import possibly_colliding_pairs
+
+    keep = list(possibly_colliding_pairs(robot))
     return keep, [f"{a}–{b}" for a, b in pairs if (a, b) not in keep]
 
 

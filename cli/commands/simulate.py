@@ -71,7 +71,8 @@ def simulate(
         typer.Option("--max-speed", help="Cap on ‖f(x)‖ in m/s (inf: the paper's uncapped DS)."),
     ] = None,
     sca_form: Annotated[
-        str, typer.Option("--sca-form", help="classification (paper) | distance model file.")
+        str, typer.Option("--sca-form",
+                          help="classification (paper) | distance | pairwise model file.")
     ] = "classification",
     no_plots: Annotated[bool, typer.Option("--no-plots", help="Skip the PNG figures.")] = False,
     gif: Annotated[
