@@ -131,7 +131,8 @@ def build_controller(
         joint_names: (n,) joint order (default ``robot.joint_names`` / ``limits.joint_names``).
         limits: the arm's :class:`~boundary_learn.robot.limits.ArmLimits` (a profile's
             ``arm_limits()``): default velocity, acceleration, torque and torque-rate limits.
-        robot: default joint limits and names.
+        robot: default joint limits and names; the collision meshes of the ``floor``
+            constraint.
         sca, jsdf, obstacles, eca_links: C2's and C3's evaluators, the sphere obstacles
             ((centre, radius) in m) and the links C3 considers.
         singularity, joint_limits: only without ``constraints``: leave out C4 / C1 when False.
@@ -200,6 +201,7 @@ def build_controller(
         obstacles=tuple(obstacles),
         eca_links=None if eca_links is None else tuple(eca_links),
         dt=cfg.dt,
+        robot=robot,
         extras=dict(extras or {}),
     )
     barriers: list[Barrier] = []
@@ -250,7 +252,9 @@ def controller_for(
 
     Joint limits and names come from the profile's robot, the torque box and (with
     ``arm_limits``) the joint-velocity, joint-acceleration and torque-rate limits from
-    ``profile.arm_limits(robot)``. Without ``constraints``: C1, the velocity CBF, C2 (with
+    ``profile.arm_limits(robot)``; a named ``floor`` constraint gets the profile's floor height
+    and table box (``[workspace]``) unless ``constraint_configs`` sets them. Without
+    ``constraints``: C1, the velocity CBF, C2 (with
     ``sca``), C3 (with ``jsdf``), the acceleration rows, C4 (unless ``singularity=False``) and the
     torque-rate box — each arm limit only where the profile knows it (a finite entry).
 
@@ -280,6 +284,11 @@ def controller_for(
             singularity=singularity is not False, torque_rate_limits=rate)
     elif singularity is not None:
         raise ConstraintConfigError("give constraints=(...) or singularity=, not both")
+    if "floor" in constraints:  # the floor height and the table box are the profile's
+        from boundary_learn.control.constraints.floor import merge_floor_config
+
+        constraint_configs = dict(constraint_configs or {})
+        constraint_configs["floor"] = merge_floor_config(prof, constraint_configs.get("floor"))
     qp = build_controller(
         ds,
         constraints=constraints,
@@ -289,6 +298,7 @@ def controller_for(
         config=config,
         constraint_configs=constraint_configs,
         joint_names=tuple(robot.joint_names),
+        robot=robot,
         sca=sca,
         jsdf=jsdf,
         obstacles=obstacles,

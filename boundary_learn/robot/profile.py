@@ -24,6 +24,8 @@ File format (TOML; units rad, m, s, N·m; every key but ``name`` and ``urdf`` op
     [campaign]                 # reach_m, base_column_radius_m, base_column_top_m,
                                # min_target_z_m, sa_floor, start_mi_margin, start_self_margin_m,
                                # start_sphere_margin_m, sphere_radius_m = [min, max]
+    [workspace]                # floor_z = 0.0 (m: the mounting plane, base frame); optional
+                               # table_min = [x, y, z], table_max = [x, y, z] (m: a box)
 
 Resolution of the CLI's robot options (:func:`resolve_profile`): ``--profile FILE`` >
 ``--urdf X [--srdf Y]`` (a profile built from the URDF alone, defaults everywhere) >
@@ -56,6 +58,7 @@ __all__ = [
     "LIMIT_FIELDS",
     "MODEL_KINDS",
     "SCENARIO_KEYS",
+    "WORKSPACE_KEYS",
     "RobotProfile",
     "bundled_profiles",
     "campaign_table",
@@ -85,7 +88,11 @@ CAMPAIGN_KEYS = ("reach_m", "base_column_radius_m", "base_column_top_m", "min_ta
                  "sphere_radius_m")
 
 _TOP_KEYS = {"name", "description", "urdf", "srdf", "end_effector", "home", "locked_joints",
-             "limits", "models", "jsdf", "scenarios", "campaign", "package_dirs"}
+             "limits", "models", "jsdf", "scenarios", "campaign", "package_dirs", "workspace"}
+
+#: Keys a ``[workspace]`` table may set (m, base frame): the mounting plane's height and an
+#: optional axis-aligned table box (both corners or neither).
+WORKSPACE_KEYS = ("floor_z", "table_min", "table_max")
 
 _ERD = "erd:"
 
@@ -119,6 +126,29 @@ def _campaign_table(t: Any) -> dict[str, Any]:
                               or not math.isfinite(v)):
             raise ConfigError(f"campaign.{k} must be a finite number, got {v!r}")
     return dict(t)
+
+
+def _workspace_table(t: Any) -> dict[str, Any]:
+    if not isinstance(t, Mapping):
+        raise ConfigError("workspace must be a table")
+    out: dict[str, Any] = {}
+    for k, v in t.items():
+        if k not in WORKSPACE_KEYS:
+            raise ConfigError(f"workspace: unknown key {k!r}; known: {', '.join(WORKSPACE_KEYS)}")
+        if k == "floor_z":
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ConfigError(f"workspace.floor_z must be a finite number (m), got {v!r}")
+            out[k] = float(v)
+        else:
+            out[k] = list(_vec3(v, f"workspace.{k}"))
+    if ("table_min" in out) != ("table_max" in out):
+        raise ConfigError("workspace: give both table_min and table_max (the table box's "
+                          "corners, m) or neither")
+    if "table_min" in out and not all(a < b for a, b in zip(out["table_min"], out["table_max"],
+                                                            strict=True)):
+        raise ConfigError(f"workspace: table_min {out['table_min']} must be below table_max "
+                          f"{out['table_max']} in x, y and z")
+    return out
 
 
 def _locked_values(locked: Mapping[str, Any]) -> dict[str, float]:
@@ -167,6 +197,9 @@ class RobotProfile:
             :func:`boundary_learn.simulation.scenarios.default_scenario_geometry`.
         campaign: randomized-campaign parameters for this arm (``reach_m``,
             ``base_column_radius_m``, ``sa_floor``).
+        workspace: the arm's surroundings (``[workspace]``): ``floor_z`` (the mounting plane's
+            height, m; default 0) and an optional table box ``table_min``/``table_max`` (m);
+            see :meth:`floor_z` and :meth:`table_box`.
         source: the file the profile was read from (None: built in memory).
     """
 
@@ -183,6 +216,7 @@ class RobotProfile:
     sphere_links: tuple[str, ...] | None = None
     scenarios: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
     campaign: Mapping[str, Any] = field(default_factory=dict)
+    workspace: Mapping[str, Any] = field(default_factory=dict)
     source: Path | None = None
 
     # ------------------------------------------------------------------ reading
@@ -289,6 +323,7 @@ class RobotProfile:
             sphere_links=tuple(sphere_links) if sphere_links is not None else None,
             scenarios=scen,
             campaign=campaign,
+            workspace=_workspace_table(data.get("workspace", {})),
             source=source,
         )
 
@@ -454,6 +489,21 @@ class RobotProfile:
         """``[campaign]`` entry ``key`` of this profile, or ``default``."""
         return self.campaign.get(key, default)
 
+    def floor_z(self) -> float:
+        """Height of the mounting plane (m, base frame): ``[workspace] floor_z``, default 0 (the
+        base frame's xy plane). No link may go below it (the ``floor`` constraint; the
+        simulation measures it on the link meshes)."""
+        return float(self.workspace.get("floor_z", 0.0))
+
+    def table_box(self) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+        """The optional table box ((x, y, z) min corner, max corner) in m (``[workspace]
+        table_min``/``table_max``), or None."""
+        lo, hi = self.workspace.get("table_min"), self.workspace.get("table_max")
+        if lo is None or hi is None:
+            return None
+        return ((float(lo[0]), float(lo[1]), float(lo[2])),
+                (float(hi[0]), float(hi[1]), float(hi[2])))
+
     # ------------------------------------------------------------------ identity / writing
     def to_dict(self) -> dict[str, Any]:
         """The TOML tables (what :meth:`save` writes)."""
@@ -482,6 +532,8 @@ class RobotProfile:
             d["scenarios"] = {k: dict(v) for k, v in self.scenarios.items()}
         if self.campaign:
             d["campaign"] = dict(self.campaign)
+        if self.workspace:
+            d["workspace"] = dict(self.workspace)
         return d
 
     def sha256(self) -> str:

@@ -4,7 +4,13 @@
   convex collision meshes (:class:`~boundary_learn.sampling.labeler.SelfCollisionLabeler`);
 * obstacle clearance: per JSDF body (links 0–7, hand with fingers) and sphere (c, r),
   sdf_body(T⁻¹c) − r (m), with the exact mesh SDF;
-* joint-limit margins min(q − q⁻, q⁺ − q) (rad).
+* joint-limit margins min(q − q⁻, q⁺ − q) (rad);
+* floor clearance: per link that a joint moves, the height of its lowest collision-mesh vertex
+  above the floor (m; the lowest point of a triangle mesh over a plane is one of its vertices,
+  so this is exact for the mesh), with the URDF tree's FK — not the controller's Pinocchio
+  model, nor the hull vertices its ``floor`` rows use;
+* table clearance: per moving link, the signed distance (m) of its convex collision pieces to
+  an axis-aligned box (GJK/EPA, like the self distance).
 """
 
 from __future__ import annotations
@@ -31,6 +37,14 @@ class GroundTruth:
         self.labeler = SelfCollisionLabeler(robot, "convex")
         self.bodies = body_geometry(robot)
         self.body_names = [b.name for b in self.bodies]
+        root = robot.tree.link_names[0]
+        #: collision links some joint moves (not rigidly attached to the base): the links the
+        #: floor and table checks consider (the base stands on the floor by construction)
+        self.floor_links = [ln for ln in robot.collision_links
+                            if robot.rigid_body_of(ln) != root]
+        self._floor_vertices = [np.asarray(robot.geometry[ln].mesh.vertices, dtype=float)
+                                for ln in self.floor_links]
+        self._table_shapes: list[list[Any]] | None = None
 
     def self_distance(self, Q: np.ndarray) -> np.ndarray:
         """(B,) signed minimum self distance (m); negative = penetration."""
@@ -52,6 +66,44 @@ class GroundTruth:
                 R, t = T[:, li, :3, :3], T[:, li, :3, 3]
                 p = np.einsum("bji,bj->bi", R, cc[None, :] - t)  # Rᵀ(c − t)
                 out[:, k, li] = body.sdf(p) - float(r)
+        return out
+
+    def floor_clearance(self, Q: np.ndarray, floor_z: float = 0.0) -> np.ndarray:
+        """(B, L) height (m) of the lowest mesh vertex of each of :attr:`floor_links` above
+        the floor at height ``floor_z``; negative = below it."""
+        Q = np.atleast_2d(Q)
+        L = len(self.floor_links)
+        out = np.empty((Q.shape[0], L))
+        if L == 0:
+            return out
+        T = self.robot.fk(Q, self.floor_links).reshape(Q.shape[0], L, 4, 4)
+        for li, V in enumerate(self._floor_vertices):
+            z = T[:, li, 2, :3] @ V.T + T[:, li, 2, 3:4]  # (B, vertices)
+            out[:, li] = z.min(axis=1) - float(floor_z)
+        return out
+
+    def table_clearance(self, Q: np.ndarray, box: tuple[Any, Any]) -> np.ndarray:
+        """(B, L) signed distance (m) of each of :attr:`floor_links`' convex collision pieces
+        to the box ``(min corner, max corner)``; negative = inside it."""
+        import fcl
+
+        from boundary_learn.geometry.fcl_shapes import fcl_convex
+
+        Q = np.atleast_2d(Q)
+        lo, hi = (np.asarray(c, dtype=float) for c in box)
+        L = len(self.floor_links)
+        if self._table_shapes is None:
+            self._table_shapes = [[fcl_convex(p) for p in self.robot.geometry[ln].pieces]
+                                  for ln in self.floor_links]
+        table = fcl.CollisionObject(fcl.Box(*(hi - lo)), fcl.Transform(0.5 * (lo + hi)))
+        req = fcl.DistanceRequest(enable_signed_distance=True)
+        out = np.empty((Q.shape[0], L))
+        T = self.robot.fk(Q, self.floor_links).reshape(Q.shape[0], L, 4, 4)
+        for b in range(Q.shape[0]):
+            for li, shapes in enumerate(self._table_shapes):
+                tf = fcl.Transform(T[b, li, :3, :3], T[b, li, :3, 3])
+                out[b, li] = min(fcl.distance(fcl.CollisionObject(sh, tf), table, req,
+                                              fcl.DistanceResult()) for sh in shapes)
         return out
 
     def joint_margins(self, Q: np.ndarray) -> np.ndarray:

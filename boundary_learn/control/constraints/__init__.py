@@ -1,7 +1,7 @@
 """The controller's constraints, one per module, each registered by name
 (:mod:`~boundary_learn.control.constraints.registry`): C1–C4 (exponential CBFs), the
-joint-velocity CBF, the joint-acceleration rows and the torque-rate box; plus the actuator torque
-box every controller has.
+joint-velocity CBF, the joint-acceleration rows, the workspace floor / table under every link
+and the torque-rate box; plus the actuator torque box every controller has.
 
 Every module of this package is imported here (the explicit imports below, then any other file
 found in the folder), so a new constraint file in this folder is registered by its own
@@ -17,6 +17,7 @@ from boundary_learn.control.constraints.external_collision import (
     ExternalCollisionConfig,
     SphereObstacle,
 )
+from boundary_learn.control.constraints.floor import FloorBarrier, FloorConfig
 from boundary_learn.control.constraints.joint_acceleration import (
     JointAccelerationConfig,
     JointAccelerationLimit,
@@ -62,6 +63,8 @@ __all__ = [
     "ConstraintEntry",
     "ExternalCollisionBarrier",
     "ExternalCollisionConfig",
+    "FloorBarrier",
+    "FloorConfig",
     "JointAccelerationConfig",
     "JointAccelerationLimit",
     "JointLimitBarrier",

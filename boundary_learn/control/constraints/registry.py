@@ -128,6 +128,8 @@ class ConstraintContext:
         obstacles: sphere obstacles ((centre (3,), radius) in m).
         eca_links: links the external-collision rows consider (None: all of the JSDF's).
         dt: control period (s).
+        robot: the :class:`~boundary_learn.robot.model.RobotModel` (collision meshes, for
+            constraints on the links' geometry such as ``floor``), or None.
         extras: anything else a user's constraint needs (its factory reads it by key).
     """
 
@@ -143,6 +145,7 @@ class ConstraintContext:
     obstacles: Sequence[Any] = ()
     eca_links: Sequence[str] | None = None
     dt: float = 1e-3
+    robot: Any = None
     extras: Mapping[str, Any] = field(default_factory=dict)
 
     def require(self, constraint: str, attr: str, what: str) -> Any:
