@@ -96,7 +96,7 @@ def test_starts_are_collision_free_by_exact_geometry(panda, gt):
         for _, r in s.obstacles:
             assert cfg.sphere_radius_m[0] <= r <= cfg.sphere_radius_m[1]
         assert s.constraints == {"joint_limits", "self_collision", "external_collision",
-                                 "singularity"}
+                                 "singularity", "floor"}
         assert s.forces.pulses
         for p in s.forces.pulses:
             assert cfg.push_force_N[0] - 1e-9 <= np.linalg.norm(p.force) \

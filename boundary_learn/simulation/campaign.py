@@ -21,6 +21,17 @@ Each episode is a :class:`~boundary_learn.simulation.scenarios.Scenario` drawn f
   ``push_window_end_s`` (2.5 s) and before the last ``quiet_s`` seconds (so that "settled" can
   be judged).
 
+Start poses also keep every moving link ``start_floor_margin_m`` above the profile's floor
+(``[workspace] floor_z``) and off its table box (exact geometry), whether or not the
+``floor`` constraint is on (``floor_constraint``, default on), so a campaign with and without
+it draws the same episodes. Before an episode runs, :func:`target_feasibility` searches for a
+configuration at its target that the controller could rest in (damped-least-squares IK from
+seeded starts, each solution checked with exact geometry, the SCA model's safe set and the C4
+floor): ``inside_body`` targets have none, ``behind_sphere`` targets often none; the
+episode's ``target`` metrics and ``flags["target_feasible"]`` record the answer, and
+``settled`` is split into ``reached_target`` and ``constrained_equilibrium`` (settled short
+of x*, held by a constraint).
+
 Every episode runs :func:`~boundary_learn.simulation.runner.simulate` (MuJoCo plant, the
 R-CBF-QP at 1 kHz) with C1–C4 on. Its truth comes from exact geometry and per-step checks of the
 real arm's limits (:class:`~boundary_learn.robot.limits.ArmLimits`) — the metrics that
@@ -87,6 +98,7 @@ __all__ = [
     "read_episode",
     "run_campaign",
     "run_episode",
+    "target_feasibility",
 ]
 
 #: Target kinds an episode draws from (uniformly).
@@ -116,6 +128,12 @@ AGGREGATE_KEYS = (
     "torque_rate_violation_episodes", "reflex_episodes", "settled_episodes",
     "settled_fraction", "fallback_steps", "steps", "fallback_step_fraction",
     "fallback_episodes", "worst",
+    # added with the floor constraint and the honest claims (issue 20)
+    "floor_penetration_episodes", "hard_violation_episodes", "reached_target_episodes",
+    "constrained_equilibrium_episodes", "feasible_target_episodes",
+    "infeasible_target_episodes", "reached_feasible_target_episodes",
+    "reached_feasible_target_fraction", "equilibrium_infeasible_target_episodes",
+    "equilibrium_infeasible_target_fraction",
 )
 
 
@@ -176,6 +194,12 @@ class CampaignConfig:
         start_in_safe_set: also require the learned SCA barrier Γ(q₀) − margin > 0 at the start
             (the controller's safe set; the truth is still exact geometry).
         min_target_distance_m: ‖x* − x₀‖ at least this (m).
+        floor_constraint: the ``floor`` constraint on (every link above the profile's floor and
+            off its table box; hard rows). The truth measures the floor either way.
+        start_floor_margin_m: every moving link's lowest mesh vertex at least this far above
+            the floor (and its convex pieces this far from the table box) at the start (m).
+        feasibility_seeds: random IK seeds of :func:`target_feasibility` (besides q₀ and the
+            home pose); 0: not checked (``target_feasible`` None).
     """
 
     episodes: int
@@ -209,6 +233,9 @@ class CampaignConfig:
     start_mi_margin: float = 0.01
     start_in_safe_set: bool = True
     min_target_distance_m: float = 0.15
+    floor_constraint: bool = True
+    start_floor_margin_m: float = 0.02
+    feasibility_seeds: int = 24
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` for values out of range."""
@@ -233,6 +260,12 @@ class CampaignConfig:
             raise ConfigError(f"--workers must be >= 1, got {self.workers}")
         if self.log_every < 1:
             raise ConfigError(f"log_every must be >= 1, got {self.log_every}")
+        if not self.start_floor_margin_m >= 0:
+            raise ConfigError(f"start_floor_margin_m must be >= 0 m, got "
+                              f"{self.start_floor_margin_m}")
+        if not isinstance(self.feasibility_seeds, int) or self.feasibility_seeds < 0:
+            raise ConfigError(f"feasibility_seeds must be an integer >= 0, got "
+                              f"{self.feasibility_seeds}")
         if self.plant not in ("mujoco", "pinocchio"):
             raise ConfigError(f"unknown plant {self.plant!r}; choose mujoco or pinocchio")
         for name in ("n_spheres", "sphere_radius_m", "push_force_N", "n_pushes",
@@ -467,7 +500,8 @@ def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
                           "start_joint_margin_rad")
     need_mi = cfg.floor() + float(cfg.arm_value("start_mi_margin"))
     need_sd = float(cfg.arm_value("start_self_margin_m"))
-    failed = {"mi": 0, "self": 0, "sca": 0}
+    floor_z, box = tools.profile.floor_z(), tools.profile.table_box()
+    failed = {"mi": 0, "self": 0, "sca": 0, "floor": 0}
     best_mi = 0.0
     for draws in range(1, _START_DRAWS + 1):
         q = rng.uniform(lo, hi)
@@ -475,6 +509,12 @@ def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
         best_mi = max(best_mi, float(mi))
         if mi < need_mi:
             failed["mi"] += 1
+            continue
+        if float(tools.gt.floor_clearance(q, floor_z).min(initial=np.inf)) \
+                < cfg.start_floor_margin_m or (box is not None and float(
+                    tools.gt.table_clearance(q, box).min(initial=np.inf))
+                < cfg.start_floor_margin_m):
+            failed["floor"] += 1
             continue
         sd = float(tools.gt.self_distance(q)[0])
         if sd <= need_sd:
@@ -491,6 +531,10 @@ def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
                f"{need_mi - cfg.floor():.3g} m³ was reached by none (best {best_mi:.3g} m³); "
                "lower sa_floor / start_mi_margin in the profile's [campaign] table (`robot "
                "init` measures them on the arm)")
+    elif failed["floor"] >= n - failed["mi"]:
+        why = (f"the floor: every pose above the MI floor has a link within "
+               f"start_floor_margin_m {cfg.start_floor_margin_m:g} m of the floor (floor_z "
+               f"{floor_z:g} m) or the table; check the profile's [workspace] table")
     elif failed["self"] >= failed["sca"]:
         why = (f"the start self distance: {failed['self']} of the {n - failed['mi']} poses above "
                f"the MI floor are closer than start_self_margin_m {need_sd:g} m to "
@@ -590,7 +634,7 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
         obstacles=tuple(((float(c[0]), float(c[1]), float(c[2])), float(r))
                         for c, r in spheres),
         forces=ForceSchedule(tuple(pulses)),
-        constraints=frozenset(CONSTRAINTS),
+        constraints=frozenset(CONSTRAINTS) | ({"floor"} if cfg.floor_constraint else set()),
         q0=tuple(float(v) for v in q0),
         sa_floor=cfg.floor(),
         quick_duration_s=float(cfg.duration_s),
@@ -598,6 +642,83 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
     )
     return Episode(index, cfg.seed, kind, sc, sd0,
                    float(min(clearances)) if clearances else None, float(mi0), draws)
+
+
+# --------------------------------------------------------------------------- target feasibility
+#: IK iterations per seed, and how close (m) a solution must come to x* to count.
+_IK_ITERATIONS = 100
+_IK_TOLERANCE_M = 0.005
+
+
+def target_feasibility(cfg: CampaignConfig, tools: _Tools, ep: Episode) -> dict[str, Any]:
+    """Does episode ``ep``'s target have a configuration the controller could rest in?
+
+    Damped-least-squares IK for x* from q₀, the home pose and ``cfg.feasibility_seeds`` seeded
+    uniform configurations (the episode's own stream, ``SeedSequence([seed, index, 1])``),
+    ``_IK_ITERATIONS`` steps each, kept C1's ε inside the joint limits. A solution within
+    ``_IK_TOLERANCE_M`` of x* is *admissible* when its exact self distance is > 0, the SCA
+    model's barrier Γ(q) − margin ≥ 0 (when the campaign loaded it), its manipulability ≥ C4's
+    floor, every link is ≥ C3's ε (ControllerConfig.eps_eca) clear of every sphere and (with
+    the floor on) ≥ the floor constraint's margin above the floor (exact geometry).
+
+    Returns ``{"feasible": True | False | None, "method", "seeds", "solutions", "admissible",
+    "rejected": {reason: count}}``: True when an admissible solution was found; False when none
+    was (no proof: a sampling search — but an ``inside_body`` target is infeasible by
+    construction); None when not checked (``feasibility_seeds`` = 0).
+    """
+    from boundary_learn.control import ControllerConfig, FloorConfig, manipulability
+
+    if cfg.feasibility_seeds == 0:
+        return {"feasible": None, "method": "not checked (feasibility_seeds = 0)"}
+    robot, dyn, gt, sc = tools.robot, tools.dyn, tools.gt, ep.scenario
+    cc = ControllerConfig()
+    lo = np.asarray(robot.lower, dtype=float) + cc.eps_jl
+    hi = np.asarray(robot.upper, dtype=float) - cc.eps_jl
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, ep.index, 1]))
+    seeds = [np.asarray(sc.q0, dtype=float), tools.profile.home_q(robot),
+             *rng.uniform(lo, hi, size=(cfg.feasibility_seeds, robot.n_joints))]
+    x_star = np.asarray(sc.x_star, dtype=float)
+    eps_sca = max(float(getattr(tools.sca, "margin", 0.0)), 0.0) if tools.sca else 0.0
+    floor_need = FloorConfig().margin if cfg.floor_constraint else 0.0
+    rejected = {"unreached": 0, "mi": 0, "floor": 0, "self": 0, "sca": 0, "sphere": 0}
+    solutions = 0
+    for q in seeds:
+        q = np.clip(q, lo, hi)
+        for _ in range(_IK_ITERATIONS):
+            e = x_star - dyn.frame_position(q)
+            if float(np.linalg.norm(e)) < 1e-4:
+                break
+            J = dyn.frame_jacobian(q)[:3]
+            q = np.clip(q + J.T @ np.linalg.solve(J @ J.T + 1e-4 * np.eye(3), e), lo, hi)
+        if float(np.linalg.norm(x_star - dyn.frame_position(q))) > _IK_TOLERANCE_M:
+            rejected["unreached"] += 1
+            continue
+        solutions += 1
+        box = tools.profile.table_box()
+        if manipulability(dyn.frame_jacobian(q)[:3]) < sc.sa_floor:
+            rejected["mi"] += 1
+        elif float(gt.floor_clearance(q, tools.profile.floor_z()).min(initial=np.inf)) \
+                < floor_need or (box is not None and cfg.floor_constraint and float(
+                    gt.table_clearance(q, box).min(initial=np.inf)) < floor_need):
+            rejected["floor"] += 1
+        elif float(gt.self_distance(q)[0]) <= 0:
+            rejected["self"] += 1
+        elif tools.sca is not None and float(
+                np.asarray(tools.sca.value(q)).reshape(-1)[0]) - eps_sca < 0:
+            rejected["sca"] += 1
+        elif sc.obstacles and float(gt.obstacle_clearance(q, sc.obstacles).min()) < cc.eps_eca:
+            rejected["sphere"] += 1
+        else:
+            return {"feasible": True, "method": _FEASIBILITY_METHOD, "seeds": len(seeds),
+                    "solutions": solutions, "admissible": 1, "rejected": rejected,
+                    "q_rad": q.tolist()}
+    return {"feasible": False, "method": _FEASIBILITY_METHOD, "seeds": len(seeds),
+            "solutions": solutions, "admissible": 0, "rejected": rejected}
+
+
+_FEASIBILITY_METHOD = ("damped-least-squares IK from q0, home and seeded uniform starts; "
+                       "exact self distance, SCA safe set, MI floor, sphere clearance ≥ ε_ECA, "
+                       "floor margin")
 
 
 # --------------------------------------------------------------------------- per-step truth
@@ -675,8 +796,13 @@ def _thin(log: dict[str, np.ndarray], every: int) -> dict[str, np.ndarray]:
             for k, v in log.items()}
 
 
-def _flags(m: dict[str, Any]) -> dict[str, bool]:
-    """Per-episode violation flags from the metrics (one source: simulate()'s keys)."""
+def _flags(m: dict[str, Any]) -> dict[str, bool | None]:
+    """Per-episode violation flags from the metrics (one source: simulate()'s keys);
+    ``hard_violation``: any hard row family exceeded
+    (:func:`~boundary_learn.simulation.runner.hard_violation_steps`); ``target_feasible`` is
+    None when not checked."""
+    from boundary_learn.simulation.runner import hard_violation_steps
+
     rk = m.get("reflex_steps_by_kind") or {}
     clr = m.get("true_min_obstacle_clearance_m")
     return {
@@ -692,6 +818,14 @@ def _flags(m: dict[str, Any]) -> dict[str, bool]:
         "reflex": int(m["reflex_steps"]) > 0,
         "settled": bool(m["settled"]),
         "fallback": int(m["qp_fallback_steps"]) > 0,
+        # added with the floor constraint and the honest claims (issue 20)
+        "floor_penetration": int(m.get("true_floor_penetration_steps") or 0) > 0
+        or (m.get("true_min_floor_clearance_m") is not None
+            and float(m["true_min_floor_clearance_m"]) < 0),
+        "hard_violation": any(bool(v) for v in hard_violation_steps(m).values()),
+        "reached_target": bool(m.get("reached_target")),
+        "constrained_equilibrium": bool(m.get("constrained_equilibrium")),
+        "target_feasible": (m.get("target") or {}).get("feasible"),
     }
 
 
@@ -703,6 +837,8 @@ SUMMARY_KEYS = (
     "max_torque_ratio", "max_torque_rate_Nm_s", "max_torque_rate_ratio", "reflex_steps",
     "reflex_steps_by_kind", "settled", "qp_fallback_steps", "fallback_steps_by_level",
     "final_position_error_m", "min_manipulability",
+    "true_min_floor_clearance_m", "true_floor_penetration_steps", "hard_violation_steps",
+    "reached_target", "constrained_equilibrium", "settle_time_s", "reach_time_s",
 )
 
 
@@ -750,6 +886,7 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
         log = _thin(log, config.log_every)
         metrics["log_period_s"] = config.log_every * DT
     metrics["episode"] = ep.describe()
+    metrics["target"] = target_feasibility(config, tools, ep)
     metrics["flags"] = _flags(metrics)
     metrics["arm_limits"] = tools.limits.to_dict()
     metrics["wall_s"] = time.perf_counter() - t0
@@ -1085,7 +1222,12 @@ def _summary(m: dict[str, Any]) -> dict[str, Any]:
 def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Campaign totals from per-episode summaries (see :data:`AGGREGATE_KEYS`)."""
     def count(flag: str) -> int:
-        return sum(bool(s["flags"][flag]) for s in summaries)
+        return sum(bool(s["flags"].get(flag)) for s in summaries)
+
+    def both(flag: str, feasible: bool) -> tuple[int, int]:
+        """(episodes with ``flag`` among those whose target_feasible is ``feasible``, those)."""
+        group = [s for s in summaries if s["flags"].get("target_feasible") is feasible]
+        return sum(bool(s["flags"].get(flag)) for s in group), len(group)
 
     steps = sum(int(s["steps"]) for s in summaries)
     fb = sum(int(s["qp_fallback_steps"]) for s in summaries)
@@ -1102,6 +1244,8 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for s in summaries:
         for k, v in (s.get("reflex_steps_by_kind") or {}).items():
             by_kind[k] = by_kind.get(k, 0) + (int(v) > 0)
+    reached_f, n_f = both("reached_target", True)
+    eq_i, n_i = both("constrained_equilibrium", False)
     return {
         "episodes": n,
         "true_self_collision_episodes": count("true_self_collision"),
@@ -1119,6 +1263,16 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "fallback_steps": fb,
         "steps": steps,
         "fallback_step_fraction": fb / steps if steps else None,
+        "floor_penetration_episodes": count("floor_penetration"),
+        "hard_violation_episodes": count("hard_violation"),
+        "reached_target_episodes": count("reached_target"),
+        "constrained_equilibrium_episodes": count("constrained_equilibrium"),
+        "feasible_target_episodes": n_f,
+        "infeasible_target_episodes": n_i,
+        "reached_feasible_target_episodes": reached_f,
+        "reached_feasible_target_fraction": reached_f / n_f if n_f else None,
+        "equilibrium_infeasible_target_episodes": eq_i,
+        "equilibrium_infeasible_target_fraction": eq_i / n_i if n_i else None,
         "worst": {
             "min_self_distance_m": worst("true_min_self_distance_m", True),
             "min_sphere_clearance_m": worst("true_min_obstacle_clearance_m", True),
@@ -1128,6 +1282,7 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "max_torque_ratio": worst("max_torque_ratio", False),
             "max_torque_rate_Nm_s": worst("max_torque_rate_Nm_s", False),
             "max_final_position_error_m": worst("final_position_error_m", False),
+            "min_floor_clearance_m": worst("true_min_floor_clearance_m", True),
         },
     }
 

@@ -29,13 +29,44 @@ TARGETS: tuple[tuple[str, str, Callable[[float, int], bool], str], ...] = (
      lambda v, n: v == 0, "0"),
     ("velocity_limit_violation_episodes", "episodes with a joint-velocity limit violation",
      lambda v, n: v == 0, "0"),
+    ("torque_limit_violation_episodes", "episodes with a torque-limit violation",
+     lambda v, n: v == 0, "0"),
     ("torque_rate_violation_episodes", "episodes with a torque-rate violation (the arm's limit)",
      lambda v, n: v == 0, "0"),
+    ("floor_penetration_episodes", "episodes with a link below the floor (exact meshes)",
+     lambda v, n: v == 0, "0"),
+    ("hard_violation_episodes", "episodes with any hard row exceeded (self, sphere, joint "
+     "position, velocity, torque, torque rate, floor)", lambda v, n: v == 0, "0"),
     ("fallback_step_fraction", "QP fallback steps (fraction of all steps)",
      lambda v, n: v <= 1e-3, "≤ 0.1 %"),
     ("settled_episodes", "episodes settled (‖q̇‖ < 0.05 rad/s over the last second)",
      lambda v, n: v >= 0.95 * n, "≥ 95 %"),
+    ("reached_feasible_target_fraction", "episodes with a feasible target that reach it "
+     "(settled within 2 cm)", lambda v, n: v >= 0.95, "≥ 95 %"),
+    ("equilibrium_infeasible_target_fraction", "episodes with an infeasible target at a "
+     "constrained equilibrium", lambda v, n: v >= 0.95, "≥ 95 %"),
 )
+
+#: For the fraction rows of :data:`TARGETS`: (numerator key, denominator key).
+_FRACTIONS = {
+    "reached_feasible_target_fraction": ("reached_feasible_target_episodes",
+                                         "feasible_target_episodes"),
+    "equilibrium_infeasible_target_fraction": ("equilibrium_infeasible_target_episodes",
+                                               "infeasible_target_episodes"),
+}
+
+
+def _shown(a: dict[str, Any], key: str, n: int) -> str:
+    """A target row's value as the table shows it."""
+    v = a.get(key)
+    if v is None:
+        return "–"
+    if key == "fallback_step_fraction":
+        return f"{100 * v:.3f} % ({a['fallback_steps']}/{a['steps']} steps)"
+    if key in _FRACTIONS:
+        num, den = _FRACTIONS[key]
+        return f"{a.get(num)}/{a.get(den)}"
+    return f"{v}/{n}"
 
 
 def plot_campaign(campaign: dict[str, Any], out_png: str | Path) -> Path:
@@ -107,11 +138,9 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
     rows = ["| target | ours | wanted | result |", "|---|---|---|---|"]
     for key, label, ok, wanted in TARGETS:
         v = a.get(key)
-        shown = (f"{100 * v:.3f} % ({a['fallback_steps']}/{a['steps']} steps)"
-                 if key == "fallback_step_fraction" and v is not None
-                 else f"{v}/{n}" if v is not None else "–")
         passed = v is not None and ok(float(v), n)
-        rows.append(f"| {label} | {shown} | {wanted} | {'pass' if passed else '**fail**'} |")
+        rows.append(f"| {label} | {_shown(a, key, n)} | {wanted} | "
+                    f"{'pass' if passed else '**fail**'} |")
     w = a["worst"]
     worst = ["| worst over the campaign | value | episode |", "|---|---|---|"]
     for key, label in (
@@ -123,6 +152,7 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
         ("max_torque_ratio", "max torque ratio"),
         ("max_torque_rate_Nm_s", "max torque rate (N·m/s)"),
         ("max_final_position_error_m", "max final position error (m)"),
+        ("min_floor_clearance_m", "min exact floor clearance of the moving links (m)"),
     ):
         e = w.get(key)
         worst.append(f"| {label} | {_fmt(e['value']) if e else '–'} | "
@@ -133,7 +163,12 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
              + ", ".join(f"{k} {v}" for k, v in (a.get('reflex_episodes_by_kind') or {}).items())
              + f"), {a['acceleration_limit_violation_episodes']}/{n} over the joint "
              f"acceleration limits, {a['torque_limit_violation_episodes']}/{n} over the torque "
-             f"limits, {a['fallback_episodes']}/{n} with a QP fallback step.")
+             f"limits, {a['fallback_episodes']}/{n} with a QP fallback step; settled "
+             f"{a['settled_episodes']}/{n} = {a.get('reached_target_episodes', '–')} at the "
+             f"target + {a.get('constrained_equilibrium_episodes', '–')} at a constrained "
+             f"equilibrium; targets with a feasible rest: "
+             f"{a.get('feasible_target_episodes', '–')}, without: "
+             f"{a.get('infeasible_target_episodes', '–')} (IK search with exact checks).")
     robot_opt = (f"--profile {cfg['profile']}" if cfg.get("profile") else
                  f"--urdf {cfg['urdf']}" if cfg.get("urdf") else f"--robot {arm}")
     cmd = (f"boundary-learn campaign {robot_opt} --episodes {n} --seed {campaign['seed']} "
@@ -144,8 +179,10 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
         f"## Randomized safety campaign ({arm})",
         "",
         f"{n} seeded episodes of {cfg['duration_s']:g} s (seed {campaign['seed']}), every "
-        "constraint on (joint limits, self-collision, external collision, singularity, and the "
-        "controller's own velocity/torque-rate rows where it has them). Each episode: a "
+        "constraint on (joint limits, self-collision, external collision, singularity, "
+        + ("the floor, " if cfg.get("floor_constraint", False) else "")
+        + "and the controller's own velocity/torque-rate rows where it has them). Each "
+        "episode: a "
         "collision-free start (exact self distance > "
         f"{100 * cfg['start_self_margin_m']:g} cm, ≥ {cfg['start_joint_margin_rad']:g} rad "
         f"inside the joint limits, ≥ {100 * cfg['start_sphere_margin_m']:g} cm from every "
@@ -266,7 +303,7 @@ def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
             a = c["aggregate"]
             if key == "fallback_step_fraction":
                 return f"{100 * (a[key] or 0):.3f} %"
-            return f"{a[key]}/{a['episodes']}"
+            return _shown(a, key, a["episodes"])
         rows.append((f"{label} (target {wanted})", cell))
     rows += [
         ("episodes the real arm would stop (any limit)",
@@ -280,6 +317,7 @@ def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
          lambda c: f"{med(c, 'max_torque_rate_Nm_s')} / {worst(c, 'max_torque_rate_Nm_s')}"),
         ("min exact self distance (m), worst", lambda c: worst(c, "min_self_distance_m")),
         ("min exact sphere clearance (m), worst", lambda c: worst(c, "min_sphere_clearance_m")),
+        ("min exact floor clearance (m), worst", lambda c: worst(c, "min_floor_clearance_m")),
     ]
     out = ["| | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for label, fn in rows:

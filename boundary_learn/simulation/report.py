@@ -14,10 +14,11 @@ from typing import Any
 from boundary_learn.robot.srdf import atomic_write_text
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR
 from boundary_learn.simulation.output import _jsonable, write_run
-from boundary_learn.simulation.runner import SimulationResult, simulate
+from boundary_learn.simulation.runner import SimulationResult, hard_violation_steps, simulate
 from boundary_learn.simulation.scenarios import scenarios_for
 
-__all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "write_report"]
+__all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "hard_rows_ok", "hard_rows_text",
+           "write_report"]
 
 #: Tolerances used by the claims (units in the names).
 CLAIM_TOLERANCES = {
@@ -51,6 +52,38 @@ def _radius(m: dict[str, Any]) -> float:
     ball, for metrics written before they listed them)."""
     radii = [float(o["radius_m"]) for o in m.get("obstacles") or []]
     return min(radii) if radii else 0.10
+
+
+#: How :func:`hard_rows_text` names each hard row family.
+_ROW_LABELS = {"self_collision": "self", "sphere_penetration": "sphere", "joint_position":
+               "joint position", "velocity": "velocity", "torque": "torque", "torque_rate":
+               "torque rate", "floor": "floor", "table": "table"}
+
+
+def hard_rows_ok(m: dict[str, Any]) -> bool:
+    """No hard row family (:data:`~boundary_learn.simulation.runner.HARD_ROWS`) was exceeded on
+    any step (families the metrics do not measure are not counted; :func:`hard_rows_text` names
+    them)."""
+    return all(not v for v in hard_violation_steps(m).values())
+
+
+def hard_rows_text(m: dict[str, Any]) -> str:
+    """What a "zero violations" claim counted: the steps per exceeded family, the worst peaks,
+    and the families the metrics did not measure."""
+    hv = hard_violation_steps(m)
+    bad = [f"{_ROW_LABELS[k]} {v} steps" for k, v in hv.items() if v]
+    parts = ["violations: " + ", ".join(bad)] if bad else ["0 steps over any hard row"]
+    peaks = [(k, f) for k, f in (("max_joint_speed_ratio", "max |q̇|/v_max {:.3f}"),
+                                 ("max_torque_ratio", "max |τ|/τ_max {:.3f}"),
+                                 ("max_torque_rate_ratio", "max |τ̇|/τ̇_max {:.3f}"))
+             if m.get(k) is not None]
+    parts += [f.format(float(m[k])) for k, f in peaks]
+    if m.get("true_min_floor_clearance_m") is not None:
+        parts.append(f"floor {_cm(m['true_min_floor_clearance_m'])}")
+    missing = [_ROW_LABELS[k] for k, v in hv.items() if v is None]
+    if missing:
+        parts.append("not measured: " + ", ".join(missing))
+    return "; ".join(parts)
 
 
 def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[Claim]:
@@ -97,19 +130,24 @@ def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[
             on["final_position_error_m"] <= tol["convergence_m"])
         clr = on["true_min_obstacle_clearance_m"]
         ok = (on["true_min_self_distance_m"] > 0 and clr is not None and clr >= 0
-              and on["min_manipulability"] >= on["eps"]["singularity"] - tol["mi_floor_m3"])
+              and on["min_manipulability"] >= on["eps"]["singularity"] - tol["mi_floor_m3"]
+              and hard_rows_ok(on))
         add("all constraints satisfied (exact self distance > 0, sphere clearance ≥ 0, "
-            "MI ≥ floor)",
+            "MI ≥ floor; no hard row exceeded on any step: joint position, velocity, torque, "
+            "torque rate, floor)",
             f"self {_cm(on['true_min_self_distance_m'])}, sphere {_cm(clr)}, "
-            f"MI {on['min_manipulability']:.4f}", ok)
+            f"MI {on['min_manipulability']:.4f}; {hard_rows_text(on)}", ok)
     elif name == "perturb":
         clr = on.get("true_min_obstacle_clearance_m")
         ok = (on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
-              and (clr is None or clr >= 0))
+              and (clr is None or clr >= 0) and hard_rows_ok(on))
         add("zero hard-constraint violations under pushes, no link inside the sphere (exact "
-            "geometry)", f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
+            "geometry and the arm's limits on every step: self distance, sphere, joint "
+            "position, velocity, torque, torque rate, floor)",
+            f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
             f"{on['min_joint_limit_margin_rad']:.3f} rad"
-            + (f", sphere {_cm(clr)}" if clr is not None else ""), ok)
+            + (f", sphere {_cm(clr)}" if clr is not None else "")
+            + f"; {hard_rows_text(on)}", ok)
         bal = on["passivity_min_balance_J"]
         add(f"passive when no constraint is active: balance ≥ −{tol['passivity_J']} J",
             "no passive interval" if bal is None else f"min {bal:.2e} J "
@@ -134,6 +172,10 @@ _METRIC_ROWS = (
     ("max_torque_rate_Nm_s", "max |τ̇ᵢ| (N·m/s, every step)"),
     ("reflex_steps", "steps the real arm would refuse"),
     ("settled", "settled (‖q̇‖ < 0.05 rad/s over the last second)"),
+    ("reached_target", "settled at the target (‖x − x*‖ ≤ 2 cm)"),
+    ("constrained_equilibrium", "settled short of the target (held by a constraint)"),
+    ("true_min_floor_clearance_m", "min exact floor clearance of the moving links (m)"),
+    ("hard_violation_steps", "steps over each hard row (exact geometry, the arm's limits)"),
     ("passive_fraction", "fraction of passive steps"),
     ("passivity_min_balance_J", "min passivity balance (J)"),
     ("control_step_median_us", "median control step (µs)"),
@@ -145,6 +187,8 @@ def _fmt(v: Any) -> str:
         return "–"
     if isinstance(v, float):
         return f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items()) or "–"
     return str(v)
 
 

@@ -42,21 +42,24 @@ from boundary_learn.simulation.ds import SaturatedLinearDS
 from boundary_learn.simulation.ground_truth import GroundTruth
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, SCA_FORMS, load_models, model_path
 from boundary_learn.simulation.plant import make_plant
-from boundary_learn.simulation.scenarios import CONSTRAINTS, Scenario
+from boundary_learn.simulation.scenarios import CONSTRAINTS, WORKSPACE_CONSTRAINTS, Scenario
 
 if TYPE_CHECKING:
     from boundary_learn.robot.model import RobotModel
     from boundary_learn.robot.profile import RobotProfile
 
-__all__ = ["RunSetup", "SimulationResult", "StepRecord", "arm_limit_checks", "build_run",
-           "initial_configuration", "profile_for", "run_metrics", "run_steps", "simulate",
-           "step_checks"]
+__all__ = ["HARD_ROWS", "RunSetup", "SimulationResult", "StepRecord", "arm_limit_checks",
+           "build_run", "hard_violation_steps", "initial_configuration", "profile_for",
+           "run_metrics", "run_steps", "settling", "simulate", "step_checks"]
 
 DT = 1e-3  #: control period (s): 1 kHz
 
 #: ‖q̇‖ (rad/s) below which the arm counts as settled (over the whole last second of a run)
 SETTLED_SPEED = 0.05
 SETTLED_WINDOW_S = 1.0
+#: ‖x − x*‖ (m) within which a settled run has reached its target (else it rests at a
+#: constrained equilibrium: held by a constraint short of x*)
+REACHED_TOLERANCE_M = 0.02
 _LIMIT_RTOL = 1e-9  #: relative tolerance of the per-step limit checks (round-off)
 #: an acceleration excess this soon (s) after the external force changed counts as "at a push
 #: edge": a force step on the EE accelerates the arm before any torque inside the 1-N·m/ms rate
@@ -77,7 +80,8 @@ class SimulationResult:
             ``fallback`` (level), ``self_distance`` (m), ``obstacle_clearance`` (m, min over
             bodies, per obstacle), ``joint_margin`` (rad, min over joints), ``max_speed_ratio``
             and ``max_torque_rate_Nm_s`` (max of |q̇ᵢ|/v_maxᵢ and |τ̇ᵢ| over the control steps
-            since the previous log sample).
+            since the previous log sample), ``floor_clearance`` (m, lowest moving link over the
+            floor; ``table_clearance`` with a table box).
     """
 
     scenario: Scenario
@@ -272,7 +276,7 @@ def build_run(
     robot, prof = profile_for(robot, profile, scenario)
     limits = prof.arm_limits(robot)
     cons = scenario.constraints
-    unknown = set(cons) - set(CONSTRAINTS)
+    unknown = set(cons) - set(CONSTRAINTS) - set(WORKSPACE_CONSTRAINTS)
     if unknown:
         raise ConfigError(f"unknown constraints {sorted(unknown)}")
     if len(scenario.q0) != robot.n_joints:
@@ -312,23 +316,37 @@ def build_run(
     upper = np.asarray(robot.upper, dtype=float)
     ds = SaturatedLinearDS(list(scenario.x_star), scenario.ds_gain, scenario.max_speed)
     obstacles = [(np.asarray(c, dtype=float), float(r)) for c, r in scenario.obstacles]
+    vel = limits.velocity if arm_limits else None
+    rate = limits.torque_rate if arm_limits else None
+    acc = limits.acceleration if arm_limits else None
+    names: dict[str, Any] = {"singularity": "singularity" in cons,
+                             "joint_limits": "joint_limits" in cons}
+    if "floor" in cons:  # named constraints: the legacy set (same controller) + the floor
+        from boundary_learn.control import legacy_constraints
+        from boundary_learn.control.constraints.floor import workspace_config_fields
+
+        names = {"constraints": (*legacy_constraints(
+            joint_limits="joint_limits" in cons, velocity_limits=vel, sca=sca, jsdf=jsdf,
+            acceleration_limits=acc, singularity="singularity" in cons,
+            torque_rate_limits=rate), "floor"),
+            "constraint_configs": {"floor": workspace_config_fields(prof)}}
     ctrl = build_controller(
         ds,
         lower=lower,
         upper=upper,
         torque_limits=TorqueLimits(-np.asarray(limits.torque, dtype=float),
                                    np.asarray(limits.torque, dtype=float)),
-        velocity_limits=limits.velocity if arm_limits else None,
-        torque_rate_limits=limits.torque_rate if arm_limits else None,
-        acceleration_limits=limits.acceleration if arm_limits else None,
+        velocity_limits=vel,
+        torque_rate_limits=rate,
+        acceleration_limits=acc,
         config=cfg,
         joint_names=list(robot.joint_names),
+        robot=robot,
         sca=sca,
         jsdf=jsdf,
         obstacles=obstacles if jsdf is not None else (),
         eca_links=scenario.eca_links,
-        singularity="singularity" in cons,
-        joint_limits="joint_limits" in cons,
+        **names,
     )
     sim = make_plant(plant, robot, scenario.obstacles, dt=DT)
     q0 = initial_configuration(scenario, dyn, lower, upper)
@@ -532,8 +550,103 @@ def step_checks(setup: RunSetup, rec: StepRecord, log_every: int = 10) -> dict[s
     lim["settled"] = bool(np.all(np.linalg.norm(rec.dq[-win:], axis=1) < SETTLED_SPEED))
     if scenario.obstacles:
         log["obstacle_clearance"] = clear_all[idx].min(axis=2)  # (B, K)
+    # the workspace: every moving link's lowest mesh vertex over the floor (and the table box)
+    floor_all = setup.gt.floor_clearance(rec.q, setup.profile.floor_z())  # (steps + 1, L)
+    log["floor_clearance"] = floor_all[idx].min(axis=1)
+    box = setup.profile.table_box()
+    table_all = setup.gt.table_clearance(rec.q, box) if box is not None else None
+    if table_all is not None:
+        log["table_clearance"] = table_all[idx].min(axis=1)
+    ee = setup.robot.fk(rec.q, [setup.robot.end_effector])[:, 0, :3, 3]
+    error = np.linalg.norm(ee - np.asarray(scenario.x_star, dtype=float), axis=1)
     return {"self_distance": sd_all, "obstacle_clearance": clear_all, "joint_margins": jm_all,
-            "limits": lim}
+            "floor_clearance": floor_all, "table_clearance": table_all,
+            "settling": settling(rec.dq, error, DT), "limits": lim}
+
+
+def _tail_start(ok: np.ndarray) -> int | None:
+    """Index of the first step of the final run of True in ``ok`` (None: its last entry is
+    False)."""
+    if not ok.size or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return int(bad[-1]) + 1 if bad.size else 0
+
+
+def settling(dq: np.ndarray, error: np.ndarray, dt: float = DT) -> dict[str, Any]:
+    """How a run ended, from its state at every control step: ``dq`` (N + 1, n) rad/s and the
+    end effector's distance to x*, ``error`` (N + 1,) m.
+
+    Returns ``settled`` (‖q̇‖ < :data:`SETTLED_SPEED` on every step of the last
+    :data:`SETTLED_WINDOW_S`), ``settle_time_s`` (when the final stretch of ‖q̇‖ <
+    :data:`SETTLED_SPEED` began, if it lasts ≥ the window; else None), ``reached_target``
+    (settled with ‖x − x*‖ ≤ :data:`REACHED_TOLERANCE_M` at the end), ``reach_time_s`` (when
+    the final stretch within that tolerance began; None if the run ends outside it),
+    ``constrained_equilibrium`` (settled short of x*: held at rest by a constraint) and
+    ``reached_tolerance_m``."""
+    win = max(1, round(SETTLED_WINDOW_S / dt))
+    slow = np.linalg.norm(dq, axis=1) < SETTLED_SPEED
+    k_slow = _tail_start(slow)
+    settled = k_slow is not None and slow.size - k_slow >= win
+    k_near = _tail_start(error <= REACHED_TOLERANCE_M)
+    reached = bool(settled and k_near is not None)
+    return {
+        "settled": bool(settled),
+        "settle_time_s": k_slow * dt if settled and k_slow is not None else None,
+        "reached_target": reached,
+        "reach_time_s": k_near * dt if k_near is not None else None,
+        "constrained_equilibrium": bool(settled and not reached),
+        "reached_tolerance_m": REACHED_TOLERANCE_M,
+    }
+
+
+#: The hard rows of the controller, as :func:`hard_violation_steps` counts them against the
+#: truth (exact geometry, the arm's limits): every claim of "zero violations" counts all.
+HARD_ROWS = ("self_collision", "sphere_penetration", "joint_position", "velocity", "torque",
+             "torque_rate", "floor")
+
+
+def hard_violation_steps(m: dict[str, Any]) -> dict[str, int | None]:
+    """Per hard row family (:data:`HARD_ROWS`, plus ``table`` when the run had a table box):
+    the steps on which the truth exceeded it — self distance < 0, a sphere entered, a joint
+    outside its limits, |q̇ᵢ| > v_maxᵢ, |τᵢ| > τ_maxᵢ, |τ̇ᵢ| > τ̇_maxᵢ, a link below the floor
+    (or in the table) — from a run's metrics; None where the metrics do not measure it (written
+    before the check existed). A family whose peak ratio (``max_joint_speed_ratio``, …) is above
+    its limit counts at least one step even if its step count is missing."""
+    rk = m.get("reflex_steps_by_kind") or {}
+    one = 1.0 + _LIMIT_RTOL
+
+    def count(steps: Any, bad: bool | None) -> int | None:
+        if steps is None and bad is None:
+            return None
+        n = int(steps or 0)
+        return max(n, 1) if bad else n
+
+    def below(key: str, limit: float = 0.0) -> bool | None:
+        v = m.get(key)
+        return None if v is None else bool(float(v) < limit)
+
+    def above(key: str) -> bool | None:
+        v = m.get(key)
+        return None if v is None else bool(float(v) > one)
+
+    pos = [v for v in (rk.get("position"), m.get("joint_limit_violations")) if v is not None]
+    out: dict[str, int | None] = {
+        "self_collision": count(m.get("true_self_collision_steps"),
+                                below("true_min_self_distance_m")),
+        "sphere_penetration": count(m.get("true_sphere_penetration_steps"),
+                                    below("true_min_obstacle_clearance_m")),
+        "joint_position": count(max(pos) if pos else None, below("min_joint_limit_margin_rad")),
+        "velocity": count(rk.get("velocity"), above("max_joint_speed_ratio")),
+        "torque": count(rk.get("torque"), above("max_torque_ratio")),
+        "torque_rate": count(rk.get("torque_rate"), above("max_torque_rate_ratio")),
+        "floor": count(m.get("true_floor_penetration_steps"),
+                       below("true_min_floor_clearance_m")),
+    }
+    if m.get("table_box_m") is not None:
+        out["table"] = count(m.get("true_table_penetration_steps"),
+                             below("true_min_table_clearance_m"))
+    return out
 
 
 def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
@@ -545,6 +658,8 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
                                  checks["joint_margins"])
     lim = dict(checks["limits"])
     settled = lim.pop("settled")
+    floor_all, table_all = checks.get("floor_clearance"), checks.get("table_clearance")
+    settle = checks.get("settling") or {}
     levels, counts = np.unique(rec.level[rec.level > 0], return_counts=True)
     x = rec.x
     metrics: dict[str, Any] = {
@@ -601,6 +716,21 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "eps_external_collision": setup.eca_margin,
         "obstacles": [{"centre_m": list(c), "radius_m": r} for c, r in scenario.obstacles],
     }
+    metrics.update({k: v for k, v in settle.items() if k != "settled"})
+    if floor_all is not None:
+        links = setup.gt.floor_links
+        metrics.update({
+            "floor_z_m": setup.profile.floor_z(),
+            "true_min_floor_clearance_m": float(floor_all.min()) if floor_all.size else None,
+            "true_floor_penetration_steps": int((floor_all < 0).any(axis=1).sum()),
+            "true_min_floor_clearance_per_link_m": {
+                ln: float(floor_all[:, i].min()) for i, ln in enumerate(links)},
+        })
+    box = setup.profile.table_box()
+    metrics["table_box_m"] = None if box is None else [list(box[0]), list(box[1])]
+    if table_all is not None:
+        metrics["true_min_table_clearance_m"] = float(table_all.min())
+        metrics["true_table_penetration_steps"] = int((table_all < 0).any(axis=1).sum())
     if scenario.obstacles:
         metrics["true_min_obstacle_clearance_m"] = float(clear_all.min())
         radius = np.array([r for _, r in scenario.obstacles])
@@ -608,6 +738,9 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
             (clear_all + radius[None, :, None]).min())
         metrics["true_min_obstacle_clearance_per_link_m"] = {
             b: float(clear_all[:, :, i].min()) for i, b in enumerate(setup.gt.body_names)}
+    hv = hard_violation_steps(metrics)
+    metrics["hard_violation_steps"] = hv
+    metrics["hard_violation_free"] = all(v == 0 for v in hv.values())
     return metrics
 
 
@@ -698,7 +831,13 @@ def simulate(
     max_joint_acceleration_ratio, max_torque_ratio, max_torque_rate_Nm_s, max_torque_rate_ratio,
     reflex_steps, reflex_steps_by_kind, acceleration_reflex_steps_at_push_edges: the
     acceleration ones within ``PUSH_EDGE_WINDOW_S`` after the external force changed);
-    settled (‖q̇‖ < 0.05 rad/s on every step of the last second), final_joint_speed_rad_s,
+    settled (‖q̇‖ < 0.05 rad/s on every step of the last second), split by :func:`settling` into
+    reached_target / constrained_equilibrium (with settle_time_s, reach_time_s); the floor,
+    on every step from the link meshes (:meth:`GroundTruth.floor_clearance`): floor_z_m,
+    true_min_floor_clearance_m, true_floor_penetration_steps,
+    true_min_floor_clearance_per_link_m (and, with the profile's table box, table_box_m,
+    true_min_table_clearance_m, true_table_penetration_steps); hard_violation_steps (per hard
+    row family, :func:`hard_violation_steps`) and hard_violation_free; final_joint_speed_rad_s,
     arm_limits (the limits used), model_files, eps (every constraint's ε) and
     eps_external_collision (C3's ε: clearance + the JSDF's certified margin, see
     :func:`eca_margin_info`). :func:`sphere_clearance_warning` gives the one-line warning for a

@@ -33,6 +33,7 @@ __all__ = [
     "CONSTRAINTS",
     "SCENARIO_NAMES",
     "SCENARIO_TYPES",
+    "WORKSPACE_CONSTRAINTS",
     "ForcePulse",
     "ForceSchedule",
     "Scenario",
@@ -45,6 +46,11 @@ __all__ = [
 
 #: Constraint names, as the controller's barriers are called.
 CONSTRAINTS = ("joint_limits", "self_collision", "external_collision", "singularity")
+
+#: Constraints a scenario may add to those of :data:`CONSTRAINTS`: ``floor``, every link above
+#: the profile's mounting plane and off its table box (the campaign turns it on; the paper's
+#: scenario types do not name it).
+WORKSPACE_CONSTRAINTS = ("floor",)
 
 
 @dataclass(frozen=True)
@@ -133,7 +139,8 @@ class Scenario:
             perturbation scenarios use a softer λ so that the pushes matter.
         obstacles: ((centre (3,) m, radius m), …) spheres.
         forces: external force schedule on the EE.
-        constraints: the controller's constraints (subset of :data:`CONSTRAINTS`).
+        constraints: the controller's constraints (subset of :data:`CONSTRAINTS` and
+            :data:`WORKSPACE_CONSTRAINTS`).
         q0: (n,) initial joint positions (rad; the profile's home pose unless its table sets
             ``q0``); or ``x0`` to solve for them by IK from q0.
         x0: optional EE position (m) to start at (IK from ``q0``).

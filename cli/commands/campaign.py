@@ -59,6 +59,11 @@ def campaign(
     force: Annotated[
         bool, typer.Option("--force", help="Delete a different campaign found in --out.")
     ] = False,
+    floor: Annotated[
+        bool, typer.Option("--floor/--no-floor", help="The floor constraint (every link above "
+                           "the profile's floor and off its table box); the truth measures the "
+                           "floor either way.")
+    ] = True,
 ) -> None:
     """Run (or resume) a randomized safety campaign; write DIR/episode-NNNN/{log.npz,
     metrics.json} and DIR/campaign.json. Rerunning the same command skips finished episodes."""
@@ -75,7 +80,7 @@ def campaign(
         srdf=str(srdf) if srdf is not None else None,
         sca_model=str(sca_model) if sca_model is not None else None,
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
-        plant=plant, workers=workers,
+        plant=plant, workers=workers, floor_constraint=floor,
     )
     if duration is not None:
         cfg = dataclasses.replace(cfg, duration_s=float(duration))
@@ -109,10 +114,12 @@ def campaign(
             bar.start_task(task)
         else:
             f = s["flags"]
-            counts["bad"] += bool(f["true_self_collision"] or f["sphere_penetration"]
-                                  or f["joint_limit_violation"]
+            counts["bad"] += bool(f.get("hard_violation") or f["true_self_collision"]
+                                  or f["sphere_penetration"] or f["joint_limit_violation"]
                                   or f["velocity_limit_violation"]
-                                  or f["torque_rate_violation"])
+                                  or f["torque_limit_violation"]
+                                  or f["torque_rate_violation"]
+                                  or f.get("floor_penetration"))
         bar.update(task, completed=done,
                    description=f"episodes with a violation: {counts['bad']}")
 
@@ -136,13 +143,23 @@ def campaign(
         f"  sphere penetration episodes  {a['sphere_penetration_episodes']}/{n}",
         f"  joint-limit violations       {a['joint_limit_violation_episodes']}/{n}",
         f"  velocity-limit violations    {a['velocity_limit_violation_episodes']}/{n}",
+        f"  torque-limit violations      {a['torque_limit_violation_episodes']}/{n}",
         f"  torque-rate violations       {a['torque_rate_violation_episodes']}/{n}",
+        f"  floor penetration episodes   {a['floor_penetration_episodes']}/{n}",
+        f"  any hard-row violation       {a['hard_violation_episodes']}/{n}",
         f"  reflex episodes (any limit)  {a['reflex_episodes']}/{n}",
-        f"  settled                      {a['settled_episodes']}/{n}",
+        f"  settled                      {a['settled_episodes']}/{n} (at the target "
+        f"{a['reached_target_episodes']}, at a constrained equilibrium "
+        f"{a['constrained_equilibrium_episodes']})",
+        f"  targets with a feasible rest {a['feasible_target_episodes']}/{n}: reached "
+        f"{a['reached_feasible_target_episodes']}; infeasible "
+        f"{a['infeasible_target_episodes']}: at an equilibrium "
+        f"{a['equilibrium_infeasible_target_episodes']}",
         f"  fallback steps               {a['fallback_steps']}/{a['steps']} "
         f"({100 * (a['fallback_step_fraction'] or 0):.3f} %)",
         f"  worst: min self distance {wv('min_self_distance_m', '.4f')} m, min sphere "
-        f"clearance {wv('min_sphere_clearance_m', '.4f')} m, max speed ratio "
+        f"clearance {wv('min_sphere_clearance_m', '.4f')} m, min floor clearance "
+        f"{wv('min_floor_clearance_m', '.4f')} m, max speed ratio "
         f"{wv('max_joint_speed_ratio', '.2f')}, max torque rate "
         f"{wv('max_torque_rate_Nm_s', '.0f')} N·m/s",
     ]
