@@ -21,17 +21,27 @@ def test_bench_controller_run_keys() -> None:
         assert key in res
     assert res["ratios"]["step_vs_cvxpy"] > 0 and res["ratios"]["step_vs_cvxpy_parametrized"] > 0
     assert np.isfinite(res["step_median_us"]) and res["step_p99_us"] >= res["step_median_us"]
+    assert res["step_max_us"] >= res["step_p99_us"]
     assert res["max_abs_tau_diff_Nm"] < 1e-3  # CVXPY solves the same QP
-    # 25 + 14 joint-velocity + 14 joint-acceleration rows; one slack per joint for the latter
-    assert res["qp_size"] == {"variables": 24, "rows": 53}
-    # the shipped control models are what the headline uses
-    assert res["evaluators"] == {"sca": "model file panda_sca_paper_arch.npz",
-                                 "jsdf": "model file panda_jsdf_compact.npz"}
-    assert set(res["variants"]) == {"large_models", "headline_models_full_hessians",
-                                    "large_models_full_hessians"}
-    assert res["variants"]["large_models"]["evaluators"]["sca"] == "model file panda_sca.npz"
+    # 25 + 14 joint-velocity + 14 joint-acceleration rows + 12 floor rows (2 per body that can
+    # be lowered: links 2–6 and link 7 with the hand); one slack per joint for the acceleration
+    assert res["qp_size"] == {"variables": 24, "rows": 65}
+    assert "floor" in res["constraints"]
+    # the headline is the campaign's controller: the models simulate() and campaign load
+    assert res["evaluators"] == {"sca": "model file panda_sca.npz",
+                                 "jsdf": "model file panda_jsdf.npz"}
+    assert "campaign" in res["headline"]
+    assert set(res["variants"]) == {"control_models", "headline_models_without_floor",
+                                    "headline_models_full_hessians",
+                                    "control_models_full_hessians"}
+    assert res["variants"]["control_models"]["evaluators"]["sca"] == \
+        "model file panda_sca_paper_arch.npz"
+    assert not res["variants"]["headline_models_without_floor"]["floor"]
     for v in res["variants"].values():
         assert v["n"] == 20 and v["step_median_us"] > 0
+        assert v["step_max_us"] >= v["step_p99_us"] >= v["step_median_us"]
+    for k in ("cvxpy", "cvxpy_rebuild"):
+        assert res[k]["step_max_us"] >= res[k]["step_median_us"]
     json.dumps(res)
 
 
@@ -55,9 +65,10 @@ def test_bench_controller_ur5_standins(tmp_path: Path) -> None:
         run(iterations=30, warmup=5, cvxpy_iterations=3, cvxpy_rebuild_iterations=1,
             variants=False, profile="ur5", sca_path=tmp_path / "none_sca.npz")
     assert "6 links" in res["evaluators"]["jsdf"]
-    # 6 joints: 12 joint-limit + 12 velocity rows + C2 + 6 C3 (one obstacle) + C4; UR5 publishes
-    # no acceleration limits, so no acceleration rows; slacks: 6 (C3) + 1 (C4)
-    assert res["qp_size"] == {"variables": 13, "rows": 32}
+    # 6 joints: 12 joint-limit + 12 velocity rows + C2 + 10 floor rows (upper arm, forearm,
+    # wrists 1–3) + 6 C3 (one obstacle) + C4; UR5 publishes no acceleration limits, so no
+    # acceleration rows; slacks: 6 (C3) + 1 (C4)
+    assert res["qp_size"] == {"variables": 13, "rows": 42}
     assert "joint_acceleration" not in res["constraints"]
     assert res["max_abs_tau_diff_Nm"] < 1e-3
     assert res["fallback_levels"]["2"] == 0
@@ -71,7 +82,7 @@ def test_bench_controller_cli_json() -> None:
                                    "--no-variants", "--json"])
     assert out.exit_code == 0, out.output
     res = json.loads(out.stdout)
-    assert {"step_median_us", "step_p99_us"} <= set(res)
+    assert {"step_median_us", "step_p99_us", "step_max_us"} <= set(res)
     assert "step_vs_cvxpy" in res["ratios"] and res["variants"] == {}
     assert res["robot"] == "panda"
     out = CliRunner().invoke(app, ["bench", "controller", "--robot", "ur5", "--iterations", "10",

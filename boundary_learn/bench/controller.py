@@ -17,17 +17,24 @@ solves the same QP (same objective via a Cholesky factor of its torque block, sa
 box for the recorded step).
 
 The SCA and JSDF evaluators are trained model files named by the profile. The headline numbers
-use the *control* models (``[models] sca_control``, ``jsdf_control``; Panda:
-``models/panda_sca_paper_arch.npz``, the paper's 7-80-50-30-10 Tanh SCA net, and
-``models/panda_jsdf_compact.npz``, structured JSDF 9 links × 3-32-32-32-1) — and the same run
-also times the loop with the large models (``sca``, ``jsdf``; Panda: ``panda_sca.npz``
-7-256-256-128-64, the most accurate SCA; ``panda_jsdf.npz`` 9 × 3-64-64-64-1, no more accurate
-than the compact JSDF) and with full Hessians instead of the directional curvature
-(:func:`~boundary_learn.control.directional_from_hessian`), so the cost of model size and of the
-Hessian is measured, not assumed (``variants``). When a file is missing, does not load or was
-made for another robot, the analytic stand-ins of :mod:`boundary_learn.control.analytic` are used
-(a random Tanh MLP, spheres on the profile's ``sphere_links``) and the result says so
-(``evaluators``).
+use the models the campaign and ``simulate`` load by default (``[models] sca``, ``jsdf``;
+Panda: ``models/panda_sca.npz`` 7-256-256-128-64, the most accurate SCA, and
+``models/panda_jsdf.npz``, 9 × 3-64-64-64-1) and the campaign's constraint set (the above plus
+the workspace ``floor`` rows under every link; ``floor=False`` leaves them out) — so the
+headline is the controller the campaign measures. The same run also times the loop with the
+smaller *control* models (``sca_control``, ``jsdf_control``; Panda:
+``panda_sca_paper_arch.npz``, the paper's 7-80-50-30-10 Tanh SCA net, and
+``panda_jsdf_compact.npz``, 9 links × 3-32-32-32-1), without the floor rows, and with full
+Hessians instead of the directional curvature
+(:func:`~boundary_learn.control.directional_from_hessian`), so the cost of model size, of the
+floor and of the Hessian is measured, not assumed (``variants``). When a file is missing, does
+not load or was made for another robot, the analytic stand-ins of
+:mod:`boundary_learn.control.analytic` are used (a random Tanh MLP, spheres on the profile's
+``sphere_links``) and the result says so (``evaluators``).
+
+Every timing reports the median, the 99th percentile and the maximum over the timed steps
+(``step_median_us``, ``step_p99_us``, ``step_max_us``): a 1-kHz loop lives with its tail, not
+its median.
 
 Curvature: an ECBF needs q̇ᵀ∇²h q̇ only. The exported evaluators compute it exactly by second-order
 forward mode (``evaluate_directional``: the same number as q̇ᵀ(∇²h)q̇ from the full Hessian, checked
@@ -85,24 +92,26 @@ X_STAR_OFFSET = np.array([0.093, -0.3, -0.087])
 OBSTACLE_OFFSET = np.array([0.143, -0.15, -0.037])
 OBSTACLE_RADIUS = 0.05
 TARGET_MEDIAN_US = 300.0
+TARGET_P99_US = 1000.0  #: a 1-kHz loop must finish its steps inside the period
 TARGET_RATIO = 20.0
 
 
 def _load_evaluators(
     profile: RobotProfile, robot: RobotModel, dyn: PinocchioDynamics, home: np.ndarray,
-    sca_path: Path | None, jsdf_path: Path | None, *, large: bool = False,
+    sca_path: Path | None, jsdf_path: Path | None, *, control: bool = False,
 ) -> tuple[Any, Any, dict[str, str]]:
-    """Trained models when available (default: the profile's control models, or with ``large``
-    its ``sca``/``jsdf`` models, from the bundled models), else analytic stand-ins; plus a
-    description of each. An explicit ``sca_path``/``jsdf_path`` must load: its error is raised
-    (a benchmark of a stand-in the user did not ask for measures nothing)."""
+    """Trained models when available (default: the profile's ``sca``/``jsdf`` models — the
+    campaign's —, or with ``control`` its smaller ``sca_control``/``jsdf_control`` models, from
+    the bundled models), else analytic stand-ins; plus a description of each. An explicit
+    ``sca_path``/``jsdf_path`` must load: its error is raised (a benchmark of a stand-in the
+    user did not ask for measures nothing)."""
     from boundary_learn import load_model
     from boundary_learn.errors import ConfigError
 
     desc: dict[str, str] = {}
     sca: Any = None
     jsdf: Any = None
-    defaults = {k: profile.model_path(k if large else f"{k}_control") for k in ("sca", "jsdf")}
+    defaults = {k: profile.model_path(f"{k}_control" if control else k) for k in ("sca", "jsdf")}
     for kind, path in (("sca", sca_path), ("jsdf", jsdf_path)):
         p = path if path is not None else defaults[kind]
         model = None
@@ -222,12 +231,15 @@ class _CvxpyQP:
 
 
 def _stats(ns: list[int]) -> dict[str, float]:
+    """Median, 99th percentile, maximum and mean (µs) of step times given in ns."""
     a = np.asarray(ns, dtype=np.float64) / 1e3
     if a.size == 0:
-        return {"median_us": float("nan"), "p99_us": float("nan"), "n": 0}
+        return {"median_us": float("nan"), "p99_us": float("nan"), "max_us": float("nan"),
+                "mean_us": float("nan"), "n": 0}
     return {
         "median_us": float(np.median(a)),
         "p99_us": float(np.percentile(a, 99)),
+        "max_us": float(a.max()),
         "mean_us": float(a.mean()),
         "n": int(a.size),
     }
@@ -288,19 +300,22 @@ def run(
     profile: RobotProfile | str = "panda",
     robot: RobotModel | None = None,
     evaluator: str = "numpy",
+    floor: bool = True,
 ) -> dict[str, Any]:
     """Run the benchmark (see the module docstring); return timings (µs), ratios, agreement.
 
     ``profile``: the robot (a :class:`RobotProfile` or a bundled name); ``robot``: its already
     built model (default ``profile.robot()``).
 
-    Keys: ``step_median_us``, ``step_p99_us`` (ours, full step, control models unless
-    ``sca_path``/``jsdf_path`` are given), ``cvxpy_rebuild`` / ``cvxpy`` (same, per step),
+    Keys: ``step_median_us``, ``step_p99_us``, ``step_max_us`` (ours, full step, the campaign's
+    models and constraints unless ``sca_path``/``jsdf_path`` are given; ``floor=False``: without
+    the floor rows), ``headline`` (what the headline row runs), ``cvxpy_rebuild`` / ``cvxpy``
+    (same, per step),
     ``breakdown_median_us``, ``ratios`` (``step_vs_cvxpy`` — against CVXPY formulated and solved
     each step —, ``step_vs_cvxpy_parametrized``, ``qp_solve_vs_cvxpy``), ``max_abs_tau_diff_Nm``,
-    ``variants`` (same loop with the large models and with full Hessians; ``variants=False``
-    skips them), run statistics (fallback levels, passive fraction, active constraints),
-    ``evaluators`` and ``targets``.
+    ``variants`` (same loop with the control models, without the floor rows and with full
+    Hessians; ``variants=False`` skips them), run statistics (fallback levels, passive
+    fraction, active constraints), ``evaluators`` and ``targets``.
 
     ``evaluator="c"``: the learned models (not the analytic stand-ins) run on the compiled
     back-end (generated C, :mod:`boundary_learn.export.c`); the same run then also times the
@@ -330,8 +345,22 @@ def run(
     x_home = dyn0.compute(home, np.zeros(dyn0.n)).x
     ds = LinearDS(x_home + X_STAR_OFFSET, 5.0)
     obstacle = (x_home + OBSTACLE_OFFSET, OBSTACLE_RADIUS)
+    lim = prof.arm_limits(robot)
+
+    def constraints(with_floor: bool) -> tuple[str, ...]:
+        from boundary_learn.control import legacy_constraints
+        from boundary_learn.control.constraints.registry import finite_any
+
+        def known(a: np.ndarray) -> np.ndarray | None:
+            return a if finite_any(a) else None
+
+        names = legacy_constraints(velocity_limits=known(lim.velocity), sca=sca, jsdf=jsdf,
+                                   acceleration_limits=known(lim.acceleration),
+                                   torque_rate_limits=known(lim.torque_rate))
+        return (*names, "floor") if with_floor else names
+
     dyn, qp = controller_for(prof, ds, robot=robot, config=cfg, sca=sca, jsdf=jsdf,
-                             obstacles=[obstacle], solver=solver)
+                             obstacles=[obstacle], solver=solver, constraints=constraints(floor))
     q0 = home + 0.01 * rng.standard_normal(dyn.n)
     n_shadow = max(cvxpy_iterations, cvxpy_rebuild_iterations)
     gc_was = gc.isenabled()
@@ -373,31 +402,36 @@ def run(
                 rebuild.append(time.perf_counter_ns() - t6)
                 diffs.append(float(np.max(np.abs(tau_r - tau_j))))
         # 3) the same loop with other evaluators (same run, same machine state)
-        runs: dict[str, tuple[Any, Any, dict[str, str]]] = {}
+        runs: dict[str, tuple[Any, Any, dict[str, str], bool]] = {}
         if evaluator != "numpy":  # the headline models on numpy, for the same-run ratio
             runs["numpy_evaluators"] = (sca_np, jsdf_np, {k: v.split(" (")[0]
-                                                          for k, v in desc.items()})
+                                                          for k, v in desc.items()}, floor)
         if variants:
-            sca_l, jsdf_l, desc_l = _load_evaluators(prof, robot, dyn0, home, None, None,
-                                                     large=True)
+            sca_c, jsdf_c, desc_c = _load_evaluators(prof, robot, dyn0, home, None, None,
+                                                     control=True)
             hess = directional_from_hessian
             runs.update({
-                "large_models": (sca_l, jsdf_l, desc_l),
-                "headline_models_full_hessians": (hess(sca), hess(jsdf), desc),
-                "large_models_full_hessians": (hess(sca_l), hess(jsdf_l), desc_l),
+                "control_models": (sca_c, jsdf_c, desc_c, floor),
+                "headline_models_without_floor" if floor else "headline_models_with_floor":
+                    (sca, jsdf, desc, not floor),
+                "headline_models_full_hessians": (hess(sca), hess(jsdf), desc, floor),
+                "control_models_full_hessians": (hess(sca_c), hess(jsdf_c), desc_c, floor),
             })
         if runs:
             n_var = max(iterations // 2, 1)
-            for name, (s_ev, j_ev, d_ev) in runs.items():
+            for name, (s_ev, j_ev, d_ev, fl) in runs.items():
                 dyn_v, qp_v = controller_for(prof, ds, robot=robot, config=cfg, sca=s_ev,
-                                             jsdf=j_ev, obstacles=[obstacle], solver=solver)
+                                             jsdf=j_ev, obstacles=[obstacle], solver=solver,
+                                             constraints=constraints(fl))
                 lv = _closed_loop(dyn_v, qp_v, q0, n_var, warmup)
                 st = _stats(lv["step"])
                 variant_res[name] = {
                     "evaluators": d_ev,
                     "curvature": "full Hessians" if "hessian" in name else "directional",
+                    "floor": fl,
                     "step_median_us": st["median_us"],
                     "step_p99_us": st["p99_us"],
+                    "step_max_us": st["max_us"],
                     "n": st["n"],
                 }
     finally:
@@ -424,6 +458,11 @@ def run(
         "control_rate_hz": 1000.0,
         "solver": qp.solver_name,
         "evaluators": desc,
+        "headline": ("the campaign's controller: its models (the profile's [models] sca, jsdf, "
+                     "as simulate() and campaign load them) and constraints"
+                     + (" (with the floor rows)" if floor else " without the floor rows")
+                     if sca_path is None and jsdf_path is None else
+                     "the model files given (--sca-model / --jsdf-model)"),
         "evaluator_backend": evaluator,
         "curvature": "directional (exact q̇ᵀ∇²h q̇ by second-order forward mode; no n×n Hessian)",
         "constraints": [b.name for b in qp.barriers] + ["torque_limits", "torque_rate"],
@@ -433,7 +472,9 @@ def run(
         },
         "step_median_us": med,
         "step_p99_us": s_ours["p99_us"],
+        "step_max_us": s_ours["max_us"],
         "step_mean_us": s_ours["mean_us"],
+        "step_p99_cpu_us": _stats(loop["cpu"])["p99_us"],
         "step_median_cpu_us": float(np.median(loop["cpu"])) / 1e3,
         "breakdown_median_us": {
             "dynamics": dyn_med,
@@ -445,6 +486,7 @@ def run(
             "what": "CVXPY problem formulated and solved every step (the paper's simulation)",
             "step_median_us": s_reb["median_us"],
             "step_p99_us": s_reb["p99_us"],
+            "step_max_us": s_reb["max_us"],
             "n": s_reb["n"],
         },
         "cvxpy": {
@@ -452,6 +494,7 @@ def run(
             "what": "CVXPY problem with Parameters (DPP), compiled once, re-solved every step",
             "step_median_us": s_cvx["median_us"],
             "step_p99_us": s_cvx["p99_us"],
+            "step_max_us": s_cvx["max_us"],
             "solve_median_us": cvx_solve_med,
             "n": s_cvx["n"],
         },
@@ -468,7 +511,9 @@ def run(
         "gc_disabled_while_timing": True,
         "pinned_cpu": pinned,
         "cpu_count": os.cpu_count(),
-        "targets": {"step_median_us_max": TARGET_MEDIAN_US, "step_vs_cvxpy_min": TARGET_RATIO},
-        "meets_targets": bool(med <= TARGET_MEDIAN_US and ratio >= TARGET_RATIO),
+        "targets": {"step_median_us_max": TARGET_MEDIAN_US, "step_p99_us_max": TARGET_P99_US,
+                    "step_vs_cvxpy_min": TARGET_RATIO},
+        "meets_targets": bool(med <= TARGET_MEDIAN_US and ratio >= TARGET_RATIO
+                              and s_ours["p99_us"] <= TARGET_P99_US),
     }
     return res

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.table import Table
@@ -177,13 +177,19 @@ def controller(
     cvxpy_solver: Annotated[str, typer.Option(help="CVXPY back-end.")] = "CLARABEL",
     solver: Annotated[str, typer.Option(help="Our QP back-end (daqp, quadprog).")] = "daqp",
     sca_model: Annotated[
-        Path | None, typer.Option(help="SCA model file (default: the control model).")
+        Path | None, typer.Option(help="SCA model file (default: the campaign's, [models] sca).")
     ] = None,
     jsdf_model: Annotated[
-        Path | None, typer.Option(help="JSDF model file (default: the control model).")
+        Path | None,
+        typer.Option(help="JSDF model file (default: the campaign's, [models] jsdf)."),
     ] = None,
     variants: Annotated[
-        bool, typer.Option(help="Also time the accurate models and full Hessians.")
+        bool, typer.Option(help="Also time the control models, the loop without the floor rows "
+                           "and full Hessians.")
+    ] = True,
+    floor: Annotated[
+        bool, typer.Option("--floor/--no-floor", help="The floor rows in the headline loop (on "
+                           "in the campaign).")
     ] = True,
     robot: RobotOpt = None,
     profile: ProfileOpt = None,
@@ -195,10 +201,12 @@ def controller(
                           "by their generated C (then also timed with numpy, same run).")
     ] = "numpy",
 ) -> None:
-    """One full R-CBF-QP control step (state in, τ out), C1–C4 active: ours vs CVXPY.
+    """One full R-CBF-QP control step (state in, τ out), C1–C4 and the floor active: ours vs
+    CVXPY; median, p99 and max of every timing.
 
-    The robot (default panda) gives the home pose, every limit and the model file names; a
-    robot without its trained models runs with analytic stand-ins (reported in ``evaluators``)."""
+    The headline is the campaign's controller (its models and constraints). The robot (default
+    panda) gives the home pose, every limit and the model file names; a robot without its
+    trained models runs with analytic stand-ins (reported in ``evaluators``)."""
     from boundary_learn.bench import controller as b
     from boundary_learn.models import as_path
 
@@ -237,22 +245,28 @@ def controller(
         variants=variants,
         profile=prof,
         robot=robot_model,
+        floor=floor,
     )
     if as_json:
         print_json(res)
         return
-    t = Table("path", "median µs", "p99 µs", title=f"R-CBF-QP control step ({res['robot']}, C1–C4)")
-    t.add_row(f"ours ({res['solver']})", f"{res['step_median_us']:,.0f}",
-              f"{res['step_p99_us']:,.0f}")
+    t = Table("path", "median µs", "p99 µs", "max µs",
+              title=f"R-CBF-QP control step ({res['robot']}, "
+                    f"{'C1–C4 + floor' if floor else 'C1–C4'})")
+
+    def times(r: dict[str, Any]) -> list[str]:
+        return [f"{r[k]:,.0f}" if r.get(k) is not None else "–"
+                for k in ("step_median_us", "step_p99_us", "step_max_us")]
+
+    t.add_row(f"ours ({res['solver']}), the campaign's models", *times(res))
     for key, label in (("cvxpy_rebuild", "CVXPY, formulated each step"),
                        ("cvxpy", "CVXPY, parametrised")):
         r = res[key]
-        t.add_row(f"{label} ({r['solver']})", f"{r['step_median_us']:,.0f}",
-                  f"{r['step_p99_us']:,.0f}")
+        t.add_row(f"{label} ({r['solver']})", *times(r))
     for name, v in res["variants"].items():
-        t.add_row(f"ours, {name.replace('_', ' ')}", f"{v['step_median_us']:,.0f}",
-                  f"{v['step_p99_us']:,.0f}")
+        t.add_row(f"ours, {name.replace('_', ' ')}", *times(v))
     console.print(t)
+    console.print(f"headline: {res['headline']}")
     for k, v in res["ratios"].items():
         console.print(f"{k}: [bold]{v:.1f}×[/]")
     console.print(f"evaluators: {res['evaluators']}")
