@@ -33,7 +33,9 @@ def test_bench_controller_run_keys() -> None:
     assert "campaign" in res["headline"]
     assert set(res["variants"]) == {"control_models", "headline_models_without_floor",
                                     "headline_models_full_hessians",
-                                    "control_models_full_hessians"}
+                                    "control_models_full_hessians", "pairwise_sca"}
+    assert res["variants"]["pairwise_sca"]["evaluators"]["sca"] == \
+        "model file panda_sca_pairwise.npz"
     assert res["variants"]["control_models"]["evaluators"]["sca"] == \
         "model file panda_sca_paper_arch.npz"
     assert not res["variants"]["headline_models_without_floor"]["floor"]

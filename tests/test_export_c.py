@@ -38,7 +38,10 @@ N = 10_000
 TOL = {"double": 1e-12, "float": 1e-5}
 FAST = ["panda_sca_paper_arch", "panda_sca_distance", "panda_sca_svm", "panda_jsdf_compact",
         "panda_jsdf_monolithic"]
-SHIPPED = sorted(p.stem for p in MODELS.glob("*.npz"))
+SHIPPED_ALL = sorted(p.stem for p in MODELS.glob("*.npz"))
+#: the pairwise SCA form has no C generator yet (export c refuses it with a clear error)
+NO_GENERATOR = {"panda_sca_pairwise", "ur5_sca_pairwise"}
+SHIPPED = [s for s in SHIPPED_ALL if s not in NO_GENERATOR]
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler on the PATH")
@@ -117,6 +120,17 @@ def test_every_shipped_model_matches_numpy(name: str, float_type: str, cache: Pa
     err = _compare(name, float_type, cache)
     bad = {k: v for k, v in err.items() if not v <= TOL[float_type]}
     assert not bad, f"{name} ({float_type}): {err}"
+
+
+def test_pairwise_form_is_refused_with_a_clear_error(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from boundary_learn_cli.main import app
+
+    assert NO_GENERATOR <= set(SHIPPED_ALL)
+    r = CliRunner().invoke(app, ["export", "c", str(MODELS / "panda_sca_pairwise.npz"),
+                                 "--out", str(tmp_path / "c")])
+    assert r.exit_code != 0 and "pairwise" in r.output and "Traceback" not in r.output
 
 
 def test_every_shipped_form_has_a_generator() -> None:

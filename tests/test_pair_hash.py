@@ -99,6 +99,12 @@ def test_robot_identity_records_the_pair_set(robots, name: str) -> None:
 
 @pytest.mark.parametrize("path", SHIPPED_MANIFESTS, ids=lambda p: p.parent.name)
 def test_shipped_manifests_still_match_their_robot(robots, path: Path) -> None:
+    raw = json.loads(path.read_text())
+    if raw.get("kind") == "pair_distances":  # a pair-data card (one .npz, not a shard folder)
+        robot = robots[raw["robot"]["name"]]
+        check_robot(raw["robot"], robot.identity(), what=str(path.parent), pairs=True)
+        assert [tuple(p) for p in raw["pairs"]] == robot.allowed_pairs
+        return
     m = read_manifest(path.parent)
     robot = robots[m["robot"]["name"]]
     raw = json.loads(path.read_text())

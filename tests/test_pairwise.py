@@ -273,3 +273,119 @@ def test_subset_pairs_keeps_each_pairs_own_rows(tiny):
         a, b = s.rows(i), d.rows(p)
         np.testing.assert_array_equal(a[0], b[0])
         np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_pair_data_is_a_deterministic_function_of_its_seed(panda):
+    a = generate_pair_data(panda, n_uniform=300, n_focused=20, seed=3, workers=1)
+    b = generate_pair_data(panda, n_uniform=300, n_focused=20, seed=3, workers=2, chunk=100)
+    assert a.array_digests() == b.array_digests()
+
+
+def test_pair_data_card_regenerates_its_sample(panda):
+    """datasets/panda_pairs_test: the first uniform rows of the card's seed, labelled again."""
+    import json
+    from pathlib import Path
+
+    from boundary_learn.sampling.labeler import SelfCollisionLabeler
+    from boundary_learn.sampling.pair_data import label_pairs
+
+    card = Path(__file__).resolve().parent.parent / "datasets" / "panda_pairs_test"
+    man = json.loads((card / "manifest.json").read_text())
+    assert man["robot"]["urdf_sha256"] == panda.urdf_sha256
+    q_s = np.load(card / "sample_uniform_q.npy", allow_pickle=False)
+    d_s = np.load(card / "sample_uniform_d.npy", allow_pickle=False)
+    rng = np.random.default_rng(np.random.SeedSequence([man["seed"], 31]))
+    q = panda.sample_uniform(rng, len(q_s))
+    np.testing.assert_array_equal(q, q_s)
+    pairs = [tuple(p) for p in man["pairs"]]
+    d = label_pairs(SelfCollisionLabeler(panda, "convex", pairs=pairs), q[:100])
+    np.testing.assert_allclose(d, d_s[:100], atol=1e-3)  # GJK iterates (see test_dataset_cards)
+
+
+@pytest.fixture(scope="module")
+def composed(panda, tmp_path_factory):
+    """The composed-SDF form from the bundled compact JSDF, 8 surface points per pair."""
+    from boundary_learn.robot.never_pairs import possibly_colliding_pairs
+    from boundary_learn.training.pairwise_sdf import compose_pairwise_sdf
+
+    out = tmp_path_factory.mktemp("composed") / "c.npz"
+    compose_pairwise_sdf(panda, load_model("panda_jsdf_compact"), out,
+                         pairs=possibly_colliding_pairs(panda), k_points=8)
+    return load_model(out, robot=panda)
+
+
+def test_composed_sdf_derivatives(composed, panda):
+    m = composed
+    assert m.form == "pairwise_sdf" and m.n_points == 8
+    rng = np.random.default_rng(8)
+    q = panda.sample_uniform(rng, 3)
+    v, g, h = m.evaluate(q)
+    e = 1e-6
+    eye = np.eye(panda.n_joints)
+    gfd = np.stack([(m.value(q + e * eye[k]) - m.value(q - e * eye[k])) / (2 * e)
+                    for k in range(panda.n_joints)], -1)
+    np.testing.assert_allclose(g, gfd, atol=1e-7)
+    hfd = np.stack([(m.gradient(q + e * eye[k]) - m.gradient(q - e * eye[k])) / (2 * e)
+                    for k in range(panda.n_joints)], -1)
+    np.testing.assert_allclose(h, hfd, atol=1e-5 * max(1.0, np.abs(h).max()))
+    vg, gg = m.value_and_gradient(q)
+    np.testing.assert_allclose(vg, v, atol=1e-12)
+    np.testing.assert_allclose(gg, g, atol=1e-10)
+    for k in range(len(q)):
+        dq = rng.normal(size=panda.n_joints)
+        a, b, c = m.evaluate_directional(q[k], dq)
+        assert abs(a - v[k]) < 1e-12
+        np.testing.assert_allclose(b, g[k], atol=1e-10)
+        assert abs(c - dq @ h[k] @ dq) < 1e-7 * max(1.0, abs(c))
+
+
+def test_composed_sdf_culling_changes_nothing_measurable(composed, panda):
+    from boundary_learn.export.pairwise import smooth_min
+
+    m = composed
+    q = panda.sample_uniform(np.random.default_rng(9), 300)
+    f = m.kin.features(q)
+    full = smooth_min((m._sdf_values(m._x(f)) - m.pair_margin[None, :, None])
+                      .reshape(len(q), -1), m.tau)[0]
+    np.testing.assert_allclose(m.value(q), full, atol=1e-9)
+    assert m._active(f).sum() < f.shape[0] * f.shape[1]  # something is culled
+
+
+# ---------------------------------------------------------------------- the shipped models
+def test_shipped_pairwise_models_are_certified_and_exclude_never_pairs(panda):
+    from boundary_learn.robot.model import RobotModel
+    from boundary_learn.robot.never_pairs import possibly_colliding_pairs
+
+    for name, robot in (("panda_sca_pairwise", panda), ("ur5_sca_pairwise", None)):
+        robot = robot or RobotModel.from_preset("ur5")
+        m = load_model(name, robot=robot)
+        assert m.form == "pairwise" and 0.0 <= m.margin < 0.005
+        cert = m.meta["certification_pairs"]
+        assert cert["certified"] and all(r["level_colliding"] == 0 for r in cert["pairs"])
+        assert np.allclose(m.pair_margin, cert["pair_margin_m"])
+        assert m.pair_links == possibly_colliding_pairs(robot)
+
+
+def _sim(tmp_path, duration: str):
+    r = _run("simulate", "--scenario", "sca-jl", "--sca-form", "pairwise", "--duration",
+             duration, "--no-plots", "--out", str(tmp_path / "o"))
+    assert r.exit_code == 0, r.output
+    import json
+
+    return json.loads((tmp_path / "o" / "metrics.json").read_text())
+
+
+def test_simulate_with_the_pairwise_form(tmp_path):
+    m = _sim(tmp_path, "0.3")
+    assert list(m["model_files"]) == ["sca_pairwise"]
+    assert m["true_self_collision_steps"] == 0 and m["qp_fallback_steps"] == 0
+
+
+@pytest.mark.slow
+def test_sca_jl_full_duration_with_the_pairwise_form(tmp_path):
+    """The arm is driven into its own body: it never collides, never falls back, and stops
+    within a few cm of contact (exact geometry)."""
+    m = _sim(tmp_path, "10")
+    assert m["true_self_collision_steps"] == 0 and m["qp_fallback_steps"] == 0
+    assert 0.0 < m["true_min_self_distance_m"] < 0.04
+    assert all(v == 0 for v in m["hard_violation_steps"].values())

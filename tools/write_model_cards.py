@@ -12,6 +12,36 @@ D = "/work/data"  # where the datasets were generated (see datasets/README.md fo
 TEST = f"--uniform-test {D}/panda_sca_uniform_test --near-test {D}/panda_sca_boundary_test"
 
 COMMANDS = {
+    "panda_sca_pairwise.npz": [
+        f"boundary-learn sample pairs --robot panda --n-uniform 400000 --n-focused 50000 --seed 0 "
+        f"--workers 2 --out {D}/pairs/panda_train.npz",
+        f"boundary-learn sample pairs --robot panda --n-uniform 100000 --n-focused 20000 --seed 1 "
+        f"--workers 2 --out {D}/pairs/panda_test.npz",
+        f"boundary-learn train sca-pairwise --data {D}/pairs/panda_train.npz "
+        f"--out {D}/pairs/panda_pw_uncert.npz --arch 64,64 --steps 12000 --batch 2048 --seed 0 "
+        "--tau 0.002",
+        f"boundary-learn certify-pairs {D}/pairs/panda_pw_uncert.npz --data {D}/pairs/panda_test.npz "
+        f"--out {D}/pairs/panda_pw_cert.npz --n-level 4000 --seed 0",
+        "python tools/set_smooth_min_tau.py "  # τ = 5 mm: the pair margins do not depend on τ
+        f"{D}/pairs/panda_pw_cert.npz {D}/pairs/panda_pw_tau5.npz 0.005",
+        f"boundary-learn certify {D}/pairs/panda_pw_tau5.npz --n 5000 --n-search 2000 "
+        "--n-uniform 20000 --n-near 5000 --seed 1 --out models/panda_sca_pairwise.npz",
+    ],
+    "ur5_sca_pairwise.npz": [
+        f"boundary-learn sample pairs --robot ur5 --n-uniform 400000 --n-focused 50000 --seed 0 "
+        f"--workers 2 --out {D}/pairs/ur5_train.npz",
+        f"boundary-learn sample pairs --robot ur5 --n-uniform 100000 --n-focused 20000 --seed 1 "
+        f"--workers 2 --out {D}/pairs/ur5_test.npz",
+        f"boundary-learn train sca-pairwise --data {D}/pairs/ur5_train.npz "
+        f"--out {D}/pairs/ur5_pw_uncert.npz --arch 64,64 --steps 12000 --batch 2048 --seed 0 "
+        "--tau 0.002",
+        f"boundary-learn certify-pairs {D}/pairs/ur5_pw_uncert.npz --data {D}/pairs/ur5_test.npz "
+        f"--out {D}/pairs/ur5_pw_cert.npz --n-level 4000 --seed 0",
+        "python tools/set_smooth_min_tau.py "
+        f"{D}/pairs/ur5_pw_cert.npz {D}/pairs/ur5_pw_tau5.npz 0.005",
+        f"boundary-learn certify {D}/pairs/ur5_pw_tau5.npz --n 20000 --n-uniform 40000 "
+        "--n-near 10000 --seed 1 --no-search --out models/ur5_sca_pairwise.npz",
+    ],
     "panda_sca.npz": [
         f"boundary-learn train sca --data {D}/panda_sca_boundary --out models/panda_sca.npz "
         "--form classification --arch 256,256,128,64 --epochs 36 --batch-size 8192 --lr 4e-3 "

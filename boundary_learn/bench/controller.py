@@ -143,6 +143,18 @@ def _load_evaluators(
     return sca, jsdf, desc
 
 
+def _pairwise_sca(profile: RobotProfile, robot: RobotModel) -> tuple[Any, str] | None:
+    """The profile's pairwise SCA model (``sca_pairwise``) when it has one that loads."""
+    from boundary_learn import load_model
+
+    if "sca_pairwise" not in profile.models:
+        return None
+    p = profile.find_model("sca_pairwise", None)
+    if not p.is_file():
+        return None
+    return load_model(str(p), robot=robot), f"model file {p.name}"
+
+
 class _CvxpyQP:
     """The level-0 R-CBF-QP in CVXPY with parameters (DPP), same objective and rows as ours."""
 
@@ -417,6 +429,9 @@ def run(
                 "headline_models_full_hessians": (hess(sca), hess(jsdf), desc, floor),
                 "control_models_full_hessians": (hess(sca_c), hess(jsdf_c), desc_c, floor),
             })
+            pw = _pairwise_sca(prof, robot)
+            if pw is not None:  # the pairwise form with the headline JSDF
+                runs["pairwise_sca"] = (pw[0], jsdf, {**desc, "sca": pw[1]}, floor)
         if runs:
             n_var = max(iterations // 2, 1)
             for name, (s_ev, j_ev, d_ev, fl) in runs.items():

@@ -257,9 +257,8 @@ class DirectionalPairKernel:
     """The control-loop path of :meth:`PairKinematics.directional` for one q: the same math,
     with the per-call index arithmetic precomputed and fewer, larger numpy operations.
 
-    ``__call__(q, dq)`` returns (f (P, 12), ḟ (P, 12), f̈ (P, 12), ∂f/∂θ per pair joint
-    (P, nj, 12)); the q-gradient of a function of f is ``(g_f · ∂f/∂θ) @ jact`` (see
-    :meth:`grad_q`)."""
+    ``__call__(q, dq)`` returns (f (P, 12), ḟ (P, 12), f̈ (P, 12), the pair twists Y (P, nj, 4,
+    4)); the q-gradient of a function of f with feature gradient g_f is :meth:`grad_q`."""
 
     def __init__(self, kin: PairKinematics) -> None:
         t = kin.tree
@@ -279,6 +278,17 @@ class DirectionalPairKernel:
         self.offset = t.offset
         self.ia, self.ib = kin.ia, kin.ib
         self.n_links = t.n_links
+        # The twists Y = T_a⁻¹ X_j T_a depend on (a, j) only: computed once per distinct a link
+        # and moving joint, then gathered per pair (Panda: 3 × 7 products instead of 18 × 9).
+        self.a_links, a_of_pair = np.unique(kin.ia, return_inverse=True)
+        self.moving = np.unique(kin.joints[self.absign > 0]) if self.absign.any() else \
+            np.zeros(1, dtype=np.int64)
+        pos = {int(j): k for k, j in enumerate(self.moving)}
+        jpos = np.array([[pos.get(int(j), 0) for j in row] for row in kin.joints],
+                        dtype=np.int64)
+        self._ga = np.broadcast_to(a_of_pair[:, None], jpos.shape)
+        self._gj = jpos
+        self.kj_m = self.kj[self.moving]
 
     def poses(self, q: np.ndarray) -> np.ndarray:
         th = self.offset + self.act @ q
@@ -297,10 +307,12 @@ class DirectionalPairKernel:
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         t = self.poses(q)
         ti = _inv(t)
-        x = t @ self.kj @ ti  # world twists (L, 4, 4)
-        ta_inv, ta = ti[self.ia], t[self.ia]
-        tab = ta_inv @ t[self.ib]
-        y = ta_inv[:, None] @ x[self.joints] @ ta[:, None]  # (P, nj, 4, 4)
+        mv = self.moving
+        x = t[mv] @ self.kj_m @ ti[mv]  # world twists of the moving joints (M, 4, 4)
+        al = self.a_links
+        ya = ti[al][:, None] @ x[None] @ t[al][:, None]  # (A, M, 4, 4) in each a's frame
+        y = ya[self._ga, self._gj]  # (P, nj, 4, 4)
+        tab = ti[self.ia] @ t[self.ib]
         thd = self.act @ dq
         v = (thd[self.joints] * self.sign)[:, :, None, None] * y  # signed θ̇ Y
         na = self.na
@@ -314,11 +326,16 @@ class DirectionalPairKernel:
         f = tab[:, :3, :].reshape(p, N_FEATURES)
         fd = ((om_b - om_a) @ tab)[:, :3, :].reshape(p, N_FEATURES)
         fdd = (big_s @ tab)[:, :3, :].reshape(p, N_FEATURES)
-        dth = ((y * self.sign[:, :, None, None]) @ tab[:, None])[:, :, :3, :].reshape(
-            p, -1, N_FEATURES)
-        return f, fd, fdd, dth
+        self._y, self._tab = y, tab
+        return f, fd, fdd, y
 
-    def grad_q(self, gf: np.ndarray, dth: np.ndarray) -> np.ndarray:
-        """(P, n) q-gradients of per-pair functions with feature gradients gf (P, 12)."""
-        gth = (dth @ gf[:, :, None])[:, :, 0]  # (P, nj)
+    def grad_q(self, gf: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """(P, n) q-gradients of per-pair functions with feature gradients gf (P, 12), from the
+        last call's twists y: ∂h/∂θ_j = s_j ⟨G, Y_j T_ab⟩ = s_j ⟨Y_j, G T_abᵀ⟩ (Frobenius), G
+        the 3×4 feature gradient padded to 4×4 — one product per pair instead of per joint."""
+        p = gf.shape[0]
+        g4 = np.zeros((p, 4, 4))
+        g4[:, :3, :] = gf.reshape(p, 3, 4)
+        m = g4 @ np.swapaxes(self._tab, -1, -2)  # (P, 4, 4)
+        gth = np.einsum("pjab,pab->pj", y, m) * self.sign
         return (gth[:, None, :] @ self.jact)[:, 0]

@@ -67,7 +67,7 @@ class PairwiseConfig:
     over_weight: float = 4.0
     near_weight: float = 9.0
     near_length_m: float = 0.02
-    tau_m: float = 0.002
+    tau_m: float = 0.005
     val_fraction: float = 0.05
     seed: int = 0
     extra: dict[str, Any] = field(default_factory=dict)

@@ -77,7 +77,7 @@ def train_pairwise_cmd(
     steps: Annotated[int, typer.Option(min=1, help="Optimiser steps.")] = 8000,
     batch: Annotated[int, typer.Option(min=1, help="Rows per pair per step.")] = 2048,
     lr: Annotated[float, typer.Option()] = 3e-3,
-    tau: Annotated[float, typer.Option(help="Smooth-minimum temperature τ (m).")] = 0.002,
+    tau: Annotated[float, typer.Option(help="Smooth-minimum temperature τ (m).")] = 0.005,
     seed: Annotated[int, typer.Option()] = 0,
     cert_data: Annotated[Path | None, typer.Option(
         "--cert-data", help="Fresh pair data (another seed): certify the pair margins too.",
@@ -126,13 +126,15 @@ def _certify(src: Path, dst: Path, m, cd, n_level: int, seed: int) -> dict:
     from boundary_learn.certify.pairwise import certify_pairs, write_pair_margins
 
     model = load_model(src, robot=m)
-    rec = certify_pairs(model, m, cd, n_level=n_level, seed=seed)
-    write_pair_margins(src, dst, rec)
-    for r in rec["pairs"]:
+
+    def show(p: int, n: int, r: dict) -> None:
         dist = r["level_distance_m"] or {}
-        console.print(f"{r['pair'][0]}–{r['pair'][1]}: ε {100 * r['margin_m']:.2f} cm, level "
-                      f"set {r['level_colliding']}/{r['level_points']} colliding, p50 "
-                      f"{100 * (dist.get('p50') or 0):.2f} cm", highlight=False)
+        console.print(f"[{p + 1}/{n}] {r['pair'][0]}–{r['pair'][1]}: ε {100 * r['margin_m']:.2f} "
+                      f"cm, level set {r['level_colliding']}/{r['level_points']} colliding, "
+                      f"true distance p50 {100 * (dist.get('p50') or 0):.2f} cm", highlight=False)
+
+    rec = certify_pairs(model, m, cd, n_level=n_level, seed=seed, progress=show)
+    write_pair_margins(src, dst, rec)
     console.print(f"wrote {dst}: pair margins certified: {rec['certified']}")
     return rec
 

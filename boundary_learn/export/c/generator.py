@@ -1004,6 +1004,8 @@ GENERATORS: dict[str, Callable[[Any, _Ctx], _Parts]] = {
 def form_key(model: Any) -> str:
     """The :data:`GENERATORS` key of a loaded evaluator (``sca_mlp``, ``sca_svm``, …)."""
     kind = getattr(model, "kind", "")
+    if kind == "sca" and getattr(model, "form", "") in ("pairwise", "pairwise_sdf"):
+        return f"sca_{model.form}"  # no C generator yet: generate() says so
     if kind == "sca":
         return "sca_mlp"
     if kind == "sca_svm":
