@@ -215,3 +215,17 @@ def test_robot_info_reports_never_pairs(monkeypatch: pytest.MonkeyPatch, tmp_pat
     text = " ".join(r.output.split())
     assert "proven never in collision" in text
     assert "panda_leftfinger — panda_link5: never closer than" in text
+
+
+def test_pair_with_no_moving_joint_between_is_proved_at_its_constant_distance(
+        tmp_path: Path) -> None:
+    """Locking the arm joint (and so its mimic) leaves arm–base with no moving joint: the pair's
+    distance is a constant, proved from one configuration (Baxter's finger tips with the
+    grippers locked once crashed `robot info` here)."""
+    theta = 1.0
+    m = RobotModel.from_urdf(_toy_urdf(tmp_path, _ALPHA), locked_joints={"j_arm": theta})
+    assert ("arm", "base") in m.auto_disabled_pairs  # constant distance: disabled on load
+    (p,) = prove_never_colliding(m, pairs=[("arm", "base")])
+    assert p.joints == ()
+    d = 2 * _R_ARM * math.sin(theta / 2) - 2 * _R_S
+    assert d - 5e-4 <= p.bound_m <= d + 5e-4

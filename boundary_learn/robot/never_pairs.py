@@ -292,7 +292,11 @@ class PairDistanceBound:
     def full_q(self, x: np.ndarray) -> np.ndarray:
         """(B, n) configurations with the pair's coordinates set to ``x`` (B, k), the others at
         the default configuration (they do not change the pair's distance)."""
-        x = np.asarray(x, dtype=np.float64).reshape(-1, len(self.coords))
+        x = np.asarray(x, dtype=np.float64)
+        if not self.coords:  # no moving joint between the links: one configuration per row
+            rows = x.shape[0] if x.ndim == 2 else 1
+            return np.repeat(self.base_q[None], rows, axis=0)
+        x = x.reshape(-1, len(self.coords))
         q = np.repeat(self.base_q[None], len(x), axis=0)
         q[:, list(self.coords)] = x
         return q

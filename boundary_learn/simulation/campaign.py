@@ -21,8 +21,8 @@ Each episode is a :class:`~boundary_learn.simulation.scenarios.Scenario` drawn f
   ``push_window_end_s`` (2.5 s) and before the last ``quiet_s`` seconds (so that "settled" can
   be judged).
 
-Start poses also keep every moving link ``start_floor_margin_m`` above the profile's floor
-(``[workspace] floor_z``) and off its table box (exact geometry), whether or not the
+Start poses also keep every link that can move down ``start_floor_margin_m`` above the profile's
+floor (``[workspace] floor_z``) and off its table box (exact geometry), whether or not the
 ``floor`` constraint is on (``floor_constraint``, default on), so a campaign with and without
 it draws the same episodes. Before an episode runs, :func:`target_feasibility` searches for a
 configuration at its target that the controller could rest in (damped-least-squares IK from
@@ -196,8 +196,10 @@ class CampaignConfig:
         min_target_distance_m: ‖x* − x₀‖ at least this (m).
         floor_constraint: the ``floor`` constraint on (every link above the profile's floor and
             off its table box; hard rows). The truth measures the floor either way.
-        start_floor_margin_m: every moving link's lowest mesh vertex at least this far above
-            the floor (and its convex pieces this far from the table box) at the start (m).
+        start_floor_margin_m: the lowest mesh vertex of every link whose lowest point can change
+            height at least this far above the floor (links whose lowest point keeps its
+            height: above it), and every link's convex pieces this far from the table box, at
+            the start (m).
         feasibility_seeds: random IK seeds of :func:`target_feasibility` (besides q₀ and the
             home pose); 0: not checked (``target_feasible`` None).
     """
@@ -510,8 +512,12 @@ def _sample_start(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator
         if mi < need_mi:
             failed["mi"] += 1
             continue
-        if float(tools.gt.floor_clearance(q, floor_z).min(initial=np.inf)) \
-                < cfg.start_floor_margin_m or (box is not None and float(
+        fc = tools.gt.floor_clearance(q, floor_z)[0]
+        moves = tools.gt.floor_height_varies
+        # links whose lowest point keeps its height (a first link turning about the vertical)
+        # cannot approach the floor: they need only be above it
+        if float(fc[moves].min(initial=np.inf)) < cfg.start_floor_margin_m \
+                or float(fc[~moves].min(initial=np.inf)) < 0.0 or (box is not None and float(
                     tools.gt.table_clearance(q, box).min(initial=np.inf))
                 < cfg.start_floor_margin_m):
             failed["floor"] += 1

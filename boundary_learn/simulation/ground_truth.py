@@ -45,6 +45,7 @@ class GroundTruth:
         self._floor_vertices = [np.asarray(robot.geometry[ln].mesh.vertices, dtype=float)
                                 for ln in self.floor_links]
         self._table_shapes: list[list[Any]] | None = None
+        self._varies: np.ndarray | None = None
 
     def self_distance(self, Q: np.ndarray) -> np.ndarray:
         """(B,) signed minimum self distance (m); negative = penetration."""
@@ -81,6 +82,19 @@ class GroundTruth:
             z = T[:, li, 2, :3] @ V.T + T[:, li, 2, 3:4]  # (B, vertices)
             out[:, li] = z.min(axis=1) - float(floor_z)
         return out
+
+    @property
+    def floor_height_varies(self) -> np.ndarray:
+        """(L,) bool per :attr:`floor_links`: whether the link's lowest point changes height
+        with q (measured on 64 seeded configurations in the joint limits; a first link turning
+        about the vertical axis does not, so it can never come closer to the floor)."""
+        if self._varies is None:
+            rng = np.random.default_rng(np.random.SeedSequence([0, 64]))
+            lo, hi = np.asarray(self.robot.lower), np.asarray(self.robot.upper)
+            c = self.floor_clearance(rng.uniform(lo, hi, (64, lo.size)))
+            self._varies = (c.max(axis=0) - c.min(axis=0)) > 1e-6 if c.size else \
+                np.zeros(0, dtype=bool)
+        return self._varies
 
     def table_clearance(self, Q: np.ndarray, box: tuple[Any, Any]) -> np.ndarray:
         """(B, L) signed distance (m) of each of :attr:`floor_links`' convex collision pieces
