@@ -400,3 +400,49 @@ def _json_default(o: Any) -> Any:
     if isinstance(o, Path):
         return str(o)
     raise TypeError(type(o))
+
+
+# ------------------------------------------------------------------ plant variants (issue 20)
+PayloadKgOpt = Annotated[float, typer.Option(
+    "--payload-kg", help="Unmodelled payload on the end effector (kg; the controller's model "
+    "does not know it).")]
+PayloadComOpt = Annotated[tuple[float, float, float], typer.Option(
+    "--payload-com", help="Payload centre of mass in the end-effector frame (m).")]
+MassScaleOpt = Annotated[float, typer.Option(
+    "--mass-scale", help="Factor on every link's mass and inertia in the plant (1.1: the real "
+    "arm is 10 % heavier than its model).")]
+FrictionViscousOpt = Annotated[float, typer.Option(
+    "--friction-viscous", help="Viscous joint friction in the plant (N·m·s/rad).")]
+FrictionCoulombOpt = Annotated[float, typer.Option(
+    "--friction-coulomb", help="Coulomb joint friction in the plant (N·m).")]
+QNoiseOpt = Annotated[float, typer.Option(
+    "--q-noise", help="σ of the noise on the measured q (rad).")]
+QdNoiseOpt = Annotated[float, typer.Option(
+    "--qd-noise", help="σ of the noise on the measured q̇ (rad/s).")]
+ControlPeriodOpt = Annotated[float, typer.Option(
+    "--control-period", help="Time between commands (s; whole 1-ms plant ticks; the plant "
+    "holds the command in between).")]
+ControlJitterOpt = Annotated[float, typer.Option(
+    "--control-jitter", help="Each control period lengthened by up to this (s, uniform over "
+    "whole ticks).")]
+ObserverGainOpt = Annotated[float | None, typer.Option(
+    "--observer-gain", help="Give the controller a momentum observer's estimate of the "
+    "unmodelled torque, bandwidth K_O (s⁻¹; 50 is a good start).")]
+KnownPushOpt = Annotated[bool, typer.Option(
+    "--known-push/--unknown-push", help="Tell the controller JᵀF of the push (a wrist force "
+    "sensor); --unknown-push leaves it to the observer.")]
+
+
+def plant_variant_from_options(payload_kg: float, payload_com: tuple[float, float, float],
+                               mass_scale: float, friction_viscous: float,
+                               friction_coulomb: float, q_noise: float, qd_noise: float,
+                               control_period: float, control_jitter: float) -> Any:
+    """The :class:`~boundary_learn.simulation.variants.PlantVariant` of the plant options
+    (ConfigError naming the option for a bad value)."""
+    from boundary_learn.simulation.variants import PlantVariant
+
+    return PlantVariant(payload_kg=payload_kg, payload_com_m=payload_com,
+                        mass_scale=mass_scale, friction_viscous_Nms=friction_viscous,
+                        friction_coulomb_Nm=friction_coulomb, q_noise_rad=q_noise,
+                        qd_noise_rad_s=qd_noise, control_period_s=control_period,
+                        control_jitter_s=control_jitter)

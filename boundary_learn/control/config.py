@@ -95,6 +95,10 @@ class ControllerConfig:
         dt: control period (s); used by the time-difference curvature only.
         brake_gain: k_b (s⁻¹) of the last-resort braking torque τ = C q̇ + G − H·k_b·q̇, clipped to
             the torque limits (fallback level 2).
+        fallback_dissipative: on a fallback step (levels 1 and 2) project the torque onto
+            {τ : q̇ᵀ(τ − G) ≤ 0} inside the torque and rate box (the command then removes
+            energy from the arm relative to gravity compensation; :meth:`RCBFQP.step`); when the
+            box holds no such torque, the box's least-power vertex.
         passive_tol: |τ − τ_ref|∞ (N·m) below which a step counts as "passive" (τ = τ_ref).
         active_tol: a row counts as active when its residual is within this (normalised units).
         solver_primal_tol: primal feasibility tolerance handed to the QP back-end.
@@ -133,6 +137,7 @@ class ControllerConfig:
     sa_curvature: Literal["exact", "time_difference"] = "exact"
     dt: float = 1e-3
     brake_gain: float = 10.0
+    fallback_dissipative: bool = True
     passive_tol: float = 1e-6
     active_tol: float = 1e-6
     solver_primal_tol: float = 1e-9

@@ -43,6 +43,10 @@ class StepDiagnostics:
         solver: back-end name; solver_status: its status; iterations: its iteration count.
         solve_time_s: time spent inside QP back-ends this step (s).
         step_time_s: the whole :meth:`RCBFQP.step` (s).
+        power_W: q̇ᵀ(τ − G), the command's power beyond gravity compensation (W; the rate at
+            which it adds energy to the arm, on the controller's model).
+        dissipative: on a fallback step, whether that power is ≤ 0 (the certificate of
+            ``ControllerConfig.fallback_dissipative``); None on level-0 steps.
 
     Lazily computed (read-only properties): ``constraints`` (the step's :class:`Constraint`
     rows), ``h``, ``hdot`` (per constraint name, (m,) arrays;
@@ -62,6 +66,8 @@ class StepDiagnostics:
     iterations: int = 0
     solve_time_s: float = 0.0
     step_time_s: float = 0.0
+    power_W: float = 0.0
+    dissipative: bool | None = None
     # raw material of the lazy views (this step's arrays)
     _problem: Any = field(default=None, repr=False)
     _slices: list[slice] = field(default_factory=list, repr=False)

@@ -53,6 +53,13 @@ counter at once (``perturb``: 3 of 10 000 steps) — is handled by the fallback:
    fallback command can never jump (no bang-bang torques);
 2. if no back-end returns a finite solution: τ_b clipped to the box (torque limits ∩ rate box).
 
+On every fallback step (``fallback_dissipative``, default on) the torque is then projected onto
+{τ : q̇ᵀ(τ − G) ≤ 0} inside the same box (:func:`dissipative_projection`): the fallback command
+never adds energy to the arm beyond gravity compensation (on the controller's model), so a push
+the constraints cannot absorb is braked, not fed. When the box holds no such torque (the rate
+box around τₖ₋₁ lies wholly on the positive side) the box's least-power vertex is used and the
+step's ``dissipative`` diagnostic is False.
+
 The returned τ is always finite and inside the box; NaN/inf or wrongly shaped state input raises
 :class:`~boundary_learn.control.state.InvalidStateError` (a ``ValueError``).
 
@@ -127,7 +134,47 @@ from boundary_learn.control.passive import PassiveCommand, PassiveDSLaw
 from boundary_learn.control.qp_solvers import INF, QPResult, QPSolver, make_solver
 from boundary_learn.control.state import InvalidStateError, RobotState
 
-__all__ = ["RCBFQP", "QPProblem"]
+__all__ = ["RCBFQP", "QPProblem", "dissipative_projection"]
+
+
+def dissipative_projection(tau: np.ndarray, dq: np.ndarray, g: np.ndarray, lo: np.ndarray,
+                           hi: np.ndarray, weights: np.ndarray | None = None,
+                           iterations: int = 60) -> tuple[np.ndarray, bool]:
+    """The torque nearest to ``tau`` (N·m) in the box [lo, hi] with power q̇ᵀ(τ − g) ≤ 0, and
+    whether one exists; "nearest" in the metric Σᵢ (τᵢ − tauᵢ)²/wᵢ (``weights`` w > 0; None,
+    the controller's choice: Euclidean — measured on the heavier-plant probe of
+    ``tools/robustness_probe.py``, w = diag H let the wrist overshoot its speed limit 3.1× vs
+    1.5× Euclidean).
+
+    The KKT point is τ(μ) = clip(τ − μ w⊙q̇, lo, hi) with the smallest μ ≥ 0 giving power ≤ 0;
+    q̇ᵀτ(μ) is non-increasing in μ, so μ is found by bisection (``iterations`` halvings after
+    doubling an upper bound). When even the box's least-power vertex (τᵢ = loᵢ where q̇ᵢ > 0,
+    hiᵢ where q̇ᵢ < 0) has positive power, that vertex is returned with False.
+    """
+    target = float(dq @ g)
+    step = dq if weights is None else weights * dq
+
+    def power_at(mu: float) -> tuple[np.ndarray, float]:
+        t = np.minimum(np.maximum(tau - mu * step, lo), hi)
+        return t, float(dq @ t) - target
+
+    t0, p0 = power_at(0.0)
+    if p0 <= 0.0:
+        return t0, True
+    vertex = np.where(dq > 0, lo, np.where(dq < 0, hi, t0))
+    if float(dq @ vertex) - target > 0.0:
+        return vertex, False
+    nrm = float(dq @ step)
+    a, b = 0.0, p0 / nrm if nrm > 0 else 1.0
+    while power_at(b)[1] > 0.0:
+        b *= 2.0
+    for _ in range(iterations):
+        m = 0.5 * (a + b)
+        if power_at(m)[1] > 0.0:
+            a = m
+        else:
+            b = m
+    return power_at(b)[0], True
 
 
 @dataclass
@@ -472,6 +519,9 @@ class RCBFQP:
             if ms != lay.ms:
                 delta = lay.slack_map @ delta  # per soft row
             dhard = np.maximum(z[n + ms :], 0.0) if level == 1 else None
+        dissipative: bool | None = None
+        if level > 0 and cfg.fallback_dissipative:
+            tau, dissipative = dissipative_projection(tau, state.dq, state.G, lo, hi)
         cmd = prob.command
         passive = level == 0 and float(np.abs(tau - cmd.tau_ref).max()) <= cfg.passive_tol
         diag = StepDiagnostics(
@@ -493,6 +543,8 @@ class RCBFQP:
             _n_hard=lay.mh,
             _active_tol=cfg.active_tol,
             _tau_bounds=(lo, hi),
+            power_W=float(state.dq @ (tau - state.G)),
+            dissipative=dissipative,
         )
         if self.torque_rate is not None:
             self.last_command = tau.copy()

@@ -81,6 +81,7 @@ from boundary_learn.errors import BoundaryLearnError, ConfigError
 from boundary_learn.robot.assets import sha256_file
 from boundary_learn.simulation.models import ModelNotFoundError
 from boundary_learn.simulation.scenarios import CONSTRAINTS, ForcePulse, ForceSchedule, Scenario
+from boundary_learn.simulation.variants import PlantVariant
 
 __all__ = [
     "AGGREGATE_KEYS",
@@ -134,6 +135,9 @@ AGGREGATE_KEYS = (
     "infeasible_target_episodes", "reached_feasible_target_episodes",
     "reached_feasible_target_fraction", "equilibrium_infeasible_target_episodes",
     "equilibrium_infeasible_target_fraction",
+    # plant variants and the energy of the command (issue 20)
+    "control_steps", "qp_positive_work_J", "fallback_positive_work_J",
+    "non_dissipative_fallback_commands",
 )
 
 
@@ -202,6 +206,15 @@ class CampaignConfig:
             the start (m).
         feasibility_seeds: random IK seeds of :func:`target_feasibility` (besides q₀ and the
             home pose); 0: not checked (``target_feasible`` None).
+        variant: how the plant and its sensors differ from the controller's model
+            (:class:`~boundary_learn.simulation.variants.PlantVariant`: payload, mass scale,
+            friction, q/q̇ noise, control period and jitter); episode i uses it with
+            ``noise_seed`` = the episode's seed draw. Nominal by default.
+        observer_gain: K_O (s⁻¹) of the momentum observer whose estimate the controller adds to
+            τ_ext (:class:`~boundary_learn.control.observer.MomentumObserver`); None: none.
+        known_push: the controller is told JᵀF of the push (a wrist force sensor; the observer,
+            if any, estimates the rest); False: it is not (the observer alone, as on an arm
+            without one).
     """
 
     episodes: int
@@ -238,6 +251,9 @@ class CampaignConfig:
     floor_constraint: bool = True
     start_floor_margin_m: float = 0.02
     feasibility_seeds: int = 24
+    variant: PlantVariant = dataclasses.field(default_factory=PlantVariant)
+    observer_gain: float | None = None
+    known_push: bool = True
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` for values out of range."""
@@ -268,6 +284,12 @@ class CampaignConfig:
         if not isinstance(self.feasibility_seeds, int) or self.feasibility_seeds < 0:
             raise ConfigError(f"feasibility_seeds must be an integer >= 0, got "
                               f"{self.feasibility_seeds}")
+        if not isinstance(self.variant, PlantVariant):
+            raise ConfigError(f"variant must be a PlantVariant, got {type(self.variant).__name__}")
+        self.variant.validate()
+        if self.observer_gain is not None and not (math.isfinite(self.observer_gain)
+                                                   and self.observer_gain > 0):
+            raise ConfigError(f"--observer-gain must be > 0 s⁻¹, got {self.observer_gain}")
         if self.plant not in ("mujoco", "pinocchio"):
             raise ConfigError(f"unknown plant {self.plant!r}; choose mujoco or pinocchio")
         for name in ("n_spheres", "sphere_radius_m", "push_force_N", "n_pushes",
@@ -310,6 +332,7 @@ class CampaignConfig:
         """The fields, with :data:`ARM_KEYS` as the arm uses them (:meth:`arm_value`)."""
         d = {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
              for f in dataclasses.fields(self)}
+        d["variant"] = self.variant.to_dict()
         try:
             for k in ARM_KEYS:
                 v = self.arm_value(k)
@@ -845,6 +868,8 @@ SUMMARY_KEYS = (
     "final_position_error_m", "min_manipulability",
     "true_min_floor_clearance_m", "true_floor_penetration_steps", "hard_violation_steps",
     "reached_target", "constrained_equilibrium", "settle_time_s", "reach_time_s",
+    "control_steps", "qp_positive_work_J", "fallback_positive_work_J", "fallback_net_work_J",
+    "non_dissipative_fallback_commands",
 )
 
 
@@ -878,9 +903,12 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     tools = _tools(config, mdir if config.start_in_safe_set else None)
     ep = _draw(config, index, tools)
     step_checks = _runner_has_step_checks(tools, config.plant)
+    variant = dataclasses.replace(config.variant, noise_seed=_noise_seed(config, index))
     res = simulate(ep.scenario, model_dir=mdir, plant=config.plant,
                    log_every=config.log_every if step_checks else 1,
-                   robot=tools.robot, profile=tools.profile, ground_truth=tools.gt)
+                   robot=tools.robot, profile=tools.profile, ground_truth=tools.gt,
+                   variant=variant, observer_gain=config.observer_gain,
+                   external_torque_estimate=config.known_push)
     metrics = dict(res.metrics)
     log = res.log
     if step_checks:
@@ -909,6 +937,12 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
         tmp.write_text(json.dumps(metrics, indent=2) + "\n")
         os.replace(tmp, d / "metrics.json")  # written last: marks the episode finished
     return metrics
+
+
+def _noise_seed(config: CampaignConfig, index: int) -> int:
+    """Episode ``index``'s seed of the sensor noise and jitter: from
+    ``SeedSequence([seed, index, 1])`` (independent of the episode's draw)."""
+    return int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0])
 
 
 def _config_model_dir(config: CampaignConfig) -> Path:
@@ -1236,7 +1270,13 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
         return sum(bool(s["flags"].get(flag)) for s in group), len(group)
 
     steps = sum(int(s["steps"]) for s in summaries)
+    # fallbacks are commands: their share of the commands (= plant ticks at a 1-ms period)
+    commands = sum(int(s.get("control_steps") or s["steps"]) for s in summaries)
     fb = sum(int(s["qp_fallback_steps"]) for s in summaries)
+
+    def total(key: str) -> float | None:
+        vals = [float(s[key]) for s in summaries if s.get(key) is not None]
+        return sum(vals) if vals else None
     n = len(summaries)
 
     def worst(key: str, lowest: bool) -> dict[str, Any] | None:
@@ -1268,7 +1308,11 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
         "fallback_episodes": count("fallback"),
         "fallback_steps": fb,
         "steps": steps,
-        "fallback_step_fraction": fb / steps if steps else None,
+        "fallback_step_fraction": fb / commands if commands else None,
+        "control_steps": commands,
+        "qp_positive_work_J": total("qp_positive_work_J"),
+        "fallback_positive_work_J": total("fallback_positive_work_J"),
+        "non_dissipative_fallback_commands": total("non_dissipative_fallback_commands"),
         "floor_penetration_episodes": count("floor_penetration"),
         "hard_violation_episodes": count("hard_violation"),
         "reached_target_episodes": count("reached_target"),
@@ -1288,6 +1332,7 @@ def aggregate(summaries: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "max_torque_ratio": worst("max_torque_ratio", False),
             "max_torque_rate_Nm_s": worst("max_torque_rate_Nm_s", False),
             "max_final_position_error_m": worst("final_position_error_m", False),
+            "max_fallback_positive_work_J": worst("fallback_positive_work_J", False),
             "min_floor_clearance_m": worst("true_min_floor_clearance_m", True),
         },
     }

@@ -17,6 +17,7 @@ import numpy as np
 
 from boundary_learn.errors import ConfigError
 from boundary_learn.simulation.mjcf import MjcfOptions, load_mujoco_model
+from boundary_learn.simulation.variants import PlantVariant, apply_to_mujoco
 
 if TYPE_CHECKING:
     from boundary_learn.robot.model import RobotModel
@@ -46,12 +47,15 @@ class MuJoCoPlant:
         obstacles: spheres ((centre m, radius m), …), added as contact-free geoms.
         dt: control period (s). substeps: MuJoCo steps per control period.
         contacts: enable MuJoCo contacts (default off; see :mod:`.mjcf`).
+        variant: a :class:`~boundary_learn.simulation.variants.PlantVariant` whose payload,
+            mass scale and friction change this plant (not the controller's model).
     """
 
     name = "mujoco"
 
     def __init__(self, robot: RobotModel, obstacles: Sequence[Any] = (), *, dt: float = 1e-3,
-                 substeps: int = 1, contacts: bool = False) -> None:
+                 substeps: int = 1, contacts: bool = False,
+                 variant: PlantVariant | None = None) -> None:
         import mujoco
 
         self._mj = mujoco
@@ -84,6 +88,9 @@ class MuJoCoPlant:
         self.ee_body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, robot.end_effector)
         if self.ee_body < 0:
             raise ConfigError(f"end effector {robot.end_effector!r} is not a MuJoCo body")
+        if variant is not None:
+            apply_to_mujoco(self.model, variant, self.ee_body, self._dadr)
+            self.data = mujoco.MjData(self.model)
 
     @property
     def q(self) -> np.ndarray:
@@ -172,10 +179,15 @@ class PinocchioPlant:
 
 
 def make_plant(kind: str, robot: RobotModel, obstacles: Sequence[Any] = (), *,
-               dt: float = 1e-3, substeps: int = 1) -> MuJoCoPlant | PinocchioPlant:
-    """``"mujoco"`` (default) or ``"pinocchio"`` plant."""
+               dt: float = 1e-3, substeps: int = 1,
+               variant: PlantVariant | None = None) -> MuJoCoPlant | PinocchioPlant:
+    """``"mujoco"`` (default) or ``"pinocchio"`` plant; a ``variant`` that changes the plant
+    (payload, masses, friction) needs the MuJoCo one."""
     if kind == "mujoco":
-        return MuJoCoPlant(robot, obstacles, dt=dt, substeps=substeps)
+        return MuJoCoPlant(robot, obstacles, dt=dt, substeps=substeps, variant=variant)
     if kind == "pinocchio":
+        if variant is not None and variant.changes_plant:
+            raise ConfigError("a payload, mass scale or friction changes the MuJoCo plant only: "
+                              "use --plant mujoco (the Pinocchio plant is the controller's model)")
         return PinocchioPlant(robot, dt=dt, substeps=substeps)
     raise ConfigError(f"unknown plant {kind!r}; choose one of {', '.join(PLANTS)}")

@@ -43,8 +43,10 @@ from boundary_learn.simulation.ground_truth import GroundTruth
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, SCA_FORMS, load_models, model_path
 from boundary_learn.simulation.plant import make_plant
 from boundary_learn.simulation.scenarios import CONSTRAINTS, WORKSPACE_CONSTRAINTS, Scenario
+from boundary_learn.simulation.variants import PlantVariant, Sensor
 
 if TYPE_CHECKING:
+    from boundary_learn.control.observer import MomentumObserver
     from boundary_learn.robot.model import RobotModel
     from boundary_learn.robot.profile import RobotProfile
 
@@ -218,6 +220,10 @@ class RunSetup:
             and the SCA form (for the metrics).
         model_files: {kind: path} of the model files used.
         eca_margin: what C3's ε is made of (:func:`eca_margin_info`; None without a JSDF).
+        variant: the :class:`~boundary_learn.simulation.variants.PlantVariant` (how the plant
+            and the sensors differ from the controller's model; nominal by default).
+        observer: the momentum observer whose estimate the controller gets as τ_ext (None:
+            ``external_torque_estimate`` decides, J(q)ᵀF of the known push or nothing).
     """
 
     scenario: Scenario
@@ -240,6 +246,8 @@ class RunSetup:
     external_torque_estimate: bool
     evaluator: str = "numpy"  #: evaluator back-end of the learned models: "numpy" | "c"
     eca_margin: dict[str, Any] | None = None
+    variant: PlantVariant = field(default_factory=PlantVariant)
+    observer: MomentumObserver | None = None
 
 
 def build_run(
@@ -257,12 +265,18 @@ def build_run(
     ground_truth: GroundTruth | None = None,
     arm_limits: bool = True,
     evaluator: str = "numpy",
+    variant: PlantVariant | None = None,
+    observer_gain: float | None = None,
 ) -> RunSetup:
     """Phase 1 of :func:`simulate`: models, controller, plant and initial state (arguments as
     there). The controller's ε_SA is ``scenario.sa_floor``; without ``config`` its damping is
     ``scenario.damping``, ε_SCA the SCA model's (certified, else zero-false-negative) margin and
     ε_ECA the config's clearance plus the JSDF model's certified margin when its file carries
-    one (:mod:`boundary_learn.certify.jsdf`; recorded as ``eps_external_collision``)."""
+    one (:mod:`boundary_learn.certify.jsdf`; recorded as ``eps_external_collision``).
+
+    With a ``variant`` whose control period is longer than the 1-ms plant tick, the
+    controller's Δt is that period and its torque-rate box is scaled so that one command
+    changes τ by at most τ̇_max·(1 ms): the plant sees the whole change within one tick."""
     import dataclasses
 
     from boundary_learn.control import (
@@ -297,8 +311,10 @@ def build_run(
         files[kind] = str(model_path(model_dir, kind, prof, sca_model))
     if need_jsdf:
         files["jsdf"] = str(model_path(model_dir, "jsdf", prof, jsdf_model))
+    variant = variant or PlantVariant()
+    period = variant.period_ticks * DT
     cfg = config or ControllerConfig()
-    cfg = dataclasses.replace(cfg, eps_sa=scenario.sa_floor, dt=DT)
+    cfg = dataclasses.replace(cfg, eps_sa=scenario.sa_floor, dt=period)
     if config is None:
         cfg = dataclasses.replace(cfg, damping=(scenario.damping,) * 3)
     if sca is not None and config is None:
@@ -318,6 +334,8 @@ def build_run(
     obstacles = [(np.asarray(c, dtype=float), float(r)) for c, r in scenario.obstacles]
     vel = limits.velocity if arm_limits else None
     rate = limits.torque_rate if arm_limits else None
+    if rate is not None and variant.period_ticks > 1:  # per plant tick, not per command
+        rate = np.asarray(rate, dtype=float) / variant.period_ticks
     acc = limits.acceleration if arm_limits else None
     names: dict[str, Any] = {"singularity": "singularity" in cons,
                              "joint_limits": "joint_limits" in cons}
@@ -348,13 +366,20 @@ def build_run(
         eca_links=scenario.eca_links,
         **names,
     )
-    sim = make_plant(plant, robot, scenario.obstacles, dt=DT)
+    sim = make_plant(plant, robot, scenario.obstacles, dt=DT, variant=variant)
     q0 = initial_configuration(scenario, dyn, lower, upper)
     sim.reset(q0)
+    observer = None
+    if observer_gain is not None:
+        from boundary_learn.control.observer import MomentumObserver
+
+        observer = MomentumObserver(robot.n_joints, observer_gain,
+                                    limit=np.asarray(limits.torque, dtype=float))
     return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ds, ctrl, sim, q0, sca, jsdf,
                     None if model_dir is None else Path(model_dir), sca_form, files, arm_limits,
                     external_torque_estimate, evaluator,
-                    eca_margin_info(jsdf, cfg, config is None, scenario.obstacles))
+                    eca_margin_info(jsdf, cfg, config is None, scenario.obstacles),
+                    variant, observer)
 
 
 def eca_margin_info(jsdf: Any, cfg: Any, applied: bool,
@@ -395,6 +420,8 @@ class StepRecord:
         fallback_steps: steps with a fallback. step_us, qp_us: per-step times (µs).
         min_mi: min manipulability (m³). min_balance: min passivity balance (J; inf: none).
         n_passive: passive steps. x: (3,) final EE position (m).
+        energy: the command's work and the every-tick passivity balance
+            (:meth:`_Energy.metrics`).
     """
 
     q: np.ndarray
@@ -412,20 +439,89 @@ class StepRecord:
     min_balance: float
     n_passive: int
     x: np.ndarray
+    energy: dict[str, Any] = field(default_factory=dict)
+
+
+def _measured_state(setup: RunSetup, sensor: Sensor, st_true: Any, f: np.ndarray,
+                    tau_prev: np.ndarray | None, since_s: float, t: float) -> Any:
+    """The state the controller gets at a command tick: the measured (q, q̇) (exact unless the
+    variant adds noise), with τ_ext = J(q)ᵀF of the known push (``external_torque_estimate``;
+    a wrist force sensor) and/or the momentum observer's estimate (of the rest when the push
+    is known, of everything otherwise), or none."""
+    dyn = setup.dyn
+    if sensor.exact:
+        st = st_true
+    else:
+        q_m, dq_m = sensor.measure(st_true.q, st_true.dq)
+        st = dyn.compute(q_m, dq_m, t=t)
+    known = (dyn.frame_jacobian(st.q)[:3].T @ f
+             if setup.external_torque_estimate and np.any(f) else None)
+    if setup.observer is not None:
+        # with a known push the observer estimates only the rest (a wrist F/T sensor + the
+        # arm's observer); without, everything the model does not explain
+        r = setup.observer.update(st, tau_prev, since_s, known)
+        st.tau_ext = r if known is None else known + r
+    elif known is not None:
+        st.tau_ext = known
+    return st
+
+
+@dataclass
+class _Energy:
+    """Work the command does on the arm, accumulated over every plant tick from the true
+    motion: W = Δqᵀ(τ − G(q)) (J) per tick, τ the command held over it (the work beyond gravity
+    compensation, on the controller's model)."""
+
+    qp_positive_J: float = 0.0  #: Σ max(0, Δqᵀ(τ − τ_ref)): what the QP's corrections inject
+    fallback_positive_J: float = 0.0  #: Σ max(0, Δqᵀ(τ − G)) over fallback ticks
+    fallback_net_J: float = 0.0  #: Σ Δqᵀ(τ − G) over fallback ticks
+    fallback_peak_W: float = 0.0  #: max of q̇ᵀ(τ − G) on fallback ticks (W)
+    balance_all_J: float = 0.0  #: Σ Fᵀ Δx − ΔS over EVERY tick (not only passive runs)
+    min_balance_all_J: float = 0.0
+    non_dissipative_fallback_commands: int = 0  #: fallback commands without the certificate
+    #: Σ max(0, q̇ᵀ(τ − G))·T over fallback commands, q̇ as measured when the command was made
+    #: (T: the control period): what the certificate bounds (0 unless a box had none)
+    fallback_commanded_positive_J: float = 0.0
+
+    def add(self, dq_step: np.ndarray, tau: np.ndarray, tau_ref: np.ndarray, G: np.ndarray,
+            fallback: bool, dt: float) -> None:
+        w_ref = float(dq_step @ (tau - tau_ref))
+        self.qp_positive_J += max(0.0, w_ref)
+        if fallback:
+            w = float(dq_step @ (tau - G))
+            self.fallback_positive_J += max(0.0, w)
+            self.fallback_net_J += w
+            self.fallback_peak_W = max(self.fallback_peak_W, w / dt)
+
+    def metrics(self) -> dict[str, Any]:
+        return {"qp_positive_work_J": self.qp_positive_J,
+                "fallback_positive_work_J": self.fallback_positive_J,
+                "fallback_net_work_J": self.fallback_net_J,
+                "fallback_commanded_positive_work_J": self.fallback_commanded_positive_J,
+                "fallback_peak_power_W": self.fallback_peak_W,
+                "passivity_balance_all_steps_J": self.balance_all_J,
+                "passivity_min_balance_all_steps_J": self.min_balance_all_J,
+                "non_dissipative_fallback_commands": self.non_dissipative_fallback_commands}
 
 
 def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
-    """Phase 2 of :func:`simulate`: the 1-kHz loop. Each step reads the plant's state, computes
-    the Pinocchio state (with τ_ext = JᵀF when ``external_torque_estimate``), the QP's torque,
-    the storage S = ½q̇ᵀHq̇ + λ₁P(x) and the passivity balance (module docstring), logs every
-    ``log_every``-th step (and the last), and steps the plant with (τ, F_ext)."""
+    """Phase 2 of :func:`simulate`: the loop over 1-ms plant ticks. A command tick (every tick,
+    or every control period of the plant variant, with its jitter) reads the measured state,
+    updates the observer, computes the Pinocchio state and the QP's torque; the plant holds the
+    command until the next one. Every tick records the true state, the storage
+    S = ½q̇ᵀHq̇ + λ₁P(x), the passivity balance (module docstring; also over every tick, not only
+    passive runs) and the command's work (:class:`_Energy`), logs every ``log_every``-th tick
+    (and the last), and steps the plant with (τ, F_ext)."""
     from boundary_learn.control import manipulability
 
     scenario, ctrl, dyn, sim, ds = setup.scenario, setup.ctrl, setup.dyn, setup.sim, setup.ds
     lam1 = float(setup.cfg.damping[0])
     steps = round(scenario.duration_s / DT)
     n_j = len(setup.q0)
-    # every control step's state and command, for the per-step limit and geometry checks
+    sensor = Sensor(setup.variant, n_j)
+    if setup.observer is not None:
+        setup.observer.reset()
+    # every plant tick's true state and held command, for the per-step limit and geometry checks
     q_all = np.empty((steps + 1, n_j))
     dq_all = np.empty((steps + 1, n_j))
     tau_all = np.empty((steps, n_j))
@@ -442,61 +538,80 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
     min_mi = np.inf
     balance = 0.0
     min_balance = np.inf
+    energy = _Energy()
     prev: tuple[float, np.ndarray, np.ndarray, bool] | None = None  # S, x, F, passive
     n_passive = 0
     x = np.zeros(3)
     tau_hold = np.zeros(n_j)
+    tau: np.ndarray | None = None
+    diag: Any = None
+    last_cmd_tick = 0
+    G_prev = np.zeros(n_j)
     for k in range(steps + 1):
         t = k * DT
         t0 = time.perf_counter()
         f = scenario.forces.at(t)
         f_all[k] = f
-        q_now, dq_now = sim.q, sim.dq
-        tau_ext = None
-        if setup.external_torque_estimate and np.any(f):
-            tau_ext = dyn.frame_jacobian(q_now)[:3].T @ f
-        st = dyn.compute(q_now, dq_now, tau_ext=tau_ext, t=t)
         final = k == steps
+        due = not final and sensor.command_due(k)
+        exact_now = sensor.exact and setup.observer is None
+        tau_ext = None
+        if exact_now and due and setup.external_torque_estimate and np.any(f):
+            tau_ext = dyn.frame_jacobian(sim.q)[:3].T @ f
+        st = dyn.compute(sim.q, sim.dq, tau_ext=tau_ext, t=t)  # the true state
         q_all[k] = st.q
         dq_all[k] = st.dq
         if k == 0:
             tau_hold = st.G.copy()  # the arm holds gravity before the first command
-        if not final:
-            tau, diag = ctrl.step(st)
-        t1 = time.perf_counter()
+        if k > 0 and tau is not None:  # the work of the command held over the last tick
+            energy.add(q_all[k] - q_all[k - 1], tau, diag.tau_ref, G_prev,
+                       diag.fallback_level > 0, DT)
+        if due:
+            st_c = st if exact_now else _measured_state(
+                setup, sensor, st, f, tau, (k - last_cmd_tick) * DT, t)
+            tau, diag = ctrl.step(st_c)
+            last_cmd_tick = k
+            step_us.append((time.perf_counter() - t0) * 1e6)
+            qp_us.append(diag.step_time_s * 1e6)
+            if diag.fallback_level > 0:
+                fallback_steps += 1
+                energy.non_dissipative_fallback_commands += diag.dissipative is False
+                energy.fallback_commanded_positive_J += (max(0.0, diag.power_W)
+                                                         * sensor.variant.period_ticks * DT)
+            for n_, hv in diag.h.items():
+                if hv.size:
+                    min_h[n_] = min(min_h[n_], float(np.min(hv)))
+        G_prev = st.G
         x = st.x
         S = 0.5 * float(st.dq @ st.H @ st.dq) + lam1 * ds.potential(x)
         was_passive = False
         if prev is not None:
             S0, x0_, F0, was_passive = prev
+            step_balance = float(F0 @ (x - x0_)) - (S - S0)
+            energy.balance_all_J += step_balance
+            energy.min_balance_all_J = min(energy.min_balance_all_J, energy.balance_all_J)
             if was_passive:
-                balance += float(F0 @ (x - x0_)) - (S - S0)
+                balance += step_balance
                 min_balance = min(min_balance, balance)
             else:
                 balance = 0.0
         mi = manipulability(st.J)
         min_mi = min(min_mi, mi)
-        if final:
-            passive = False
-        else:
-            step_us.append((t1 - t0) * 1e6)
-            qp_us.append(diag.step_time_s * 1e6)
+        passive = False
+        if not final:
+            assert tau is not None
             passive = bool(diag.passive)
             n_passive += passive
             tau_all[k] = tau
             level_all[k] = diag.fallback_level
-            if diag.fallback_level > 0:
-                fallback_steps += 1
-            for n_, hv in diag.h.items():
-                if hv.size:
-                    min_h[n_] = min(min_h[n_], float(np.min(hv)))
         prev = (S, x.copy(), f, passive)
         if k % log_every == 0 or final:
             logs["t"].append(t)
             logs["q"].append(st.q.copy())
             logs["dq"].append(st.dq.copy())
             logs["x"].append(x.copy())
-            logs["tau"].append(tau.copy() if not final else np.full(st.n, np.nan))
+            logs["tau"].append(tau.copy() if not final and tau is not None
+                               else np.full(st.n, np.nan))
             logs["f_ext"].append(f)
             logs["mi"].append(mi)
             logs["storage"].append(S)
@@ -504,9 +619,10 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
             logs["passive"].append(passive)
             logs["fallback"].append(diag.fallback_level if not final else 0)
             for n_ in names:
-                hl = diag.h.get(n_) if not final else None
+                hl = diag.h.get(n_) if not final and due else None
                 hlogs[n_].append(float(np.min(hl)) if hl is not None and hl.size else np.nan)
         if not final:
+            assert tau is not None
             sim.step(tau, f)
 
     log = {k: np.asarray(v) for k, v in logs.items()}
@@ -514,7 +630,7 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
         log[f"h_{n_}"] = np.asarray(v)
     return StepRecord(q_all, dq_all, tau_all, level_all, f_all, tau_hold, log, min_h,
                       fallback_steps, step_us, qp_us, float(min_mi), float(min_balance),
-                      n_passive, x)
+                      n_passive, x, energy.metrics())
 
 
 def step_checks(setup: RunSetup, rec: StepRecord, log_every: int = 10) -> dict[str, Any]:
@@ -673,8 +789,15 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "sca_form": setup.sca_form if setup.sca is not None else None,
         "evaluator": setup.evaluator,
         "steps": steps,
+        "control_steps": len(rec.step_us),
         "duration_s": scenario.duration_s,
-        "control_rate_hz": 1.0 / DT,
+        "control_rate_hz": 1.0 / (setup.variant.period_ticks * DT),
+        "plant_tick_s": DT,
+        "plant_variant": setup.variant.to_dict(),
+        "torque_estimate": (("known push + observer" if setup.external_torque_estimate
+                             else "observer") if setup.observer is not None else
+                            "known push" if setup.external_torque_estimate else "none"),
+        "observer_gain_per_s": None if setup.observer is None else setup.observer.gain,
         "log_period_s": log_every * DT,
         "x_star_m": list(scenario.x_star),
         "final_position_m": x.tolist(),
@@ -703,9 +826,12 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "passive_fraction": rec.n_passive / max(steps, 1),
         "passivity_min_balance_J": (float(rec.min_balance) if np.isfinite(rec.min_balance)
                                     else None),
+        **rec.energy,
         "max_external_force_N": float(max((np.linalg.norm(v) for v in log["f_ext"]),
                                           default=0.0)),
         "control_step_median_us": float(np.median(rec.step_us)) if rec.step_us else None,
+        "control_step_p99_us": (float(np.percentile(rec.step_us, 99)) if rec.step_us
+                                else None),
         "qp_step_median_us": float(np.median(rec.qp_us)) if rec.qp_us else None,
         "solver": setup.ctrl.solver_name,
         "external_torque_estimate": setup.external_torque_estimate,
@@ -790,6 +916,8 @@ def simulate(
     ground_truth: GroundTruth | None = None,
     arm_limits: bool = True,
     evaluator: str = "numpy",
+    variant: PlantVariant | None = None,
+    observer_gain: float | None = None,
 ) -> SimulationResult:
     """Simulate ``scenario`` and measure it.
 
@@ -818,6 +946,12 @@ def simulate(
         evaluator: back-end of the learned models, ``"numpy"`` (default) or ``"c"`` (the
             generated C of :mod:`boundary_learn.export.c`, compiled on demand; recorded as
             the metric ``evaluator``).
+        variant: a :class:`~boundary_learn.simulation.variants.PlantVariant` — an unmodelled
+            payload, mass error, friction, sensor noise, a longer control period with the
+            command held between plant ticks (recorded as ``plant_variant``). Default: nominal.
+        observer_gain: K_O (s⁻¹) of a :class:`~boundary_learn.control.observer.MomentumObserver`
+            whose estimate the controller gets as τ_ext instead of JᵀF of the known push
+            (``torque_estimate`` "observer"); None: ``external_torque_estimate`` decides.
 
     Metrics (units in the key names): robot, steps, duration_s, final_position_error_m,
     true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
@@ -846,7 +980,8 @@ def simulate(
     setup = build_run(scenario, model_dir=model_dir, plant=plant, config=config, robot=robot,
                       profile=profile, external_torque_estimate=external_torque_estimate,
                       sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model,
-                      ground_truth=ground_truth, arm_limits=arm_limits, evaluator=evaluator)
+                      ground_truth=ground_truth, arm_limits=arm_limits, evaluator=evaluator,
+                      variant=variant, observer_gain=observer_gain)
     rec = run_steps(setup, log_every)
     checks = step_checks(setup, rec, log_every)
     return SimulationResult(scenario, run_metrics(setup, rec, checks, log_every), rec.log)

@@ -8,9 +8,21 @@ from typing import Annotated, Any
 
 import typer
 
+from boundary_learn.errors import ConfigError
 from boundary_learn_cli._common import (
+    ControlJitterOpt,
+    ControlPeriodOpt,
+    FrictionCoulombOpt,
+    FrictionViscousOpt,
+    KnownPushOpt,
+    MassScaleOpt,
     ModelDirOpt,
+    ObserverGainOpt,
+    PayloadComOpt,
+    PayloadKgOpt,
     ProfileOpt,
+    QdNoiseOpt,
+    QNoiseOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
@@ -18,6 +30,7 @@ from boundary_learn_cli._common import (
     console,
     err_console,
     guard,
+    plant_variant_from_options,
     print_json,
     profile_from_options,
     warn,
@@ -64,14 +77,30 @@ def campaign(
                            "the profile's floor and off its table box); the truth measures the "
                            "floor either way.")
     ] = True,
+    payload_kg: PayloadKgOpt = 0.0,
+    payload_com: PayloadComOpt = (0.0, 0.0, 0.05),
+    mass_scale: MassScaleOpt = 1.0,
+    friction_viscous: FrictionViscousOpt = 0.0,
+    friction_coulomb: FrictionCoulombOpt = 0.0,
+    q_noise: QNoiseOpt = 0.0,
+    qd_noise: QdNoiseOpt = 0.0,
+    control_period: ControlPeriodOpt = 0.001,
+    control_jitter: ControlJitterOpt = 0.0,
+    push_max: Annotated[
+        float | None, typer.Option("--push-max", help="Largest push magnitude (N); default: "
+                                   "the library's push_force_N range (5–30 N).")] = None,
+    observer_gain: ObserverGainOpt = None,
+    known_push: KnownPushOpt = True,
 ) -> None:
     """Run (or resume) a randomized safety campaign; write DIR/episode-NNNN/{log.npz,
     metrics.json} and DIR/campaign.json. Rerunning the same command skips finished episodes."""
     import dataclasses
 
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign, usable_cpus
-
     prof = profile_from_options(robot, profile, urdf, srdf)  # checks the options and files
+    variant = plant_variant_from_options(payload_kg, payload_com, mass_scale, friction_viscous,
+                                         friction_coulomb, q_noise, qd_noise, control_period,
+                                         control_jitter)
     cfg = CampaignConfig(
         episodes=episodes, seed=seed, robot=prof.name,
         model_dir=str(check_model_dir(model_dir)) if model_dir is not None else None,
@@ -80,8 +109,14 @@ def campaign(
         srdf=str(srdf) if srdf is not None else None,
         sca_model=str(sca_model) if sca_model is not None else None,
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
-        plant=plant, workers=workers, floor_constraint=floor,
+        plant=plant, workers=workers, floor_constraint=floor, variant=variant,
+        observer_gain=observer_gain, known_push=known_push,
     )
+    if push_max is not None:
+        if not push_max > 0:
+            raise ConfigError(f"--push-max must be > 0 N, got {push_max}")
+        lo = min(cfg.push_force_N[0], float(push_max))
+        cfg = dataclasses.replace(cfg, push_force_N=(lo, float(push_max)))
     if duration is not None:
         cfg = dataclasses.replace(cfg, duration_s=float(duration))
     cfg.validate()

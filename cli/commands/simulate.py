@@ -8,9 +8,20 @@ from typing import Annotated
 import typer
 
 from boundary_learn_cli._common import (
+    ControlJitterOpt,
+    ControlPeriodOpt,
     ForceOpt,
+    FrictionCoulombOpt,
+    FrictionViscousOpt,
+    KnownPushOpt,
+    MassScaleOpt,
     ModelDirOpt,
+    ObserverGainOpt,
+    PayloadComOpt,
+    PayloadKgOpt,
     ProfileOpt,
+    QdNoiseOpt,
+    QNoiseOpt,
     RobotOpt,
     SrdfOpt,
     UrdfOpt,
@@ -18,6 +29,7 @@ from boundary_learn_cli._common import (
     console,
     guard,
     new_output_dir,
+    plant_variant_from_options,
     refuse_nonempty_dir,
     robot_from_options,
     warn,
@@ -80,9 +92,21 @@ def simulate(
     ] = False,
     force: ForceOpt = False,
     evaluator: EvaluatorOpt = "numpy",
+    payload_kg: PayloadKgOpt = 0.0,
+    payload_com: PayloadComOpt = (0.0, 0.0, 0.05),
+    mass_scale: MassScaleOpt = 1.0,
+    friction_viscous: FrictionViscousOpt = 0.0,
+    friction_coulomb: FrictionCoulombOpt = 0.0,
+    q_noise: QNoiseOpt = 0.0,
+    qd_noise: QdNoiseOpt = 0.0,
+    control_period: ControlPeriodOpt = 0.001,
+    control_jitter: ControlJitterOpt = 0.0,
+    observer_gain: ObserverGainOpt = None,
+    known_push: KnownPushOpt = True,
 ) -> None:
     """Simulate one of the paper's experiments on a robot (geometry from its profile's
-    [scenarios.*] tables); write metrics.json, log.npz and figures."""
+    [scenarios.*] tables); write metrics.json, log.npz and figures. The plant options make the
+    simulated arm differ from the controller's model (recorded as ``plant_variant``)."""
     if gif:
         import os
 
@@ -95,6 +119,11 @@ def simulate(
     check_model_dir(model_dir)
     _check_evaluator(evaluator)
     _check_plant(plant)
+    variant = plant_variant_from_options(payload_kg, payload_com, mass_scale, friction_viscous,
+                                         friction_coulomb, q_noise, qd_noise, control_period,
+                                         control_jitter)
+    if observer_gain is not None and not observer_gain > 0:
+        raise ConfigError(f"--observer-gain must be > 0 s⁻¹, got {observer_gain}")
     from boundary_learn.simulation.models import SCA_FORMS
 
     if sca_form not in SCA_FORMS:
@@ -122,7 +151,8 @@ def simulate(
     with new_output_dir(out):
         r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form, robot=rob,
                          profile=prof, sca_model=sca_model, jsdf_model=jsdf_model,
-                         evaluator=evaluator)
+                         evaluator=evaluator, variant=variant, observer_gain=observer_gain,
+                         external_torque_estimate=known_push)
         m = write_run(r, out, plots=not no_plots)
     clr = m["true_min_obstacle_clearance_m"]
     bal = m["passivity_min_balance_J"]
