@@ -317,3 +317,21 @@ def test_cli_simulate_records_the_plant_variant(tmp_path):
                                    str(tmp_path / "bad"), "--observer-gain", "-1"])
     assert bad.exit_code == 2 and "--observer-gain" in bad.output
     assert not (tmp_path / "bad").exists()
+
+
+def test_episode_variants_are_drawn_within_the_bounds_and_seeded():
+    from boundary_learn.simulation.campaign import CampaignConfig, episode_variant
+
+    cfg = CampaignConfig(episodes=50, seed=4, draw_plant=True,
+                         variant=PlantVariant(payload_kg=1.0, mass_scale=0.9,
+                                              qd_noise_rad_s=0.02, control_period_s=0.002))
+    vs = [episode_variant(cfg, i) for i in range(50)]
+    assert vs == [episode_variant(cfg, i) for i in range(50)]
+    pay = np.array([v.payload_kg for v in vs])
+    ms = np.array([v.mass_scale for v in vs])
+    assert pay.min() >= 0 and pay.max() <= 1.0 and pay.std() > 0.2
+    assert ms.min() >= 0.9 and ms.max() <= 1.1 and ms.min() < 0.95 and ms.max() > 1.05
+    assert all(v.qd_noise_rad_s == 0.02 and v.control_period_s == 0.002 for v in vs)
+    assert len({v.noise_seed for v in vs}) == 50
+    fixed = dataclasses.replace(cfg, draw_plant=False)
+    assert all(episode_variant(fixed, i).payload_kg == 1.0 for i in range(3))

@@ -94,6 +94,7 @@ __all__ = [
     "aggregate",
     "check_campaign_folder",
     "episode_dir",
+    "episode_variant",
     "make_episode",
     "prepare_campaign",
     "read_episode",
@@ -215,6 +216,10 @@ class CampaignConfig:
         known_push: the controller is told JᵀF of the push (a wrist force sensor; the observer,
             if any, estimates the rest); False: it is not (the observer alone, as on an arm
             without one).
+        draw_plant: each episode draws its own plant from ``variant`` taken as bounds: payload
+            uniform in [0, payload_kg], mass scale uniform in [1 − d, 1 + d] with
+            d = |mass_scale − 1| (from ``SeedSequence([seed, index, 2])``); noise, friction and
+            the control period as given. False: every episode runs ``variant`` itself.
     """
 
     episodes: int
@@ -254,6 +259,7 @@ class CampaignConfig:
     variant: PlantVariant = dataclasses.field(default_factory=PlantVariant)
     observer_gain: float | None = None
     known_push: bool = True
+    draw_plant: bool = False
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` for values out of range."""
@@ -903,7 +909,7 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     tools = _tools(config, mdir if config.start_in_safe_set else None)
     ep = _draw(config, index, tools)
     step_checks = _runner_has_step_checks(tools, config.plant)
-    variant = dataclasses.replace(config.variant, noise_seed=_noise_seed(config, index))
+    variant = episode_variant(config, index)
     res = simulate(ep.scenario, model_dir=mdir, plant=config.plant,
                    log_every=config.log_every if step_checks else 1,
                    robot=tools.robot, profile=tools.profile, ground_truth=tools.gt,
@@ -939,10 +945,20 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     return metrics
 
 
-def _noise_seed(config: CampaignConfig, index: int) -> int:
-    """Episode ``index``'s seed of the sensor noise and jitter: from
-    ``SeedSequence([seed, index, 1])`` (independent of the episode's draw)."""
-    return int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0])
+def episode_variant(config: CampaignConfig, index: int) -> PlantVariant:
+    """Episode ``index``'s plant variant: the config's (or, with ``draw_plant``, one drawn
+    within its bounds from ``SeedSequence([seed, index, 2])``), with the sensor noise and
+    jitter seeded by ``SeedSequence([seed, index, 1])`` (both independent of the episode's
+    start, target, spheres and pushes, so a campaign with and without a variant draws the
+    same episodes)."""
+    v = config.variant
+    noise_seed = int(np.random.SeedSequence([config.seed, index, 1]).generate_state(1)[0])
+    if config.draw_plant:
+        rng = np.random.default_rng(np.random.SeedSequence([config.seed, index, 2]))
+        d = abs(v.mass_scale - 1.0)
+        v = dataclasses.replace(v, payload_kg=float(rng.uniform(0.0, v.payload_kg)),
+                                mass_scale=float(rng.uniform(1.0 - d, 1.0 + d)))
+    return dataclasses.replace(v, noise_seed=noise_seed)
 
 
 def _config_model_dir(config: CampaignConfig) -> Path:

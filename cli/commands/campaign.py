@@ -91,6 +91,10 @@ def campaign(
                                    "the library's push_force_N range (5–30 N).")] = None,
     observer_gain: ObserverGainOpt = None,
     known_push: KnownPushOpt = True,
+    draw_plant: Annotated[
+        bool, typer.Option("--draw-plant", help="Each episode draws its plant within the "
+                           "bounds: payload in [0, --payload-kg], mass scale in 1 ± "
+                           "|--mass-scale − 1|.")] = False,
 ) -> None:
     """Run (or resume) a randomized safety campaign; write DIR/episode-NNNN/{log.npz,
     metrics.json} and DIR/campaign.json. Rerunning the same command skips finished episodes."""
@@ -110,7 +114,7 @@ def campaign(
         sca_model=str(sca_model) if sca_model is not None else None,
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
         plant=plant, workers=workers, floor_constraint=floor, variant=variant,
-        observer_gain=observer_gain, known_push=known_push,
+        observer_gain=observer_gain, known_push=known_push, draw_plant=draw_plant,
     )
     if push_max is not None:
         if not push_max > 0:
