@@ -39,9 +39,10 @@ TOL = {"double": 1e-12, "float": 1e-5}
 FAST = ["panda_sca_paper_arch", "panda_sca_distance", "panda_sca_svm", "panda_jsdf_compact",
         "panda_jsdf_monolithic"]
 SHIPPED_ALL = sorted(p.stem for p in MODELS.glob("*.npz"))
-#: the pairwise SCA form has no C generator yet (export c refuses it with a clear error)
-NO_GENERATOR = {"panda_sca_pairwise", "ur5_sca_pairwise"}
-SHIPPED = [s for s in SHIPPED_ALL if s not in NO_GENERATOR]
+#: every shipped model has a C generator (the pairwise form's tests: test_export_c_pairwise.py)
+SHIPPED = SHIPPED_ALL
+#: the pairwise form's numpy Hessian is ≈ 9 ms per configuration: fewer in the slow test
+N_HESS_SLOW = {"panda_sca_pairwise": 1000, "ur5_sca_pairwise": 1000}
 
 pytestmark = pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
                                 reason="no C compiler on the PATH")
@@ -117,26 +118,22 @@ def test_generated_c_matches_numpy(name: str, float_type: str, cache: Path) -> N
 @pytest.mark.parametrize("float_type", ["double", "float"])
 @pytest.mark.parametrize("name", SHIPPED)
 def test_every_shipped_model_matches_numpy(name: str, float_type: str, cache: Path) -> None:
-    err = _compare(name, float_type, cache)
+    err = _compare(name, float_type, cache, n_hess=N_HESS_SLOW.get(name, N))
     bad = {k: v for k, v in err.items() if not v <= TOL[float_type]}
     assert not bad, f"{name} ({float_type}): {err}"
 
 
-def test_pairwise_form_is_refused_with_a_clear_error(tmp_path: Path) -> None:
-    from typer.testing import CliRunner
-
-    from boundary_learn_cli.main import app
-
-    assert NO_GENERATOR <= set(SHIPPED_ALL)
-    r = CliRunner().invoke(app, ["export", "c", str(MODELS / "panda_sca_pairwise.npz"),
-                                 "--out", str(tmp_path / "c")])
-    assert r.exit_code != 0 and "pairwise" in r.output and "Traceback" not in r.output
+def test_pairwise_form_is_exported(tmp_path: Path) -> None:
+    r = _cli("export", "c", str(MODELS / "panda_sca_pairwise.npz"), "--out", str(tmp_path / "c"),
+             "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.output)["form"] == "sca_pairwise"
 
 
 def test_every_shipped_form_has_a_generator() -> None:
     forms = {form_key(load_any(MODELS / f"{s}.npz")) for s in SHIPPED}
-    assert forms == set(GENERATORS) == {"sca_mlp", "sca_svm", "jsdf_structured",
-                                        "jsdf_monolithic"}
+    assert forms == set(GENERATORS) == {"sca_mlp", "sca_svm", "sca_pairwise",
+                                        "jsdf_structured", "jsdf_monolithic"}
 
 
 def test_header_records_identity() -> None:

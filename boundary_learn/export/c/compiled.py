@@ -4,7 +4,8 @@
 return an evaluator whose numbers come from the generated C (:mod:`.generator`), built on demand
 with the system compiler and cached by the model file's hash (:func:`.build.build_shared`). The
 object *is* the numpy evaluator's class (a subclass: :class:`CompiledSCAModel` of
-:class:`~boundary_learn.export.evaluators.SCAModel`, :class:`CompiledSVMBoundary`,
+:class:`~boundary_learn.export.evaluators.SCAModel`, :class:`CompiledPairwiseSCAModel`,
+:class:`CompiledSVMBoundary`,
 :class:`CompiledStructuredJSDF`, :class:`CompiledMonolithicJSDF`) with the same state, so its
 metadata, ``margin``, ``check_robot``, ``check_limits`` (and every method the C code does not
 provide, e.g. the JSDF's ``gradient_x``) are the numpy evaluator's; ``value``, ``gradient``,
@@ -35,11 +36,13 @@ from boundary_learn.export.c.build import build_shared
 from boundary_learn.export.c.generator import FLOAT_TYPES, generate, load_any
 from boundary_learn.export.evaluators import SCAModel
 from boundary_learn.export.jsdf import MonolithicJSDF, StructuredJSDF
+from boundary_learn.export.pairwise import PairwiseSCAModel
 from boundary_learn.export.svm import SVMBoundary
 
 __all__ = [
     "EVALUATOR_BACKENDS",
     "CompiledMonolithicJSDF",
+    "CompiledPairwiseSCAModel",
     "CompiledSCAModel",
     "CompiledSVMBoundary",
     "CompiledStructuredJSDF",
@@ -263,6 +266,11 @@ class CompiledSCAModel(_CompiledSCA, SCAModel):
     """:class:`~boundary_learn.export.evaluators.SCAModel` evaluated by generated C."""
 
 
+class CompiledPairwiseSCAModel(_CompiledSCA, PairwiseSCAModel):
+    """:class:`~boundary_learn.export.pairwise.PairwiseSCAModel` evaluated by generated C (Γ and
+    its derivatives; the per-pair methods, e.g. ``pair_distances``, stay numpy)."""
+
+
 class CompiledSVMBoundary(_CompiledSCA, SVMBoundary):
     """:class:`~boundary_learn.export.svm.SVMBoundary` evaluated by generated C."""
 
@@ -277,6 +285,7 @@ class CompiledMonolithicJSDF(_CompiledJSDF, MonolithicJSDF):
 
 _CLASSES: dict[type, type] = {
     SCAModel: CompiledSCAModel,
+    PairwiseSCAModel: CompiledPairwiseSCAModel,
     SVMBoundary: CompiledSVMBoundary,
     StructuredJSDF: CompiledStructuredJSDF,
     MonolithicJSDF: CompiledMonolithicJSDF,
@@ -298,7 +307,7 @@ def to_compiled(model: Any, *, float_type: str = "double", cache_dir: str | Path
     cls = _CLASSES.get(type(model))
     if cls is None:
         raise ConfigError(f"no compiled back-end for {type(model).__name__} (only exported model "
-                          "files: SCA, SVM SCA, structured / monolithic JSDF)")
+                          "files: SCA (MLP, pairwise), SVM SCA, structured / monolithic JSDF)")
     gen = generate(model, float_type=float_type, prefix="bl_model")
     path = build_shared(gen, cache_dir=cache_dir, cflags=cflags)
     obj: Any = object.__new__(cls)

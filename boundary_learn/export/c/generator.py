@@ -11,6 +11,12 @@ reproduces its numbers:
 ``sca_svm``
     RBF-SVM SCA: u = (q − c) ⊘ s, Γ = Σᵢ αᵢ exp(−γ‖u − uᵢ‖²) + b
     (:mod:`~boundary_learn.export.svm`).
+``sca_pairwise``
+    One Tanh head per checked link pair on the pair's relative pose (top 3×4 block of
+    T_a⁻¹T_b, closed-form FK), Γ = smooth minimum (log-sum-exp, τ) of head − certified pair margin
+    (:mod:`~boundary_learn.export.pairwise`; generator :mod:`~boundary_learn.export.c.pairwise`).
+    Also ``P_pair_values(q, value[P])`` (per-pair head distances) and the pair table
+    (``P_pair_link_a``/``_b``, ``P_pair_margin``, ``P_N_PAIRS``, ``P_SMOOTH_MIN_TAU``).
 ``jsdf_structured``
     Per-link SDF networks composed with the closed-form FK stored in the model file,
     Γᵢ(q, x) = netᵢ(pᵢ) + bᵢ(pᵢ), pᵢ = Rᵢ(q)ᵀ(x − tᵢ(q)) (m); q-derivatives by the chain rule
@@ -992,10 +998,17 @@ static void {p}_eval(const {t} *q, const {t} *dq, size_t k, const {t} *x, {t} *v
                   _jsdf_decls(ctx), f"#define {p}_N_LINKS {nl}\n", body, stack, nl)
 
 
+def _gen_sca_pairwise(model: Any, ctx: _Ctx) -> _Parts:
+    from boundary_learn.export.c.pairwise import gen_sca_pairwise  # imports this module
+
+    return gen_sca_pairwise(model, ctx)
+
+
 #: form key → generator(model, ctx) (see the module docstring)
 GENERATORS: dict[str, Callable[[Any, _Ctx], _Parts]] = {
     "sca_mlp": _gen_sca_mlp,
     "sca_svm": _gen_sca_svm,
+    "sca_pairwise": _gen_sca_pairwise,
     "jsdf_structured": _gen_jsdf_structured,
     "jsdf_monolithic": _gen_jsdf_monolithic,
 }
@@ -1005,7 +1018,7 @@ def form_key(model: Any) -> str:
     """The :data:`GENERATORS` key of a loaded evaluator (``sca_mlp``, ``sca_svm``, …)."""
     kind = getattr(model, "kind", "")
     if kind == "sca" and getattr(model, "form", "") in ("pairwise", "pairwise_sdf"):
-        return f"sca_{model.form}"  # no C generator yet: generate() says so
+        return f"sca_{model.form}"  # sca_pairwise; sca_pairwise_sdf has no generator yet
     if kind == "sca":
         return "sca_mlp"
     if kind == "sca_svm":
