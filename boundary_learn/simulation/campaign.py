@@ -19,7 +19,8 @@ Each episode is a :class:`~boundary_learn.simulation.scenarios.Scenario` drawn f
   pose is ``start_sphere_margin_m`` clear of it (exact mesh SDF);
 * **pushes**: 1–3 world-frame forces of 5–30 N on the EE in random directions, all over by
   ``push_window_end_s`` (2.5 s) and before the last ``quiet_s`` seconds (so that "settled" can
-  be judged).
+  be judged); where pushes overlap, their sum is capped at the largest magnitude (the force on
+  the EE never exceeds ``push_force_N[1]``).
 
 Start poses also keep every link that can move down ``start_floor_margin_m`` above the profile's
 floor (``[workspace] floor_z``) and off its table box (exact geometry), whether or not the
@@ -668,7 +669,7 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
         damping=cfg.damping,
         obstacles=tuple(((float(c[0]), float(c[1]), float(c[2])), float(r))
                         for c, r in spheres),
-        forces=ForceSchedule(tuple(pulses)),
+        forces=ForceSchedule(tuple(pulses), max_norm=float(cfg.push_force_N[1])),
         constraints=frozenset(CONSTRAINTS) | ({"floor"} if cfg.floor_constraint else set()),
         q0=tuple(float(v) for v in q0),
         sa_floor=cfg.floor(),

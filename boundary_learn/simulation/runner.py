@@ -448,9 +448,11 @@ def _measured_state(setup: RunSetup, sensor: Sensor, st_true: Any, f: np.ndarray
     variant adds noise), with τ_ext = J(q)ᵀF of the known push (``external_torque_estimate``;
     a wrist force sensor) and/or the momentum observer's estimate (of the rest when the push
     is known, of everything otherwise), or none."""
+    import copy
+
     dyn = setup.dyn
     if sensor.exact:
-        st = st_true
+        st = copy.copy(st_true)  # its τ_ext and G change below; the true state stays as read
     else:
         q_m, dq_m = sensor.measure(st_true.q, st_true.dq)
         st = dyn.compute(q_m, dq_m, t=t)
@@ -461,6 +463,10 @@ def _measured_state(setup: RunSetup, sensor: Sensor, st_true: Any, f: np.ndarray
         # arm's observer); without, everything the model does not explain
         r = setup.observer.update(st, tau_prev, since_s, known)
         st.tau_ext = r if known is None else known + r
+        # the quasi-static model error, into the gravity the law compensates (all of it when
+        # the push is measured; its nullspace part when not: MomentumObserver docstring)
+        st.G = st.G + setup.observer.gravity_correction(
+            None if setup.external_torque_estimate else st.J)
     elif known is not None:
         st.tau_ext = known
     return st

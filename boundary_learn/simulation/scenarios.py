@@ -64,9 +64,12 @@ class ForcePulse:
 
 @dataclass(frozen=True)
 class ForceSchedule:
-    """Piecewise-constant external force on the end effector (sum of overlapping pulses)."""
+    """Piecewise-constant external force on the end effector (sum of overlapping pulses;
+    with ``max_norm`` (N) the sum's magnitude is capped at it, direction kept — the campaign's
+    "pushes up to X N" bounds the force the arm feels, not each pulse alone)."""
 
     pulses: tuple[ForcePulse, ...] = ()
+    max_norm: float | None = None
 
     def at(self, t: float) -> np.ndarray:
         """(3,) force (N) at time t (s)."""
@@ -74,12 +77,16 @@ class ForceSchedule:
         for p in self.pulses:
             if p.start <= t < p.end:
                 f += np.asarray(p.force, dtype=float)
+        if self.max_norm is not None:
+            nrm = float(np.sqrt(f @ f))
+            if nrm > self.max_norm:
+                f *= self.max_norm / nrm
         return f
 
     def scaled_in_time(self, factor: float) -> ForceSchedule:
         """Same pulses with every time multiplied by ``factor`` (for shortened runs)."""
         return ForceSchedule(tuple(ForcePulse(p.start * factor, p.end * factor, p.force)
-                                   for p in self.pulses))
+                                   for p in self.pulses), self.max_norm)
 
 
 def random_pushes(duration: float, *, max_force: float = 15.0, period: float = 1.0,
