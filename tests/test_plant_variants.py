@@ -151,6 +151,27 @@ def test_momentum_observer_converges_to_a_constant_unmodelled_torque(panda):
     assert np.abs(obs.estimate).max() == 0.0
 
 
+def test_gravity_correction_is_the_low_passed_estimate_or_its_nullspace_part(panda):
+    from boundary_learn.control import PinocchioDynamics
+    from boundary_learn.control.observer import MomentumObserver
+
+    dyn = PinocchioDynamics.from_robot(panda)
+    q = np.array([0.1, -0.4, 0.2, -2.0, 0.1, 1.8, 0.6])
+    d = np.array([1.0, -2.0, 0.5, 0.3, -0.2, 0.1, 0.05])
+    obs = MomentumObserver(7, gain=50.0, static_s=0.2)
+    st = dyn.compute(q, np.zeros(7))
+    tau = None
+    for _ in range(3000):  # held at rest by τ = G − d: the unmodelled torque is τ_ext = d
+        obs.update(st, tau, 1e-3)
+        tau = st.G - d
+    np.testing.assert_allclose(obs.estimate, d, atol=1e-9)
+    np.testing.assert_allclose(obs.gravity_correction(), -d, atol=1e-6)
+    c = obs.gravity_correction(st.J)
+    jpt = np.linalg.solve(st.J @ st.J.T + 1e-6 * np.eye(3), st.J)
+    assert np.abs(jpt @ c).max() < 1e-4 * np.abs(d).max()  # no task-space force
+    assert np.linalg.norm(c) > 0.1 * np.linalg.norm(d)
+
+
 def test_observer_gain_must_be_positive():
     from boundary_learn.control.observer import MomentumObserver
 
