@@ -194,7 +194,8 @@ class QPProblem:
         constraints: the constraint objects (hard first, then soft), in row order.
         slices: row slice of each constraint in A.
         command: the passive law's output (τ_ref, F, J⁺ᵀ, …).
-        Q_tau: (n, n) w_task J⁺J⁺ᵀ + w_joint I, the torque block of P/2.
+        Q_tau: (n, n) the torque block of P/2: w_task·H⁻¹ (``"gauss"``; with w_task = 1 the
+            state's own H⁻¹, read only) or w_task J⁺J⁺ᵀ + w_joint I (``"task"``).
         rows: this step's stacked, unscaled (G = −∇h H⁻¹, h_qp, h, ḣ) of all barriers (from
             :func:`~boundary_learn.control.constraints.base.ecbf_rows`);
             ``A[:, :n] = G·s`` and ``b = h_qp·s`` with the row scales s.
@@ -360,6 +361,8 @@ class RCBFQP:
         self._eye = np.eye(self.n)
         self._wj_eye = self.config.w_joint * self._eye
         self._gauss = self.config.objective == "gauss"
+        self._w_task_one = self.config.w_task == 1.0
+        self._two_w_task = 2.0 * self.config.w_task
 
     @property
     def torque_limits(self) -> TorqueLimits:
@@ -393,7 +396,10 @@ class RCBFQP:
         n = self.n
         cmd = self.law.compute(state)
         vals = [b.evaluate(state) for b in self.barriers]
-        lay = self._layout_for(tuple(v.h.shape[0] for v in vals))
+        counts = tuple([v.h.shape[0] for v in vals])
+        lay = self._layout
+        if lay is None or lay.counts != counts:
+            lay = self._layout_for(counts)
         mh = lay.mh
         h = np.concatenate([v.h for v in vals])
         grad = np.concatenate([v.grad for v in vals])
@@ -404,14 +410,18 @@ class RCBFQP:
         # objective: (τ − τ_ref)ᵀ Q (τ − τ_ref) + δᵀΠδ, Q = w_task·H⁻¹ (Gauss, default) or
         # Q = w_task J⁺J⁺ᵀ + w_joint I (the paper's task-force metric)
         if self._gauss:
-            Q = state.mass_inverse * cfg.w_task
+            # (H⁻¹·w)·2 = H⁻¹·(2w) exactly (a factor 2 is exact), so P's block is one product;
+            # w = 1 (the default): Q is the state's own H⁻¹ (read only), no copy
+            minv = state.mass_inverse
+            Q = minv if self._w_task_one else minv * cfg.w_task
+            np.multiply(minv, self._two_w_task, out=lay.P0[:n, :n])
         else:
             jpt = cmd.Jpinv_T
             Q = jpt.T @ jpt
             if cfg.w_task != 1.0:
                 Q *= cfg.w_task
             Q += self._wj_eye
-        np.multiply(Q, 2.0, out=lay.P0[:n, :n])
+            np.multiply(Q, 2.0, out=lay.P0[:n, :n])
         np.matmul(Q, cmd.tau_ref * -2.0, out=lay.c0[:n])
         # rows: hard ones scaled to unit row norm (a row without authority, ‖G_i‖ ≤ 1e-9, is
         # scaled by 1e9 instead: same feasible set), soft rows as they are. A = G·s, b = h_qp·s.
@@ -420,8 +430,11 @@ class RCBFQP:
         scale[mh:] = 1.0
         np.multiply(G, scale[:, None], out=lay.A0[:, :n])
         np.multiply(rhs, scale, out=lay.b0)
-        if not math.isfinite(float(np.add.reduce(lay.A0, None)) + float(np.add.reduce(lay.b0))
-                             + float(np.add.reduce(lay.c0))):
+        # finite b and c imply a finite A: every b_i = s_i(k₁h_i + k₂ḣ_i + c_i − M_i·bias) sums a
+        # product of row i of M = ∇h H⁻¹ with the (finite) bias, so a NaN/inf anywhere in row i
+        # of ∇h or M makes b_i non-finite (inf·0 = NaN); and |A_ij| = |M_ij|·s_i ≤ 1 on the unit-
+        # scaled hard rows, A_ij = M_ij on the soft ones, the slack columns are constant
+        if not math.isfinite(float(np.add.reduce(lay.b0)) + float(np.add.reduce(lay.c0))):
             bad = [b.name for b, sl in zip(self.barriers, lay.slices, strict=True)
                    if not (np.isfinite(G[sl]).all() and np.isfinite(rhs[sl]).all())]
             if bad:
@@ -478,9 +491,7 @@ class RCBFQP:
         lo, hi = self.torque_rate.box(prev, tl.lower, tl.upper)
         lay.lb0[:n] = lo
         lay.ub0[:n] = hi
-        lay.lb1[:n] = lo
-        lay.ub1[:n] = hi
-        return lo, hi
+        return lo, hi  # level 1's copies (lb1, ub1) are set when level 1 runs
 
     def step(self, state: RobotState) -> tuple[np.ndarray, StepDiagnostics]:
         """One control step: τ (n,) and its :class:`StepDiagnostics`."""
@@ -503,6 +514,8 @@ class RCBFQP:
             # τ_b = bias − H·k_b·q̇ (q̈ = −k_b q̇) instead of τ_ref
             lay.c1[:n] = lay.P0[:n, :n] @ self._brake_torque(state) * -1.0
             lay.A1[:, : n + ms] = lay.A0
+            lay.lb1[:n] = lo
+            lay.ub1[:n] = hi
             res, dt = self._solve(1, lay)
             solve_t += dt
             z = res.x

@@ -235,6 +235,11 @@ class FloorBarrier(Barrier):
         self._g_f = np.repeat(fb, self._k)  # body of each floor row
         self._mask_f = self._mask[self._g_f]  # (F·k, nv)
         self._rows_f = np.arange(len(fb))[:, None]
+        self._arange_f = np.arange(len(fb))
+        # without a table only the floor bodies' poses are read: their joints, and each floor
+        # row's index into that (F, 4, 4) stack
+        self._joints_f = [self._joints[b] for b in fb.tolist()]
+        self._g_local = np.repeat(np.arange(len(fb)), self._k)
         self._C = np.zeros((len(self._g_f), 6))  # per floor row: [0, 0, 1, p_y, −p_x, 0]
         self._C[:, 2] = 1.0
         self._offset = self.z + self.margin
@@ -317,13 +322,26 @@ class FloorBarrier(Barrier):
         vm = dq if self._P is None else self._P @ dq
         self._pin.computeJointJacobiansTimeVariation(self.model, d, self._model_q(q), vm)
         oMi = self._oMi
-        T = np.array([oMi[j].homogeneous for j in self._joints])  # (B, 4, 4) joint poses
+        table = self.table is not None
+        if table:  # (B, 4, 4) poses of every body's joint (the table rows see all bodies)
+            T = np.array([oMi[j].homogeneous for j in self._joints])
+            Tf, g = T[self._floor_bodies], self._g_f
+        else:  # (F, 4, 4) poses of the floor bodies' joints only
+            T = Tf = np.array([oMi[j].homogeneous for j in self._joints_f])
+            g = self._g_local
         J, dJ = d.J, d.dJ  # (6, nv) world-frame spatial Jacobian and its time variation
-        g, mask, C = self._g_f, self._mask_f, self._C
+        mask, C = self._mask_f, self._C
         # floor: the k lowest hull vertices of each body (heights: one batched mat-vec)
-        z = np.matmul(self._Vpad_f, T[self._floor_bodies, 2, :, None], out=self._zbuf)[..., 0]
+        z = np.matmul(self._Vpad_f, Tf[:, 2, :, None], out=self._zbuf)[..., 0]
         z += self._inf_f
-        cols = self._select(z, self._cols)
+        if self._k == 2 and z.shape[1] > 2:  # _select's two argmins, inline
+            cols = self._cols
+            first = z.argmin(axis=1)
+            cols[:, 0] = first
+            z[self._arange_f, first] = np.inf
+            cols[:, 1] = z.argmin(axis=1)
+        else:
+            cols = self._select(z, self._cols)
         v = self._Vpad_f[self._rows_f, cols].reshape(-1, 4)  # (m, 4), joint frame
         p = np.einsum("mij,mj->mi", T[g, :3], v)  # (m, 3) world
         # with C = [0, 0, 1, p_y, −p_x, 0] per point: the z row of J_p = J_v + ω × p is C·J
@@ -334,14 +352,15 @@ class FloorBarrier(Barrier):
         grad *= mask
         mv = mask * vm
         tw = mv @ np.concatenate((J, dJ)).T  # (m, 12): v_O, ω and a_O, α (q̈ = 0) per point
-        curv = tw[:, 8] + tw[:, 9] * p[:, 1] - tw[:, 10] * p[:, 0]  # (a_O + α × p)_z
-        wx, wy, wz = tw[:, 3], tw[:, 4], tw[:, 5]
-        px, py, pz = p[:, 0], p[:, 1], p[:, 2]
-        vpx = tw[:, 0] + wy * pz - wz * py  # v_p = v_O + ω × p (x, y)
-        vpy = tw[:, 1] + wz * px - wx * pz
-        curv += wx * vpy - wy * vpx  # + (ω × v_p)_z
-        h = pz - self._offset
-        if self.table is not None:
+        # three "base + l·r − l'·r'" columns at once, from one gather of [tw | p] (m, 15):
+        # (a_O + α × p)_z = a_z + α_x p_y − α_y p_x and v_p = v_O + ω × p (y, then x):
+        # v_y + ω_z p_x − ω_x p_z, v_x + ω_y p_z − ω_z p_y (same operations, same order)
+        o = np.concatenate((tw, p), axis=1).take(_CURV_IDX, axis=1)  # (m, 5, 3)
+        s = o[:, 0] + o[:, 1] * o[:, 2] - o[:, 3] * o[:, 4]  # [(a + α × p)_z, v_py, v_px]
+        wv = tw[:, 3:5] * s[:, 1:3]  # [ω_x v_py, ω_y v_px]
+        curv = s[:, 0] + (wv[:, 0] - wv[:, 1])  # + (ω × v_p)_z
+        h = p[:, 2] - self._offset
+        if table:
             ht, gt, ct = self._table_rows(T, J, vm, dJ)
             h, grad, curv = (np.concatenate((h, ht)), np.concatenate((grad, gt)),
                              np.concatenate((curv, ct)))
@@ -373,6 +392,11 @@ class FloorBarrier(Barrier):
         grad = np.einsum("ma,man->mn", u, Jp)
         curv = np.einsum("ma,ma->m", u, ap) + np.einsum("ma,mab,mb->m", vp, hess, vp)
         return dist - self.margin, grad, curv
+
+
+#: columns of [tw (12: v_O, ω, a_O, α) | p (3)] for the floor curvature: base, l, r, l', r' of
+#: [(a_O + α × p)_z, (v_p)_y, (v_p)_x] = base + l·r − l'·r'
+_CURV_IDX = np.array([[8, 1, 0], [9, 5, 4], [13, 12, 14], [10, 3, 5], [12, 14, 13]])
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
