@@ -269,6 +269,8 @@ def test_two_ms_period_holds_the_command_and_the_rate_per_plant_tick():
     assert m["plant_variant"]["control_period_s"] == 0.002
     # the checks run per 1-ms tick: a held command's jump is one tick's rate
     assert m["max_torque_rate_ratio"] <= 1.0 + 1e-9
+    # fallbacks count commands, not the ticks a command is held
+    assert sum(m["fallback_steps_by_level"].values()) == m["qp_fallback_steps"]
     assert m["hard_violation_free"], m["hard_violation_steps"]
     for k in ("qp_positive_work_J", "fallback_positive_work_J",
               "passivity_balance_all_steps_J"):

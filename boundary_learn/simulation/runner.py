@@ -440,6 +440,7 @@ class StepRecord:
     n_passive: int
     x: np.ndarray
     energy: dict[str, Any] = field(default_factory=dict)
+    command_level: np.ndarray | None = None  #: fallback level of each command (not per tick)
 
 
 def _measured_state(setup: RunSetup, sensor: Sensor, st_true: Any, f: np.ndarray,
@@ -552,6 +553,7 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
     tau: np.ndarray | None = None
     diag: Any = None
     last_cmd_tick = 0
+    cmd_levels: list[int] = []
     G_prev = np.zeros(n_j)
     for k in range(steps + 1):
         t = k * DT
@@ -579,6 +581,7 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
             last_cmd_tick = k
             step_us.append((time.perf_counter() - t0) * 1e6)
             qp_us.append(diag.step_time_s * 1e6)
+            cmd_levels.append(diag.fallback_level)
             if diag.fallback_level > 0:
                 fallback_steps += 1
                 energy.non_dissipative_fallback_commands += diag.dissipative is False
@@ -636,7 +639,7 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
         log[f"h_{n_}"] = np.asarray(v)
     return StepRecord(q_all, dq_all, tau_all, level_all, f_all, tau_hold, log, min_h,
                       fallback_steps, step_us, qp_us, float(min_mi), float(min_balance),
-                      n_passive, x, energy.metrics())
+                      n_passive, x, energy.metrics(), np.asarray(cmd_levels, dtype=int))
 
 
 def step_checks(setup: RunSetup, rec: StepRecord, log_every: int = 10) -> dict[str, Any]:
@@ -782,7 +785,9 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
     settled = lim.pop("settled")
     floor_all, table_all = checks.get("floor_clearance"), checks.get("table_clearance")
     settle = checks.get("settling") or {}
-    levels, counts = np.unique(rec.level[rec.level > 0], return_counts=True)
+    # per command (a held command is one decision however many plant ticks it lasts)
+    cmd = rec.level if rec.command_level is None else rec.command_level
+    levels, counts = np.unique(cmd[cmd > 0], return_counts=True)
     x = rec.x
     metrics: dict[str, Any] = {
         "scenario": scenario.name,
