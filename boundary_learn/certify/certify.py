@@ -102,13 +102,6 @@ class Certification:
         }
         return json.loads(json.dumps(out, default=_plain))
 
-    def summary_rows(self) -> list[LevelStats]:
-        """The level-set statistics in level order (requested level, others, ε\\*)."""
-        rows = [self.level_set, *self.other_levels]
-        if self.margin_stats is not None:
-            rows.append(self.margin_stats)
-        return sorted(rows, key=lambda s: s.level)
-
 
 def _plain(o: Any) -> Any:
     if isinstance(o, np.generic):

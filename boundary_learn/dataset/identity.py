@@ -24,11 +24,8 @@ import json
 from collections.abc import Iterable
 from typing import Any
 
-from boundary_learn.errors import RobotMismatchError
-
 __all__ = [
     "PAIR_FREE_KINDS",
-    "check_pair_set",
     "identity_for_kind",
     "normalise_pairs",
     "pair_set_mismatch",
@@ -133,12 +130,3 @@ def pair_set_mismatch(
     )
 
 
-def check_pair_set(
-    stored: dict[str, Any], current: dict[str, Any], *, what: str, other: str,
-    stored_config: dict[str, Any] | None = None,
-) -> None:
-    """Raise :class:`RobotMismatchError` (:func:`pair_set_mismatch`'s message) when the two
-    identity blocks record different pair sets."""
-    msg = pair_set_mismatch(stored, current, what=what, other=other, stored_config=stored_config)
-    if msg is not None:
-        raise RobotMismatchError(msg)

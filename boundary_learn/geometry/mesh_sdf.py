@@ -193,10 +193,6 @@ class MeshSDF:
             np.asarray(mesh.vertices), np.asarray(mesh.faces), signed=signed, n_threads=n_threads
         )
 
-    @property
-    def n_faces(self) -> int:
-        return len(self.faces)
-
     def __repr__(self) -> str:
         kind = "signed" if self.signed else "unsigned"
         return f"MeshSDF({len(self.vertices)} vertices, {len(self.faces)} faces, {kind})"

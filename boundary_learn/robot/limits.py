@@ -14,9 +14,9 @@ field                     unit (revolute)         source
 
 Prismatic joints use m, m/s, N. A limit that is not known is ``inf`` (never checked). The
 bundled robot profiles hold the vendors' published numbers;
-:meth:`ArmLimits.for_robot` takes the robot's profile ``[limits]`` (e.g.
-``boundary_learn/robot/profiles/panda.toml``) over the URDF's ``velocity`` and ``effort``
-attributes (acceleration, jerk and torque rate unknown → ``inf``).
+:meth:`boundary_learn.robot.profile.RobotProfile.arm_limits` takes the profile's ``[limits]``
+(e.g. ``boundary_learn/robot/profiles/panda.toml``) over the URDF's ``velocity`` and ``effort``
+attributes (:meth:`ArmLimits.from_urdf`; acceleration, jerk and torque rate unknown → ``inf``).
 
 Franka Emika Panda (manufacturer's datasheet, libfranka ``kMaxTorqueRate``):
 velocity 2.175 (j1–4) / 2.61 (j5–7) rad/s, acceleration 15, 7.5, 10, 12.5, 15, 20, 20 rad/s²,
@@ -73,23 +73,6 @@ class ArmLimits:
     @property
     def n(self) -> int:
         return len(self.joint_names)
-
-    @classmethod
-    def for_robot(cls, robot: RobotModel) -> ArmLimits:
-        """The robot's limits from its bundled profile (``robot.name``; joint names must match),
-        else :meth:`from_urdf`. For a profile file use
-        :meth:`boundary_learn.robot.profile.RobotProfile.arm_limits`."""
-        from boundary_learn.robot.profile import RobotProfile, bundled_profiles
-
-        if robot.name in bundled_profiles():
-            prof = RobotProfile.bundled(robot.name)
-            try:
-                lim = prof.arm_limits(robot)
-            except Exception:  # another arm under a bundled name: fall back to its URDF
-                return cls.from_urdf(robot)
-            if lim.joint_names == tuple(robot.joint_names):
-                return lim
-        return cls.from_urdf(robot)
 
     @classmethod
     def from_urdf(cls, robot: RobotModel) -> ArmLimits:

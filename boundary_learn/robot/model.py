@@ -877,23 +877,3 @@ def repair_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     if m.is_watertight:
         trimesh.repair.fix_inversion(m)
     return m
-
-
-def load_robot(
-    robot: str | None = "panda",
-    *,
-    urdf: str | Path | None = None,
-    srdf: str | Path | None = None,
-    locked_joints: dict[str, float] | None = None,
-    profile: str | Path | None = None,
-) -> RobotModel:
-    """The CLI's way to get a robot: ``--profile FILE``, ``--urdf`` (+ ``--srdf``) or a bundled
-    profile name (see :func:`boundary_learn.robot.profile.resolve_profile`)."""
-    from boundary_learn.robot.profile import resolve_profile
-
-    if urdf is not None and locked_joints:
-        return RobotModel.from_urdf(urdf, srdf, locked_joints=locked_joints)
-    if robot is None and urdf is None and profile is None:
-        raise RobotModelError("give a bundled robot name (--robot), a profile (--profile) or a "
-                              "URDF path (--urdf)")
-    return resolve_profile(robot, profile=profile, urdf=urdf, srdf=srdf).robot()

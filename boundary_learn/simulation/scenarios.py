@@ -177,11 +177,6 @@ class Scenario:
     constrained: bool = True
     robot: str = ""
 
-    @property
-    def featured(self) -> frozenset[str]:
-        """The constraints this scenario is about (all but joint limits)."""
-        return self.constraints - {"joint_limits"}
-
     def without_constraints(self) -> Scenario:
         """The comparison run: featured constraints removed, joint limits kept."""
         return dataclasses.replace(self, constraints=frozenset({"joint_limits"}),

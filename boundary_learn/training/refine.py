@@ -35,7 +35,7 @@ import hashlib
 import json
 import math
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -169,18 +169,6 @@ class RefineConfig:
         if d["exploit_fraction"] == 0.0:
             del d["exploit_fraction"]
         return d
-
-
-@dataclass
-class RoundRecord:
-    """What one measurement of a model found (all distances in m, exact-geometry labels)."""
-
-    round: int
-    model: str
-    margin: float
-    level_sets: dict[str, Any] = field(default_factory=dict)
-    test: dict[str, Any] = field(default_factory=dict)
-    fine_tune: dict[str, Any] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------------------- measurement

@@ -40,7 +40,6 @@ __all__ = [
     "ConstraintContext",
     "ConstraintEntry",
     "config_from_controller",
-    "constraint_entry",
     "param",
     "register_constraint",
 ]
@@ -238,10 +237,6 @@ class _Registry(Mapping[str, ConstraintEntry]):
                 "name or pass replace=True")
         self._d[entry.name] = entry
 
-    def unregister(self, name: str) -> None:
-        """Remove ``name`` (tests that register a toy constraint clean up with this)."""
-        self._d.pop(name, None)
-
 
 #: Every registered constraint type, by name.
 CONSTRAINTS = _Registry()
@@ -284,11 +279,6 @@ def register_constraint(name: str, config: type[ConstraintConfig], factory: Fact
         return cls
 
     return deco
-
-
-def constraint_entry(name: str) -> ConstraintEntry:
-    """The registry entry ``name`` (a :class:`ConstraintConfigError` naming the known ones)."""
-    return CONSTRAINTS[name]
 
 
 def config_from_controller(entry: ConstraintEntry | str, controller: Any) -> ConstraintConfig:
