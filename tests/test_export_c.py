@@ -146,7 +146,7 @@ def test_header_records_identity() -> None:
     for s in (f'#define ur5_MODEL_SHA256 "{sha}"', f'#define ur5_ROBOT_NAME "{m.robot_name}"',
               f'#define ur5_URDF_SHA256 "{m.urdf_sha256}"',
               f'#define ur5_PAIR_SET_SHA256 "{m.pair_set_sha256}"', "#define ur5_N_JOINTS 6",
-              f"#define ur5_MARGIN {m.margin!r}", '#define ur5_GENERATOR_VERSION "1"',
+              f"#define ur5_MARGIN {m.margin!r}", '#define ur5_GENERATOR_VERSION "2"',
               "#define ur5_UNITS_INPUT", "int ur5_in_range(const ur5_real *q);"):
         assert s in g.header, s
     assert all(n in g.header for n in m.joint_names)

@@ -61,6 +61,7 @@ import numpy as np
 from boundary_learn._version import __version__
 from boundary_learn.errors import BoundaryLearnError, ConfigError
 from boundary_learn.export.c.core import CORE
+from boundary_learn.export.c.mlpkernel import blocked, kernel_name, mlp_kernel
 from boundary_learn.export.tanh_core import MLPWeights
 
 __all__ = [
@@ -75,7 +76,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the generated code changes (part of the compiled back-end's cache key).
-GENERATOR_VERSION = "1"
+GENERATOR_VERSION = "2"
 FLOAT_TYPES = ("double", "float")
 
 
@@ -208,6 +209,39 @@ def _net_block(ctx: _Ctx, tag: str, net: MLPWeights) -> str:
                + ", ".join(f"{tag}_b{k}" for k in range(nl)) + "};\n")
     out.append(f"static const {p}_net {tag} = {{{nl}, {tag}_dims, {tag}_w, {tag}_b}};\n")
     return "\n".join(out)
+
+
+def _kernel_net_block(ctx: _Ctx, tag: str, net: MLPWeights) -> str:
+    """The descriptor ``tagK`` the fixed-width kernels read (:mod:`.mlpkernel`): the weights in
+    their blocked layout (:func:`~.mlpkernel.blocked`; a layer whose layout is unchanged shares
+    ``tag``'s array). Requires :func:`_net_block` of ``tag`` before it."""
+    p, t = ctx.prefix, ctx.t
+    out, names = [], []
+    for k, w in enumerate(net.weights):
+        wt = np.ascontiguousarray(w.T)
+        wb = blocked(wt)
+        if np.array_equal(wb, wt.ravel()):
+            names.append(f"{tag}_w{k}")
+        else:
+            out.append(_array(t, f"{tag}K_w{k}", wb, ctx.single))
+            names.append(f"{tag}K_w{k}")
+    nl = len(net.weights)
+    out.append(f"static const {t} *const {tag}K_w[{nl}] = {{" + ", ".join(names) + "};\n")
+    out.append(f"static const {p}_net {tag}K = {{{nl}, {tag}_dims, {tag}K_w, {tag}_b}};\n")
+    return "\n".join(out)
+
+
+def _kernel_text(ctx: _Ctx, widths: Any) -> tuple[str, str]:
+    """(C text, function name) of the fixed-width kernel of networks of ``widths``."""
+    p = ctx.prefix
+    text = mlp_kernel(list(widths)).replace("@W@", f"{p}_real").replace("@A@", ctx.a)
+    return text.replace("@P@", p), kernel_name(list(widths)).replace("@P@", p)
+
+
+def _kernel_stack(widths: Any) -> int:
+    """Stack bytes of one fixed-width kernel call (its scratch arrays, double)."""
+    hid = list(widths)[1:-1]
+    return 8 * (6 * sum(hid) + 2 * max(hid, default=1) + 64)
 
 
 def _net_sizes(nets: list[MLPWeights]) -> tuple[int, int, int]:
@@ -487,7 +521,9 @@ def _periodic_sca_body(model: Any, ctx: _Ctx) -> str:
     n, m, nl, np_ = im.n, im.m, int(im.linear.size), im.n_periodic
     lin = [int(j) for j in im.linear]
     per = [int(j) for j in im.periodic]
-    body = _int_array(f"{p}_COL", lin + per + per)
+    ktext, kfn = _kernel_text(ctx, model.net.widths)
+    body = _kernel_net_block(ctx, f"{p}_NET", model.net) + ktext
+    body += _int_array(f"{p}_COL", lin + per + per)
     body += f"""
 /* periodic inputs: u = [q_linear ({nl}), sin q_periodic ({np_}), cos q_periodic ({np_})] */
 static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
@@ -505,8 +541,8 @@ static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
         }}
         dx[r] = jc[r] * dj;
     }}
-    y = {p}_net1(&{p}_NET, x, dq ? dx : 0, (grad || dq || hess) ? g : 0, dq ? &c : 0,
-                 hess ? h : 0);
+    y = hess ? {p}_net1(&{p}_NET, x, 0, g, 0, h)
+             : {kfn}(&{p}_NETK, x, dq ? dx : 0, (grad || dq) ? g : 0, &c);
     if (grad) {{
         for (j = 0; j < {n}; ++j) grad[j] = 0;
         for (r = 0; r < {m}; ++r) grad[{p}_COL[r]] += ({t})(jc[r] * g[r]);
@@ -542,17 +578,21 @@ def _gen_sca_mlp(model: Any, ctx: _Ctx) -> _Parts:
         body += _net_block(ctx, f"{p}_NET", net) + _periodic_sca_body(model, ctx)
         body += _sca_entry_points(ctx) + _sca_batch(ctx)
         size = 8
-        stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin + 8 * n * n)
+        stack = (size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin + 8 * n * n)
+                 + _kernel_stack(net.widths))
         return _Parts(f"Tanh MLP {'-'.join(map(str, net.widths))} on periodic inputs "
                       f"(sin, cos of joints {list(model.input_map.periodic)})",
                       _sca_decls(ctx), "", body, stack)
-    body += _net_block(ctx, f"{p}_NET", net) + f"""
+    ktext, kfn = _kernel_text(ctx, net.widths)
+    body += _net_block(ctx, f"{p}_NET", net) + _kernel_net_block(ctx, f"{p}_NET", net) + ktext
+    body += f"""
 static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
 {{
     {a} x[{n}], dx[{n}], g[{n}], h[{n * n}], c = 0, y;
     int j;
     for (j = 0; j < {n}; ++j) {{ x[j] = q[j]; dx[j] = dq ? dq[j] : 0; }}
-    y = {p}_net1(&{p}_NET, x, dq ? dx : 0, grad ? g : 0, dq ? &c : 0, hess ? h : 0);
+    y = hess ? {p}_net1(&{p}_NET, x, 0, grad ? g : 0, 0, h)
+             : {kfn}(&{p}_NETK, x, dq ? dx : 0, (grad || dq) ? g : 0, &c);
     if (grad) for (j = 0; j < {n}; ++j) grad[j] = ({t})g[j];
     if (curv) *curv = ({t})c;
     if (hess) for (j = 0; j < {n * n}; ++j) hess[j] = ({t})h[j];
@@ -560,7 +600,7 @@ static {a} {p}_sca(const {t} *q, const {t} *dq, {t} *grad, {t} *curv, {t} *hess)
 }}
 """ + _sca_entry_points(ctx) + _sca_batch(ctx)
     size = 8  # scratch arithmetic is double in both variants
-    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin)
+    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin) + _kernel_stack(net.widths)
     return _Parts(f"Tanh MLP {'-'.join(map(str, net.widths))}", _sca_decls(ctx), "", body, stack)
 
 
@@ -704,9 +744,29 @@ def _gen_jsdf_structured(model: Any, ctx: _Ctx) -> _Parts:
     maxw, sumw, maxin = _net_sizes(model.nets)
     body = _source_prelude(ctx, maxw, sumw, maxin, 1, with_fwd=False)
     for i, net in enumerate(model.nets):
-        body += _net_block(ctx, f"{p}_NET{i}", net)
+        body += _net_block(ctx, f"{p}_NET{i}", net) + _kernel_net_block(ctx, f"{p}_NET{i}", net)
     body += f"static const {p}_net *const {p}_NETS[{nl}] = {{" + ", ".join(
         f"&{p}_NET{i}" for i in range(nl)) + "};\n"
+    body += f"static const {p}_net *const {p}_NETSK[{nl}] = {{" + ", ".join(
+        f"&{p}_NET{i}K" for i in range(nl)) + "};\n"
+    shapes = sorted({tuple(int(w) for w in net.widths) for net in model.nets})
+    kfns = []
+    for shp in shapes:
+        ktext, kfn = _kernel_text(ctx, shp)
+        body += ktext
+        kfns.append(kfn)
+    shape_of = [shapes.index(tuple(int(w) for w in net.widths)) for net in model.nets]
+    if len(shapes) == 1:
+        kcall = f"{kfns[0]}({p}_NETSK[i], pl, dq ? pd : 0, (grad || curv) ? gp : 0, &cn)"
+    else:
+        body += _int_array(f"{p}_SHAPE", shape_of)
+        cases = "\n".join(f"    case {j}: return {f}({p}_NETSK[i], x, xd, g, curv);"
+                          for j, f in enumerate(kfns[:-1]))
+        body += (f"\n/* link i's network through the kernel of its widths */\n"
+                 f"static {a} {p}_knet(int i, const {a} *x, const {a} *xd, {a} *g, {a} *curv)\n"
+                 f"{{\n    switch ({p}_SHAPE[i]) {{\n{cases}\n    default: break;\n    }}\n"
+                 f"    return {kfns[-1]}({p}_NETSK[i], x, xd, g, curv);\n}}\n")
+        kcall = f"{p}_knet(i, pl, dq ? pd : 0, (grad || curv) ? gp : 0, &cn)"
     body += _int_array(f"{p}_ORDER", order)  # FK position → joint index
     body += _int_array(f"{p}_PAR", dk.par)  # parent anchor FK position (−1: world)
     body += _int_array(f"{p}_REV", (jt == REVOLUTE).astype(int))
@@ -839,8 +899,7 @@ static void {p}_point(const {p}_fk_t *f, const {t} *dq, const {t} *x, {t} *val, 
                 for (r = 0; r < 3; ++r) pw[r] -= M[j] * V[j][r];
             for (r = 0; r < 3; ++r) pd[r] = R[r] * pw[0] + R[3 + r] * pw[1] + R[6 + r] * pw[2];
         }}
-        y = {p}_net1({p}_NETS[i], pl, dq ? pd : 0, (grad || curv || hess) ? gp : 0,
-                     dq ? &cn : 0, hess ? hp : 0);
+        y = hess ? {p}_net1({p}_NETS[i], pl, 0, gp, 0, hp) : {kcall};
         if ({p}_BASE_ON[i]) {{
             const {a} *bc = {p}_BASE + 5 * i;
             {a} d[3], sb, ub[3];
@@ -908,7 +967,8 @@ static void {p}_eval(const {t} *q, const {t} *dq, size_t k, const {t} *x, {t} *v
 }}
 """ + _jsdf_entry_points(ctx, f"{p}_eval")
     size = 8  # scratch arithmetic is double in both variants
-    stack = size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin + 40 * n + 40 * nl + 64)
+    stack = (size * (3 * (sumw + 1) + 6 * maxw + 3 * maxw * maxin + 40 * n + 40 * nl + 64)
+             + max(_kernel_stack(shp) for shp in shapes))
     widths = sorted({"-".join(map(str, net.widths)) for net in model.nets})
     return _Parts(f"structured: {nl} link networks {', '.join(widths)} + closed-form FK",
                   _jsdf_decls(ctx), f"#define {p}_N_LINKS {nl}\n", body, stack, nl)

@@ -19,7 +19,7 @@
  *    5 panda_joint6             [-0.017500,  3.752500]
  *    6 panda_joint7             [-2.897300,  2.897300]
  * scalar type       panda_sca_paper_arch_real = double
- * generator         boundary_learn.export.c v1, toolkit 0.1.0
+ * generator         boundary_learn.export.c v2, toolkit 0.1.0
  */
 
 #ifndef PANDA_SCA_PAPER_ARCH_H_
@@ -40,14 +40,14 @@ typedef double panda_sca_paper_arch_real;
 #define panda_sca_paper_arch_ROBOT_NAME "panda"
 #define panda_sca_paper_arch_URDF_SHA256 "63792d2679f22c4e41cda2c4d9d903644e628970ad0656b9eec8485113941555"
 #define panda_sca_paper_arch_PAIR_SET_SHA256 ""
-#define panda_sca_paper_arch_GENERATOR_VERSION "1"
+#define panda_sca_paper_arch_GENERATOR_VERSION "2"
 #define panda_sca_paper_arch_TOOLKIT_VERSION "0.1.0"
 #define panda_sca_paper_arch_SCALAR "double"
 #define panda_sca_paper_arch_N_JOINTS 7
 #define panda_sca_paper_arch_UNITS_INPUT "rad"
 #define panda_sca_paper_arch_UNITS_OUTPUT "logit difference \316\263_free \342\210\222 \316\263_collided"
 #define panda_sca_paper_arch_MARGIN 9.881830015079352
-#define panda_sca_paper_arch_STACK_BYTES 21384
+#define panda_sca_paper_arch_STACK_BYTES 31336
 
 /* joint names in the order of q; the trained range [q_low, q_high] (rad; m) */
 extern const char *const panda_sca_paper_arch_joint_names[panda_sca_paper_arch_N_JOINTS];
