@@ -359,7 +359,8 @@ def _source_prelude(ctx: _Ctx, maxw: int, sumw: int, maxin: int, fwd_rows: int,
     core = core[:i_net1] + (core[i_fwd:] if with_fwd else core[i_net1:i_fwd])
     return (
         _prelude(ctx) +
-        f"#define {p}_TANH tanh\n#define {p}_SQRT sqrt\n#define {p}_SIN sin\n#define {p}_COS cos\n"
+        f"#define {p}_TANH tanh\n#define {p}_EXP exp\n#define {p}_SQRT sqrt\n"
+        f"#define {p}_SIN sin\n#define {p}_COS cos\n"
         f"#define {p}_MAXW {maxw}\n#define {p}_SUMW {sumw}\n#define {p}_MAXIN {maxin}\n"
         f"#define {p}_FWD_ROWS {fwd_rows}\n"
         f"{core}\n"

@@ -21,6 +21,11 @@ the generated file where it differs from the (in, out) row-major one the Hessian
 * reverse: block by block (the same stream), :data:`BWD_ROWS` rows of Wᵀ at a time against μ,
   each dot product over :data:`BWD_LANES` partial sums (independent accumulator chains).
 
+tanh z is computed as 1 − 2 / (exp(2z) + 1), z clamped to ±40 (where tanh rounds to ±1): the
+vectorised exp (libmvec under ``-ffast-math``) is about 2.7× faster than the vectorised tanh, and
+the absolute error stays at the 1e-16 level (the relative error of a tiny activation is larger,
+but an activation only enters sums next to O(1) terms).
+
 The weight traffic is the bound on wide networks (panda_sca 7-256-256-128-64-1: 0.87 MB of double
 weights, read once per pass from L2): the directional call costs about what value + gradient do.
 """
@@ -94,7 +99,10 @@ def _fwd_layer(k: int, mi: int, m: int, ain: str, blk: int) -> list[str]:
             f"            for (o = 0; o < {wdt}; ++o) a{k}[ob + o] = za[o];",
             "        }",
         ]
-    out += [f"        for (o = 0; o < {m}; ++o) a{k}[o] = @P@_TANH(a{k}[o]);",
+    out += [f"        for (o = 0; o < {m}; ++o) {{  /* tanh z = 1 − 2 / (exp 2z + 1) */",
+            f"            const @A@ zc = a{k}[o] < -40 ? -40 : (a{k}[o] > 40 ? 40 : a{k}[o]);",
+            f"            a{k}[o] = 1 - 2 / (@P@_EXP(2 * zc) + 1);",
+            "        }",
             f"        if (need_s) for (o = 0; o < {m}; ++o) s{k}[o] = 1 - a{k}[o] * a{k}[o];",
             "    }"]
     return out

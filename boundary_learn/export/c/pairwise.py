@@ -286,7 +286,7 @@ def gen_sca_pairwise(model: Any, ctx: _Ctx) -> _Parts:
         center = "for (r = 0; r < 12; ++r) x[r] -= @P@_FMU[12 * k + r];"
     maxw, sumw, maxin = _net_sizes(heads)
     body = _source_prelude(ctx, maxw, sumw, maxin, 1, with_fwd=False)
-    body += f"#define {p}_EXP exp\n#define {p}_LOG log\n"
+    body += f"#define {p}_LOG log\n"  # {p}_EXP: the shared prelude
     body += f"#define {p}_NF {nf}\n#define {p}_NS {ns}\n#define {p}_NJMAX {njm}\n\n"
     for k, head in enumerate(heads):
         body += _net_block(ctx, f"{p}_NET{k}", head)

@@ -30,6 +30,7 @@
 typedef double panda_sca_paper_arch_acc;
 
 #define panda_sca_paper_arch_TANH tanh
+#define panda_sca_paper_arch_EXP exp
 #define panda_sca_paper_arch_SQRT sqrt
 #define panda_sca_paper_arch_SIN sin
 #define panda_sca_paper_arch_COS cos
@@ -1457,7 +1458,10 @@ static panda_sca_paper_arch_acc panda_sca_paper_arch_mlp_7_80_50_30_10_1(const p
             }
             for (o = 0; o < 16; ++o) a0[ob + o] = za[o];
         }
-        for (o = 0; o < 80; ++o) a0[o] = panda_sca_paper_arch_TANH(a0[o]);
+        for (o = 0; o < 80; ++o) {  /* tanh z = 1 − 2 / (exp 2z + 1) */
+            const panda_sca_paper_arch_acc zc = a0[o] < -40 ? -40 : (a0[o] > 40 ? 40 : a0[o]);
+            a0[o] = 1 - 2 / (panda_sca_paper_arch_EXP(2 * zc) + 1);
+        }
         if (need_s) for (o = 0; o < 80; ++o) s0[o] = 1 - a0[o] * a0[o];
     }
     {  /* layer 1: 80 -> 50 */
@@ -1484,7 +1488,10 @@ static panda_sca_paper_arch_acc panda_sca_paper_arch_mlp_7_80_50_30_10_1(const p
             }
             for (o = 0; o < 50; ++o) a1[ob + o] = za[o];
         }
-        for (o = 0; o < 50; ++o) a1[o] = panda_sca_paper_arch_TANH(a1[o]);
+        for (o = 0; o < 50; ++o) {  /* tanh z = 1 − 2 / (exp 2z + 1) */
+            const panda_sca_paper_arch_acc zc = a1[o] < -40 ? -40 : (a1[o] > 40 ? 40 : a1[o]);
+            a1[o] = 1 - 2 / (panda_sca_paper_arch_EXP(2 * zc) + 1);
+        }
         if (need_s) for (o = 0; o < 50; ++o) s1[o] = 1 - a1[o] * a1[o];
     }
     {  /* layer 2: 50 -> 30 */
@@ -1511,7 +1518,10 @@ static panda_sca_paper_arch_acc panda_sca_paper_arch_mlp_7_80_50_30_10_1(const p
             }
             for (o = 0; o < 30; ++o) a2[ob + o] = za[o];
         }
-        for (o = 0; o < 30; ++o) a2[o] = panda_sca_paper_arch_TANH(a2[o]);
+        for (o = 0; o < 30; ++o) {  /* tanh z = 1 − 2 / (exp 2z + 1) */
+            const panda_sca_paper_arch_acc zc = a2[o] < -40 ? -40 : (a2[o] > 40 ? 40 : a2[o]);
+            a2[o] = 1 - 2 / (panda_sca_paper_arch_EXP(2 * zc) + 1);
+        }
         if (need_s) for (o = 0; o < 30; ++o) s2[o] = 1 - a2[o] * a2[o];
     }
     {  /* layer 3: 30 -> 10 */
@@ -1538,7 +1548,10 @@ static panda_sca_paper_arch_acc panda_sca_paper_arch_mlp_7_80_50_30_10_1(const p
             }
             for (o = 0; o < 10; ++o) a3[ob + o] = za[o];
         }
-        for (o = 0; o < 10; ++o) a3[o] = panda_sca_paper_arch_TANH(a3[o]);
+        for (o = 0; o < 10; ++o) {  /* tanh z = 1 − 2 / (exp 2z + 1) */
+            const panda_sca_paper_arch_acc zc = a3[o] < -40 ? -40 : (a3[o] > 40 ? 40 : a3[o]);
+            a3[o] = 1 - 2 / (panda_sca_paper_arch_EXP(2 * zc) + 1);
+        }
         if (need_s) for (o = 0; o < 10; ++o) s3[o] = 1 - a3[o] * a3[o];
     }
     {
