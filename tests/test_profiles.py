@@ -306,3 +306,25 @@ def test_choose_home_is_free_and_well_conditioned(name):
     others = [mi(qq) for qq in m.sample_uniform(rng, 100)]
     assert facts["mi_m3"] >= np.percentile(others, 90)  # among the best-conditioned poses
     np.testing.assert_array_equal(q, choose_home(m, n_samples=512, seed=3)[0])  # seeded
+
+
+def test_workspace_floor_is_measured_from_the_home_pose(panda):
+    """A floor-mounted arm keeps the mounting plane as its floor; an arm whose home pose hangs
+    below its base frame (the TALOS left arm, shoulder-mounted) gets a floor below that pose,
+    so the campaign can start (it found no start pose above z = 0)."""
+    from boundary_learn.robot import RobotModel, RobotProfile
+    from boundary_learn.robot.profile import workspace_table
+
+    p = RobotProfile.bundled("panda")
+    table, facts = workspace_table(panda, p.home_q(panda))
+    assert table == {} and facts["home_lowest_point_m"] > 0
+    urdf = ERD / "robots/talos_data/robots/talos_left_arm.urdf"
+    if not urdf.is_file():
+        pytest.skip("no TALOS arm in example-robot-data")
+    arm = RobotModel.from_urdf(urdf)
+    home = np.zeros(arm.n_joints)
+    home[0] = 0.3  # within its limits (its first joint's range starts at 0)
+    home = np.clip(home, arm.lower, arm.upper)
+    table, facts = workspace_table(arm, home)
+    assert facts["home_lowest_point_m"] < 0
+    assert table["floor_z"] == pytest.approx(facts["home_lowest_point_m"] - 0.05, abs=1e-3)

@@ -892,3 +892,33 @@ def campaign_table(robot: RobotModel, home: np.ndarray, *, n_samples: int = 2048
     facts = {"free_fraction": float(free.mean()), "mi_median_m3": med,
              "self_distance_median_m": float(np.median(sd))}
     return table, facts
+
+
+def workspace_table(robot: RobotModel, home: np.ndarray, *,
+                    clearance_m: float = 0.05) -> tuple[dict[str, Any], dict[str, float]]:
+    """A ``[workspace]`` table for an arm, from its own home pose (``robot init``).
+
+    The floor defaults to the mounting plane z = 0 of the base frame. The profile's home is the
+    arm's rest pose, so it must stand above the floor: when every link some joint moves has its
+    lowest mesh vertex above z = 0 at ``home`` (a floor-mounted arm: the Panda, the UR arms),
+    the table is empty (floor_z = 0). Otherwise the arm hangs below its base frame — a
+    humanoid's shoulder-mounted arm, say — and z = 0 is no floor: ``floor_z`` is put
+    ``clearance_m`` below the home pose's lowest point (set the real floor by hand when it is
+    known).
+
+    Returns (table, facts: ``home_lowest_point_m``, the lowest vertex of the moving links at
+    ``home`` in m).
+    """
+    root = robot.tree.link_names[0]
+    links = [ln for ln in robot.collision_links if robot.rigid_body_of(ln) != root]
+    if not links:
+        return {}, {"home_lowest_point_m": math.inf}
+    T = robot.fk(np.asarray(home, dtype=float), links)
+    low = math.inf
+    for i, ln in enumerate(links):
+        V = np.asarray(robot.geometry[ln].mesh.vertices, dtype=float)
+        low = min(low, float((V @ T[i, 2, :3] + T[i, 2, 3]).min()))
+    facts = {"home_lowest_point_m": low}
+    if low >= 0.0:
+        return {}, facts
+    return {"floor_z": round(low - clearance_m, 3)}, facts

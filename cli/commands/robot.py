@@ -384,6 +384,9 @@ def init(
     from boundary_learn.robot.profile import campaign_table
 
     camp, camp_facts = campaign_table(m, home_q, seed=seed)
+    from boundary_learn.robot.profile import workspace_table
+
+    work, work_facts = workspace_table(m, home_q)
     prof = RobotProfile(
         name=m.name,
         description=f"{m.name}, {m.n_joints} DoF, from {m.urdf_path.name} (boundary-learn robot "
@@ -397,6 +400,7 @@ def init(
         models=models,
         sphere_links=tuple(moving_collision_links(m)),
         campaign=camp,
+        workspace=work,
     )
     written: list[Path] = []
     try:
@@ -415,6 +419,11 @@ def init(
             p.unlink(missing_ok=True)
         raise
     _intake_report(m, prof, out, rep, gen_srdf, limit_notes, home_facts, camp_facts)
+    if work:
+        console.print(f"floor: the home pose reaches {work_facts['home_lowest_point_m']:+.3f} m, "
+                      "below the base frame's z = 0, so that plane is no floor; [workspace] "
+                      f"floor_z = {work['floor_z']} m (below the home pose). Set the real floor "
+                      "there when it is known.", highlight=False, markup=False)
 
 
 def _check_end_effector_moves(m: Any, given: bool) -> None:
