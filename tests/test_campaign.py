@@ -429,3 +429,20 @@ def test_small_campaign_meets_the_targets(tmp_path):
     assert a["torque_rate_violation_episodes"] == 0, a["worst"]
     assert a["fallback_step_fraction"] <= 1e-3, a
     assert a["settled_episodes"] >= 0.95 * a["episodes"], a
+
+
+def test_an_arm_given_by_its_urdf_alone_gets_its_campaign_table_measured():
+    """--urdf alone: the [campaign] and [workspace] tables are measured on the arm (the Panda's
+    defaults — MI floor 0.05 m³, floor at z = 0 — admit no start pose of the TALOS left arm)."""
+    from boundary_learn.robot.assets import example_robot_data_root
+    from boundary_learn.simulation.campaign import CampaignConfig
+
+    urdf = example_robot_data_root() / "robots/talos_data/robots/talos_left_arm.urdf"
+    if not urdf.is_file():
+        pytest.skip("no TALOS arm in example-robot-data")
+    cfg = CampaignConfig(episodes=1, urdf=str(urdf))
+    prof = cfg.robot_profile()
+    assert {"sa_floor", "reach_m", "start_self_margin_m"} <= set(prof.campaign)
+    assert cfg.floor() == prof.campaign["sa_floor"] < 0.05
+    assert prof.floor_z() < 0.0  # its home hangs below the base frame
+    assert cfg.robot_profile() is prof  # measured once per process

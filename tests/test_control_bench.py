@@ -108,3 +108,21 @@ def test_bench_controller_cli_missing_model() -> None:
     out = CliRunner().invoke(app, ["bench", "controller", "--sca-model", "no/such.npz"])
     assert out.exit_code != 0
     assert "does not exist" in out.output and "Traceback" not in out.output
+
+
+def test_cli_bench_on_an_arm_whose_home_violates_a_hard_row_says_so(tmp_path):
+    """The TALOS left arm with --urdf alone: its home pose hangs below the default floor
+    (z = 0), so no step solves at level 0. One line naming the rows, exit 2 (was an
+    IndexError)."""
+    from boundary_learn.robot.assets import example_robot_data_root
+    from boundary_learn_cli.main import app
+
+    urdf = example_robot_data_root() / "robots/talos_data/robots/talos_left_arm.urdf"
+    if not urdf.is_file():
+        pytest.skip("no TALOS arm in example-robot-data")
+    out = CliRunner().invoke(app, ["bench", "controller", "--urdf", str(urdf), "--iterations",
+                                   "10", "--cvxpy-iterations", "1",
+                                   "--cvxpy-rebuild-iterations", "1", "--no-variants"])
+    assert out.exit_code == 2, out.output
+    assert "floor" in out.output and "robot init" in out.output
+    assert "Traceback" not in out.output and "internal error" not in out.output

@@ -257,6 +257,24 @@ def _stats(ns: list[int]) -> dict[str, float]:
     }
 
 
+def _no_level0_message(dyn: PinocchioDynamics, qp: Any, q0: np.ndarray, prof: Any,
+                       iterations: int) -> str:
+    """Why no timed step solved the QP at level 0: the hard rows already negative at the
+    start pose, named (with the floor's hint when it is one of them)."""
+    qp.reset()
+    _, diag = qp.step(dyn.compute(q0, np.zeros_like(q0)))
+    bad = {n: float(np.min(h)) for n, h in diag.h.items() if h.size and float(np.min(h)) < 0}
+    rows = ", ".join(f"{n} (min h {v:.3g})" for n, v in sorted(bad.items())) or "none negative"
+    msg = (f"bench controller: none of the {iterations} control steps from {prof.name}'s home "
+           f"pose solved the QP without a fallback, so there is nothing to time or to compare "
+           f"with CVXPY; hard rows violated at the start: {rows}")
+    if "floor" in bad:
+        msg += (f"; the home pose reaches below the profile's floor (floor_z "
+                f"{prof.floor_z():g} m): write a profile with `boundary-learn robot init`, which "
+                "measures [workspace] floor_z, or pass --no-floor")
+    return msg
+
+
 def _closed_loop(
     dyn: PinocchioDynamics, qp: Any, q0: np.ndarray, iterations: int, warmup: int,
     n_record: int = 0,
@@ -389,6 +407,10 @@ def run(
         # 1) ours, closed loop; the plant step is outside the timed region
         loop = _closed_loop(dyn, qp, q0, iterations, warmup, n_shadow)
         recorded = loop["recorded"]
+        if not recorded:
+            from boundary_learn.errors import ConfigError
+
+            raise ConfigError(_no_level0_message(dyn, qp, q0, prof, iterations))
         # 2) CVXPY on the same states (same dynamics + constraint evaluation, then CVXPY)
         cvx: list[int] = []
         cvx_solve: list[int] = []

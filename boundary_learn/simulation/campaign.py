@@ -409,10 +409,29 @@ class Episode:
 
 # --------------------------------------------------------------------------- per-process tools
 @functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=8)
 def _profile(robot: str, profile: str | None, urdf: str | None, srdf: str | None) -> Any:
-    from boundary_learn.robot.profile import resolve_profile
+    """The campaign's robot profile. An arm given by ``--urdf`` alone has no ``[campaign]``
+    (or ``[workspace]``) table, and the defaults are the Panda's (C4's MI floor 0.05 m³, the
+    floor at z = 0), which another arm may never meet (the TALOS left arm: best MI 0.048 m³,
+    home below z = 0): they are measured on the arm here, as ``robot init`` does
+    (:func:`~boundary_learn.robot.profile.campaign_table`,
+    :func:`~boundary_learn.robot.profile.workspace_table`; seeded, so every process gets the
+    same table), once per process."""
+    from boundary_learn.robot.profile import (
+        campaign_table,
+        resolve_profile,
+        workspace_table,
+    )
 
-    return resolve_profile(robot, profile=profile, urdf=urdf, srdf=srdf)
+    prof = resolve_profile(robot, profile=profile, urdf=urdf, srdf=srdf)
+    if profile is None and urdf is not None and not prof.campaign:
+        arm = prof.robot()
+        home = prof.home_q(arm)
+        camp, _ = campaign_table(arm, home)
+        work = dict(prof.workspace) or workspace_table(arm, home)[0]
+        prof = dataclasses.replace(prof, campaign=camp, workspace=work)
+    return prof
 
 
 @dataclass(frozen=True)
