@@ -81,7 +81,12 @@ import numpy as np
 from boundary_learn.errors import BoundaryLearnError, ConfigError
 from boundary_learn.robot.assets import sha256_file
 from boundary_learn.simulation.models import ModelNotFoundError
-from boundary_learn.simulation.scenarios import CONSTRAINTS, ForcePulse, ForceSchedule, Scenario
+from boundary_learn.simulation.scenarios import (
+    PAPER_CONSTRAINTS,
+    ForcePulse,
+    ForceSchedule,
+    Scenario,
+)
 from boundary_learn.simulation.variants import PlantVariant
 
 __all__ = [
@@ -689,7 +694,7 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
         obstacles=tuple(((float(c[0]), float(c[1]), float(c[2])), float(r))
                         for c, r in spheres),
         forces=ForceSchedule(tuple(pulses), max_norm=float(cfg.push_force_N[1])),
-        constraints=frozenset(CONSTRAINTS) | ({"floor"} if cfg.floor_constraint else set()),
+        constraints=frozenset(PAPER_CONSTRAINTS) | ({"floor"} if cfg.floor_constraint else set()),
         q0=tuple(float(v) for v in q0),
         sa_floor=cfg.floor(),
         quick_duration_s=float(cfg.duration_s),

@@ -40,15 +40,19 @@ import numpy as np
 
 from boundary_learn.simulation.ds import SaturatedLinearDS
 from boundary_learn.simulation.ground_truth import GroundTruth
-from boundary_learn.simulation.models import DEFAULT_MODEL_DIR, SCA_FORMS, load_models, model_path
+from boundary_learn.simulation.models import SCA_FORMS, load_models, model_path
 from boundary_learn.simulation.plant import make_plant
-from boundary_learn.simulation.scenarios import CONSTRAINTS, WORKSPACE_CONSTRAINTS, Scenario
+from boundary_learn.simulation.scenarios import Scenario
+from boundary_learn.simulation.spec import (
+    RunSpec,
+    controller_constraints,
+    profile_for,
+    run_spec,
+)
 from boundary_learn.simulation.variants import PlantVariant, Sensor
 
 if TYPE_CHECKING:
     from boundary_learn.control.observer import MomentumObserver
-    from boundary_learn.robot.model import RobotModel
-    from boundary_learn.robot.profile import RobotProfile
 
 __all__ = ["HARD_ROWS", "RunSetup", "SimulationResult", "StepRecord", "arm_limit_checks",
            "build_run", "hard_violation_steps", "initial_configuration", "profile_for",
@@ -180,31 +184,6 @@ def arm_limit_checks(q: np.ndarray, dq: np.ndarray, tau: np.ndarray, tau_hold: n
     }
 
 
-def profile_for(robot: RobotModel | None = None, profile: RobotProfile | str | None = None,
-                scenario: Scenario | None = None) -> tuple[RobotModel, RobotProfile]:
-    """(robot, profile) of a run: ``profile`` (a profile or a bundled name) if given; else the
-    bundled profile named like ``robot`` (or, without a robot, like the scenario's
-    ``robot``; the CLI default without either); a robot with no bundled profile gets a bare
-    profile (URDF limits, default model names ``<name>_<kind>.npz``)."""
-    from boundary_learn.errors import ConfigError
-    from boundary_learn.robot.profile import RobotProfile, bundled_profiles, resolve_profile
-
-    if isinstance(profile, str):
-        profile = RobotProfile.bundled(profile)
-    if profile is None:
-        name = robot.name if robot is not None else (scenario.robot if scenario else "")
-        if name in bundled_profiles():
-            profile = RobotProfile.bundled(name)
-        elif robot is not None:
-            profile = RobotProfile(name=robot.name, urdf=str(robot.urdf_path))
-        elif name:
-            raise ConfigError(f"scenario {scenario.name if scenario else ''!r} was placed on "
-                              f"robot {name!r}, which is not bundled: pass its profile")
-        else:
-            profile = resolve_profile()
-    return (robot or profile.robot()), profile
-
-
 @dataclass
 class RunSetup:
     """Everything :func:`build_run` builds before the first control step.
@@ -248,110 +227,150 @@ class RunSetup:
     eca_margin: dict[str, Any] | None = None
     variant: PlantVariant = field(default_factory=PlantVariant)
     observer: MomentumObserver | None = None
+    spec: RunSpec | None = None  #: the run specification it was built from
 
 
-def build_run(
-    scenario: Scenario,
-    *,
-    model_dir: str | Path | None = DEFAULT_MODEL_DIR,
-    plant: str = "mujoco",
-    config: Any = None,
-    robot: Any = None,
-    profile: Any = None,
-    external_torque_estimate: bool = True,
-    sca_form: str = "classification",
-    sca_model: str | Path | None = None,
-    jsdf_model: str | Path | None = None,
-    ground_truth: GroundTruth | None = None,
-    arm_limits: bool = True,
-    evaluator: str = "numpy",
-    variant: PlantVariant | None = None,
-    observer_gain: float | None = None,
-) -> RunSetup:
-    """Phase 1 of :func:`simulate`: models, controller, plant and initial state (arguments as
-    there). The controller's ε_SA is ``scenario.sa_floor``; without ``config`` its damping is
-    ``scenario.damping``, ε_SCA the SCA model's (certified, else zero-false-negative) margin and
-    ε_ECA the config's clearance plus the JSDF model's certified margin when its file carries
-    one (:mod:`boundary_learn.certify.jsdf`; recorded as ``eps_external_collision``).
+def build_run(run: RunSpec | Scenario, /, **options: Any) -> RunSetup:
+    """Phase 1 of :func:`simulate`: models, controller, plant and initial state for the
+    :class:`~boundary_learn.simulation.spec.RunSpec` ``run`` (or a scenario and the spec's
+    fields as keywords). The controller's ε_SA is ``scenario.sa_floor``; without ``config`` its
+    damping is ``scenario.damping``, ε_SCA the SCA model's (certified, else
+    zero-false-negative) margin and ε_ECA the config's clearance plus the JSDF model's certified
+    margin when its file carries one (:mod:`boundary_learn.certify.jsdf`; recorded as
+    ``eps_external_collision``).
 
     With a ``variant`` whose control period is longer than the 1-ms plant tick, the
     controller's Δt is that period and its torque-rate box is scaled so that one command
     changes τ by at most τ̇_max·(1 ms): the plant sees the whole change within one tick."""
-    import dataclasses
+    from boundary_learn.control import PinocchioDynamics
 
-    from boundary_learn.control import (
-        ControllerConfig,
-        PinocchioDynamics,
-        TorqueLimits,
-        build_controller,
-    )
+    spec = run_spec(run, **options).resolved()
+    scenario, robot, prof = spec.scenario, spec.robot, spec.profile
+    assert robot is not None and prof is not None
+    limits = prof.arm_limits(robot)
+    names = spec.constraint_names()
+    controller_constraints(names)  # unknown names: one error, before any model is read
+    _check_fits(scenario, robot)
+    gt = spec.ground_truth or GroundTruth(robot)
+    sca, jsdf, files = _run_models(spec, names)
+    variant = spec.variant or PlantVariant()
+    cfg = _controller_config(spec, sca, jsdf, variant)
+    dyn = PinocchioDynamics.from_robot(robot)
+    ctrl = _controller(spec, cfg, limits, variant, sca, jsdf, names)
+    sim = make_plant(spec.plant, robot, scenario.obstacles, dt=DT, variant=variant)
+    q0 = initial_configuration(scenario, dyn, np.asarray(robot.lower, dtype=float),
+                               np.asarray(robot.upper, dtype=float))
+    sim.reset(q0)
+    observer = None
+    if spec.observer_gain is not None:
+        from boundary_learn.control.observer import MomentumObserver
+
+        observer = MomentumObserver(robot.n_joints, spec.observer_gain,
+                                    limit=np.asarray(limits.torque, dtype=float))
+    model_dir = None if spec.model_dir is None else Path(spec.model_dir)
+    return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ctrl.ds, ctrl.qp, sim, q0, sca,
+                    jsdf, model_dir, spec.sca_form, files, spec.arm_limits,
+                    spec.external_torque_estimate, spec.evaluator,
+                    eca_margin_info(jsdf, cfg, spec.config is None, scenario.obstacles),
+                    variant, observer, spec)
+
+
+def _check_fits(scenario: Scenario, robot: Any) -> None:
+    """A scenario placed on another robot (its q0 has another length) is a one-line error."""
     from boundary_learn.errors import ConfigError
 
-    robot, prof = profile_for(robot, profile, scenario)
-    limits = prof.arm_limits(robot)
-    cons = scenario.constraints
-    unknown = set(cons) - set(CONSTRAINTS) - set(WORKSPACE_CONSTRAINTS)
-    if unknown:
-        raise ConfigError(f"unknown constraints {sorted(unknown)}")
     if len(scenario.q0) != robot.n_joints:
         raise ConfigError(
             f"scenario {scenario.name}: q0 has {len(scenario.q0)} values, robot {robot.name} "
             f"has {robot.n_joints} joints (place the scenario with get_scenario(name, profile))")
-    gt = ground_truth or GroundTruth(robot)
-    need_sca, need_jsdf = "self_collision" in cons, "external_collision" in cons
-    sca, jsdf = load_models(model_dir, robot, sca=need_sca, jsdf=need_jsdf, profile=prof,
-                            sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model)
-    if evaluator != "numpy":  # the compiled (generated C) back-end, same metadata and margins
+
+
+def _run_models(spec: RunSpec, names: tuple[str, ...]) -> tuple[Any, Any, dict[str, str]]:
+    """(sca, jsdf, {kind: file}) of the learned models the run's constraints need (C2's with
+    ``self_collision``, C3's with ``external_collision``), in the spec's evaluator back-end."""
+    prof, robot = spec.profile, spec.robot
+    assert prof is not None and robot is not None, "a resolved RunSpec"
+    need_sca, need_jsdf = "self_collision" in names, "external_collision" in names
+    sca, jsdf = load_models(spec.model_dir, robot, sca=need_sca, jsdf=need_jsdf,
+                            profile=prof, sca_form=spec.sca_form, sca_model=spec.sca_model,
+                            jsdf_model=spec.jsdf_model)
+    if spec.evaluator != "numpy":  # the compiled (generated C) back-end, same metadata, margins
         from boundary_learn.export.c.compiled import select_backend
 
-        sca, jsdf = select_backend(sca, evaluator), select_backend(jsdf, evaluator)
+        sca, jsdf = select_backend(sca, spec.evaluator), select_backend(jsdf, spec.evaluator)
     files = {}
     if need_sca:
-        kind = SCA_FORMS[sca_form]
-        files[kind] = str(model_path(model_dir, kind, prof, sca_model))
+        kind = SCA_FORMS[spec.sca_form]
+        files[kind] = str(model_path(spec.model_dir, kind, prof, spec.sca_model))
     if need_jsdf:
-        files["jsdf"] = str(model_path(model_dir, "jsdf", prof, jsdf_model))
-    variant = variant or PlantVariant()
-    period = variant.period_ticks * DT
-    cfg = config or ControllerConfig()
-    cfg = dataclasses.replace(cfg, eps_sa=scenario.sa_floor, dt=period)
-    if config is None:
-        cfg = dataclasses.replace(cfg, damping=(scenario.damping,) * 3)
-    if sca is not None and config is None:
-        # the model's zero-false-negative margin: Γ > margin ⇒ free on its test set
-        # (for the distance form, in metres)
+        files["jsdf"] = str(model_path(spec.model_dir, "jsdf", prof, spec.jsdf_model))
+    return sca, jsdf, files
+
+
+def _controller_config(spec: RunSpec, sca: Any, jsdf: Any, variant: PlantVariant) -> Any:
+    """The controller configuration of the run: the spec's (or the package default) with
+    ε_SA = the scenario's MI floor and Δt = the control period; without an explicit config also
+    the scenario's damping, ε_SCA = the SCA model's zero-false-negative margin (Γ > margin ⇒
+    free on its test set; metres for the distance form) and ε_ECA = the clearance + the JSDF
+    model's certified margin (its largest over-estimation of distance near the links,
+    :mod:`boundary_learn.certify.jsdf`: Γ − r − ε ≥ 0 ⇒ true clearance ≥ the clearance)."""
+    import dataclasses
+
+    from boundary_learn.control import ControllerConfig
+
+    explicit = spec.config is not None
+    cfg = spec.config or ControllerConfig()
+    cfg = dataclasses.replace(cfg, eps_sa=spec.scenario.sa_floor,
+                              dt=variant.period_ticks * DT)
+    if explicit:
+        return cfg
+    cfg = dataclasses.replace(cfg, damping=(spec.scenario.damping,) * 3)
+    if sca is not None:
         cfg = dataclasses.replace(cfg, eps_sca=max(float(getattr(sca, "margin", 0.0)), 0.0))
-    eca_model_margin = getattr(jsdf, "certified_margin", None) if jsdf is not None else None
-    if eca_model_margin is not None and config is None:
-        # C3: h = Γ − r − ε with ε = the clearance kept beyond the sphere (the config's ε_ECA)
-        # + the model's certified margin (its largest over-estimation of distance near the
-        # links, boundary_learn.certify.jsdf): Γ − r − ε ≥ 0 ⇒ true clearance ≥ ε_ECA
-        cfg = dataclasses.replace(cfg, eps_eca=cfg.eps_eca + max(float(eca_model_margin), 0.0))
-    dyn = PinocchioDynamics.from_robot(robot)
-    lower = np.asarray(robot.lower, dtype=float)
-    upper = np.asarray(robot.upper, dtype=float)
+    margin = getattr(jsdf, "certified_margin", None) if jsdf is not None else None
+    if margin is not None:
+        cfg = dataclasses.replace(cfg, eps_eca=cfg.eps_eca + max(float(margin), 0.0))
+    return cfg
+
+
+@dataclass
+class _Controller:
+    """The run's task DS and its R-CBF-QP."""
+
+    ds: SaturatedLinearDS
+    qp: Any
+
+
+def _controller(spec: RunSpec, cfg: Any, limits: Any, variant: PlantVariant, sca: Any,
+                jsdf: Any, names: tuple[str, ...]) -> _Controller:
+    """The speed-capped linear DS to x* and the R-CBF-QP with the run's constraints (names of
+    the control registry, :func:`~boundary_learn.simulation.spec.controller_constraints`): the
+    arm-limit rows of the profile when ``spec.arm_limits`` (the torque-rate box per plant tick:
+    divided by the control period's ticks), the profile's floor and table for ``floor``, the
+    spec's config overrides."""
+    from boundary_learn.control import TorqueLimits, build_controller
+
+    scenario, robot, prof = spec.scenario, spec.robot, spec.profile
+    assert robot is not None
     ds = SaturatedLinearDS(list(scenario.x_star), scenario.ds_gain, scenario.max_speed)
-    obstacles = [(np.asarray(c, dtype=float), float(r)) for c, r in scenario.obstacles]
-    vel = limits.velocity if arm_limits else None
-    rate = limits.torque_rate if arm_limits else None
+    vel = limits.velocity if spec.arm_limits else None
+    rate = limits.torque_rate if spec.arm_limits else None
     if rate is not None and variant.period_ticks > 1:  # per plant tick, not per command
         rate = np.asarray(rate, dtype=float) / variant.period_ticks
-    acc = limits.acceleration if arm_limits else None
-    names: dict[str, Any] = {"singularity": "singularity" in cons,
-                             "joint_limits": "joint_limits" in cons}
-    if "floor" in cons:  # named constraints: the legacy set (same controller) + the floor
-        from boundary_learn.control import legacy_constraints
-        from boundary_learn.control.constraints.floor import workspace_config_fields
+    acc = limits.acceleration if spec.arm_limits else None
+    configs: dict[str, Any] = spec.constraint_configs()
+    if "floor" in names:  # the profile's floor height and table box, unless the spec sets them
+        from boundary_learn.control.constraints.floor import merge_floor_config
 
-        names = {"constraints": (*legacy_constraints(
-            joint_limits="joint_limits" in cons, velocity_limits=vel, sca=sca, jsdf=jsdf,
-            acceleration_limits=acc, singularity="singularity" in cons,
-            torque_rate_limits=rate), "floor"),
-            "constraint_configs": {"floor": workspace_config_fields(prof)}}
-    ctrl = build_controller(
+        configs["floor"] = merge_floor_config(prof, configs.get("floor"))
+    obstacles = [(np.asarray(c, dtype=float), float(r)) for c, r in scenario.obstacles]
+    qp = build_controller(
         ds,
-        lower=lower,
-        upper=upper,
+        constraints=controller_constraints(names, velocity=vel, acceleration=acc,
+                                           torque_rate=rate),
+        constraint_configs=configs,
+        lower=np.asarray(robot.lower, dtype=float),
+        upper=np.asarray(robot.upper, dtype=float),
         torque_limits=TorqueLimits(-np.asarray(limits.torque, dtype=float),
                                    np.asarray(limits.torque, dtype=float)),
         velocity_limits=vel,
@@ -364,22 +383,8 @@ def build_run(
         jsdf=jsdf,
         obstacles=obstacles if jsdf is not None else (),
         eca_links=scenario.eca_links,
-        **names,
     )
-    sim = make_plant(plant, robot, scenario.obstacles, dt=DT, variant=variant)
-    q0 = initial_configuration(scenario, dyn, lower, upper)
-    sim.reset(q0)
-    observer = None
-    if observer_gain is not None:
-        from boundary_learn.control.observer import MomentumObserver
-
-        observer = MomentumObserver(robot.n_joints, observer_gain,
-                                    limit=np.asarray(limits.torque, dtype=float))
-    return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ds, ctrl, sim, q0, sca, jsdf,
-                    None if model_dir is None else Path(model_dir), sca_form, files, arm_limits,
-                    external_torque_estimate, evaluator,
-                    eca_margin_info(jsdf, cfg, config is None, scenario.obstacles),
-                    variant, observer)
+    return _Controller(ds, qp)
 
 
 def eca_margin_info(jsdf: Any, cfg: Any, applied: bool,
@@ -511,64 +516,145 @@ class _Energy:
                 "non_dissipative_fallback_commands": self.non_dissipative_fallback_commands}
 
 
+@dataclass
+class _Passivity:
+    """The passivity balance over maximal runs of passive ticks (module docstring): with the
+    previous tick's storage S₀, position x₀, force F₀ and whether its command was passive, a
+    tick adds F₀ᵀ(x − x₀) − (S − S₀) — to the run's balance when that command was passive (else
+    the run restarts at 0), and to the every-tick balance of :class:`_Energy` always."""
+
+    balance: float = 0.0
+    min_balance: float = np.inf
+    prev: tuple[float, np.ndarray, np.ndarray, bool] | None = None  #: S, x, F, passive
+
+    def add(self, S: float, x: np.ndarray, energy: _Energy) -> bool:
+        """Account the tick that reached storage S at x; returns whether the previous tick's
+        command was passive."""
+        if self.prev is None:
+            return False
+        S0, x0, F0, was_passive = self.prev
+        step_balance = float(F0 @ (x - x0)) - (S - S0)
+        energy.balance_all_J += step_balance
+        energy.min_balance_all_J = min(energy.min_balance_all_J, energy.balance_all_J)
+        if was_passive:
+            self.balance += step_balance
+            self.min_balance = min(self.min_balance, self.balance)
+        else:
+            self.balance = 0.0
+        return was_passive
+
+    def remember(self, S: float, x: np.ndarray, f: np.ndarray, passive: bool) -> None:
+        self.prev = (S, x.copy(), f, passive)
+
+
+@dataclass
+class _Commands:
+    """Per-command bookkeeping: times (µs), fallback levels and counts, min h per barrier."""
+
+    min_h: dict[str, float]
+    step_us: list[float] = field(default_factory=list)
+    qp_us: list[float] = field(default_factory=list)
+    levels: list[int] = field(default_factory=list)
+    fallback_steps: int = 0
+
+    def record(self, diag: Any, t0: float, energy: _Energy, period_s: float) -> None:
+        """One command's diagnostics (``t0``: when its tick began, perf_counter s); a fallback
+        command's commanded positive work max(0, q̇ᵀ(τ − G))·T goes to ``energy``."""
+        self.step_us.append((time.perf_counter() - t0) * 1e6)
+        self.qp_us.append(diag.step_time_s * 1e6)
+        self.levels.append(diag.fallback_level)
+        if diag.fallback_level > 0:
+            self.fallback_steps += 1
+            energy.non_dissipative_fallback_commands += diag.dissipative is False
+            energy.fallback_commanded_positive_J += max(0.0, diag.power_W) * period_s
+        for n_, hv in diag.h.items():
+            if hv.size:
+                self.min_h[n_] = min(self.min_h[n_], float(np.min(hv)))
+
+
+class _Log:
+    """The decimated log of :class:`SimulationResult` (before the checks' columns)."""
+
+    KEYS = ("t", "q", "dq", "x", "tau", "f_ext", "mi", "storage", "balance", "passive",
+            "fallback")
+
+    def __init__(self, barriers: list[str]) -> None:
+        self.rows: dict[str, list[Any]] = {k: [] for k in self.KEYS}
+        self.h: dict[str, list[float]] = {n: [] for n in barriers}
+
+    def add(self, t: float, st: Any, tau: np.ndarray | None, f: np.ndarray, mi: float,
+            S: float, balance: float, passive: bool, diag: Any, command: bool) -> None:
+        """One sample; ``tau`` None (the final tick) logs NaN torques and level 0, ``command``
+        whether this tick made a command (its h values are logged, else NaN)."""
+        r = self.rows
+        r["t"].append(t)
+        r["q"].append(st.q.copy())
+        r["dq"].append(st.dq.copy())
+        r["x"].append(st.x.copy())
+        r["tau"].append(tau.copy() if tau is not None else np.full(st.n, np.nan))
+        r["f_ext"].append(f)
+        r["mi"].append(mi)
+        r["storage"].append(S)
+        r["balance"].append(balance)
+        r["passive"].append(passive)
+        r["fallback"].append(diag.fallback_level if tau is not None else 0)
+        for n_, col in self.h.items():
+            hl = diag.h.get(n_) if command else None
+            col.append(float(np.min(hl)) if hl is not None and hl.size else np.nan)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        log = {k: np.asarray(v) for k, v in self.rows.items()}
+        log.update({f"h_{n_}": np.asarray(v) for n_, v in self.h.items()})
+        return log
+
+
+def _true_state(setup: RunSetup, k: int, f: np.ndarray, exact_cmd: bool) -> Any:
+    """The plant's true state at tick k (the controller's state on a command tick with exact
+    sensing and no observer: then τ_ext = J(q)ᵀF of the known push is filled in)."""
+    sim, dyn = setup.sim, setup.dyn
+    tau_ext = None
+    if exact_cmd and setup.external_torque_estimate and np.any(f):
+        tau_ext = dyn.frame_jacobian(sim.q)[:3].T @ f
+    return dyn.compute(sim.q, sim.dq, tau_ext=tau_ext, t=k * DT)
+
+
 def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
     """Phase 2 of :func:`simulate`: the loop over 1-ms plant ticks. A command tick (every tick,
     or every control period of the plant variant, with its jitter) reads the measured state,
     updates the observer, computes the Pinocchio state and the QP's torque; the plant holds the
     command until the next one. Every tick records the true state, the storage
-    S = ½q̇ᵀHq̇ + λ₁P(x), the passivity balance (module docstring; also over every tick, not only
-    passive runs) and the command's work (:class:`_Energy`), logs every ``log_every``-th tick
-    (and the last), and steps the plant with (τ, F_ext)."""
+    S = ½q̇ᵀHq̇ + λ₁P(x), the passivity balance (:class:`_Passivity`; also over every tick, not
+    only passive runs) and the command's work (:class:`_Energy`), logs every ``log_every``-th
+    tick (and the last), and steps the plant with (τ, F_ext)."""
     from boundary_learn.control import manipulability
 
-    scenario, ctrl, dyn, sim, ds = setup.scenario, setup.ctrl, setup.dyn, setup.sim, setup.ds
+    scenario, ctrl, sim, ds = setup.scenario, setup.ctrl, setup.sim, setup.ds
     lam1 = float(setup.cfg.damping[0])
     steps = round(scenario.duration_s / DT)
     n_j = len(setup.q0)
     sensor = Sensor(setup.variant, n_j)
+    period_s = sensor.variant.period_ticks * DT
+    exact_now = sensor.exact and setup.observer is None  # the true state is the measured one
     if setup.observer is not None:
         setup.observer.reset()
     # every plant tick's true state and held command, for the per-step limit and geometry checks
-    q_all = np.empty((steps + 1, n_j))
-    dq_all = np.empty((steps + 1, n_j))
-    tau_all = np.empty((steps, n_j))
-    level_all = np.zeros(steps, dtype=int)
-    names = [b.name for b in ctrl.barriers]
-    min_h = {n: np.inf for n in names}
+    q_all, dq_all = np.empty((steps + 1, n_j)), np.empty((steps + 1, n_j))
+    tau_all, level_all = np.empty((steps, n_j)), np.zeros(steps, dtype=int)
     f_all = np.zeros((steps + 1, 3))
-    logs: dict[str, list[Any]] = {k: [] for k in (
-        "t", "q", "dq", "x", "tau", "f_ext", "mi", "storage", "balance", "passive", "fallback")}
-    hlogs: dict[str, list[float]] = {n: [] for n in names}
-    fallback_steps = 0
-    step_us: list[float] = []
-    qp_us: list[float] = []
-    min_mi = np.inf
-    balance = 0.0
-    min_balance = np.inf
-    energy = _Energy()
-    prev: tuple[float, np.ndarray, np.ndarray, bool] | None = None  # S, x, F, passive
-    n_passive = 0
-    x = np.zeros(3)
-    tau_hold = np.zeros(n_j)
+    names = [b.name for b in ctrl.barriers]
+    cmds, log, energy, pas = _Commands({n: np.inf for n in names}), _Log(names), _Energy(), \
+        _Passivity()
+    min_mi, n_passive, last_cmd_tick = np.inf, 0, 0
+    tau_hold, G_prev = np.zeros(n_j), np.zeros(n_j)
     tau: np.ndarray | None = None
     diag: Any = None
-    last_cmd_tick = 0
-    cmd_levels: list[int] = []
-    G_prev = np.zeros(n_j)
     for k in range(steps + 1):
-        t = k * DT
         t0 = time.perf_counter()
-        f = scenario.forces.at(t)
-        f_all[k] = f
+        f = f_all[k] = scenario.forces.at(k * DT)
         final = k == steps
         due = not final and sensor.command_due(k)
-        exact_now = sensor.exact and setup.observer is None
-        tau_ext = None
-        if exact_now and due and setup.external_torque_estimate and np.any(f):
-            tau_ext = dyn.frame_jacobian(sim.q)[:3].T @ f
-        st = dyn.compute(sim.q, sim.dq, tau_ext=tau_ext, t=t)  # the true state
-        q_all[k] = st.q
-        dq_all[k] = st.dq
+        st = _true_state(setup, k, f, exact_now and due)
+        q_all[k], dq_all[k] = st.q, st.dq
         if k == 0:
             tau_hold = st.G.copy()  # the arm holds gravity before the first command
         if k > 0 and tau is not None:  # the work of the command held over the last tick
@@ -576,34 +662,13 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
                        diag.fallback_level > 0, DT)
         if due:
             st_c = st if exact_now else _measured_state(
-                setup, sensor, st, f, tau, (k - last_cmd_tick) * DT, t)
+                setup, sensor, st, f, tau, (k - last_cmd_tick) * DT, k * DT)
             tau, diag = ctrl.step(st_c)
             last_cmd_tick = k
-            step_us.append((time.perf_counter() - t0) * 1e6)
-            qp_us.append(diag.step_time_s * 1e6)
-            cmd_levels.append(diag.fallback_level)
-            if diag.fallback_level > 0:
-                fallback_steps += 1
-                energy.non_dissipative_fallback_commands += diag.dissipative is False
-                energy.fallback_commanded_positive_J += (max(0.0, diag.power_W)
-                                                         * sensor.variant.period_ticks * DT)
-            for n_, hv in diag.h.items():
-                if hv.size:
-                    min_h[n_] = min(min_h[n_], float(np.min(hv)))
+            cmds.record(diag, t0, energy, period_s)
         G_prev = st.G
-        x = st.x
-        S = 0.5 * float(st.dq @ st.H @ st.dq) + lam1 * ds.potential(x)
-        was_passive = False
-        if prev is not None:
-            S0, x0_, F0, was_passive = prev
-            step_balance = float(F0 @ (x - x0_)) - (S - S0)
-            energy.balance_all_J += step_balance
-            energy.min_balance_all_J = min(energy.min_balance_all_J, energy.balance_all_J)
-            if was_passive:
-                balance += step_balance
-                min_balance = min(min_balance, balance)
-            else:
-                balance = 0.0
+        S = 0.5 * float(st.dq @ st.H @ st.dq) + lam1 * ds.potential(st.x)
+        was_passive = pas.add(S, st.x, energy)
         mi = manipulability(st.J)
         min_mi = min(min_mi, mi)
         passive = False
@@ -611,35 +676,18 @@ def run_steps(setup: RunSetup, log_every: int = 10) -> StepRecord:
             assert tau is not None
             passive = bool(diag.passive)
             n_passive += passive
-            tau_all[k] = tau
-            level_all[k] = diag.fallback_level
-        prev = (S, x.copy(), f, passive)
+            tau_all[k], level_all[k] = tau, diag.fallback_level
+        pas.remember(S, st.x, f, passive)
         if k % log_every == 0 or final:
-            logs["t"].append(t)
-            logs["q"].append(st.q.copy())
-            logs["dq"].append(st.dq.copy())
-            logs["x"].append(x.copy())
-            logs["tau"].append(tau.copy() if not final and tau is not None
-                               else np.full(st.n, np.nan))
-            logs["f_ext"].append(f)
-            logs["mi"].append(mi)
-            logs["storage"].append(S)
-            logs["balance"].append(balance if was_passive else np.nan)
-            logs["passive"].append(passive)
-            logs["fallback"].append(diag.fallback_level if not final else 0)
-            for n_ in names:
-                hl = diag.h.get(n_) if not final and due else None
-                hlogs[n_].append(float(np.min(hl)) if hl is not None and hl.size else np.nan)
+            log.add(k * DT, st, None if final else tau, f, mi, S,
+                    pas.balance if was_passive else np.nan, passive, diag, due)
         if not final:
             assert tau is not None
             sim.step(tau, f)
-
-    log = {k: np.asarray(v) for k, v in logs.items()}
-    for n_, v in hlogs.items():
-        log[f"h_{n_}"] = np.asarray(v)
-    return StepRecord(q_all, dq_all, tau_all, level_all, f_all, tau_hold, log, min_h,
-                      fallback_steps, step_us, qp_us, float(min_mi), float(min_balance),
-                      n_passive, x, energy.metrics(), np.asarray(cmd_levels, dtype=int))
+    return StepRecord(q_all, dq_all, tau_all, level_all, f_all, tau_hold, log.arrays(),
+                      cmds.min_h, cmds.fallback_steps, cmds.step_us, cmds.qp_us,
+                      float(min_mi), float(pas.min_balance), n_passive, st.x, energy.metrics(),
+                      np.asarray(cmds.levels, dtype=int))
 
 
 def step_checks(setup: RunSetup, rec: StepRecord, log_every: int = 10) -> dict[str, Any]:
@@ -776,30 +824,39 @@ def hard_violation_steps(m: dict[str, Any]) -> dict[str, int | None]:
 
 def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
                 log_every: int = 10) -> dict[str, Any]:
-    """Phase 4 of :func:`simulate`: the ``metrics.json`` content (keys listed there)."""
-    scenario, cfg, log = setup.scenario, setup.cfg, rec.log
-    steps = rec.tau.shape[0]
-    sd_all, clear_all, jm_all = (checks["self_distance"], checks["obstacle_clearance"],
-                                 checks["joint_margins"])
-    lim = dict(checks["limits"])
-    settled = lim.pop("settled")
-    floor_all, table_all = checks.get("floor_clearance"), checks.get("table_clearance")
-    settle = checks.get("settling") or {}
-    # per command (a held command is one decision however many plant ticks it lasts)
-    cmd = rec.level if rec.command_level is None else rec.command_level
-    levels, counts = np.unique(cmd[cmd > 0], return_counts=True)
-    x = rec.x
-    metrics: dict[str, Any] = {
+    """Phase 4 of :func:`simulate`: the ``metrics.json`` content (keys listed there): what was
+    run (:func:`_run_description`), what the truth measured (:func:`_truth_summary`), what the
+    controller did (:func:`_controller_summary`), how it ended, the workspace and the spheres,
+    and the hard-row violations (:func:`hard_violation_steps`)."""
+    metrics = {**_run_description(setup, rec, log_every), **_truth_summary(setup, rec, checks),
+               **_controller_summary(setup, rec)}
+    metrics.update({k: v for k, v in (checks.get("settling") or {}).items() if k != "settled"})
+    if setup.spec is not None and setup.spec.constraints:
+        metrics["added_constraints"] = [c.to_dict() for c in setup.spec.constraints]
+    metrics.update(_workspace_metrics(setup, checks))
+    if setup.scenario.obstacles:
+        metrics.update(_sphere_metrics(setup, checks["obstacle_clearance"]))
+    hv = hard_violation_steps(metrics)
+    metrics["hard_violation_steps"] = hv
+    metrics["hard_violation_free"] = all(v == 0 for v in hv.values())
+    return metrics
+
+
+def _run_description(setup: RunSetup, rec: StepRecord, log_every: int) -> dict[str, Any]:
+    """What was run: scenario, robot, constraints, plant and its variant, models, rates."""
+    scenario = setup.scenario
+    return {
         "scenario": scenario.name,
         "robot": setup.profile.name,
         "constrained": scenario.constrained,
-        "constraints": sorted(scenario.constraints),
+        "constraints": sorted(setup.spec.constraint_names() if setup.spec is not None
+                              else scenario.constraints),
         "plant": setup.sim.name,
         "model_dir": None if setup.model_dir is None else str(setup.model_dir),
         "model_files": dict(setup.model_files),
         "sca_form": setup.sca_form if setup.sca is not None else None,
         "evaluator": setup.evaluator,
-        "steps": steps,
+        "steps": rec.tau.shape[0],
         "control_steps": len(rec.step_us),
         "duration_s": scenario.duration_s,
         "control_rate_hz": 1.0 / (setup.variant.period_ticks * DT),
@@ -810,6 +867,24 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
                             "known push" if setup.external_torque_estimate else "none"),
         "observer_gain_per_s": None if setup.observer is None else setup.observer.gain,
         "log_period_s": log_every * DT,
+    }
+
+
+def _truth_summary(setup: RunSetup, rec: StepRecord, checks: dict[str, Any]) -> dict[str, Any]:
+    """What the truth measured on every tick: the final error, self distance, sphere
+    penetration (the clearances themselves: :func:`_sphere_metrics`), joint margins, the
+    manipulability, the barriers' minima, the fallbacks per command, the arm's limits
+    (:func:`arm_limit_checks`) and whether the run settled."""
+    scenario, x = setup.scenario, rec.x
+    steps = rec.tau.shape[0]
+    sd_all, clear_all, jm_all = (checks["self_distance"], checks["obstacle_clearance"],
+                                 checks["joint_margins"])
+    lim = dict(checks["limits"])
+    settled = lim.pop("settled")
+    # per command (a held command is one decision however many plant ticks it lasts)
+    cmd = rec.level if rec.command_level is None else rec.command_level
+    levels, counts = np.unique(cmd[cmd > 0], return_counts=True)
+    return {
         "x_star_m": list(scenario.x_star),
         "final_position_m": x.tolist(),
         "final_position_error_m": float(np.linalg.norm(x - np.asarray(scenario.x_star))),
@@ -823,7 +898,7 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "min_joint_limit_margin_rad": float(jm_all.min()),
         "joint_limit_violations": int((jm_all < 0).any(axis=1).sum()),
         "min_manipulability": float(rec.min_mi),
-        "final_manipulability": float(log["mi"][-1]),
+        "final_manipulability": float(rec.log["mi"][-1]),
         "min_h": {n_: (float(v) if np.isfinite(v) else None) for n_, v in rec.min_h.items()},
         "qp_fallback_steps": rec.fallback_steps,
         "fallback_steps_by_level": {str(int(lv)): int(c) for lv, c in
@@ -831,6 +906,15 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         **lim,
         "settled": settled,
         "final_joint_speed_rad_s": float(np.linalg.norm(rec.dq[-1])),
+    }
+
+
+def _controller_summary(setup: RunSetup, rec: StepRecord) -> dict[str, Any]:
+    """What the controller was and did: its limits, objective, passivity, energy, step times,
+    solver, damping and every constraint's ε."""
+    scenario, cfg = setup.scenario, setup.cfg
+    steps = rec.tau.shape[0]
+    return {
         "arm_limits": setup.limits.to_dict(),
         "arm_limits_in_controller": setup.arm_limits_in_controller,
         "qp_objective": cfg.objective,
@@ -838,7 +922,7 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "passivity_min_balance_J": (float(rec.min_balance) if np.isfinite(rec.min_balance)
                                     else None),
         **rec.energy,
-        "max_external_force_N": float(max((np.linalg.norm(v) for v in log["f_ext"]),
+        "max_external_force_N": float(max((np.linalg.norm(v) for v in rec.log["f_ext"]),
                                           default=0.0)),
         "control_step_median_us": float(np.median(rec.step_us)) if rec.step_us else None,
         "control_step_p99_us": (float(np.percentile(rec.step_us, 99)) if rec.step_us
@@ -853,32 +937,38 @@ def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],
         "eps_external_collision": setup.eca_margin,
         "obstacles": [{"centre_m": list(c), "radius_m": r} for c, r in scenario.obstacles],
     }
-    metrics.update({k: v for k, v in settle.items() if k != "settled"})
+
+
+def _workspace_metrics(setup: RunSetup, checks: dict[str, Any]) -> dict[str, Any]:
+    """The floor (every moving link's lowest mesh point, every tick) and the table box."""
+    floor_all, table_all = checks.get("floor_clearance"), checks.get("table_clearance")
+    out: dict[str, Any] = {}
     if floor_all is not None:
-        links = setup.gt.floor_links
-        metrics.update({
+        out.update({
             "floor_z_m": setup.profile.floor_z(),
             "true_min_floor_clearance_m": float(floor_all.min()) if floor_all.size else None,
             "true_floor_penetration_steps": int((floor_all < 0).any(axis=1).sum()),
             "true_min_floor_clearance_per_link_m": {
-                ln: float(floor_all[:, i].min()) for i, ln in enumerate(links)},
+                ln: float(floor_all[:, i].min()) for i, ln in enumerate(setup.gt.floor_links)},
         })
     box = setup.profile.table_box()
-    metrics["table_box_m"] = None if box is None else [list(box[0]), list(box[1])]
+    out["table_box_m"] = None if box is None else [list(box[0]), list(box[1])]
     if table_all is not None:
-        metrics["true_min_table_clearance_m"] = float(table_all.min())
-        metrics["true_table_penetration_steps"] = int((table_all < 0).any(axis=1).sum())
-    if scenario.obstacles:
-        metrics["true_min_obstacle_clearance_m"] = float(clear_all.min())
-        radius = np.array([r for _, r in scenario.obstacles])
-        metrics["true_min_obstacle_centre_distance_m"] = float(
-            (clear_all + radius[None, :, None]).min())
-        metrics["true_min_obstacle_clearance_per_link_m"] = {
-            b: float(clear_all[:, :, i].min()) for i, b in enumerate(setup.gt.body_names)}
-    hv = hard_violation_steps(metrics)
-    metrics["hard_violation_steps"] = hv
-    metrics["hard_violation_free"] = all(v == 0 for v in hv.values())
-    return metrics
+        out["true_min_table_clearance_m"] = float(table_all.min())
+        out["true_table_penetration_steps"] = int((table_all < 0).any(axis=1).sum())
+    return out
+
+
+def _sphere_metrics(setup: RunSetup, clear_all: np.ndarray) -> dict[str, Any]:
+    """Surface clearance to the spheres (min over ticks, bodies and spheres; per body) and the
+    distance to their centres, from the (N + 1, K, B) clearances."""
+    radius = np.array([r for _, r in setup.scenario.obstacles])
+    return {
+        "true_min_obstacle_clearance_m": float(clear_all.min()),
+        "true_min_obstacle_centre_distance_m": float((clear_all + radius[None, :, None]).min()),
+        "true_min_obstacle_clearance_per_link_m": {
+            b: float(clear_all[:, :, i].min()) for i, b in enumerate(setup.gt.body_names)},
+    }
 
 
 def sphere_clearance_warning(metrics: dict[str, Any]) -> str | None:
@@ -911,58 +1001,18 @@ def sphere_clearance_warning(metrics: dict[str, Any]) -> str | None:
     return msg
 
 
-def simulate(
-    scenario: Scenario,
-    *,
-    model_dir: str | Path | None = DEFAULT_MODEL_DIR,
-    plant: str = "mujoco",
-    log_every: int = 10,
-    config: Any = None,
-    robot: Any = None,
-    profile: Any = None,
-    external_torque_estimate: bool = True,
-    sca_form: str = "classification",
-    sca_model: str | Path | None = None,
-    jsdf_model: str | Path | None = None,
-    ground_truth: GroundTruth | None = None,
-    arm_limits: bool = True,
-    evaluator: str = "numpy",
-    variant: PlantVariant | None = None,
-    observer_gain: float | None = None,
-) -> SimulationResult:
-    """Simulate ``scenario`` and measure it.
+def simulate(run: RunSpec | Scenario, /, **options: Any) -> SimulationResult:
+    """Simulate a run and measure it.
 
     Args:
-        scenario: what to run (from :func:`~boundary_learn.simulation.scenarios.get_scenario`;
-            ``scenario.without_constraints()`` for the comparison run).
-        model_dir: folder searched first for the profile's model files (``[models]``; only the
-            needed ones); the bundled models for any it lacks (None: the bundled ones only).
-        plant: ``"mujoco"`` or ``"pinocchio"``.
-        log_every: log every this many control steps (10 → 10 ms); the checks use every step.
-        config: a :class:`~boundary_learn.control.ControllerConfig` (default: the package's,
-            with ε_SA = ``scenario.sa_floor``).
-        robot: the :class:`~boundary_learn.robot.model.RobotModel` (built from the profile when
-            not given; reuse one for speed).
-        profile: the robot's :class:`~boundary_learn.robot.profile.RobotProfile` or a bundled
-            name (limits, model file names); see :func:`profile_for` for the default.
-        external_torque_estimate: give the controller τ_ext = JᵀF_ext (what an arm's external
-            torque estimate provides) for its ECBF rows; False: the controller assumes τ_ext = 0.
-        sca_form: ``"classification"`` (paper) or ``"distance"`` SCA model file.
-        sca_model, jsdf_model: model files to use instead of ``model_dir``'s.
-        ground_truth: reuse an already built :class:`GroundTruth` (speed).
-        arm_limits: give the controller the arm's joint-velocity and torque-rate limits
-            (:class:`~boundary_learn.robot.limits.ArmLimits`) as QP constraints; False: only
-            joint positions and torques (the controller before issue 11, for comparisons).
-            The plant checks every limit either way.
-        evaluator: back-end of the learned models, ``"numpy"`` (default) or ``"c"`` (the
-            generated C of :mod:`boundary_learn.export.c`, compiled on demand; recorded as
-            the metric ``evaluator``).
-        variant: a :class:`~boundary_learn.simulation.variants.PlantVariant` — an unmodelled
-            payload, mass error, friction, sensor noise, a longer control period with the
-            command held between plant ticks (recorded as ``plant_variant``). Default: nominal.
-        observer_gain: K_O (s⁻¹) of a :class:`~boundary_learn.control.observer.MomentumObserver`
-            whose estimate the controller gets as τ_ext instead of JᵀF of the known push
-            (``torque_estimate`` "observer"); None: ``external_torque_estimate`` decides.
+        run: a :class:`~boundary_learn.simulation.spec.RunSpec` (the scenario, the robot's
+            profile, model files, plant variant, controller config and constraints; its
+            docstring documents every field), or a
+            :class:`~boundary_learn.simulation.scenarios.Scenario` (from
+            :func:`~boundary_learn.simulation.scenarios.get_scenario`;
+            ``scenario.without_constraints()`` for the comparison run) with the spec's fields
+            as keywords (``simulate(scenario, plant="pinocchio")``).
+        options: RunSpec fields that replace ``run``'s.
 
     Metrics (units in the key names): robot, steps, duration_s, final_position_error_m,
     true_min_self_distance_m, true_min_obstacle_clearance_m (surface clearance, min over bodies
@@ -988,11 +1038,9 @@ def simulate(
     :func:`eca_margin_info`). :func:`sphere_clearance_warning` gives the one-line warning for a
     run whose true sphere clearance went negative.
     """
-    setup = build_run(scenario, model_dir=model_dir, plant=plant, config=config, robot=robot,
-                      profile=profile, external_torque_estimate=external_torque_estimate,
-                      sca_form=sca_form, sca_model=sca_model, jsdf_model=jsdf_model,
-                      ground_truth=ground_truth, arm_limits=arm_limits, evaluator=evaluator,
-                      variant=variant, observer_gain=observer_gain)
-    rec = run_steps(setup, log_every)
-    checks = step_checks(setup, rec, log_every)
-    return SimulationResult(scenario, run_metrics(setup, rec, checks, log_every), rec.log)
+    spec = run_spec(run, **options).resolved()
+    setup = build_run(spec)
+    rec = run_steps(setup, spec.log_every)
+    checks = step_checks(setup, rec, spec.log_every)
+    return SimulationResult(setup.scenario, run_metrics(setup, rec, checks, spec.log_every),
+                            rec.log)

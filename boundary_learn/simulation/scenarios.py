@@ -30,10 +30,9 @@ if TYPE_CHECKING:
     from boundary_learn.robot.profile import RobotProfile
 
 __all__ = [
-    "CONSTRAINTS",
+    "PAPER_CONSTRAINTS",
     "SCENARIO_NAMES",
     "SCENARIO_TYPES",
-    "WORKSPACE_CONSTRAINTS",
     "ForcePulse",
     "ForceSchedule",
     "Scenario",
@@ -44,13 +43,10 @@ __all__ = [
     "scenarios_for",
 ]
 
-#: Constraint names, as the controller's barriers are called.
-CONSTRAINTS = ("joint_limits", "self_collision", "external_collision", "singularity")
-
-#: Constraints a scenario may add to those of :data:`CONSTRAINTS`: ``floor``, every link above
-#: the profile's mounting plane and off its table box (the campaign turns it on; the paper's
-#: scenario types do not name it).
-WORKSPACE_CONSTRAINTS = ("floor",)
+#: The paper's four constraints C1–C4 (names of the control registry,
+#: :data:`boundary_learn.control.CONSTRAINTS`, where every constraint a scenario or a run may
+#: name is registered: ``floor``, a user's own, …).
+PAPER_CONSTRAINTS = ("joint_limits", "self_collision", "external_collision", "singularity")
 
 
 @dataclass(frozen=True)
@@ -146,8 +142,10 @@ class Scenario:
             perturbation scenarios use a softer λ so that the pushes matter.
         obstacles: ((centre (3,) m, radius m), …) spheres.
         forces: external force schedule on the EE.
-        constraints: the controller's constraints (subset of :data:`CONSTRAINTS` and
-            :data:`WORKSPACE_CONSTRAINTS`).
+        constraints: the controller's constraints: names of the control registry
+            (:data:`boundary_learn.control.CONSTRAINTS`; the paper's are
+            :data:`PAPER_CONSTRAINTS`, the campaign adds ``floor``). The arm-limit rows come
+            from the run (:class:`~boundary_learn.simulation.spec.RunSpec` ``arm_limits``).
         q0: (n,) initial joint positions (rad; the profile's home pose unless its table sets
             ``q0``); or ``x0`` to solve for them by IK from q0.
         x0: optional EE position (m) to start at (IK from ``q0``).
@@ -202,7 +200,7 @@ class ScenarioType:
         name: CLI name (``--scenario``).
         description: one line.
         duration_s, quick_duration_s: simulated time of the full / quick report (s).
-        constraints: the controller's constraints (subset of :data:`CONSTRAINTS`).
+        constraints: the controller's constraints (of :data:`PAPER_CONSTRAINTS`).
         forces: external force schedule on the EE (world frame, N).
         damping: λ (N·s/m) of the passive law unless the profile sets ``damping``.
         sa_floor: C4's MI floor (m³) unless the profile sets ``sa_floor``.
@@ -240,9 +238,9 @@ SCENARIO_TYPES: dict[str, ScenarioType] = {
         ScenarioType("sa-jl", "SA + JL: x* drives the arm towards a singularity; MI kept >= "
                      "the C4 floor", 5.0, 2.0, _JL_SA),
         ScenarioType("all", "All constraints (R-CBF-QP): self-collision zone next to a sphere",
-                     5.0, 2.0, frozenset(CONSTRAINTS), needs=("x_star", "obstacles")),
+                     5.0, 2.0, frozenset(PAPER_CONSTRAINTS), needs=("x_star", "obstacles")),
         ScenarioType("perturb", "All constraints, random bounded pushes (<= 60 N) on the EE",
-                     10.0, 3.0, frozenset(CONSTRAINTS),
+                     10.0, 3.0, frozenset(PAPER_CONSTRAINTS),
                      forces=random_pushes(10.0, max_force=60.0, seed=0), damping=20.0,
                      needs=("x_star", "obstacles")),
     )

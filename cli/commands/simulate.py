@@ -34,6 +34,7 @@ from boundary_learn_cli._common import (
     robot_from_options,
     warn,
 )
+from boundary_learn_cli._run import ConstraintOpt, PluginOpt, constraint_specs, load_plugins
 
 ScaModelOpt = Annotated[
     Path | None, typer.Option("--sca-model", help="SCA model file (instead of --model-dir's).")
@@ -103,6 +104,8 @@ def simulate(
     control_jitter: ControlJitterOpt = 0.0,
     observer_gain: ObserverGainOpt = None,
     known_push: KnownPushOpt = True,
+    constraint: ConstraintOpt = None,
+    plugin: PluginOpt = None,
 ) -> None:
     """Simulate one of the paper's experiments on a robot (geometry from its profile's
     [scenarios.*] tables); write metrics.json, log.npz and figures. The plant options make the
@@ -115,6 +118,7 @@ def simulate(
     from boundary_learn.simulation.output import write_run
     from boundary_learn.simulation.runner import simulate as run_scenario
     from boundary_learn.simulation.scenarios import get_scenario
+    from boundary_learn.simulation.spec import RunSpec
 
     check_model_dir(model_dir)
     _check_evaluator(evaluator)
@@ -133,6 +137,8 @@ def simulate(
         from boundary_learn.simulation.scenarios import check_duration
 
         check_duration(duration)  # before the robot is read
+    load_plugins(plugin)
+    added = constraint_specs(constraint)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     sc = get_scenario(scenario, prof, robot=rob)
     refuse_nonempty_dir(out, force)
@@ -148,11 +154,12 @@ def simulate(
         sc = dataclasses.replace(sc, max_speed=float(max_speed))
     if no_constraints:
         sc = sc.without_constraints()
+    spec = RunSpec(sc, profile=prof, robot=rob, model_dir=model_dir, sca_model=sca_model,
+                   jsdf_model=jsdf_model, sca_form=sca_form, plant=plant, variant=variant,
+                   constraints=added, evaluator=evaluator, observer_gain=observer_gain,
+                   external_torque_estimate=known_push)
     with new_output_dir(out):
-        r = run_scenario(sc, model_dir=model_dir, plant=plant, sca_form=sca_form, robot=rob,
-                         profile=prof, sca_model=sca_model, jsdf_model=jsdf_model,
-                         evaluator=evaluator, variant=variant, observer_gain=observer_gain,
-                         external_torque_estimate=known_push)
+        r = run_scenario(spec)
         m = write_run(r, out, plots=not no_plots)
     clr = m["true_min_obstacle_clearance_m"]
     bal = m["passivity_min_balance_J"]
