@@ -176,34 +176,6 @@ def test_aggregate_counts_flags_and_names_the_worst_episode():
     assert a["reflex_episodes_by_kind"] == {"velocity": 1}
 
 
-@needs_models
-def test_truth_from_a_1ms_log_equals_the_runners_per_step_metrics():
-    """The fallback (for runners without per-step checks, e.g. the baseline commit) computes
-    the same numbers as simulate() itself."""
-    from boundary_learn.simulation.campaign import (
-        DT,
-        STEP_METRIC_KEYS,
-        _tools,
-        _truth_from_log,
-        make_episode,
-    )
-    from boundary_learn.simulation.runner import simulate
-
-    tools = _tools(_cfg(), MODEL_DIR)
-    e = make_episode(_cfg(), 1)
-    r = simulate(e.scenario.with_duration(1.0), model_dir=MODEL_DIR, log_every=1, robot=tools.robot,
-                 profile=tools.profile, ground_truth=tools.gt)
-    if not all(k in r.metrics for k in STEP_METRIC_KEYS):
-        pytest.skip("this runner has no per-step metrics to compare with")
-    mine = _truth_from_log(r.log, tools, DT)
-    for k in STEP_METRIC_KEYS:
-        v = r.metrics[k]
-        if isinstance(v, float):
-            assert mine[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
-        else:
-            assert mine[k] == v, k
-
-
 # ------------------------------------------------------------------------------------------ CLI
 @needs_models
 def test_cli_two_episodes_json_and_resume(tmp_path):
@@ -292,7 +264,8 @@ def test_cli_sca_model_override_is_used_and_recorded(tmp_path):
     assert c["models"]["sca"] == str(wide)
     assert hashlib.sha256((out / "models" / "panda_sca.npz").read_bytes()).hexdigest() == sha
     m = json.loads((out / "episode-0000" / "metrics.json").read_text())
-    assert m["model_dir"] == str(out / "models")
+    assert m["model_files"] == {"sca": str(out / "models" / "panda_sca.npz"),
+                                "jsdf": str(out / "models" / "panda_jsdf.npz")}
     # the same command with the default SCA model is another campaign
     r2 = _cli("campaign", "--episodes", "1", "--duration", "3", "--model-dir", str(MODEL_DIR),
               "--out", str(out), "--json")
@@ -446,3 +419,16 @@ def test_an_arm_given_by_its_urdf_alone_gets_its_campaign_table_measured():
     assert cfg.floor() == prof.campaign["sa_floor"] < 0.05
     assert prof.floor_z() < 0.0  # its home hangs below the base frame
     assert cfg.robot_profile() is prof  # measured once per process
+
+
+@needs_models
+def test_a_start_without_a_target_gets_a_new_start():
+    """Seed 4, episode 1 (behind_sphere): its first start pose admits no sphere in the way
+    within 200 draws; the episode draws a new start instead of failing as an internal error
+    (episodes whose first start works are drawn exactly as before)."""
+    from boundary_learn.simulation.campaign import make_episode
+
+    e = make_episode(_cfg(seed=4), 1)
+    assert e.kind == "behind_sphere" and len(e.scenario.obstacles) >= 1
+    assert e.start_draws >= 2
+    assert e.start_min_sphere_clearance_m is not None and e.start_min_sphere_clearance_m > 0

@@ -336,7 +336,7 @@ def test_campaign_starts_above_the_floor_and_marks_infeasible_targets() -> None:
     )
 
     cfg = CampaignConfig(episodes=12, seed=7, duration_s=3.0, model_dir=str(MODEL_DIR))
-    tools = _tools(cfg, MODEL_DIR)
+    tools = _tools(cfg, cfg.model_paths()["sca"])
     seen: dict[str, list[Any]] = {}
     for i in range(9):
         e = make_episode(cfg, i)

@@ -138,3 +138,55 @@ def test_cli_constraint_errors_are_one_line(tmp_path: Path, args: tuple[str, ...
     assert r.exit_code != 0
     assert message in r.output and "Traceback" not in r.output
     assert not out.exists()  # nothing was written
+
+
+def test_cli_campaign_with_a_plugin_constraint_in_worker_processes(tmp_path: Path) -> None:
+    """The docs' example constraint by name in a campaign: both episodes run in spawned worker
+    processes, which import the plugin themselves; the config records it."""
+    out = tmp_path / "camp"
+    r = _cli("campaign", "--episodes", 2, "--seed", 4, "--duration", 3, "--workers", 2,
+             "--out", out, "--json", "--plugin", PLUGIN, "--constraint", "ee_floor:z_min=-0.2")
+    assert r.exit_code == 0, r.output
+    c = json.loads((out / "campaign.json").read_text())
+    assert c["config"]["constraints"] == [{"name": "ee_floor", "config": {"z_min": -0.2}}]
+    assert c["config"]["plugins"] == [str(PLUGIN)]
+    assert len(c["fingerprint"]["plugins"][PLUGIN.name]) == 64  # the file's sha256
+    for i in range(2):
+        m = json.loads((out / f"episode-{i:04d}" / "metrics.json").read_text())
+        assert "ee_floor" in m["constraints"] and {"floor", "self_collision"} <= set(
+            m["constraints"])
+        assert m["min_h"]["ee_floor"] >= -1e-3
+        assert m["added_constraints"] == [{"name": "ee_floor", "config": {"z_min": -0.2}}]
+
+
+def test_campaign_config_refuses_an_unregistered_constraint() -> None:
+    from boundary_learn.errors import ConfigError
+    from boundary_learn.simulation.campaign import CampaignConfig
+
+    cfg = CampaignConfig(episodes=1, constraints=(ConstraintSpec("no_such_row"),))
+    with pytest.raises(ConfigError, match="no constraint is registered"):
+        cfg.validate()
+
+
+def test_plugin_fingerprint_follows_the_file(tmp_path: Path) -> None:
+    from boundary_learn.simulation.spec import plugin_fingerprint
+
+    f = tmp_path / "mine.py"
+    f.write_text("X = 1\n")
+    a = plugin_fingerprint([str(f)])
+    f.write_text("X = 2\n")
+    b = plugin_fingerprint([str(f)])
+    assert set(a) == {"mine.py"} and a != b
+
+
+def test_cli_report_adds_a_plugin_constraint_to_the_constrained_runs(tmp_path: Path) -> None:
+    out = tmp_path / "rep"
+    r = _cli("report", "--quick", "--out", out, "--plugin", PLUGIN, "--constraint",
+             "ee_floor:z_min=-0.5")
+    assert r.exit_code == 0, r.output
+    for sc in ("sca-jl", "perturb"):
+        on = json.loads((out / sc / "with" / "metrics.json").read_text())
+        off = json.loads((out / sc / "without" / "metrics.json").read_text())
+        assert "ee_floor" in on["constraints"] and on["min_h"]["ee_floor"] > 0
+        assert on["added_constraints"] == [{"name": "ee_floor", "config": {"z_min": -0.5}}]
+        assert off["constraints"] == ["joint_limits"] and "added_constraints" not in off

@@ -33,6 +33,7 @@ from boundary_learn.dataset.identity import (
     pair_set_mismatch,
     with_pair_set,
 )
+from boundary_learn.dataset.summary import jsdf_histogram, summarize
 from boundary_learn.errors import (
     DatasetConfigMismatchError,
     DatasetCorruptedError,
@@ -449,24 +450,16 @@ def verify_counts(ds: Dataset) -> None:
     counts = m.get("counts", {})
     sampler = m.get("config", {}).get("sampler", {})
     if m["kind"] == "self_collision":
-        from boundary_learn.sampling.self_collision import summarize
-
         want = summarize(np.asarray(ds.collided), np.asarray(ds.min_distance))
         if m.get("complete") and sampler.get("n") is not None and sampler["n"] != len(ds):
             problems.append(f"config n = {sampler['n']} but the shards hold {len(ds)} rows")
     elif m["kind"] == "jsdf":
-        from boundary_learn.sampling.jsdf import HIST_EDGES_M, HIST_LABELS
-
-        d = np.asarray(ds.distances)
         want = {
             "rows": len(ds),
             "configs": sampler.get("configs"),
             "links": len(ds.link_names),
-            "distance_histogram_per_link": {
-                name: {lab: int(c) for lab, c in zip(
-                    HIST_LABELS, np.histogram(d[:, i], bins=HIST_EDGES_M)[0], strict=True)}
-                for i, name in enumerate(ds.link_names)
-            },
+            "distance_histogram_per_link": jsdf_histogram(np.asarray(ds.distances),
+                                                          ds.link_names),
         }
         ppc = sampler.get("points_per_config")
         if m.get("complete") and ppc and sampler.get("configs") * ppc != len(ds):

@@ -35,6 +35,7 @@ import numpy as np
 import trimesh
 
 from boundary_learn.dataset.store import DatasetWriter, load_dataset
+from boundary_learn.dataset.summary import jsdf_histogram
 from boundary_learn.errors import ConfigError
 from boundary_learn.geometry import MeshNotWatertightError, MeshSDF, signed_distance_problem
 from boundary_learn.robot.model import RobotModel, RobotSpec
@@ -411,8 +412,6 @@ def jsdf_fields(robot: RobotModel, n_bodies: int, *, signed: bool = True
     ]
 
 
-HIST_EDGES_M = (-np.inf, 0.0, 0.01, 0.03, 0.10, 0.30, np.inf)
-HIST_LABELS = ("<0 (inside)", "0–1 cm", "1–3 cm", "3–10 cm", "10–30 cm", "≥30 cm")
 
 
 def sample_jsdf(
@@ -463,12 +462,7 @@ def sample_jsdf(
             on_shard(done, total)
     elapsed = time.perf_counter() - t0
     ds = load_dataset(out, allow_incomplete=True, verify=False)
-    d = np.asarray(ds.distances)
-    hist = {
-        name: {lab: int(c) for lab, c in zip(
-            HIST_LABELS, np.histogram(d[:, i], bins=HIST_EDGES_M)[0], strict=True)}
-        for i, name in enumerate(bodies)
-    }
+    hist = jsdf_histogram(np.asarray(ds.distances), bodies)
     counts = {"rows": len(ds), "configs": cfg.configs, "links": len(bodies),
               "distance_histogram_per_link": hist}
     writer.finish(counts)

@@ -27,6 +27,7 @@ from typing import Any, Literal
 import numpy as np
 
 from boundary_learn.dataset.store import DatasetWriter
+from boundary_learn.dataset.summary import summarize
 from boundary_learn.errors import ConfigError
 from boundary_learn.robot.model import RobotModel, RobotSpec
 from boundary_learn.sampling.backends import check_backend, check_same_robot, map_shards
@@ -34,8 +35,6 @@ from boundary_learn.sampling.labeler import Geometry, SelfCollisionLabeler
 
 Strategy = Literal["uniform", "boundary"]
 
-DISTANCE_BANDS_M = (-np.inf, 0.0, 0.001, 0.01, 0.05, 0.10, np.inf)
-BAND_LABELS = ("<0 (penetrating)", "0–1 mm", "1 mm–1 cm", "1–5 cm", "5–10 cm", "≥10 cm")
 
 
 @dataclass(frozen=True)
@@ -247,21 +246,6 @@ def _boundary_shard(ctx: _Context, rng: np.random.Generator, m: int) -> dict[str
     c = np.concatenate([np.full(need[k], k == "col") for k in ("col", "near", "far") if need[k]])
     perm = rng.permutation(len(q))
     return {"q": q[perm], "collided": c[perm], "min_distance": d[perm]}
-
-
-def summarize(collided: np.ndarray, min_distance: np.ndarray) -> dict[str, Any]:
-    """Counts, collided fraction and the distance-band histogram of a set of rows."""
-    n = len(collided)
-    finite = np.isfinite(min_distance)
-    hist, _ = np.histogram(min_distance[finite], bins=DISTANCE_BANDS_M)
-    return {
-        "rows": int(n),
-        "collided": int(collided.sum()),
-        "free": int(n - collided.sum()),
-        "collided_fraction": float(collided.mean()) if n else 0.0,
-        "distance_computed": int(finite.sum()),
-        "distance_bands": {lab: int(h) for lab, h in zip(BAND_LABELS, hist, strict=True)},
-    }
 
 
 def sample_self_collision(

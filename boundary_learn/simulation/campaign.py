@@ -36,10 +36,11 @@ of x*, held by a constraint).
 Every episode runs :func:`~boundary_learn.simulation.runner.simulate` (MuJoCo plant, the
 R-CBF-QP at 1 kHz) with C1–C4 on. Its truth comes from exact geometry and per-step checks of the
 real arm's limits (:class:`~boundary_learn.robot.limits.ArmLimits`) — the metrics that
-``simulate()`` computes at every 1-ms step. With a runner that does not compute them yet, the
-episode is simulated with a 1-ms log and the same quantities are computed from it here
-(``truth_source`` in each episode's metrics says which); the saved log is then thinned to
-``log_every`` steps.
+``simulate()`` computes at every 1-ms step. An episode is one
+:class:`~boundary_learn.simulation.spec.RunSpec` (the drawn scenario, the campaign's profile
+object, the model files by path, the episode's plant variant, and ``constraints``: any
+registered constraint added by name, a user's too — its module is imported in every worker
+from ``plugins``).
 
 Output folder::
 
@@ -74,7 +75,7 @@ from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -87,7 +88,17 @@ from boundary_learn.simulation.scenarios import (
     ForceSchedule,
     Scenario,
 )
+from boundary_learn.simulation.spec import (
+    ConstraintSpec,
+    RunSpec,
+    check_constraints,
+    load_plugins,
+    plugin_fingerprint,
+)
 from boundary_learn.simulation.variants import PlantVariant
+
+if TYPE_CHECKING:
+    from boundary_learn.robot.profile import RobotProfile
 
 __all__ = [
     "AGGREGATE_KEYS",
@@ -100,6 +111,8 @@ __all__ = [
     "aggregate",
     "check_campaign_folder",
     "episode_dir",
+    "episode_models",
+    "episode_spec",
     "episode_variant",
     "make_episode",
     "prepare_campaign",
@@ -112,21 +125,10 @@ __all__ = [
 #: Target kinds an episode draws from (uniformly).
 TARGET_KINDS = ("inside_body", "behind_sphere", "workspace")
 
-#: Control period of the runner (s).
-DT = 1e-3
-
 #: CampaignConfig fields an arm's profile may set in its ``[campaign]`` table (``robot init``
 #: writes them, measured on the arm): they replace the config's values.
 ARM_KEYS = ("start_self_margin_m", "start_sphere_margin_m", "start_mi_margin",
             "sphere_radius_m")
-
-#: The per-step truth keys this module needs from ``simulate()``'s metrics.
-STEP_METRIC_KEYS = (
-    "max_joint_speed_ratio", "max_joint_acceleration_ratio", "max_torque_ratio",
-    "max_torque_rate_Nm_s", "max_torque_rate_ratio", "reflex_steps", "reflex_steps_by_kind",
-    "true_self_collision_steps", "true_sphere_penetration_steps", "settled",
-    "fallback_steps_by_level", "qp_fallback_steps",
-)
 
 #: Keys of the aggregate object (``--json`` output, ``campaign.json["aggregate"]``).
 AGGREGATE_KEYS = (
@@ -172,7 +174,9 @@ class CampaignConfig:
             came to rest after 6.7–7.1 s (one after 11 s): 5 s cannot show a real arrival.
         robot: bundled robot name (``--robot``); ``profile`` / ``urdf`` take precedence
             (:func:`~boundary_learn.robot.profile.resolve_profile`).
-        profile: robot profile file (``--profile``), or None.
+        profile: the robot's :class:`~boundary_learn.robot.profile.RobotProfile` object (what
+            the CLI passes: it travels to the worker processes as itself and is never resolved
+            again), a profile file (``--profile``), or None.
         urdf, srdf: URDF (and SRDF) of an arm without a profile (``--urdf``/``--srdf``).
         model_dir: folder searched first for the profile's SCA and JSDF files (``[models]``);
             None (the default): the models bundled with the package.
@@ -226,13 +230,19 @@ class CampaignConfig:
             uniform in [0, payload_kg], mass scale uniform in [1 − d, 1 + d] with
             d = |mass_scale − 1| (from ``SeedSequence([seed, index, 2])``); noise, friction and
             the control period as given. False: every episode runs ``variant`` itself.
+        constraints: registered constraints added to every episode's controller, with config
+            overrides (:class:`~boundary_learn.simulation.spec.ConstraintSpec`; ``--constraint
+            NAME[:key=value,...]``), e.g. ``ee_floor`` of ``docs/constraints.md``.
+        plugins: Python files or modules imported before anything runs, in this process and in
+            every worker (``--plugin``): where a user's constraint registers itself. A file's
+            sha256 is part of the fingerprint.
     """
 
     episodes: int
     seed: int = 0
     duration_s: float = 10.0
     robot: str = "panda"
-    profile: str | None = None
+    profile: str | RobotProfile | None = None
     urdf: str | None = None
     srdf: str | None = None
     model_dir: str | None = None
@@ -266,9 +276,12 @@ class CampaignConfig:
     observer_gain: float | None = None
     known_push: bool = True
     draw_plant: bool = False
+    constraints: tuple[ConstraintSpec, ...] = ()
+    plugins: tuple[str, ...] = ()
 
     def validate(self) -> None:
-        """Raise :class:`ConfigError` for values out of range."""
+        """Raise :class:`ConfigError` for values out of range (and for a constraint no
+        plugin registers, or a config field it does not have)."""
         if not isinstance(self.episodes, int) or self.episodes < 1:
             raise ConfigError(f"--episodes must be >= 1, got {self.episodes}")
         if not self.duration_s > 0 or not math.isfinite(self.duration_s):
@@ -310,10 +323,15 @@ class CampaignConfig:
             if lo > hi or lo < 0:
                 raise ConfigError(f"{name} must be (min, max) with 0 <= min <= max, got "
                                   f"{(lo, hi)}")
+        load_plugins(self.plugins)
+        check_constraints(self.constraints)
 
     def robot_profile(self) -> Any:
         """The robot's :class:`~boundary_learn.robot.profile.RobotProfile` (``profile`` >
-        ``urdf`` > ``robot``)."""
+        ``urdf`` > ``robot``; a profile object as it is, with the tables of an arm given by its
+        URDF alone measured, :func:`_with_arm_tables`)."""
+        if self.profile is not None and not isinstance(self.profile, str | Path):
+            return _with_arm_tables(self.profile)
         return _profile(self.robot, self.profile, self.urdf, self.srdf)
 
     def floor(self) -> float:
@@ -344,7 +362,10 @@ class CampaignConfig:
         """The fields, with :data:`ARM_KEYS` as the arm uses them (:meth:`arm_value`)."""
         d = {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
              for f in dataclasses.fields(self)}
+        if self.profile is not None and not isinstance(self.profile, str | Path):
+            d.update(profile_fields(self.profile))  # recorded as the options that name it
         d["variant"] = self.variant.to_dict()
+        d["constraints"] = [c.to_dict() for c in self.constraints]
         try:
             for k in ARM_KEYS:
                 v = self.arm_value(k)
@@ -368,6 +389,7 @@ class CampaignConfig:
         from boundary_learn._version import __version__
 
         d["model_sha256"] = dict(model_sha256)
+        d["plugins"] = plugin_fingerprint(self.plugins)
         d["boundary_learn_version"] = __version__
         d["code_sha256"] = code_sha256()
         return d
@@ -414,29 +436,62 @@ class Episode:
 
 # --------------------------------------------------------------------------- per-process tools
 @functools.lru_cache(maxsize=8)
-@functools.lru_cache(maxsize=8)
 def _profile(robot: str, profile: str | None, urdf: str | None, srdf: str | None) -> Any:
-    """The campaign's robot profile. An arm given by ``--urdf`` alone has no ``[campaign]``
-    (or ``[workspace]``) table, and the defaults are the Panda's (C4's MI floor 0.05 m³, the
-    floor at z = 0), which another arm may never meet (the TALOS left arm: best MI 0.048 m³,
-    home below z = 0): they are measured on the arm here, as ``robot init`` does
-    (:func:`~boundary_learn.robot.profile.campaign_table`,
-    :func:`~boundary_learn.robot.profile.workspace_table`; seeded, so every process gets the
-    same table), once per process."""
-    from boundary_learn.robot.profile import (
-        campaign_table,
-        resolve_profile,
-        workspace_table,
-    )
+    """The campaign's robot profile from option strings (:meth:`CampaignConfig.robot_profile`;
+    an arm given by ``--urdf`` alone gets its tables measured, :func:`_with_arm_tables`)."""
+    from boundary_learn.robot.profile import resolve_profile
 
     prof = resolve_profile(robot, profile=profile, urdf=urdf, srdf=srdf)
-    if profile is None and urdf is not None and not prof.campaign:
+    if profile is None and urdf is not None:
+        prof = _with_arm_tables(prof)
+    return prof
+
+
+_ARM_TABLES: dict[str, Any] = {}
+
+
+def _with_arm_tables(prof: Any) -> Any:
+    """``prof``, or — for an arm given by its URDF alone (no profile file, no ``[campaign]``
+    table) — ``prof`` with its ``[campaign]`` and ``[workspace]`` tables measured on the arm.
+    Without them the defaults are the Panda's (C4's MI floor 0.05 m³, the floor at z = 0),
+    which another arm may never meet (the TALOS left arm: best MI 0.048 m³, home below
+    z = 0), so they are measured here as ``robot init`` does
+    (:func:`~boundary_learn.robot.profile.campaign_table`,
+    :func:`~boundary_learn.robot.profile.workspace_table`; seeded, so every process gets the
+    same tables), once per process and profile."""
+    if prof.source is not None or prof.campaign:
+        return prof
+    key = prof.sha256()
+    if key not in _ARM_TABLES:
+        from boundary_learn.robot.profile import campaign_table, workspace_table
+
         arm = prof.robot()
         home = prof.home_q(arm)
         camp, _ = campaign_table(arm, home)
         work = dict(prof.workspace) or workspace_table(arm, home)[0]
-        prof = dataclasses.replace(prof, campaign=camp, workspace=work)
-    return prof
+        _ARM_TABLES[key] = dataclasses.replace(prof, campaign=camp, workspace=work)
+    return _ARM_TABLES[key]
+
+
+def profile_fields(profile: Any) -> dict[str, Any]:
+    """The robot options that name ``profile`` (a
+    :class:`~boundary_learn.robot.profile.RobotProfile`), as :class:`CampaignConfig` records
+    them in ``campaign.json``: ``robot`` (bundled), ``profile`` (its file) or ``urdf``, and
+    ``srdf`` where it is not the profile's own."""
+    from boundary_learn.robot.profile import BUNDLED_DIR, RobotProfile
+
+    if not isinstance(profile, RobotProfile):
+        raise TypeError(f"profile must be a RobotProfile, got {type(profile).__name__}")
+    if profile.source is not None and profile.source.parent == BUNDLED_DIR:
+        return {"robot": profile.name, "profile": None, "urdf": None,
+                "srdf": None if profile.srdf == RobotProfile.bundled(profile.name).srdf
+                else str(profile.srdf_path)}
+    if profile.source is not None:
+        return {"robot": profile.name, "profile": str(profile.source), "urdf": None,
+                "srdf": None if profile.srdf == RobotProfile.load(profile.source).srdf
+                else str(profile.srdf_path)}
+    return {"robot": profile.name, "profile": None, "urdf": str(profile.urdf_path),
+            "srdf": str(profile.srdf_path) if profile.srdf_path else None}
 
 
 @dataclass(frozen=True)
@@ -495,31 +550,45 @@ class _Tools:
     dyn: Any
     limits: Any
     sca: Any = None
-    model_dir: Path | None = None
-    runner_has_step_checks: bool | None = None
 
 
 _TOOLS: dict[tuple[str, str], _Tools] = {}
 
 
-def _tools(config: CampaignConfig, model_dir: Path | None) -> _Tools:
-    """Robot, profile, exact geometry, dynamics and the SCA model, built once per process."""
+def _tools(config: CampaignConfig, sca_model: Path | None) -> _Tools:
+    """Robot, profile, exact geometry, dynamics and the SCA model file ``sca_model`` (None:
+    none), built once per process."""
     prof = config.robot_profile()
-    key = (prof.sha256(), str(model_dir))
+    key = (prof.sha256(), str(sca_model))
     if key not in _TOOLS:
         from boundary_learn.control import PinocchioDynamics
         from boundary_learn.simulation.ground_truth import GroundTruth
 
         robot = prof.robot()
         sca = None
-        if model_dir is not None:
+        if sca_model is not None:
             from boundary_learn.simulation.models import load_models
 
-            sca, _ = load_models(model_dir, robot, sca=True, jsdf=False, profile=prof)
+            sca, _ = load_models(None, robot, sca=True, jsdf=False, profile=prof,
+                                 sca_model=sca_model)
         _TOOLS[key] = _Tools(robot, prof, CampaignGeometry.of(prof, robot), GroundTruth(robot),
-                             PinocchioDynamics.from_robot(robot), prof.arm_limits(robot), sca,
-                             model_dir)
+                             PinocchioDynamics.from_robot(robot), prof.arm_limits(robot), sca)
     return _TOOLS[key]
+
+
+def episode_models(config: CampaignConfig, model_dir: str | Path | None = None
+                   ) -> dict[str, Path]:
+    """{"sca": path, "jsdf": path} an episode runs: the profile's file names in ``model_dir``
+    (:func:`run_campaign` passes its ``out/models`` copies), or the config's files
+    (:meth:`CampaignConfig.model_paths`) when None."""
+    if model_dir is None:
+        return config.model_paths()
+    prof = config.robot_profile()
+    return {k: Path(model_dir) / prof.model_file(k) for k in ("sca", "jsdf")}
+
+
+def _episode_tools(config: CampaignConfig, models: dict[str, Path]) -> _Tools:
+    return _tools(config, models["sca"] if config.start_in_safe_set else None)
 
 
 # --------------------------------------------------------------------------- drawing episodes
@@ -614,31 +683,21 @@ def _sphere_ok(c: np.ndarray, r: float, q0: np.ndarray, cfg: CampaignConfig,
     return clr if clr > float(cfg.arm_value("start_sphere_margin_m")) else None
 
 
-def make_episode(config: CampaignConfig, index: int, *, model_dir: str | Path | None = None
-                 ) -> Episode:
-    """Draw episode ``index`` of the campaign (deterministic in (config, model files, index)).
-
-    ``model_dir``: folder with the models under their standard names (default: the config's);
-    only the SCA model is used here (start poses inside its safe set).
-    """
-    config.validate()
-    mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
-    return _draw(config, index, _tools(config, mdir if config.start_in_safe_set else None))
+#: Target draws per start pose, and start poses tried, before an episode gives up.
+_TARGET_DRAWS = 200
+_TARGET_STARTS = 20
 
 
-def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
-    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+def _draw_target(cfg: CampaignConfig, tools: _Tools, rng: np.random.Generator, kind: str,
+                 q0: np.ndarray, x0: np.ndarray
+                 ) -> tuple[np.ndarray, list[tuple[np.ndarray, float]], list[float]] | None:
+    """(x*, spheres, their start clearances) of a ``kind`` target at least
+    ``min_target_distance_m`` from the start EE position ``x0`` (``behind_sphere``: with the
+    sphere in the way, clear of the start pose), or None after :data:`_TARGET_DRAWS` draws."""
     geo = tools.geometry
-    kind = TARGET_KINDS[int(rng.integers(len(TARGET_KINDS)))]
-    q0, sd0, mi0, draws = _sample_start(cfg, tools, rng)
-    x0 = np.asarray(tools.dyn.frame_position(q0), dtype=float)
-    n_sph = int(rng.integers(cfg.n_spheres[0], cfg.n_spheres[1] + 1))
-    if kind == "behind_sphere":
-        n_sph = max(n_sph, 1)
-    spheres: list[tuple[np.ndarray, float]] = []
-    clearances: list[float] = []
-    x_star: np.ndarray | None = None
-    for _ in range(200):  # target (and the first sphere for behind_sphere)
+    for _ in range(_TARGET_DRAWS):
+        spheres: list[tuple[np.ndarray, float]] = []
+        clearances: list[float] = []
         if kind == "inside_body":
             b = geo.base_column_radius_m
             x_star = np.array([rng.uniform(-b, b), rng.uniform(-b, b),
@@ -657,12 +716,43 @@ def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
             spheres.append((c, r))
             clearances.append(clr)
         if float(np.linalg.norm(x_star - x0)) >= cfg.min_target_distance_m:
+            return x_star, spheres, clearances
+    return None
+
+
+def make_episode(config: CampaignConfig, index: int, *, model_dir: str | Path | None = None
+                 ) -> Episode:
+    """Draw episode ``index`` of the campaign (deterministic in (config, model files, index)).
+
+    ``model_dir``: folder with the models under the profile's file names (default: the
+    config's files, :func:`episode_models`); only the SCA model is used here (start poses
+    inside its safe set).
+    """
+    config.validate()
+    return _draw(config, index, _episode_tools(config, episode_models(config, model_dir)))
+
+
+def _draw(cfg: CampaignConfig, index: int, tools: _Tools) -> Episode:
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, index]))
+    kind = TARGET_KINDS[int(rng.integers(len(TARGET_KINDS)))]
+    draws = 0
+    for _ in range(_TARGET_STARTS):  # a start that admits no target of this kind: a new start
+        q0, sd0, mi0, n = _sample_start(cfg, tools, rng)
+        draws += n
+        x0 = np.asarray(tools.dyn.frame_position(q0), dtype=float)
+        n_sph = int(rng.integers(cfg.n_spheres[0], cfg.n_spheres[1] + 1))
+        if kind == "behind_sphere":
+            n_sph = max(n_sph, 1)
+        found = _draw_target(cfg, tools, rng, kind, q0, x0)
+        if found is not None:
             break
-        spheres.clear()
-        clearances.clear()
-    else:  # pragma: no cover - the draws above succeed in a few tries
-        raise RuntimeError(f"episode {index}: no target after 200 draws")
-    assert x_star is not None
+    else:
+        raise ConfigError(f"episode {index}: no {kind} target ({_TARGET_DRAWS} draws) from any "
+                          f"of {_TARGET_STARTS} start poses: this arm's [campaign] geometry "
+                          "(target_distance_m, min_target_z_m, base column, sphere radii) "
+                          "leaves no room for one; widen it in the profile")
+    assert found is not None
+    x_star, spheres, clearances = found
     for _ in range(200):  # the remaining spheres, near the straight path x0 → x*
         if len(spheres) >= n_sph:
             break
@@ -781,81 +871,6 @@ _FEASIBILITY_METHOD = ("damped-least-squares IK from q0, home and seeded uniform
                        "floor margin")
 
 
-# --------------------------------------------------------------------------- per-step truth
-def _runner_has_step_checks(tools: _Tools, plant: str) -> bool:
-    """Does this ``simulate()`` compute the per-step truth keys? (probed with a 2-ms run)."""
-    if tools.runner_has_step_checks is None:
-        from boundary_learn.simulation.runner import simulate
-
-        x = tools.dyn.frame_position(tools.profile.home_q(tools.robot))
-        probe = Scenario(name="probe", description="", duration_s=0.002,
-                         x_star=(float(x[0]), float(x[1]), float(x[2])),
-                         q0=tuple(float(v) for v in tools.profile.home_q(tools.robot)))
-        m = simulate(probe, plant=plant, robot=tools.robot, profile=tools.profile,
-                     ground_truth=tools.gt).metrics
-        tools.runner_has_step_checks = all(k in m for k in STEP_METRIC_KEYS)
-    return bool(tools.runner_has_step_checks)
-
-
-def _truth_from_log(log: dict[str, np.ndarray], tools: _Tools, dt: float) -> dict[str, Any]:
-    """The per-step truth keys from a 1-ms log, for a ``simulate()`` that does not compute them
-    (older runners: used to measure the controller before the per-step checks landed). Same
-    definitions as the runner's ``arm_limit_checks``: acceleration from successive q̇, torque
-    rate from successive commands with gravity G(q₀) held before the first one."""
-    q, dq = np.asarray(log["q"]), np.asarray(log["dq"])
-    tau = np.asarray(log["tau"])[:-1]  # the final row is the state after the last command
-    lim, robot = tools.limits, tools.robot
-    lo, hi = np.asarray(robot.lower, float), np.asarray(robot.upper, float)
-    hold = tools.dyn.compute(q[0], np.zeros_like(q[0])).G
-    one = 1.0 + 1e-9
-    speed = np.abs(dq) / lim.velocity
-    acc = np.abs(np.diff(dq, axis=0)) / dt / lim.acceleration
-    trq = np.abs(tau) / lim.torque
-    rate = np.abs(np.diff(np.vstack((hold[None, :], tau)), axis=0)) / dt
-    rate_ratio = rate / lim.torque_rate
-    tol = 1e-9 * np.maximum(1.0, np.abs(hi - lo))
-    kinds = {
-        "position": ((q < lo - tol) | (q > hi + tol)).any(axis=1),
-        "velocity": (speed > one).any(axis=1),
-        "acceleration": np.r_[False, (acc > one).any(axis=1)],
-        "torque": np.r_[(trq > one).any(axis=1), False],
-        "torque_rate": np.r_[(rate_ratio > one).any(axis=1), False],
-    }
-    any_bad = np.zeros(q.shape[0], bool)
-    for v in kinds.values():
-        any_bad |= v
-    t = np.asarray(log["t"])
-    fb = np.asarray(log["fallback"][:-1], dtype=int)
-    levels = {str(int(lv)): int((fb == lv).sum()) for lv in np.unique(fb) if lv > 0}
-    pen = 0
-    if "obstacle_clearance" in log:
-        pen = int((np.asarray(log["obstacle_clearance"]).min(axis=1) < 0).sum())
-    win = max(1, round(1.0 / dt))
-    return {
-        "max_joint_speed_ratio": float(speed.max()),
-        "max_joint_acceleration_ratio": float(acc.max()) if acc.size else 0.0,
-        "max_torque_ratio": float(trq.max()) if trq.size else 0.0,
-        "max_torque_rate_Nm_s": float(rate.max()) if rate.size else 0.0,
-        "max_torque_rate_ratio": float(rate_ratio.max()) if rate.size else 0.0,
-        "reflex_steps": int(any_bad.sum()),
-        "reflex_steps_by_kind": {k: int(v.sum()) for k, v in kinds.items()},
-        "true_self_collision_steps": int((np.asarray(log["self_distance"]) < 0).sum()),
-        "true_sphere_penetration_steps": pen,
-        "settled": bool(t.size and np.all(np.linalg.norm(dq[-win:], axis=1) < 0.05)),
-        "fallback_steps_by_level": levels,
-        "qp_fallback_steps": int((fb > 0).sum()),
-    }
-
-
-def _thin(log: dict[str, np.ndarray], every: int) -> dict[str, np.ndarray]:
-    n = len(log["t"])
-    idx = np.arange(0, n, every)
-    if idx[-1] != n - 1:
-        idx = np.append(idx, n - 1)
-    return {k: (np.asarray(v)[idx] if np.ndim(v) and len(v) == n else np.asarray(v))
-            for k, v in log.items()}
-
-
 def _flags(m: dict[str, Any]) -> dict[str, bool | None]:
     """Per-episode violation flags from the metrics (one source: simulate()'s keys);
     ``hard_violation``: any hard row family exceeded
@@ -919,8 +934,8 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
         config: the campaign.
         index: episode index (≥ 0).
         out: campaign folder, or None to write nothing.
-        model_dir: folder holding the models under their standard names (default: the
-            config's; :func:`run_campaign` passes its ``out/models`` copy).
+        model_dir: folder holding the models under the profile's file names (default: the
+            config's files; :func:`run_campaign` passes its ``out/models`` copies).
         fingerprint: the campaign's :meth:`CampaignConfig.fingerprint`, recorded in the
             episode's metrics (``campaign_fingerprint``): a campaign folder whose
             ``campaign.json`` is damaged is rebuilt from its episodes with it.
@@ -930,26 +945,13 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
 
     t0 = time.perf_counter()
     config.validate()
-    mdir = Path(model_dir) if model_dir is not None else _config_model_dir(config)
-    tools = _tools(config, mdir if config.start_in_safe_set else None)
+    models = episode_models(config, model_dir)
+    tools = _episode_tools(config, models)
     ep = _draw(config, index, tools)
-    step_checks = _runner_has_step_checks(tools, config.plant)
-    variant = episode_variant(config, index)
-    res = simulate(ep.scenario, model_dir=mdir, plant=config.plant,
-                   log_every=config.log_every if step_checks else 1,
-                   robot=tools.robot, profile=tools.profile, ground_truth=tools.gt,
-                   variant=variant, observer_gain=config.observer_gain,
-                   external_torque_estimate=config.known_push)
+    res = simulate(episode_spec(config, index, ep, tools, models))
     metrics = dict(res.metrics)
     log = res.log
-    if step_checks:
-        metrics["truth_source"] = "simulate() per-step metrics"
-    else:
-        for k, v in _truth_from_log(log, tools, DT).items():
-            metrics[k] = v  # every step, not only the logged ones
-        metrics["truth_source"] = "1-ms log (runner without per-step metrics)"
-        log = _thin(log, config.log_every)
-        metrics["log_period_s"] = config.log_every * DT
+    metrics["truth_source"] = "simulate() per-step metrics"
     metrics["episode"] = ep.describe()
     metrics["target"] = target_feasibility(config, tools, ep)
     metrics["flags"] = _flags(metrics)
@@ -970,6 +972,19 @@ def run_episode(config: CampaignConfig, index: int, out: str | Path | None = Non
     return metrics
 
 
+def episode_spec(config: CampaignConfig, index: int, ep: Episode, tools: _Tools,
+                 models: dict[str, Path]) -> RunSpec:
+    """The :class:`~boundary_learn.simulation.spec.RunSpec` of episode ``index``: its drawn
+    scenario on the campaign's profile and robot objects, the model files by path, its plant
+    variant (:func:`episode_variant`) and the campaign's added constraints."""
+    return RunSpec(ep.scenario, profile=tools.profile, robot=tools.robot, model_dir=None,
+                   sca_model=models["sca"], jsdf_model=models["jsdf"], plant=config.plant,
+                   variant=episode_variant(config, index), constraints=config.constraints,
+                   observer_gain=config.observer_gain,
+                   external_torque_estimate=config.known_push, ground_truth=tools.gt,
+                   log_every=config.log_every)
+
+
 def episode_variant(config: CampaignConfig, index: int) -> PlantVariant:
     """Episode ``index``'s plant variant: the config's (or, with ``draw_plant``, one drawn
     within its bounds from ``SeedSequence([seed, index, 2])``), with the sensor noise and
@@ -984,19 +999,6 @@ def episode_variant(config: CampaignConfig, index: int) -> PlantVariant:
         v = dataclasses.replace(v, payload_kg=float(rng.uniform(0.0, v.payload_kg)),
                                 mass_scale=float(rng.uniform(1.0 - d, 1.0 + d)))
     return dataclasses.replace(v, noise_seed=noise_seed)
-
-
-def _config_model_dir(config: CampaignConfig) -> Path:
-    """A folder holding the config's SCA and JSDF files under their standard names."""
-    p = config.model_paths()
-    prof = config.robot_profile()
-    if p["sca"].parent == p["jsdf"].parent and p["sca"].name == prof.model_file("sca") \
-            and p["jsdf"].name == prof.model_file("jsdf"):
-        return p["sca"].parent
-    h = hashlib.sha256((sha256_file(p["sca"]) + sha256_file(p["jsdf"])).encode()).hexdigest()[:16]
-    d = Path(os.environ.get("TMPDIR", "/tmp")) / f"boundary_learn_campaign_models_{h}"
-    _copy_models(p, d, prof)
-    return d
 
 
 # --------------------------------------------------------------------------- the campaign

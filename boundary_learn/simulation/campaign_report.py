@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.simulation.report import _fmt
+from boundary_learn.simulation.output import fmt_value
 
 __all__ = ["TARGETS", "campaign_config", "campaign_markdown", "campaign_section",
            "compare_markdown", "plot_campaign"]
@@ -155,7 +155,7 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
         ("min_floor_clearance_m", "min exact floor clearance of the moving links (m)"),
     ):
         e = w.get(key)
-        worst.append(f"| {label} | {_fmt(e['value']) if e else '–'} | "
+        worst.append(f"| {label} | {fmt_value(e['value']) if e else '–'} | "
                      f"{e['episode'] if e else '–'} |")
     arm = campaign.get("robot") or cfg.get("robot") or "the arm"
     other = (f"Also: {a['reflex_episodes']}/{n} episodes with a step the real {arm} would stop "
@@ -210,16 +210,23 @@ def campaign_markdown(campaign: dict[str, Any], out_dir: str | Path,
 def campaign_config(episodes: int, *, model_dir: str | Path | None = None,
                     plant: str = "mujoco", quick: bool = False, seed: int = 0,
                     profile: Any = None, sca_model: str | Path | None = None,
-                    jsdf_model: str | Path | None = None) -> Any:
+                    jsdf_model: str | Path | None = None, constraints: tuple[Any, ...] = (),
+                    plugins: tuple[str, ...] = ()) -> Any:
     """The :class:`~boundary_learn.simulation.campaign.CampaignConfig` of a report's campaign
     section (arguments as :func:`campaign_section`)."""
+    from boundary_learn.robot.profile import RobotProfile
     from boundary_learn.simulation.campaign import CampaignConfig
 
+    if profile is not None and not isinstance(profile, str | RobotProfile):
+        raise TypeError(f"profile must be a RobotProfile or a name, got {type(profile)}")
+    robot = {"robot": profile or "panda"} if profile is None or isinstance(profile, str) else {
+        "robot": profile.name, "profile": profile}
     cfg = CampaignConfig(episodes=int(episodes), seed=seed,
                          model_dir=str(model_dir) if model_dir is not None else None,
-                         plant=plant, **_robot_fields(profile),
+                         plant=plant, **robot,
                          sca_model=str(sca_model) if sca_model is not None else None,
-                         jsdf_model=str(jsdf_model) if jsdf_model is not None else None)
+                         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
+                         constraints=tuple(constraints), plugins=tuple(plugins))
     if quick:
         import dataclasses
 
@@ -233,7 +240,8 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
                      progress: Callable[[str], None] | None = None, profile: Any = None,
                      sca_model: str | Path | None = None,
                      jsdf_model: str | Path | None = None,
-                     warn: Callable[[str], None] | None = None) -> str:
+                     warn: Callable[[str], None] | None = None,
+                     constraints: tuple[Any, ...] = (), plugins: tuple[str, ...] = ()) -> str:
     """Run (or resume) a campaign of ``episodes`` into ``out_dir`` and return its section.
 
     ``quick``: 3-s episodes instead of the default 5 s. ``progress`` gets one line per
@@ -242,12 +250,14 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
     :class:`~boundary_learn.robot.profile.RobotProfile`; a profile read from a file is passed
     on by its path; default: the CLI's default robot). ``sca_model``/``jsdf_model``: model
     files instead of ``model_dir``'s. ``warn``: one line per warning (damaged episodes re-run,
-    a rebuilt campaign.json; see :func:`~.campaign.run_campaign`).
+    a rebuilt campaign.json; see :func:`~.campaign.run_campaign`). ``constraints``/``plugins``:
+    as :class:`~boundary_learn.simulation.campaign.CampaignConfig`'s.
     """
     from boundary_learn.simulation.campaign import run_campaign
 
     cfg = campaign_config(episodes, model_dir=model_dir, plant=plant, quick=quick, seed=seed,
-                          profile=profile, sca_model=sca_model, jsdf_model=jsdf_model)
+                          profile=profile, sca_model=sca_model, jsdf_model=jsdf_model,
+                          constraints=constraints, plugins=plugins)
 
     def tick(done: int, total: int, s: dict[str, Any] | None) -> None:
         if progress and s is not None:
@@ -256,25 +266,6 @@ def campaign_section(out_dir: str | Path, episodes: int, *, model_dir: str | Pat
 
     result = run_campaign(cfg, out_dir, progress=tick, force=force, warn=warn)
     return campaign_markdown(result, out_dir, rel_prefix)
-
-
-def _robot_fields(profile: Any) -> dict[str, Any]:
-    """CampaignConfig's robot fields for a profile (name, file or URDF)."""
-    from boundary_learn.robot.profile import BUNDLED_DIR, RobotProfile
-
-    if profile is None or isinstance(profile, str):
-        return {"robot": profile or "panda"}
-    if not isinstance(profile, RobotProfile):
-        raise TypeError(f"profile must be a RobotProfile or a name, got {type(profile)}")
-    if profile.source is not None and profile.source.parent == BUNDLED_DIR:
-        return {"robot": profile.name, "srdf": None if profile.srdf == RobotProfile.bundled(
-            profile.name).srdf else str(profile.srdf_path)}
-    if profile.source is not None:
-        return {"profile": str(profile.source),
-                "srdf": None if profile.srdf == RobotProfile.load(profile.source).srdf
-                else str(profile.srdf_path)}
-    return {"urdf": str(profile.urdf_path),
-            "srdf": str(profile.srdf_path) if profile.srdf_path else None}
 
 
 def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
@@ -288,11 +279,11 @@ def compare_markdown(campaigns: dict[str, dict[str, Any]]) -> str:
 
     def med(c: dict[str, Any], key: str) -> str:
         v = [e[key] for e in c["episodes"] if e.get(key) is not None]
-        return _fmt(float(np.median(v))) if v else "–"
+        return fmt_value(float(np.median(v))) if v else "–"
 
     def worst(c: dict[str, Any], key: str) -> str:
         w = c["aggregate"]["worst"].get(key)
-        return f"{_fmt(w['value'])} (ep. {w['episode']})" if w else "–"
+        return f"{fmt_value(w['value'])} (ep. {w['episode']})" if w else "–"
 
     rows: list[tuple[str, Callable[[dict[str, Any]], str]]] = [
         ("episodes × duration (s)",

@@ -15,6 +15,18 @@ from boundary_learn.simulation.runner import SimulationResult
 __all__ = ["write_run"]
 
 
+
+def fmt_value(v: Any) -> str:
+    """A metric as report text: None → "–", a float to 4 significant digits, a dict as
+    "key value, …"."""
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    if isinstance(v, dict):
+        return ", ".join(f"{k} {fmt_value(x)}" for k, x in v.items()) or "–"
+    return str(v)
+
 def _jsonable(o: Any) -> Any:
     if isinstance(o, dict):
         return {str(k): _jsonable(v) for k, v in o.items()}

@@ -13,9 +13,10 @@ from typing import Any
 
 from boundary_learn.robot.srdf import atomic_write_text
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR
-from boundary_learn.simulation.output import _jsonable, write_run
+from boundary_learn.simulation.output import _jsonable, fmt_value, write_run
 from boundary_learn.simulation.runner import SimulationResult, hard_violation_steps, simulate
 from boundary_learn.simulation.scenarios import scenarios_for
+from boundary_learn.simulation.spec import ConstraintSpec, RunSpec, check_constraints, load_plugins
 
 __all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "hard_rows_ok", "hard_rows_text",
            "write_report"]
@@ -182,16 +183,6 @@ _METRIC_ROWS = (
 )
 
 
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "–"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, dict):
-        return ", ".join(f"{k} {_fmt(x)}" for k, x in v.items()) or "–"
-    return str(v)
-
-
 def _model_source(runs: dict[str, dict[str, Any]], model_dir: str | Path | None) -> str:
     """Where the runs' model files came from, in words: the folders holding them (the bundled
     models named as such)."""
@@ -214,7 +205,9 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
                  sca_model: str | Path | None = None,
                  jsdf_model: str | Path | None = None,
                  evaluator: str = "numpy",
-                 warn: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 warn: Callable[[str], None] | None = None,
+                 constraints: tuple[ConstraintSpec, ...] = (),
+                 plugins: tuple[str, ...] = ()) -> dict[str, Any]:
     """Run every scenario with and without constraints, write ``out/report.md`` (+ per-run
     ``metrics.json``/``log.npz`` and figures under ``out/<scenario>/``).
 
@@ -236,6 +229,11 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         sca_model, jsdf_model: model files instead of ``model_dir``'s.
         evaluator: the learned models' back-end, ``"numpy"`` or ``"c"`` (generated C).
         warn: one line per warning of the campaign (damaged episodes re-run).
+        constraints: registered constraints added to every "with constraints" run and to the
+            campaign's episodes (:class:`~boundary_learn.simulation.spec.ConstraintSpec`;
+            ``--constraint``); the comparison runs keep joint limits only.
+        plugins: files or modules that register constraints of one's own, imported here and
+            in the campaign's workers (``--plugin``).
 
     Returns:
         {"report": path, "robot": name, "claims": [...], "passed": n, "failed": n,
@@ -247,6 +245,8 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
 
     t0 = time.perf_counter()
     outp = Path(out)
+    load_plugins(plugins)
+    check_constraints(constraints)
     robot, prof = profile_for(robot, profile)
     scenarios = scenarios_for(prof, robot=robot)
     if campaign_episodes > 0:  # every check of the campaign before the first file is written
@@ -255,7 +255,8 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
 
         prepare_campaign(campaign_config(campaign_episodes, model_dir=model_dir, plant=plant,
                                          quick=quick, profile=prof, sca_model=sca_model,
-                                         jsdf_model=jsdf_model), outp / "campaign", force=True)
+                                         jsdf_model=jsdf_model, constraints=constraints,
+                                         plugins=plugins), outp / "campaign", force=True)
     outp.mkdir(parents=True, exist_ok=True)
     gt = GroundTruth(robot)
     claims: list[Claim] = []
@@ -264,10 +265,11 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
     for name, base in scenarios.items():
         sc = base.with_duration(base.quick_duration_s) if quick else base
         res: dict[str, SimulationResult] = {}
-        for key, s in (("with", sc), ("without", sc.without_constraints())):
-            r = simulate(s, model_dir=model_dir, plant=plant, robot=robot, profile=prof,
-                         ground_truth=gt, sca_model=sca_model, jsdf_model=jsdf_model,
-                         evaluator=evaluator)
+        for key, s, added in (("with", sc, constraints),
+                              ("without", sc.without_constraints(), ())):
+            r = simulate(RunSpec(s, profile=prof, robot=robot, model_dir=model_dir,
+                                 sca_model=sca_model, jsdf_model=jsdf_model, plant=plant,
+                                 constraints=added, evaluator=evaluator, ground_truth=gt))
             r.metrics = write_run(r, outp / name / key, plots=False)
             res[key] = r
             if progress:
@@ -286,16 +288,17 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
                  f"only. Obstacles: {[(list(c), r) for c, r in sc.obstacles] or 'none'}.", "",
                  "| metric | with constraints | without |", "|---|---|---|"]
         for k, label in _METRIC_ROWS:
-            lines.append(f"| {label} | {_fmt(on.get(k))} | {_fmt(off.get(k))} |")
+            lines.append(f"| {label} | {fmt_value(on.get(k))} | {fmt_value(off.get(k))} |")
         lines.append(f"| min h per constraint (controller's view) | "
-                     f"{', '.join(f'{k} {_fmt(v)}' for k, v in on['min_h'].items())} | "
-                     f"{', '.join(f'{k} {_fmt(v)}' for k, v in off['min_h'].items())} |")
+                     f"{', '.join(f'{k} {fmt_value(v)}' for k, v in on['min_h'].items())} | "
+                     f"{', '.join(f'{k} {fmt_value(v)}' for k, v in off['min_h'].items())} |")
         eca = on.get("eps_external_collision")
         if eca:
             cm = eca.get("certified_model_margin_m")
-            lines.append(f"| C3's ε (m) | {_fmt(eca.get('eps_m'))} = clearance "
-                         f"{_fmt(eca.get('clearance_m'))} + "
-                         + (f"certified JSDF margin {_fmt(cm)}" if eca.get("certified_margin_added")
+            lines.append(f"| C3's ε (m) | {fmt_value(eca.get('eps_m'))} = clearance "
+                         f"{fmt_value(eca.get('clearance_m'))} + "
+                         + (f"certified JSDF margin {fmt_value(cm)}"
+                            if eca.get("certified_margin_added")
                             else "no certified JSDF margin") + " | – |")
         lines.append("")
         for kind in ("h", "distances", "manipulability", "energy", "force"):
@@ -310,7 +313,8 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
                                          model_dir=model_dir, plant=plant, quick=quick,
                                          progress=progress, force=True, profile=prof,
                                          sca_model=sca_model, jsdf_model=jsdf_model,
-                                         warn=warn))
+                                         warn=warn, constraints=constraints,
+                                         plugins=plugins))
     runtime = time.perf_counter() - t0
     n_pass = sum(c.passed for c in claims)
     limits = prof.arm_limits(robot)

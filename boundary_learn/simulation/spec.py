@@ -22,6 +22,10 @@ a user's included (import its module first; ``--plugin FILE`` on the CLI), e.g. 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import importlib
+import importlib.util
+import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,8 +42,9 @@ if TYPE_CHECKING:
     from boundary_learn.robot.profile import RobotProfile
     from boundary_learn.simulation.ground_truth import GroundTruth
 
-__all__ = ["ARM_LIMIT_CONSTRAINTS", "ConstraintSpec", "RunSpec", "controller_constraints",
-           "profile_for", "run_spec"]
+__all__ = ["ARM_LIMIT_CONSTRAINTS", "ConstraintSpec", "RunSpec", "check_constraints",
+           "controller_constraints", "load_plugins", "plugin_fingerprint", "profile_for",
+           "run_spec"]
 
 #: The controller's built-in constraint order (the rows of the QP come in this order, hard
 #: before soft within it; other names follow in the order given): C1, the joint-velocity CBF,
@@ -195,6 +200,77 @@ def run_spec(run: RunSpec | Scenario, /, **options: Any) -> RunSpec:
     if not isinstance(run, Scenario):
         raise TypeError(f"simulate needs a RunSpec or a Scenario, got {type(run).__name__}")
     return RunSpec(run, **options)
+
+
+def load_plugins(plugins: Iterable[str] | None) -> list[Any]:
+    """Import every plugin (a ``.py`` file by path, else a module name) and return the modules;
+    a file is registered in ``sys.modules`` under its stem (imported once per process, so that
+    worker processes and pickles find it). Raises :class:`ConfigError` naming the plugin for
+    any failure (a missing file, the plugin's own exception in one line)."""
+    out = []
+    for p in plugins or ():
+        path = Path(p)
+        try:
+            if p.endswith(".py") or path.is_file():
+                if not path.is_file():
+                    raise ConfigError(f"--plugin {p}: no such file")
+                name = path.stem
+                known = sys.modules.get(name)
+                if known is not None and getattr(known, "__file__", None) == str(path.resolve()):
+                    out.append(known)
+                    continue
+                spec = importlib.util.spec_from_file_location(name, path.resolve())
+                if spec is None or spec.loader is None:
+                    raise ConfigError(f"--plugin {p}: not a Python module")
+                mod = importlib.util.module_from_spec(spec)
+                sys.modules[name] = mod
+                spec.loader.exec_module(mod)
+            else:
+                mod = importlib.import_module(p)
+        except ConfigError:
+            raise
+        except Exception as e:  # the plugin's own error, named, in one line
+            sys.modules.pop(path.stem, None)
+            first = str(e).splitlines()[0] if str(e) else ""
+            raise ConfigError(f"--plugin {p}: importing it failed: {type(e).__name__}: "
+                              f"{first}") from None
+        out.append(mod)
+    return out
+
+
+def plugin_fingerprint(plugins: Iterable[str]) -> dict[str, str]:
+    """{plugin: sha256 of its file}, keyed by the file's name (a module: by its name, hashing
+    its source file where it has one), so that a changed plugin is a different campaign and a
+    moved one is not."""
+    out = {}
+    for p in plugins:
+        path, key = Path(p), Path(p).name
+        if not path.is_file():
+            mod = sys.modules.get(p)
+            f = getattr(mod, "__file__", None)
+            path, key = (Path(f) if f else path), p
+        out[key] = (hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file()
+                    else f"module {p}")
+    return out
+
+
+def check_constraints(specs: Iterable[ConstraintSpec]) -> None:
+    """Check each spec's name against the control registry (after the plugins were imported)
+    and each config field against its config dataclass, so that a typo fails before anything
+    runs. Raises :class:`ConfigError` listing what there is."""
+    from boundary_learn.control.constraints.registry import CONSTRAINTS
+
+    for s in specs:
+        if s.name not in CONSTRAINTS:
+            raise ConfigError(f"--constraint {s.name}: no constraint is registered under that "
+                              f"name; registered: {', '.join(sorted(CONSTRAINTS))} (one of your "
+                              "own: --plugin FILE.py first)")
+        cls = CONSTRAINTS[s.name].config
+        known = set(getattr(cls, "__dataclass_fields__", {}))
+        stray = sorted(set(s.config) - known)
+        if stray:
+            raise ConfigError(f"--constraint {s.name}: unknown field(s) {', '.join(stray)}; "
+                              f"{cls.__name__} has {', '.join(sorted(known)) or 'no fields'}")
 
 
 def controller_constraints(names: Iterable[str], *, velocity: Any = None,

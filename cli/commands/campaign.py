@@ -35,6 +35,7 @@ from boundary_learn_cli._common import (
     profile_from_options,
     warn,
 )
+from boundary_learn_cli._run import ConstraintOpt, PluginOpt, constraint_specs, load_plugins
 
 
 @guard
@@ -95,26 +96,28 @@ def campaign(
         bool, typer.Option("--draw-plant", help="Each episode draws its plant within the "
                            "bounds: payload in [0, --payload-kg], mass scale in 1 ± "
                            "|--mass-scale − 1|.")] = False,
+    constraint: ConstraintOpt = None,
+    plugin: PluginOpt = None,
 ) -> None:
     """Run (or resume) a randomized safety campaign; write DIR/episode-NNNN/{log.npz,
     metrics.json} and DIR/campaign.json. Rerunning the same command skips finished episodes."""
     import dataclasses
 
     from boundary_learn.simulation.campaign import CampaignConfig, run_campaign, usable_cpus
+    load_plugins(plugin)
+    added = constraint_specs(constraint)
     prof = profile_from_options(robot, profile, urdf, srdf)  # checks the options and files
     variant = plant_variant_from_options(payload_kg, payload_com, mass_scale, friction_viscous,
                                          friction_coulomb, q_noise, qd_noise, control_period,
                                          control_jitter)
     cfg = CampaignConfig(
-        episodes=episodes, seed=seed, robot=prof.name,
+        episodes=episodes, seed=seed, robot=prof.name, profile=prof,
         model_dir=str(check_model_dir(model_dir)) if model_dir is not None else None,
-        profile=str(profile) if profile is not None else None,
-        urdf=str(urdf) if urdf is not None else None,
-        srdf=str(srdf) if srdf is not None else None,
         sca_model=str(sca_model) if sca_model is not None else None,
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
         plant=plant, workers=workers, floor_constraint=floor, variant=variant,
         observer_gain=observer_gain, known_push=known_push, draw_plant=draw_plant,
+        constraints=added, plugins=tuple(str(p) for p in plugin or ()),
     )
     if push_max is not None:
         if not push_max > 0:

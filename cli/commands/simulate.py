@@ -205,9 +205,12 @@ def report(
         "--campaign-episodes", help="Add a randomized safety campaign of N episodes (0: none).",
     )] = 0,
     evaluator: EvaluatorOpt = "numpy",
+    constraint: ConstraintOpt = None,
+    plugin: PluginOpt = None,
 ) -> None:
     """Run every scenario with and without constraints on a robot; write report.md (the paper's
-    claims vs ours)."""
+    claims vs ours). --constraint adds a registered constraint to every constrained run and
+    to the campaign's episodes."""
     from boundary_learn.errors import ConfigError
     from boundary_learn.simulation.report import write_report
 
@@ -216,6 +219,8 @@ def report(
     check_model_dir(model_dir)
     _check_evaluator(evaluator)
     _check_plant(plant)
+    load_plugins(plugin)
+    added = constraint_specs(constraint)
     prof, rob = robot_from_options(robot, profile, urdf, srdf)
     refuse_nonempty_dir(out, force)
     with new_output_dir(out):
@@ -223,7 +228,8 @@ def report(
                          progress=lambda line: console.print(line, highlight=False),
                          campaign_episodes=campaign_episodes, profile=prof, robot=rob,
                          sca_model=sca_model, jsdf_model=jsdf_model, evaluator=evaluator,
-                         warn=warn)
+                         warn=warn, constraints=added,
+                         plugins=tuple(str(p) for p in plugin or ()))
     console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
