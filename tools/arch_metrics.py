@@ -46,7 +46,8 @@ def function_sizes(mods: dict[str, Path] | None = None) -> list[tuple[int, str]]
                 body = body[1:]
             if body:
                 n = (body[-1].end_lineno or body[-1].lineno) - body[0].lineno + 1
-                out.append((n, f"{p.relative_to(ROOT)}:{node.name}"))
+                name = p.relative_to(ROOT) if p.is_relative_to(ROOT) else p
+                out.append((n, f"{name}:{node.name}"))
     return sorted(out, reverse=True)
 
 

@@ -7,153 +7,39 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from boundary_learn.robot.srdf import atomic_write_text
+from boundary_learn.simulation.claims import (
+    CLAIM_TOLERANCES,
+    Claim,
+    hard_rows_ok,
+    hard_rows_text,
+)
 from boundary_learn.simulation.models import DEFAULT_MODEL_DIR
 from boundary_learn.simulation.output import _jsonable, fmt_value, write_run
-from boundary_learn.simulation.runner import SimulationResult, hard_violation_steps, simulate
-from boundary_learn.simulation.scenarios import scenarios_for
+from boundary_learn.simulation.runner import SimulationResult, simulate
+from boundary_learn.simulation.scenarios import SCENARIO_TYPES, scenarios_for
 from boundary_learn.simulation.spec import ConstraintSpec, RunSpec, check_constraints, load_plugins
 
 __all__ = ["CLAIM_TOLERANCES", "Claim", "evaluate_claims", "hard_rows_ok", "hard_rows_text",
            "write_report"]
 
-#: Tolerances used by the claims (units in the names).
-CLAIM_TOLERANCES = {
-    "eca_clearance_m": 0.01,  # "≥ 10 cm minus a small tolerance" (metrics without clearance)
-    "mi_floor_m3": 0.005,
-    "convergence_m": 0.02,
-    "passivity_J": 1e-3,
-}
-
-
-@dataclass
-class Claim:
-    """One row of the report: what the paper claims, what we measured, pass/fail."""
-
-    scenario: str
-    claim: str
-    ours: str
-    passed: bool
-
-    def row(self) -> str:
-        return (f"| `{self.scenario}` | {self.claim} | {self.ours} | "
-                f"{'✅ pass' if self.passed else '❌ fail'} |")
-
-
-def _cm(v: float | None) -> str:
-    return "n/a" if v is None else f"{100 * v:.2f} cm"
-
-
-def _radius(m: dict[str, Any]) -> float:
-    """Smallest sphere radius (m) of a run (its metrics' ``obstacles``; 0.1 m, the paper's
-    ball, for metrics written before they listed them)."""
-    radii = [float(o["radius_m"]) for o in m.get("obstacles") or []]
-    return min(radii) if radii else 0.10
-
-
-#: How :func:`hard_rows_text` names each hard row family.
-_ROW_LABELS = {"self_collision": "self", "sphere_penetration": "sphere", "joint_position":
-               "joint position", "velocity": "velocity", "torque": "torque", "torque_rate":
-               "torque rate", "floor": "floor", "table": "table"}
-
-
-def hard_rows_ok(m: dict[str, Any]) -> bool:
-    """No hard row family (:data:`~boundary_learn.simulation.runner.HARD_ROWS`) was exceeded on
-    any step (families the metrics do not measure are not counted; :func:`hard_rows_text` names
-    them)."""
-    return all(not v for v in hard_violation_steps(m).values())
-
-
-def hard_rows_text(m: dict[str, Any]) -> str:
-    """What a "zero violations" claim counted: the steps per exceeded family, the worst peaks,
-    and the families the metrics did not measure."""
-    hv = hard_violation_steps(m)
-    bad = [f"{_ROW_LABELS[k]} {v} steps" for k, v in hv.items() if v]
-    parts = ["violations: " + ", ".join(bad)] if bad else ["0 steps over any hard row"]
-    peaks = [(k, f) for k, f in (("max_joint_speed_ratio", "max |q̇|/v_max {:.3f}"),
-                                 ("max_torque_ratio", "max |τ|/τ_max {:.3f}"),
-                                 ("max_torque_rate_ratio", "max |τ̇|/τ̇_max {:.3f}"))
-             if m.get(k) is not None]
-    parts += [f.format(float(m[k])) for k, f in peaks]
-    if m.get("true_min_floor_clearance_m") is not None:
-        parts.append(f"floor {_cm(m['true_min_floor_clearance_m'])}")
-    missing = [_ROW_LABELS[k] for k, v in hv.items() if v is None]
-    if missing:
-        parts.append("not measured: " + ", ".join(missing))
-    return "; ".join(parts)
-
-
 def evaluate_claims(name: str, on: dict[str, Any], off: dict[str, Any]) -> list[Claim]:
     """The paper's claims for scenario ``name`` against the with (``on``) / without (``off``)
-    constraint metrics. Robot-independent: the sphere radius r and C4's floor ε_SA come from
-    the metrics (the profile's geometry); on the Panda r = 0.1 m and ε_SA = 0.1 m³ as in the
-    paper."""
-    tol = CLAIM_TOLERANCES
+    constraint metrics: the scenario type's own (``ScenarioType.claims``, in its file under
+    :mod:`boundary_learn.simulation.scenarios`) and the joint-limit claim every scenario
+    shares. Robot-independent: the sphere radius r and C4's floor ε_SA come from the metrics
+    (the profile's geometry); on the Panda r = 0.1 m and ε_SA = 0.1 m³ as in the paper."""
     out: list[Claim] = []
 
     def add(claim: str, ours: str, ok: bool) -> None:
         out.append(Claim(name, claim, ours, bool(ok)))
 
-    if name == "sca-jl":
-        add("without C2 the true self distance reaches 0 (links collide)",
-            f"min {_cm(off['true_min_self_distance_m'])}", off["true_min_self_distance_m"] <= 0)
-        add("with C2 the true self distance stays > 0",
-            f"min {_cm(on['true_min_self_distance_m'])}", on["true_min_self_distance_m"] > 0)
-    elif name in ("eca-jl", "eca-perturbed"):
-        c_on, c_off = (on["true_min_obstacle_centre_distance_m"],
-                       off["true_min_obstacle_centre_distance_m"])
-        r = _radius(on)
-        clr = on.get("true_min_obstacle_clearance_m")
-        if clr is not None:  # exact geometry: no link inside the ball on any step
-            add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (exact "
-                "clearance ≥ 0 on every step)", f"min {_cm(c_on)} (clearance {_cm(clr)})",
-                clr >= 0)
-        else:  # metrics written before the clearance was recorded
-            add(f"with C3 every link keeps ≥ {100 * r:g} cm from the ball centre (tol "
-                f"{100 * tol['eca_clearance_m']:.0f} cm)", f"min {_cm(c_on)}",
-                c_on >= r - tol["eca_clearance_m"])
-        add("the unconstrained run comes closer", f"min {_cm(c_off)} (vs {_cm(c_on)})",
-            c_off < c_on)
-    elif name == "sa-jl":
-        floor = float(on["eps"]["singularity"])
-        add(f"with C4 MI stays ≥ ε_SA = {floor:g} (paper, Panda: 0.1, ≈ 0.11 reached; tol "
-            f"{tol['mi_floor_m3']})", f"min {on['min_manipulability']:.4f}",
-            on["min_manipulability"] >= floor - tol["mi_floor_m3"])
-        add(f"without C4 MI falls below {floor:g}", f"min {off['min_manipulability']:.4f}",
-            off["min_manipulability"] < floor)
-    elif name == "all":
-        add(f"converges near x* (≤ {100 * tol['convergence_m']:.0f} cm)",
-            _cm(on["final_position_error_m"]),
-            on["final_position_error_m"] <= tol["convergence_m"])
-        clr = on["true_min_obstacle_clearance_m"]
-        ok = (on["true_min_self_distance_m"] > 0 and clr is not None and clr >= 0
-              and on["min_manipulability"] >= on["eps"]["singularity"] - tol["mi_floor_m3"]
-              and hard_rows_ok(on))
-        add("all constraints satisfied (exact self distance > 0, sphere clearance ≥ 0, "
-            "MI ≥ floor; no hard row exceeded on any step: joint position, velocity, torque, "
-            "torque rate, floor)",
-            f"self {_cm(on['true_min_self_distance_m'])}, sphere {_cm(clr)}, "
-            f"MI {on['min_manipulability']:.4f}; {hard_rows_text(on)}", ok)
-    elif name == "perturb":
-        clr = on.get("true_min_obstacle_clearance_m")
-        ok = (on["true_min_self_distance_m"] > 0 and on["joint_limit_violations"] == 0
-              and (clr is None or clr >= 0) and hard_rows_ok(on))
-        add("zero hard-constraint violations under pushes, no link inside the sphere (exact "
-            "geometry and the arm's limits on every step: self distance, sphere, joint "
-            "position, velocity, torque, torque rate, floor)",
-            f"self {_cm(on['true_min_self_distance_m'])}, JL margin "
-            f"{on['min_joint_limit_margin_rad']:.3f} rad"
-            + (f", sphere {_cm(clr)}" if clr is not None else "")
-            + f"; {hard_rows_text(on)}", ok)
-        bal = on["passivity_min_balance_J"]
-        add(f"passive when no constraint is active: balance ≥ −{tol['passivity_J']} J",
-            "no passive interval" if bal is None else f"min {bal:.2e} J "
-            f"({100 * on['passive_fraction']:.0f} % of steps passive)",
-            bal is None or bal >= -tol["passivity_J"])
+    typ = SCENARIO_TYPES.get(name)
+    if typ is not None and typ.claims is not None:
+        typ.claims(on, off, add)
     add("joint limits never violated (with constraints)",
         f"min margin {on['min_joint_limit_margin_rad']:.3f} rad",
         on["joint_limit_violations"] == 0)

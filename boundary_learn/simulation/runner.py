@@ -38,6 +38,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from boundary_learn.simulation.claims import HARD_ROWS, hard_violation_steps
+from boundary_learn.simulation.claims import LIMIT_RTOL as _LIMIT_RTOL
 from boundary_learn.simulation.ds import SaturatedLinearDS
 from boundary_learn.simulation.ground_truth import GroundTruth
 from boundary_learn.simulation.models import SCA_FORMS, load_models, model_path
@@ -66,7 +68,6 @@ SETTLED_WINDOW_S = 1.0
 #: ‖x − x*‖ (m) within which a settled run has reached its target (else it rests at a
 #: constrained equilibrium: held by a constraint short of x*)
 REACHED_TOLERANCE_M = 0.02
-_LIMIT_RTOL = 1e-9  #: relative tolerance of the per-step limit checks (round-off)
 #: an acceleration excess this soon (s) after the external force changed counts as "at a push
 #: edge": a force step on the EE accelerates the arm before any torque inside the 1-N·m/ms rate
 #: box can answer it
@@ -246,7 +247,7 @@ def build_run(run: RunSpec | Scenario, /, **options: Any) -> RunSetup:
 
     spec = run_spec(run, **options).resolved()
     scenario, robot, prof = spec.scenario, spec.robot, spec.profile
-    assert robot is not None and prof is not None
+    assert robot is not None and prof is not None and not isinstance(prof, str)
     limits = prof.arm_limits(robot)
     names = spec.constraint_names()
     controller_constraints(names)  # unknown names: one error, before any model is read
@@ -289,7 +290,7 @@ def _run_models(spec: RunSpec, names: tuple[str, ...]) -> tuple[Any, Any, dict[s
     """(sca, jsdf, {kind: file}) of the learned models the run's constraints need (C2's with
     ``self_collision``, C3's with ``external_collision``), in the spec's evaluator back-end."""
     prof, robot = spec.profile, spec.robot
-    assert prof is not None and robot is not None, "a resolved RunSpec"
+    assert prof is not None and not isinstance(prof, str) and robot is not None, "resolved"
     need_sca, need_jsdf = "self_collision" in names, "external_collision" in names
     sca, jsdf = load_models(spec.model_dir, robot, sca=need_sca, jsdf=need_jsdf,
                             profile=prof, sca_form=spec.sca_form, sca_model=spec.sca_model,
@@ -771,55 +772,6 @@ def settling(dq: np.ndarray, error: np.ndarray, dt: float = DT) -> dict[str, Any
         "constrained_equilibrium": bool(settled and not reached),
         "reached_tolerance_m": REACHED_TOLERANCE_M,
     }
-
-
-#: The hard rows of the controller, as :func:`hard_violation_steps` counts them against the
-#: truth (exact geometry, the arm's limits): every claim of "zero violations" counts all.
-HARD_ROWS = ("self_collision", "sphere_penetration", "joint_position", "velocity", "torque",
-             "torque_rate", "floor")
-
-
-def hard_violation_steps(m: dict[str, Any]) -> dict[str, int | None]:
-    """Per hard row family (:data:`HARD_ROWS`, plus ``table`` when the run had a table box):
-    the steps on which the truth exceeded it — self distance < 0, a sphere entered, a joint
-    outside its limits, |q̇ᵢ| > v_maxᵢ, |τᵢ| > τ_maxᵢ, |τ̇ᵢ| > τ̇_maxᵢ, a link below the floor
-    (or in the table) — from a run's metrics; None where the metrics do not measure it (written
-    before the check existed). A family whose peak ratio (``max_joint_speed_ratio``, …) is above
-    its limit counts at least one step even if its step count is missing."""
-    rk = m.get("reflex_steps_by_kind") or {}
-    one = 1.0 + _LIMIT_RTOL
-
-    def count(steps: Any, bad: bool | None) -> int | None:
-        if steps is None and bad is None:
-            return None
-        n = int(steps or 0)
-        return max(n, 1) if bad else n
-
-    def below(key: str, limit: float = 0.0) -> bool | None:
-        v = m.get(key)
-        return None if v is None else bool(float(v) < limit)
-
-    def above(key: str) -> bool | None:
-        v = m.get(key)
-        return None if v is None else bool(float(v) > one)
-
-    pos = [v for v in (rk.get("position"), m.get("joint_limit_violations")) if v is not None]
-    out: dict[str, int | None] = {
-        "self_collision": count(m.get("true_self_collision_steps"),
-                                below("true_min_self_distance_m")),
-        "sphere_penetration": count(m.get("true_sphere_penetration_steps"),
-                                    below("true_min_obstacle_clearance_m")),
-        "joint_position": count(max(pos) if pos else None, below("min_joint_limit_margin_rad")),
-        "velocity": count(rk.get("velocity"), above("max_joint_speed_ratio")),
-        "torque": count(rk.get("torque"), above("max_torque_ratio")),
-        "torque_rate": count(rk.get("torque_rate"), above("max_torque_rate_ratio")),
-        "floor": count(m.get("true_floor_penetration_steps"),
-                       below("true_min_floor_clearance_m")),
-    }
-    if m.get("table_box_m") is not None:
-        out["table"] = count(m.get("true_table_penetration_steps"),
-                             below("true_min_table_clearance_m"))
-    return out
 
 
 def run_metrics(setup: RunSetup, rec: StepRecord, checks: dict[str, Any],

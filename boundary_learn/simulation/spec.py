@@ -113,9 +113,9 @@ class RunSpec:
 
     Attributes:
         scenario: what is run (:func:`~boundary_learn.simulation.scenarios.get_scenario`).
-        profile: the robot's :class:`~boundary_learn.robot.profile.RobotProfile` (None: the
-            bundled one named by ``robot`` or ``scenario.robot``,
-            :func:`profile_for`).
+        profile: the robot's :class:`~boundary_learn.robot.profile.RobotProfile`, or a bundled
+            profile's name (None: the bundled one named by ``robot`` or ``scenario.robot``,
+            :func:`profile_for`; :meth:`resolved` makes it the object).
         robot: the profile's :class:`~boundary_learn.robot.model.RobotModel` (None: built from
             the profile; pass it to reuse it).
         model_dir: folder searched first for the profile's model files (``[models]``; only
@@ -142,7 +142,7 @@ class RunSpec:
     """
 
     scenario: Scenario
-    profile: RobotProfile | None = None
+    profile: RobotProfile | str | None = None
     robot: RobotModel | None = None
     model_dir: str | Path | None = DEFAULT_MODEL_DIR
     sca_model: str | Path | None = None
@@ -172,7 +172,8 @@ class RunSpec:
 
     def resolved(self) -> RunSpec:
         """The same spec with ``robot`` and ``profile`` filled in (resolved once)."""
-        if self.robot is not None and self.profile is not None:
+        if self.robot is not None and self.profile is not None and not isinstance(
+                self.profile, str):
             return self
         robot, prof = profile_for(self.robot, self.profile, self.scenario)
         return dataclasses.replace(self, robot=robot, profile=prof)

@@ -61,8 +61,9 @@ def _check_evaluator(evaluator: str) -> None:
 @guard
 def simulate(
     scenario: Annotated[
-        str, typer.Option("--scenario", help="sca-jl | eca-jl | eca-perturbed | sa-jl | all | "
-                                             "perturb")
+        str, typer.Option("--scenario", help="A registered scenario: the paper's sca-jl, "
+                          "eca-jl, eca-perturbed, sa-jl, all, and perturb (an unknown name "
+                          "lists every registered one).")
     ],
     out: Annotated[Path, typer.Option("--out", help="Output directory.")],
     no_constraints: Annotated[

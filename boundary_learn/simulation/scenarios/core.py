@@ -1,7 +1,9 @@
-"""The paper's simulated experiments (section V-A) and a random-perturbation run, as data.
+"""Scenarios: the types and the registry (the scenarios themselves are one file each beside
+this one, :mod:`boundary_learn.simulation.scenarios`).
 
-A scenario is a *type* (this module: what it shows, its constraints, durations, force schedule,
-damping) placed on a robot by that robot's profile (``[scenarios.<name>]`` of
+A scenario is a *type* (:class:`ScenarioType`: what it shows, its constraints, durations, force
+schedule, damping, its default geometry and its claims; registered with
+:func:`register_scenario`) placed on a robot by that robot's profile (``[scenarios.<name>]`` of
 ``boundary_learn/robot/profiles/<robot>.toml``: attractor x*, start x0/q0, spheres, C4 floor, …;
 :meth:`~boundary_learn.robot.profile.RobotProfile.scenario_overrides`). q0 defaults to the
 profile's home pose. A profile without a table for a scenario gets
@@ -17,7 +19,7 @@ Units: m, s, N, rad. The DS is the paper's f(x) = 2P(x − x*) with P = −25·I
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -28,20 +30,6 @@ from boundary_learn.errors import ConfigError
 if TYPE_CHECKING:
     from boundary_learn.robot.model import RobotModel
     from boundary_learn.robot.profile import RobotProfile
-
-__all__ = [
-    "PAPER_CONSTRAINTS",
-    "SCENARIO_NAMES",
-    "SCENARIO_TYPES",
-    "ForcePulse",
-    "ForceSchedule",
-    "Scenario",
-    "ScenarioType",
-    "default_scenario_geometry",
-    "get_scenario",
-    "random_pushes",
-    "scenarios_for",
-]
 
 #: The paper's four constraints C1–C4 (names of the control registry,
 #: :data:`boundary_learn.control.CONSTRAINTS`, where every constraint a scenario or a run may
@@ -181,10 +169,12 @@ class Scenario:
                                    constrained=False)
 
     def with_duration(self, duration_s: float) -> Scenario:
-        """Same scenario for ``duration_s`` s (force pulses scaled only for ``perturb``)."""
+        """Same scenario for ``duration_s`` s (force pulses scaled in time only for a type with
+        ``scale_forces_with_duration``: ``perturb``)."""
         check_duration(duration_s, "duration")
         forces = self.forces
-        if self.name == "perturb":
+        typ = SCENARIO_TYPES.get(self.name)
+        if typ is not None and typ.scale_forces_with_duration:
             forces = self.forces.scaled_in_time(duration_s / self.duration_s)
         return dataclasses.replace(self, duration_s=float(duration_s), forces=forces)
 
@@ -206,6 +196,16 @@ class ScenarioType:
         sa_floor: C4's MI floor (m³) unless the profile sets ``sa_floor``.
         needs: the geometry keys the scenario cannot run without (``x_star``; ``obstacles``
             for the sphere scenarios).
+        geometry: ``geometry(robot, home, p) → {x_star, x0, obstacles, …}``: the default
+            geometry on an arm whose profile has no ``[scenarios.<name>]`` table, from its home
+            pose ``home`` (rad) and the EE position there ``p`` (m, base frame); see
+            :func:`default_scenario_geometry`.
+        claims: ``claims(on, off, add)``: the paper's claims for this scenario, from the with
+            (``on``) and without (``off``) constraint metrics, each recorded with
+            ``add(claim, ours, passed)`` (helpers in :mod:`boundary_learn.simulation.claims`);
+            the report adds the joint-limit claim every scenario shares.
+        scale_forces_with_duration: a shorter (quick) run compresses the force schedule in time
+            instead of cutting it off.
     """
 
     name: str
@@ -217,37 +217,25 @@ class ScenarioType:
     damping: float = 80.0
     sa_floor: float = 0.1
     needs: tuple[str, ...] = ("x_star",)
+    geometry: Callable[[RobotModel, np.ndarray, np.ndarray], dict[str, Any]] | None = None
+    claims: Callable[[dict[str, Any], dict[str, Any], Callable[[str, str, bool], None]],
+                     None] | None = None
+    scale_forces_with_duration: bool = False
 
 
-_JL_SC = frozenset({"joint_limits", "self_collision"})
-_JL_EC = frozenset({"joint_limits", "external_collision"})
-_JL_SA = frozenset({"joint_limits", "singularity"})
+#: The registered scenario types, in registration (= report) order: the files of
+#: :mod:`boundary_learn.simulation.scenarios`, and any :func:`register_scenario` adds.
+SCENARIO_TYPES: dict[str, ScenarioType] = {}
 
-#: The scenario types, in report order.
-SCENARIO_TYPES: dict[str, ScenarioType] = {
-    t.name: t
-    for t in (
-        ScenarioType("sca-jl", "SCA + JL: attractor inside the robot; without C2 the links "
-                     "collide", 10.0, 2.0, _JL_SC),
-        ScenarioType("eca-jl", "ECA + JL: ball on the way to x*, keep >= its radius from its "
-                     "centre", 1.5, 1.5, _JL_EC, needs=("x_star", "obstacles")),
-        ScenarioType("eca-perturbed", "ECA + JL under F_ext = [0, -10, 0] N for the first "
-                     "0.8 s", 2.0, 1.2, _JL_EC,
-                     forces=ForceSchedule((ForcePulse(0.0, 0.8, (0.0, -10.0, 0.0)),)),
-                     damping=10.0, needs=("x_star", "obstacles")),
-        ScenarioType("sa-jl", "SA + JL: x* drives the arm towards a singularity; MI kept >= "
-                     "the C4 floor", 5.0, 2.0, _JL_SA),
-        ScenarioType("all", "All constraints (R-CBF-QP): self-collision zone next to a sphere",
-                     5.0, 2.0, frozenset(PAPER_CONSTRAINTS), needs=("x_star", "obstacles")),
-        ScenarioType("perturb", "All constraints, random bounded pushes (<= 60 N) on the EE",
-                     10.0, 3.0, frozenset(PAPER_CONSTRAINTS),
-                     forces=random_pushes(10.0, max_force=60.0, seed=0), damping=20.0,
-                     needs=("x_star", "obstacles")),
-    )
-}
+def register_scenario(typ: ScenarioType) -> ScenarioType:
+    """Register a scenario type under ``typ.name`` (the one line a scenario file needs);
+    returns it. Raises :class:`ConfigError` for a name already registered to another type."""
+    old = SCENARIO_TYPES.get(typ.name)
+    if old is not None and old != typ:
+        raise ConfigError(f"scenario {typ.name!r} is already registered")
+    SCENARIO_TYPES[typ.name] = typ
+    return typ
 
-#: Scenario names (``--scenario`` values), in report order.
-SCENARIO_NAMES = tuple(SCENARIO_TYPES)
 
 #: Radius (m) of the spheres of :func:`default_scenario_geometry` (the paper's 10 cm ball).
 DEFAULT_SPHERE_RADIUS_M = 0.10
@@ -269,9 +257,12 @@ def default_scenario_geometry(name: str, robot: RobotModel,
     With p = (pₓ, p_y, p_z) the EE position at ``home`` (m, base frame), ρ = ‖(pₓ, p_y)‖ its
     horizontal distance from the base axis and R_z(φ) the rotation about the base z axis:
 
+    each scenario type's ``geometry`` (documented in its file), e.g.
+
     * ``sca-jl``: x* = (0, 0, p_z/2), on the base axis (inside the robot's base column);
     * ``eca-jl``, ``all``, ``perturb``: x* = R_z(−90°)·p (a quarter turn around the base) and a
-      sphere of radius 0.1 m centred 6 cm above the midpoint of the chord from p to x*;
+      sphere of radius 0.1 m centred 6 cm above the midpoint of the chord from p to x*
+      (:func:`quarter_turn_geometry`);
     * ``eca-perturbed``: x₀ = x* = p and a sphere 0.2 m beside the EE in −y (the push's
       direction), raised 5 cm;
     * ``sa-jl``: x₀ = p and x* = (−pₓ, −p_y, p_z) (through the base axis: the arm must fold
@@ -290,25 +281,11 @@ def default_scenario_geometry(name: str, robot: RobotModel,
         raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIO_TYPES)}")
     q = np.asarray(home, dtype=float)
     p = np.asarray(robot.fk(q, [robot.end_effector])[0][:3, 3], dtype=float)
-
-    def v3(v: np.ndarray) -> tuple[float, float, float]:
-        return (float(v[0]), float(v[1]), float(v[2]))
-
-    rz = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # R_z(−90°)
-    out: dict[str, Any] = {}
-    if name == "sca-jl":
-        out["x_star"] = (0.0, 0.0, float(p[2]) / 2.0)
-    elif name == "eca-perturbed":
-        out["x_star"] = out["x0"] = v3(p)
-        out["obstacles"] = ((v3(p + np.array([0.0, -0.2, 0.05])), DEFAULT_SPHERE_RADIUS_M),)
-    elif name == "sa-jl":
-        out["x0"] = v3(p)
-        out["x_star"] = (-float(p[0]), -float(p[1]), float(p[2]))
-    else:  # eca-jl, all, perturb
-        x_star = rz @ p
-        centre = 0.5 * (p + x_star) + np.array([0.0, 0.0, 0.06])
-        out["x_star"] = v3(x_star)
-        out["obstacles"] = ((v3(centre), DEFAULT_SPHERE_RADIUS_M),)
+    typ = SCENARIO_TYPES[name]
+    if typ.geometry is None:
+        raise ConfigError(f"scenario {name!r} has no default geometry: give the profile a "
+                          f"[scenarios.{name}] table")
+    out = dict(typ.geometry(robot, q, p))
     if SCENARIO_TYPES[name].constraints >= {"singularity"}:
         dyn = PinocchioDynamics.from_robot(robot, second_order=False)
         typical = np.median([manipulability(dyn.frame_jacobian(x)[:3])
@@ -386,6 +363,22 @@ def scenarios_for(profile: RobotProfile | str | None = None, *,
     prof = _profile(profile)
     robot = robot or prof.robot()
     return {n: get_scenario(n, prof, robot=robot) for n in SCENARIO_TYPES}
+
+
+def v3(v: Sequence[float] | np.ndarray) -> tuple[float, float, float]:
+    """A 3-vector as a tuple of floats (m)."""
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def quarter_turn_geometry(robot: RobotModel, home: np.ndarray, p: np.ndarray
+                          ) -> dict[str, Any]:
+    """x* = R_z(−90°)·p (a quarter turn around the base) and a sphere of radius
+    :data:`DEFAULT_SPHERE_RADIUS_M` centred 6 cm above the midpoint of the chord from p to x*
+    (the default geometry of ``eca-jl``, ``all`` and ``perturb``)."""
+    rz = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # R_z(−90°)
+    x_star = rz @ p
+    centre = 0.5 * (p + x_star) + np.array([0.0, 0.0, 0.06])
+    return {"x_star": v3(x_star), "obstacles": ((v3(centre), DEFAULT_SPHERE_RADIUS_M),)}
 
 
 def _obs(c: Sequence[float], r: float) -> tuple[tuple[float, float, float], float]:
