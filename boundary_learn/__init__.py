@@ -19,7 +19,7 @@ def __getattr__(name: str):  # lazy public API (keeps `import boundary_learn` li
         from boundary_learn.export import load_model
 
         return load_model
-    if name == "models":  # the bundled models: boundary_learn.models.load("panda_sca")
+    if name == "models":  # the bundled models: boundary_learn.models.path("panda_sca")
         import boundary_learn.models as models
 
         return models

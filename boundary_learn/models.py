@@ -12,10 +12,10 @@ A robot profile's ``[models]`` file names resolve, in order, against: an explici
 the bundled models (:func:`resolve`). Nothing here writes: the installed copy is read-only for
 the toolkit (``certify --write`` refuses it and takes ``--out``; :func:`is_installed_bundle`).
 
->>> from boundary_learn import models
+>>> from boundary_learn import load_model, models
 >>> models.available()                     # doctest: +SKIP
 ['panda_jsdf', 'panda_jsdf_compact', ..., 'ur5_sca']
->>> sca = models.load("panda_sca")         # the evaluator (torch-free)
+>>> sca = load_model("panda_sca")            # the evaluator (torch-free)
 >>> models.path("panda_sca")               # doctest: +SKIP
 PosixPath('.../boundary_learn/_model_files/panda_sca.npz')
 """
@@ -25,7 +25,6 @@ from __future__ import annotations
 import functools
 from importlib import resources
 from pathlib import Path
-from typing import Any
 
 from boundary_learn.errors import BoundaryLearnError
 
@@ -36,7 +35,6 @@ __all__ = [
     "bundled_dir",
     "is_bundled_name",
     "is_installed_bundle",
-    "load",
     "path",
     "resolve",
 ]
@@ -103,14 +101,6 @@ def as_path(name_or_path: str | Path) -> Path:
     if is_bundled_name(name_or_path):
         return path(str(name_or_path))
     return Path(name_or_path)
-
-
-def load(name: str, **kwargs: Any) -> Any:
-    """The evaluator of bundled model ``name``; ``kwargs`` as
-    :func:`boundary_learn.export.load_model` (``robot``, ``joint_names``, ``check_limits``)."""
-    from boundary_learn.export import load_model
-
-    return load_model(path(name), **kwargs)
 
 
 def resolve(file_name: str, model_dir: str | Path | None = None) -> Path:

@@ -13,8 +13,6 @@ ROOT = Path(__file__).resolve().parents[1]
 
 #: The cycles still open (each a set of modules); any other cycle fails.
 KNOWN_CYCLES = [
-    {"boundary_learn.export", "boundary_learn.export.evaluators", "boundary_learn.models"},
-    {"boundary_learn.export.c.generator", "boundary_learn.export.c.pairwise"},
     {"boundary_learn.robot.limits", "boundary_learn.robot.model", "boundary_learn.robot.pairs",
      "boundary_learn.robot.profile", "boundary_learn.sampling.labeler"},
 ]
@@ -39,7 +37,8 @@ def test_no_new_import_cycles() -> None:
     new = [sorted(c) for c in found if c not in KNOWN_CYCLES]
     assert not new, f"new import cycle(s): {new}"
     assert not any(n.startswith("boundary_learn.simulation") for c in found for n in c)
-    assert not any(n.startswith("boundary_learn.dataset") for c in found for n in c)
+    for layer in ("boundary_learn.dataset", "boundary_learn.export", "boundary_learn.models"):
+        assert not any(n.startswith(layer) for c in found for n in c), layer
 
 
 def test_function_bodies_do_not_grow() -> None:

@@ -40,7 +40,7 @@ def test_every_shipped_model_is_bundled_and_loads_by_name():
         p = bundled.path(name)
         assert p.is_file() and _sha(p) == _sha(REPO / "models" / f"{name}.npz")
         assert bundled.path(f"{name}.npz") == p
-        m = bundled.load(name, check_limits="ignore")
+        m = load_model(name, check_limits="ignore")
         assert m.meta["robot"]["name"] in ("panda", "ur5")
 
 

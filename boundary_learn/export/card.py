@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from boundary_learn.export.kinds import model_form
 from boundary_learn.export.modelfile import read_model_file
 
 
@@ -43,7 +44,7 @@ def model_card(path: str | Path, *, commands: list[str] | None = None,
         lines += ["", "## How it was made", "", "```bash", *commands, "```"]
     m = meta.get("metrics", {})
     lines += ["", "## Metrics (exact-geometry labels, held-out data never used in training)", ""]
-    lines += _sca_metrics(m) if meta["kind"] == "sca" else _jsdf_metrics(m)
+    lines += _sca_metrics(m) if model_form(meta, p).card == "sca" else _jsdf_metrics(m)
     if meta.get("certification_pairs"):
         lines += ["", "## Per-pair certification (exact per-pair geometry)", ""]
         lines += pair_certification_lines(meta["certification_pairs"])

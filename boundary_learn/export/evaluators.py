@@ -150,6 +150,12 @@ class SCAModel(BoundaryModel):
         return np.asarray(self.value(q)) > m
 
 
+def sca_from_file(meta: dict[str, Any], arrays: dict[str, Any], path: Path) -> SCAModel:
+    """The evaluator of a one-network SCA file (classification or distance form; the
+    :mod:`~boundary_learn.export.kinds` reader of kind ``sca``)."""
+    return SCAModel(meta, mlp_from_arrays(arrays), path)
+
+
 def load_model(
     path: str | Path,
     *,
@@ -157,7 +163,8 @@ def load_model(
     joint_names: list[str] | None = None,
     check_limits: str = "warn",
 ) -> Any:
-    """Load an exported model file (verified; no pickle) and return its evaluator.
+    """Load an exported model file (verified; no pickle) and return its evaluator (the reader
+    of its form: :mod:`boundary_learn.export.kinds`).
 
     Args:
         path: ``.npz`` model file, or the name of a bundled model (``"panda_sca"``; see
@@ -173,30 +180,9 @@ def load_model(
 
     p = bundled.as_path(path)
     meta, arrays = read_model_file(p)
-    kind = meta.get("kind")
-    model: BoundaryModel
-    if kind == "sca" and meta.get("form") == "pairwise_sdf":
-        from boundary_learn.export.pairwise_sdf import pairwise_sdf_from_file
+    from boundary_learn.export.kinds import model_form
 
-        model = pairwise_sdf_from_file(meta, arrays, p)
-    elif kind == "sca" and meta.get("form") == "pairwise":
-        from boundary_learn.export.pairwise import pairwise_from_file
-
-        model = pairwise_from_file(meta, arrays, p)
-    elif kind == "sca":
-        model = SCAModel(meta, mlp_from_arrays(arrays), p)
-    elif kind == "sca_svm":
-        from boundary_learn.export.svm import load_svm
-
-        model = load_svm(p)
-    elif kind == "jsdf":
-        # jsdf imports export.base only (no cycle); imported here because it pulls in the
-        # robot package (trimesh), which an SCA-only controller does not need.
-        from boundary_learn.export.jsdf import jsdf_from_file
-
-        model = jsdf_from_file(meta, arrays, p)
-    else:
-        raise ModelFileError(f"{p}: unknown model kind {kind!r}")
+    model: BoundaryModel = model_form(meta, p).read(meta, arrays, p)
     model.check_robot(robot, joint_names)
     model.check_limits = check_limits
     return model

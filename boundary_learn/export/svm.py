@@ -158,12 +158,18 @@ def load_svm(path: str | Path, *, robot: Any = None) -> SVMBoundary:
     """Load an SVM boundary model file (verified, no pickle)."""
     p = Path(path)
     meta, a = read_model_file(p)
+    m = svm_from_file(meta, a, p)
+    m.check_robot(robot)
+    return m
+
+
+def svm_from_file(meta: dict[str, Any], a: dict[str, Any], p: Path) -> SVMBoundary:
+    """The evaluator of an SVM boundary file (the :mod:`~boundary_learn.export.kinds` reader of
+    kind ``sca_svm``)."""
     if meta.get("kind") != SVMBoundary.kind:
         raise ModelFileError(f"{p} is a {meta.get('kind')!r} model, not an SVM boundary")
     for k in ("support", "alpha", "intercept", "gamma", "center", "scale"):
         if k not in a:
             raise ModelFileError(f"{p}: SVM model file lacks array {k!r}")
-    m = SVMBoundary(meta, a["support"], a["alpha"], float(a["intercept"]), float(a["gamma"]),
-                    a["center"], a["scale"], p)
-    m.check_robot(robot)
-    return m
+    return SVMBoundary(meta, a["support"], a["alpha"], float(a["intercept"]),
+                       float(a["gamma"]), a["center"], a["scale"], p)

@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from boundary_learn.export.c.generator import (
+from boundary_learn.export.c.common import (
     CodegenError,
     _array,
     _comment,
