@@ -11,11 +11,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: The cycles still open (each a set of modules); any other cycle fails.
-KNOWN_CYCLES = [
-    {"boundary_learn.robot.limits", "boundary_learn.robot.model", "boundary_learn.robot.pairs",
-     "boundary_learn.robot.profile", "boundary_learn.sampling.labeler"},
-]
+#: The cycles still open (each a set of modules); any other cycle fails. None are left.
+KNOWN_CYCLES: list[set[str]] = []
 #: Function bodies (statements after the docstring) over 50 and over 80 lines, at most.
 MAX_OVER_50 = 61
 MAX_OVER_80 = 21
@@ -36,9 +33,6 @@ def test_no_new_import_cycles() -> None:
     found = [set(c) for c in m.cycles(m.import_graph())]
     new = [sorted(c) for c in found if c not in KNOWN_CYCLES]
     assert not new, f"new import cycle(s): {new}"
-    assert not any(n.startswith("boundary_learn.simulation") for c in found for n in c)
-    for layer in ("boundary_learn.dataset", "boundary_learn.export", "boundary_learn.models"):
-        assert not any(n.startswith(layer) for c in found for n in c), layer
 
 
 def test_function_bodies_do_not_grow() -> None:

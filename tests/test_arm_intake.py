@@ -136,7 +136,7 @@ def test_robot_info_pair_counts_add_up():
 def test_computed_pairs_are_cached_and_shared(tmp_path, monkeypatch):
     """--urdf alone: every stage loads the same computed pair set (deterministic, cached by
     content); a second load reads the cache."""
-    from boundary_learn.robot.pairs import computed_pairs_srdf
+    from boundary_learn.intake.pairs import computed_pairs_srdf
 
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
     p = RobotProfile.from_urdf(SO101)

@@ -261,7 +261,7 @@ def test_unsigned_option(synth, tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------- (c) fixed, touching link
 def test_fixed_touching_link_disabled(synth):
-    from boundary_learn.robot.pairs import always_colliding_pairs
+    from boundary_learn.intake.pairs import always_colliding_pairs
     from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
     assert synth.rigid_body_of("tool") == "l3"

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from boundary_learn.robot.pairs import adjacent_pairs, compute_disabled_pairs, default_configuration
+from boundary_learn.intake.pairs import compute_disabled_pairs
+from boundary_learn.robot.model import adjacent_pairs
+from boundary_learn.robot.pairs import default_configuration
 
 
 def test_adjacent_pairs_contain_srdf_adjacent(panda):

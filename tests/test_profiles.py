@@ -185,7 +185,7 @@ def test_cli_resolver_refuses_conflicts_and_reads_once(tmp_path):
     assert prof.name == m.name == "ur5" and m.n_joints == 6
     prof, m = robot_from_options(None, None, UR5_URDF, None)
     # --urdf alone: the pairs computed from the geometry (cached, shared by every stage)
-    from boundary_learn.robot.pairs import pairs_cache_dir
+    from boundary_learn.intake.pairs import pairs_cache_dir
 
     assert prof.name == m.name == "ur5" and prof.srdf is None
     assert m.srdf_path is not None and m.srdf_path.parent == pairs_cache_dir().resolve()
@@ -214,7 +214,7 @@ def test_robot_init_ur5(tmp_path, ur5):
     assert p.urdf == "erd:robots/ur_description/urdf/ur5_robot.urdf" and p.srdf == "ur5.srdf"
     m = p.robot()
     assert m.urdf_sha256 == ur5.urdf_sha256 and m.joint_names == ur5.joint_names
-    from boundary_learn.robot.profile import choose_home
+    from boundary_learn.intake.arm_tables import choose_home
     from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
     home = p.home_q(m)
@@ -282,7 +282,7 @@ def test_choose_home_is_free_and_well_conditioned(name):
     """The home `robot init` writes: collision-free (exact meshes), inside the limits, and among
     the most manipulable poses (the middle of the joint range is often a stretched, singular
     one: Kinova MI ≈ 1e-14 m³)."""
-    from boundary_learn.robot.profile import choose_home
+    from boundary_learn.intake.arm_tables import choose_home
     from boundary_learn.sampling.labeler import SelfCollisionLabeler
 
     m = RobotProfile.bundled(name).robot()
@@ -312,8 +312,8 @@ def test_workspace_floor_is_measured_from_the_home_pose(panda):
     """A floor-mounted arm keeps the mounting plane as its floor; an arm whose home pose hangs
     below its base frame (the TALOS left arm, shoulder-mounted) gets a floor below that pose,
     so the campaign can start (it found no start pose above z = 0)."""
+    from boundary_learn.intake.arm_tables import workspace_table
     from boundary_learn.robot import RobotModel, RobotProfile
-    from boundary_learn.robot.profile import workspace_table
 
     p = RobotProfile.bundled("panda")
     table, facts = workspace_table(panda, p.home_q(panda))

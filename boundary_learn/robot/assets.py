@@ -79,3 +79,10 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def missing_file_message(what: str, path: str | Path) -> str:
+    """``"<what> file not found: PATH"``, or that PATH is a directory (a file was expected)."""
+    if Path(path).is_dir():
+        return f"{what} {path} is a directory, not a file; give the {what} file itself"
+    return f"{what} file not found: {path}"

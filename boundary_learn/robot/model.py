@@ -15,6 +15,7 @@ import contextlib
 import io
 import logging
 import warnings
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -48,7 +49,7 @@ class RobotSpec:
             that are rigidly attached (fixed or locked joints only between them) and in contact —
             they would be "collided" in every configuration — unless the SRDF lists them.
         extra_disabled: further ``(link1, link2, reason)`` pairs to exclude (e.g. found always in
-            contact by :func:`~boundary_learn.robot.pairs.always_colliding_pairs`).
+            contact by :func:`~boundary_learn.intake.pairs.always_colliding_pairs`).
     """
 
     urdf: str
@@ -94,6 +95,11 @@ class LinkGeometry:
         return [p.convex_hull for p in self.pieces]
 
 
+#: name → :class:`RobotModel` of a bundled robot (:meth:`RobotModel.from_preset`), installed by
+#: :mod:`boundary_learn.robot.profile` (the last one installed is used).
+PRESET_READERS: list[Callable[[str], RobotModel]] = []
+
+
 class RobotModel:
     """A robot read from URDF (+ SRDF). See the module docstring.
 
@@ -120,7 +126,7 @@ class RobotModel:
         self.spec = spec
         urdf_path = Path(spec.urdf)
         if not urdf_path.is_file():
-            from boundary_learn.robot.profile import missing_file_message
+            from boundary_learn.robot.assets import missing_file_message
 
             raise RobotModelError(missing_file_message("URDF", urdf_path))
         self.urdf_path = urdf_path.resolve()
@@ -174,10 +180,13 @@ class RobotModel:
     @classmethod
     def from_preset(cls, name: str) -> RobotModel:
         """A bundled robot (``panda``, ``ur5``, …): its profile's URDF/SRDF, locked joints and
-        end effector (``boundary_learn/robot/profiles/<name>.toml``)."""
-        from boundary_learn.robot.profile import RobotProfile
-
-        return RobotProfile.bundled(name).robot()
+        end effector (``boundary_learn/robot/profiles/<name>.toml``; the profile module, which
+        owns them and is imported with :mod:`boundary_learn.robot`, installs the reader in
+        :data:`PRESET_READERS`, so this module needs nothing above it)."""
+        if not PRESET_READERS:
+            raise RobotModelError("no bundled robot profiles are installed: import "
+                                  "boundary_learn.robot (it installs them)")
+        return PRESET_READERS[-1](name)
 
     @classmethod
     def from_urdf(
@@ -576,8 +585,6 @@ class RobotModel:
         li = {n: i for i, n in enumerate(self.collision_links)}
         hulls = {n: [fcl_convex(p) for p in self.geometry[n].pieces] for n in self.collision_links}
         req = fcl.DistanceRequest(enable_signed_distance=True)
-        from boundary_learn.robot.pairs import adjacent_pairs
-
         adjacent = adjacent_pairs(self) & set(pairs)
         bad = {p: 0 for p in pairs}
         near = {p: 0 for p in adjacent}  # adjacent pairs with meshes < 1 mm apart (or touching)
@@ -877,3 +884,19 @@ def repair_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     if m.is_watertight:
         trimesh.repair.fix_inversion(m)
     return m
+
+
+def adjacent_pairs(robot: RobotModel) -> set[tuple[str, str]]:
+    """Pairs of collision links joined by a joint (through geometry-less links)."""
+    tree = robot.tree
+    has_geom = set(robot.collision_links)
+    out: set[tuple[str, str]] = set()
+    for i, name in enumerate(tree.link_names):
+        if name not in has_geom:
+            continue
+        p = int(tree.parent[i])
+        while p >= 0 and tree.link_names[p] not in has_geom:
+            p = int(tree.parent[p])
+        if p >= 0:
+            out.add(pair_key(name, tree.link_names[p]))
+    return out

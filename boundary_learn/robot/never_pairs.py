@@ -530,7 +530,7 @@ def never_colliding_pairs(
     settings), sorted by pair.
 
     Cached in ``cache_dir`` (default ``<pairs cache>/never``, see
-    :func:`~boundary_learn.robot.pairs.pairs_cache_dir`) as ``<key>.json``, ``key`` = SHA-256
+    :func:`~boundary_learn.intake.pairs.pairs_cache_dir`) as ``<key>.json``, ``key`` = SHA-256
     of the URDF's and every collision mesh's content, robot name, locked joints, joint limits,
     the allowed pairs, the settings and the rules' version; an unwritable cache is skipped.
     """
@@ -538,7 +538,7 @@ def never_colliding_pairs(
     import os
     import tempfile
 
-    from boundary_learn.robot.pairs import pairs_cache_dir
+    from boundary_learn.intake.pairs import pairs_cache_dir
 
     pairs = list(robot.allowed_pairs)
     params = {"max_joints": int(max_joints), "clearance_m": float(clearance_m)}

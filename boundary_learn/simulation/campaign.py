@@ -456,14 +456,14 @@ def _with_arm_tables(prof: Any) -> Any:
     Without them the defaults are the Panda's (C4's MI floor 0.05 m³, the floor at z = 0),
     which another arm may never meet (the TALOS left arm: best MI 0.048 m³, home below
     z = 0), so they are measured here as ``robot init`` does
-    (:func:`~boundary_learn.robot.profile.campaign_table`,
-    :func:`~boundary_learn.robot.profile.workspace_table`; seeded, so every process gets the
+    (:func:`~boundary_learn.intake.arm_tables.campaign_table`,
+    :func:`~boundary_learn.intake.arm_tables.workspace_table`; seeded, so every process gets the
     same tables), once per process and profile."""
     if prof.source is not None or prof.campaign:
         return prof
     key = prof.sha256()
     if key not in _ARM_TABLES:
-        from boundary_learn.robot.profile import campaign_table, workspace_table
+        from boundary_learn.intake.arm_tables import campaign_table, workspace_table
 
         arm = prof.robot()
         home = prof.home_q(arm)
