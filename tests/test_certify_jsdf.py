@@ -119,7 +119,8 @@ def test_write_reload_card_and_the_controllers_eps(panda, tmp_path):
     assert info["certified_model_margin_m"] == pytest.approx(c.margin)
     plain = build_run(sc, robot=panda, profile="panda",
                       jsdf_model=_uncertified_copy(COMPACT, tmp_path / "u.npz"))
-    assert plain.cfg.eps_eca == 0.02 and plain.eca_margin["certified_model_margin_m"] is None
+    assert plain.cfg.constraint_config("external_collision").eps == 0.02
+    assert plain.eca_margin["certified_model_margin_m"] is None
 
 
 def test_clearance_warning_text():

@@ -270,7 +270,7 @@ def test_a_run_that_fails_overwrites_nothing(campaign: dict[str, Any], tmp_path:
     """The issue's data loss: a rerun over a damaged episode crashed after rewriting
     campaign.json (8 921 → 2 121 bytes). Now campaign.json is only rewritten when the run is
     complete, and the finished episode stays."""
-    import boundary_learn.simulation.campaign as camp
+    import boundary_learn.simulation.campaign.run as camp  # where run_campaign finds it
 
     out = _copy(campaign, tmp_path)
     _truncate(out / "episode-0001" / "metrics.json")

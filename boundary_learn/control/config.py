@@ -1,11 +1,13 @@
 """Every gain, margin and weight of the controller, in one documented dataclass.
 
-The fields of a registered constraint (``k1_jl``, ``eps_sca``, ``eca_weight``, …) are flat here
-for the callers that ``dataclasses.replace`` them; each constraint's own config dataclass
+The fields of the built-in constraints (``k1_jl``, ``eps_sca``, ``eca_weight``, …) are flat here
+for the callers that ``dataclasses.replace`` them, as optional overrides: None (the default)
+means the constraint's own config default (``JointLimitsConfig.k1``, …; each default is written
+once, in its constraint's file), a value replaces it. Each constraint's config dataclass
 (:mod:`boundary_learn.control.constraints.registry`) is built from them in one place,
-:func:`~boundary_learn.control.constraints.registry.config_from_controller`, which also checks
-them. A constraint ControllerConfig does not know takes its config from
-``build_controller(constraint_configs=...)``.
+:func:`~boundary_learn.control.constraints.registry.config_from_controller`
+(:meth:`ControllerConfig.constraint_config`), which also checks them. A constraint
+ControllerConfig does not know takes its config from ``build_controller(constraint_configs=...)``.
 
 Units: SI throughout (m, rad, s, N, N·m). The exponential CBF of a constraint h(q) with relative
 degree 2 is
@@ -31,7 +33,9 @@ __all__ = ["ControllerConfig"]
 class ControllerConfig:
     """Configuration of the passive DS law and the R-CBF-QP.
 
-    Exponential-CBF gains (k₁ in s⁻², k₂ in s⁻¹) and margins, per constraint:
+    Exponential-CBF gains (k₁ in s⁻², k₂ in s⁻¹) and margins, per constraint (each None by
+    default: the constraint config's default, ``ConstraintConfig.describe()``; a value
+    overrides it):
 
     Attributes:
         k1_jl, k2_jl, eps_jl: C1 joint limits, h± = ±(q± − q) − ε_jl; ε_jl in rad (m). Hard.
@@ -104,27 +108,27 @@ class ControllerConfig:
         solver_primal_tol: primal feasibility tolerance handed to the QP back-end.
     """
 
-    k1_jl: float = 100.0
-    k2_jl: float = 20.0
-    eps_jl: float = 0.05
-    k1_sca: float = 100.0
-    k2_sca: float = 20.0
-    eps_sca: float = 0.0
-    sca_squash: float = 10.0
-    k1_eca: float = 100.0
-    k2_eca: float = 20.0
-    eps_eca: float = 0.02
-    k1_sa: float = 100.0
-    k2_sa: float = 20.0
-    eps_sa: float = 0.03
-    k_vel: float = 50.0
-    velocity_margin: float = 0.9
-    velocity_relax_weight: float = 1e6
-    torque_rate_margin: float = 0.98
-    acceleration_margin: float = 0.9
-    acceleration_weight: float = 1e3
-    eca_weight: float | tuple[float, ...] = 1e4
-    sa_weight: float = 1e4
+    k1_jl: float | None = None
+    k2_jl: float | None = None
+    eps_jl: float | None = None
+    k1_sca: float | None = None
+    k2_sca: float | None = None
+    eps_sca: float | None = None
+    sca_squash: float | None = None
+    k1_eca: float | None = None
+    k2_eca: float | None = None
+    eps_eca: float | None = None
+    k1_sa: float | None = None
+    k2_sa: float | None = None
+    eps_sa: float | None = None
+    k_vel: float | None = None
+    velocity_margin: float | None = None
+    velocity_relax_weight: float | None = None
+    torque_rate_margin: float | None = None
+    acceleration_margin: float | None = None
+    acceleration_weight: float | None = None
+    eca_weight: float | tuple[float, ...] | None = None
+    sa_weight: float | None = None
     hard_relax_weight: float = 1e8
     damping: tuple[float, ...] = (80.0, 80.0, 80.0)
     null_damping: float = 2.0
@@ -134,7 +138,7 @@ class ControllerConfig:
     w_task: float = 1.0
     w_joint: float = 1e-2
     pinv_damping: float = 1e-3
-    sa_curvature: Literal["exact", "time_difference"] = "exact"
+    sa_curvature: Literal["exact", "time_difference"] | None = None
     dt: float = 1e-3
     brake_gain: float = 10.0
     fallback_dissipative: bool = True
@@ -163,6 +167,14 @@ class ControllerConfig:
             raise ValueError(f"objective must be 'gauss' or 'task', got {self.objective!r}")
         if self.dt <= 0:
             raise ValueError("dt must be > 0")
+
+    def constraint_config(self, name: str) -> Any:
+        """The config of built-in constraint ``name`` this controller config stands for: the
+        constraint's defaults with the flat fields that are set (not None) over them, checked
+        (:func:`~boundary_learn.control.constraints.registry.config_from_controller`)."""
+        from boundary_learn.control.constraints.registry import config_from_controller
+
+        return config_from_controller(name, self)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

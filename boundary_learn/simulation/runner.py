@@ -272,7 +272,8 @@ def build_run(run: RunSpec | Scenario, /, **options: Any) -> RunSetup:
     return RunSetup(scenario, robot, prof, limits, gt, cfg, dyn, ctrl.ds, ctrl.qp, sim, q0, sca,
                     jsdf, model_dir, spec.sca_form, files, spec.arm_limits,
                     spec.external_torque_estimate, spec.evaluator,
-                    eca_margin_info(jsdf, cfg, spec.config is None, scenario.obstacles),
+                    eca_margin_info(jsdf, effective_eps(spec, cfg)["external_collision"],
+                                    spec.config is None, scenario.obstacles),
                     variant, observer, spec)
 
 
@@ -330,7 +331,8 @@ def _controller_config(spec: RunSpec, sca: Any, jsdf: Any, variant: PlantVariant
         cfg = dataclasses.replace(cfg, eps_sca=max(float(getattr(sca, "margin", 0.0)), 0.0))
     margin = getattr(jsdf, "certified_margin", None) if jsdf is not None else None
     if margin is not None:
-        cfg = dataclasses.replace(cfg, eps_eca=cfg.eps_eca + max(float(margin), 0.0))
+        clearance = cfg.constraint_config("external_collision").eps
+        cfg = dataclasses.replace(cfg, eps_eca=clearance + max(float(margin), 0.0))
     return cfg
 
 
@@ -388,11 +390,21 @@ def _controller(spec: RunSpec, cfg: Any, limits: Any, variant: PlantVariant, sca
     return _Controller(ds, qp)
 
 
-def eca_margin_info(jsdf: Any, cfg: Any, applied: bool,
+def effective_eps(spec: RunSpec, cfg: Any) -> dict[str, float]:
+    """Every built-in ECBF's margin ε as the run's controller uses it (the metrics' ``eps``):
+    the spec's constraint override where it sets ``eps``, else the controller config's
+    (:meth:`~boundary_learn.control.ControllerConfig.constraint_config`)."""
+    over = spec.constraint_configs()
+    return {n: float(over.get(n, {}).get("eps", cfg.constraint_config(n).eps))
+            for n in ("joint_limits", "self_collision", "external_collision", "singularity")}
+
+
+def eca_margin_info(jsdf: Any, eps: float, applied: bool,
                     obstacles: Any) -> dict[str, Any] | None:
-    """What C3's ε is made of (the run's ``eps_external_collision`` metrics): the clearance, the
-    JSDF model's certified margin (None: the file carries none), whether it was added, and
-    whether its distance band covers every sphere radius of the run. None without a JSDF."""
+    """What C3's ε (``eps``, m) is made of (the run's ``eps_external_collision`` metrics): the
+    clearance, the JSDF model's certified margin (None: the file carries none), whether it was
+    added, and whether its distance band covers every sphere radius of the run. None without a
+    JSDF."""
     if jsdf is None:
         return None
     from boundary_learn.certify.jsdf import covers_radius
@@ -403,8 +415,8 @@ def eca_margin_info(jsdf: Any, cfg: Any, applied: bool,
             if margin is not None and "config" in cert else None)
     added = bool(applied and margin is not None)
     return {
-        "eps_m": float(cfg.eps_eca),
-        "clearance_m": float(cfg.eps_eca) - (max(float(margin or 0.0), 0.0) if added else 0.0),
+        "eps_m": float(eps),
+        "clearance_m": float(eps) - (max(float(margin or 0.0), 0.0) if added else 0.0),
         "certified_model_margin_m": None if margin is None else float(margin),
         "certified_margin_added": added,
         "certified_band_m": band,
@@ -884,8 +896,7 @@ def _controller_summary(setup: RunSetup, rec: StepRecord) -> dict[str, Any]:
         "external_torque_estimate": setup.external_torque_estimate,
         "damping_Ns_per_m": list(cfg.damping),
         "max_speed_m_s": scenario.max_speed,
-        "eps": {"joint_limits": cfg.eps_jl, "self_collision": cfg.eps_sca,
-                "external_collision": cfg.eps_eca, "singularity": cfg.eps_sa},
+        "eps": effective_eps(setup.spec, cfg) if setup.spec is not None else None,
         "eps_external_collision": setup.eca_margin,
         "obstacles": [{"centre_m": list(c), "radius_m": r} for c, r in scenario.obstacles],
     }

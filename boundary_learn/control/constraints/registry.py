@@ -287,7 +287,8 @@ def config_from_controller(entry: ConstraintEntry | str, controller: Any) -> Con
     fields (``k1_jl``, ``eps_sca``, ``eca_weight``, …) onto each constraint's config (via its
     :attr:`ConstraintConfig.controller_fields`). A bad value is reported under the flat name."""
     e = CONSTRAINTS[entry] if isinstance(entry, str) else entry
-    kw = {f: getattr(controller, cf) for f, cf in e.config.controller_fields.items()}
+    kw = {f: v for f, cf in e.config.controller_fields.items()
+          if (v := getattr(controller, cf)) is not None}  # None: the config's own default
     try:
         return e.config(**kw)
     except ConstraintConfigError as err:
