@@ -66,8 +66,8 @@ def info(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Profile (home, limits, end effector, model files), joints, collision links, pairs."""
+    from boundary_learn.intake.pairs import always_colliding_pairs
     from boundary_learn.robot.never_pairs import never_colliding_pairs
-    from boundary_learn.robot.pairs import always_colliding_pairs
 
     prof, m = robot_from_options(robot, profile, urdf, srdf)
     facts = profile_facts(prof, m)
@@ -183,7 +183,7 @@ def pairs(
 ) -> None:
     """Compute disabled pairs MoveIt-style (Adjacent, Default, Always, Never) → SRDF (the robot's
     own SRDF, if any, is ignored)."""
-    from boundary_learn.robot.pairs import compute_disabled_pairs
+    from boundary_learn.intake.pairs import compute_disabled_pairs
 
     if out.is_dir():
         raise ConfigError(f"--out {out} is a directory; give the SRDF file to write")
@@ -331,8 +331,8 @@ def init(
     collision-free sample), end effector, JSDF bodies, model file names, the allowed pairs;
     prints the intake report."""
     from boundary_learn.errors import RobotModelError, SrdfError
+    from boundary_learn.intake.pairs import compute_disabled_pairs
     from boundary_learn.robot.model import RobotModel
-    from boundary_learn.robot.pairs import compute_disabled_pairs
     from boundary_learn.robot.profile import (
         RobotProfile,
         check_locked_joints,
@@ -378,13 +378,13 @@ def init(
     srdf_file = gen_srdf if gen_srdf is not None else srdf
     models = {k: f"{m.name}_{k}.npz" for k in ("sca", "sca_distance", "jsdf")}
     models |= {"sca_control": models["sca"], "jsdf_control": models["jsdf"]}
-    from boundary_learn.robot.profile import choose_home
+    from boundary_learn.intake.arm_tables import choose_home
 
     home_q, home_facts = choose_home(m, seed=seed)
-    from boundary_learn.robot.profile import campaign_table
+    from boundary_learn.intake.arm_tables import campaign_table
 
     camp, camp_facts = campaign_table(m, home_q, seed=seed)
-    from boundary_learn.robot.profile import workspace_table
+    from boundary_learn.intake.arm_tables import workspace_table
 
     work, work_facts = workspace_table(m, home_q)
     prof = RobotProfile(

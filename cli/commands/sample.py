@@ -83,7 +83,7 @@ def resolve_robot_for_sampling(robot: str | None, profile: Path | None, urdf: Pa
     if prof.srdf is None:
         gen = out / "robot.srdf"
         if not gen.is_file():
-            from boundary_learn.robot.pairs import computed_pairs_srdf, pairs_cache_dir
+            from boundary_learn.intake.pairs import computed_pairs_srdf, pairs_cache_dir
 
             console.print(f"{prof.name}: no SRDF: allowed pairs computed from the geometry "
                           f"(MoveIt style, 10 000 samples; cached in {pairs_cache_dir()}), "
@@ -98,7 +98,7 @@ def resolve_robot_for_sampling(robot: str | None, profile: Path | None, urdf: Pa
 def sanity_checked(m):
     """Report pairs disabled on load, and disable (with a warning) allowed pairs that touch in
     (nearly) every configuration — they would make every row "collided"."""
-    from boundary_learn.robot.pairs import always_colliding_pairs, disable_always_colliding
+    from boundary_learn.intake.pairs import always_colliding_pairs, disable_always_colliding
 
     for (a, b), why in m.auto_disabled_pairs.items():
         warn(f"{m.name}: pair {a}–{b} disabled automatically: {why}")
