@@ -163,35 +163,8 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         figs = plot_runs([res["with"], res["without"]], outp / name)
         on, off = res["with"].metrics, res["without"].metrics
         runs[name] = {"with": on, "without": off}
-        cl = evaluate_claims(name, on, off)
-        claims += cl
-        lines = [f"## `{name}` — {sc.description}", "",
-                 f"Duration {sc.duration_s:g} s, x* = {list(sc.x_star)} m, "
-                 + (f"x₀ = {list(sc.x0)} m (IK from home), " if sc.x0 is not None else "")
-                 + (f"ε_SA = {sc.sa_floor:g} m³, " if "singularity" in sc.constraints else "")
-                 + f"damping λ = {sc.damping:g} N·s/m, "
-                 f"constraints: {', '.join(sorted(sc.constraints))}; without: joint limits "
-                 f"only. Obstacles: {[(list(c), r) for c, r in sc.obstacles] or 'none'}.", "",
-                 "| metric | with constraints | without |", "|---|---|---|"]
-        for k, label in _METRIC_ROWS:
-            lines.append(f"| {label} | {fmt_value(on.get(k))} | {fmt_value(off.get(k))} |")
-        lines.append(f"| min h per constraint (controller's view) | "
-                     f"{', '.join(f'{k} {fmt_value(v)}' for k, v in on['min_h'].items())} | "
-                     f"{', '.join(f'{k} {fmt_value(v)}' for k, v in off['min_h'].items())} |")
-        eca = on.get("eps_external_collision")
-        if eca:
-            cm = eca.get("certified_model_margin_m")
-            lines.append(f"| C3's ε (m) | {fmt_value(eca.get('eps_m'))} = clearance "
-                         f"{fmt_value(eca.get('clearance_m'))} + "
-                         + (f"certified JSDF margin {fmt_value(cm)}"
-                            if eca.get("certified_margin_added")
-                            else "no certified JSDF margin") + " | – |")
-        lines.append("")
-        for kind in ("h", "distances", "manipulability", "energy", "force"):
-            if kind in figs:
-                lines.append(f"![{name} {kind}]({name}/{figs[kind]})")
-        lines.append("")
-        sections.append("\n".join(lines))
+        claims += evaluate_claims(name, on, off)
+        sections.append(_scenario_section(name, sc, on, off, figs))
     if campaign_episodes > 0:
         from boundary_learn.simulation.campaign_report import campaign_section
 
@@ -204,9 +177,31 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
     runtime = time.perf_counter() - t0
     n_pass = sum(c.passed for c in claims)
     limits = prof.arm_limits(robot)
+    head = _report_head(prof, robot, plant, runs, model_dir, quick, claims, runtime,
+                        next(iter(scenarios.values())).max_speed)
+    text = "\n".join(head + sections + _notes(prof, robot, limits))
+    atomic_write_text(outp / "report.md", text)
+    summary = {
+        "report": str(outp / "report.md"),
+        "robot": prof.name,
+        "claims": [c.__dict__ for c in claims],
+        "passed": n_pass,
+        "failed": len(claims) - n_pass,
+        "runtime_s": runtime,
+        "quick": quick,
+        "runs": runs,
+    }
+    atomic_write_text(outp / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n")
+    return summary
+
+
+def _report_head(prof: Any, robot: Any, plant: str, runs: dict[str, dict[str, Any]],
+                 model_dir: str | Path | None, quick: bool, claims: list[Claim], runtime: float,
+                 max_speed: float) -> list[str]:
+    """The report's title, setup line and claim table."""
     models = ", ".join(f"`{Path(p).name}`" for p in sorted({
         f for r in runs.values() for m in r.values() for f in m["model_files"].values()}))
-    head = [
+    return [
         f"# Constrained passive interaction control — simulated experiments on {prof.name}",
         "",
         f"Robot: {prof.name} ({prof.description or robot.n_joints}), {robot.n_joints} joints; "
@@ -214,11 +209,11 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         f"Plant: {plant}; controller: R-CBF-QP at 1 kHz on the Pinocchio model; models "
         f"{models or 'none'} from {_model_source(runs, model_dir)}; "
         f"{'quick' if quick else 'full'} durations; "
-        f"{n_pass}/{len(claims)} claims pass; wall time {runtime:.0f} s.",
+        f"{sum(c.passed for c in claims)}/{len(claims)} claims pass; wall time {runtime:.0f} s.",
         "",
         "Ground truth is exact geometry (convex collision meshes, mesh SDFs), never the learned "
         "models. The DS is the paper's f = −50(x − x*) capped at "
-        f"{next(iter(scenarios.values())).max_speed} m/s (see `boundary_learn/simulation/ds.py`); "
+        f"{max_speed} m/s (see `boundary_learn/simulation/ds.py`); "
         "the controller gets the external torque estimate JᵀF_ext.",
         "",
         "| scenario | paper's claim | ours | result |",
@@ -226,7 +221,11 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         *[c.row() for c in claims],
         "",
     ]
-    notes = [
+
+
+def _notes(prof: Any, robot: Any, limits: Any) -> list[str]:
+    """The report's closing notes: where the setup differs from the paper's."""
+    return [
         "## Notes: where this differs from the paper's setup",
         "",
         "- **DS speed cap.** The paper's f = −50(x − x*) asks for 20 m/s at 0.4 m from x*; with "
@@ -261,20 +260,39 @@ def write_report(out: str | Path, model_dir: str | Path | None = DEFAULT_MODEL_D
         "exact geometry.",
         "",
     ]
-    text = "\n".join(head + sections + notes)
-    atomic_write_text(outp / "report.md", text)
-    summary = {
-        "report": str(outp / "report.md"),
-        "robot": prof.name,
-        "claims": [c.__dict__ for c in claims],
-        "passed": n_pass,
-        "failed": len(claims) - n_pass,
-        "runtime_s": runtime,
-        "quick": quick,
-        "runs": runs,
-    }
-    atomic_write_text(outp / "summary.json", json.dumps(_jsonable(summary), indent=2) + "\n")
-    return summary
+
+
+def _scenario_section(name: str, sc: Any, on: dict[str, Any], off: dict[str, Any],
+                      figs: dict[str, str]) -> str:
+    """The report's section of one scenario: its setup, the metric table with and without its
+    constraints, C3's ε, and the figures."""
+    lines = [f"## `{name}` — {sc.description}", "",
+             f"Duration {sc.duration_s:g} s, x* = {list(sc.x_star)} m, "
+             + (f"x₀ = {list(sc.x0)} m (IK from home), " if sc.x0 is not None else "")
+             + (f"ε_SA = {sc.sa_floor:g} m³, " if "singularity" in sc.constraints else "")
+             + f"damping λ = {sc.damping:g} N·s/m, "
+             f"constraints: {', '.join(sorted(sc.constraints))}; without: joint limits "
+             f"only. Obstacles: {[(list(c), r) for c, r in sc.obstacles] or 'none'}.", "",
+             "| metric | with constraints | without |", "|---|---|---|"]
+    for k, label in _METRIC_ROWS:
+        lines.append(f"| {label} | {fmt_value(on.get(k))} | {fmt_value(off.get(k))} |")
+    lines.append(f"| min h per constraint (controller's view) | "
+                 f"{', '.join(f'{k} {fmt_value(v)}' for k, v in on['min_h'].items())} | "
+                 f"{', '.join(f'{k} {fmt_value(v)}' for k, v in off['min_h'].items())} |")
+    eca = on.get("eps_external_collision")
+    if eca:
+        cm = eca.get("certified_model_margin_m")
+        lines.append(f"| C3's ε (m) | {fmt_value(eca.get('eps_m'))} = clearance "
+                     f"{fmt_value(eca.get('clearance_m'))} + "
+                     + (f"certified JSDF margin {fmt_value(cm)}"
+                        if eca.get("certified_margin_added")
+                        else "no certified JSDF margin") + " | – |")
+    lines.append("")
+    for kind in ("h", "distances", "manipulability", "energy", "force"):
+        if kind in figs:
+            lines.append(f"![{name} {kind}]({name}/{figs[kind]})")
+    lines.append("")
+    return "\n".join(lines)
 
 
 def _home_mi(robot: Any, profile: Any) -> float:

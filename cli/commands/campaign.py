@@ -135,6 +135,13 @@ def campaign(
         print_json(dict(result["aggregate"], out=str(out), seed=seed,
                         runtime_s=result["runtime_s"], ran_episodes=result["ran_episodes"]))
         return
+    result = _run_with_progress(cfg, out, force, episodes)
+    for line in _summary_lines(result, prof.name, seed, out):
+        console.print(line, highlight=False)
+
+
+def _run_with_progress(cfg: Any, out: Path, force: bool, episodes: int) -> dict[str, Any]:
+    """``run_campaign`` with a progress bar that counts the episodes with a violation."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -143,6 +150,8 @@ def campaign(
         TimeElapsedColumn,
         TimeRemainingColumn,
     )
+
+    from boundary_learn.simulation.campaign import run_campaign
 
     counts = {"bad": 0}
     bar = Progress(TextColumn("campaign"), BarColumn(), MofNCompleteColumn(),
@@ -166,9 +175,13 @@ def campaign(
                    description=f"episodes with a violation: {counts['bad']}")
 
     try:
-        result = run_campaign(cfg, out, force=force, progress=progress, warn=warn)
+        return run_campaign(cfg, out, force=force, progress=progress, warn=warn)
     finally:
         bar.stop()
+
+
+def _summary_lines(result: dict[str, Any], robot: str, seed: int, out: Path) -> list[str]:
+    """The human-readable summary of a finished campaign (``--json`` prints the aggregate)."""
     a = result["aggregate"]
     w = a["worst"]
 
@@ -178,7 +191,7 @@ def campaign(
 
     n = a["episodes"]
     lines = [
-        f"{prof.name}: {n} episodes ({result['ran_episodes']} run now, "
+        f"{robot}: {n} episodes ({result['ran_episodes']} run now, "
         f"{result['runtime_s']:.0f} s), "
         f"seed {seed}: {out / 'campaign.json'}",
         f"  self-collision episodes      {a['true_self_collision_episodes']}/{n}",
@@ -205,5 +218,4 @@ def campaign(
         f"{wv('max_joint_speed_ratio', '.2f')}, max torque rate "
         f"{wv('max_torque_rate_Nm_s', '.0f')} N·m/s",
     ]
-    for line in lines:
-        console.print(line, highlight=False)
+    return lines
