@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -35,3 +36,9 @@ def constraint_specs(texts: list[str] | None) -> tuple[Any, ...]:
     specs = tuple(ConstraintSpec.parse(t) for t in texts or ())
     check_constraints(specs)
     return specs
+
+
+def plugin_paths(plugins: list[str] | None) -> tuple[str, ...]:
+    """The ``--plugin`` values as a campaign records them: a file as its absolute path (so that
+    a resumed campaign, or its worker processes, find it from any folder), a module by name."""
+    return tuple(str(Path(p).resolve()) if Path(p).is_file() else str(p) for p in plugins or ())

@@ -190,3 +190,12 @@ def test_cli_report_adds_a_plugin_constraint_to_the_constrained_runs(tmp_path: P
         assert "ee_floor" in on["constraints"] and on["min_h"]["ee_floor"] > 0
         assert on["added_constraints"] == [{"name": "ee_floor", "config": {"z_min": -0.5}}]
         assert off["constraints"] == ["joint_limits"] and "added_constraints" not in off
+
+
+def test_plugin_paths_record_files_absolutely(tmp_path: Path, monkeypatch) -> None:
+    from boundary_learn_cli._run import plugin_paths
+
+    (tmp_path / "mine.py").write_text("X = 1\n")
+    monkeypatch.chdir(tmp_path)
+    assert plugin_paths(["mine.py", "json"]) == (str(tmp_path / "mine.py"), "json")
+    assert plugin_paths(None) == ()

@@ -35,7 +35,13 @@ from boundary_learn_cli._common import (
     profile_from_options,
     warn,
 )
-from boundary_learn_cli._run import ConstraintOpt, PluginOpt, constraint_specs, load_plugins
+from boundary_learn_cli._run import (
+    ConstraintOpt,
+    PluginOpt,
+    constraint_specs,
+    load_plugins,
+    plugin_paths,
+)
 
 
 @guard
@@ -117,7 +123,7 @@ def campaign(
         jsdf_model=str(jsdf_model) if jsdf_model is not None else None,
         plant=plant, workers=workers, floor_constraint=floor, variant=variant,
         observer_gain=observer_gain, known_push=known_push, draw_plant=draw_plant,
-        constraints=added, plugins=tuple(str(p) for p in plugin or ()),
+        constraints=added, plugins=plugin_paths(plugin),
     )
     if push_max is not None:
         if not push_max > 0:

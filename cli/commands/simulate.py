@@ -34,7 +34,13 @@ from boundary_learn_cli._common import (
     robot_from_options,
     warn,
 )
-from boundary_learn_cli._run import ConstraintOpt, PluginOpt, constraint_specs, load_plugins
+from boundary_learn_cli._run import (
+    ConstraintOpt,
+    PluginOpt,
+    constraint_specs,
+    load_plugins,
+    plugin_paths,
+)
 
 ScaModelOpt = Annotated[
     Path | None, typer.Option("--sca-model", help="SCA model file (instead of --model-dir's).")
@@ -230,7 +236,7 @@ def report(
                          campaign_episodes=campaign_episodes, profile=prof, robot=rob,
                          sca_model=sca_model, jsdf_model=jsdf_model, evaluator=evaluator,
                          warn=warn, constraints=added,
-                         plugins=tuple(str(p) for p in plugin or ()))
+                         plugins=plugin_paths(plugin))
     console.print(f"{prof.name}: {s['passed']}/{s['passed'] + s['failed']} claims pass "
                   f"({s['runtime_s']:.0f} s): {s['report']}", highlight=False)
     if s["failed"]:
