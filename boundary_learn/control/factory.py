@@ -171,17 +171,7 @@ def build_controller(
             sca=sca, jsdf=jsdf, acceleration_limits=acceleration_limits,
             singularity=singularity is not False, torque_rate_limits=torque_rate_limits)
     else:
-        if isinstance(constraints, str):
-            raise ConstraintConfigError(f"constraints must be a sequence of names, got the "
-                                        f"string {constraints!r} (write ({constraints!r},))")
-        if singularity is not None or joint_limits is not None:
-            raise ConstraintConfigError(
-                "give constraints=(...) or the flags singularity=/joint_limits=, not both "
-                "(name 'singularity' / 'joint_limits' in constraints instead)")
-        names = tuple(constraints)
-    dup = sorted({c for c in names if names.count(c) > 1})
-    if dup:
-        raise ConstraintConfigError(f"constraint(s) {dup} named more than once")
+        names = _checked_names(constraints, singularity, joint_limits)
     entries = [CONSTRAINTS[c] for c in names]  # unknown names: one error listing the known ones
     overrides = dict(constraint_configs or {})
     stray = sorted(set(overrides) - set(names))
@@ -204,6 +194,40 @@ def build_controller(
         robot=robot,
         extras=dict(extras or {}),
     )
+    barriers, box = _build_rows(entries, overrides, cfg, ctx)
+    law = PassiveDSLaw(
+        ds,
+        damping=cfg.damping,
+        null_damping=cfg.null_damping,
+        pinv_damping=cfg.pinv_damping,
+        min_speed=cfg.basis_min_speed,
+        null_damping_rate=cfg.null_damping_rate,
+    )
+    return RCBFQP(law, barriers, torque_limits, cfg, solver, torque_rate=box)
+
+
+
+def _checked_names(constraints: Sequence[str], singularity: bool | None,
+                   joint_limits: bool | None) -> tuple[str, ...]:
+    """``constraints`` as a tuple of names, refusing a bare string, the legacy flags beside
+    it, and a name given twice."""
+    if isinstance(constraints, str):
+        raise ConstraintConfigError(f"constraints must be a sequence of names, got the "
+                                    f"string {constraints!r} (write ({constraints!r},))")
+    if singularity is not None or joint_limits is not None:
+        raise ConstraintConfigError(
+            "give constraints=(...) or the flags singularity=/joint_limits=, not both "
+            "(name 'singularity' / 'joint_limits' in constraints instead)")
+    names = tuple(constraints)
+    dup = sorted({c for c in names if names.count(c) > 1})
+    if dup:
+        raise ConstraintConfigError(f"constraint(s) {dup} named more than once")
+    return names
+
+
+def _build_rows(entries: Sequence[Any], overrides: Mapping[str, Any], cfg: ControllerConfig,
+                ctx: ConstraintContext) -> tuple[list[Barrier], Any]:
+    """(barriers, torque box or None) built from the registry entries, in order."""
     barriers: list[Barrier] = []
     box = None
     for e in entries:
@@ -219,15 +243,7 @@ def build_controller(
                     f"constraint {e.name!r}: its factory returned {type(built).__name__}, not "
                     "a Barrier")
             barriers.append(built)
-    law = PassiveDSLaw(
-        ds,
-        damping=cfg.damping,
-        null_damping=cfg.null_damping,
-        pinv_damping=cfg.pinv_damping,
-        min_speed=cfg.basis_min_speed,
-        null_damping_rate=cfg.null_damping_rate,
-    )
-    return RCBFQP(law, barriers, torque_limits, cfg, solver, torque_rate=box)
+    return barriers, box
 
 
 def controller_for(
