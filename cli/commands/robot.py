@@ -75,97 +75,9 @@ def info(
     # proofs (branch and bound over the joints between the links, cached by URDF/mesh content)
     never = never_colliding_pairs(m)
     if as_json:
-        print_json(
-            {
-                **m.identity(),
-                "urdf": str(m.urdf_path),
-                "srdf": str(m.srdf_path) if m.srdf_path else None,
-                "effort": m.effort.tolist(),
-                "velocity": m.velocity.tolist(),
-                "continuous_joints": continuous_joints(m),
-                "collision_links": m.collision_links,
-                "allowed_pairs": [list(p) for p in m.allowed_pairs],
-                "pair_counts": {
-                    "total": len(m.all_pairs),
-                    "disabled": len(m.all_pairs) - len(m.allowed_pairs),
-                    "allowed": len(m.allowed_pairs),
-                    "srdf_entries_without_geometry": len(set(m.disabled_pairs)
-                                                         - set(m.all_pairs)),
-                },
-                "disabled_pairs": {f"{a} {b}": r for (a, b), r in m.disabled_pairs.items()},
-                "auto_disabled_pairs": {
-                    f"{a} {b}": r for (a, b), r in m.auto_disabled_pairs.items()
-                },
-                "always_colliding_allowed_pairs": {f"{a} {b}": f for (a, b), f in
-                                                   always.items()},
-                # allowed pairs proven never in collision anywhere in the joint range (at most
-                # 2 joints between the links; boundary_learn.robot.never_pairs): their proofs
-                "never_colliding_pairs": [p.to_dict() for p in never],
-                "end_effector": m.end_effector,
-                "profile": facts,
-            }
-        )
+        print_json(_info_json(m, facts, always, never))
         return
-    src = facts["source"] or "(built from --urdf: defaults everywhere)"
-    console.print(f"[bold]{m.name}[/]  profile {src}", highlight=False)
-    if prof.description:
-        console.print(prof.description, highlight=False)
-    console.print(f"URDF {m.urdf_path}  (sha256 {m.urdf_sha256[:16]}…)", highlight=False)
-    console.print(f"SRDF {m.srdf_path or '(none: all pairs checked)'}", highlight=False)
-    lim = prof.arm_limits(m)
-    home = facts["home"]
-    cont = set(continuous_joints(m))
-    t = Table("#", "joint", "lower", "upper", "home", "velocity", "accel.", "jerk", "torque",
-              "torque rate", title="actuated joints (rad, rad/s, rad/s², rad/s³, N·m, N·m/s)")
-    for i, n in enumerate(m.joint_names):
-        t.add_row(
-            str(i), n + (" (continuous)" if n in cont else ""), f"{m.lower[i]:+.4f}",
-            f"{m.upper[i]:+.4f}", f"{home[i]:+.4f}", _fmt(lim.velocity[i]),
-            _fmt(lim.acceleration[i]), _fmt(lim.jerk[i]), _fmt(lim.torque[i]),
-            _fmt(lim.torque_rate[i]),
-        )
-    console.print(t)
-    console.print(f"limits source: {lim.source} (— = unknown, not checked)"
-                  + ("; home: middle of the joint range (the profile sets none)"
-                     if facts["home_is_default"] else ""), highlight=False)
-    if m.spec.locked_joints:
-        console.print(f"locked joints: {m.spec.locked_joints}", highlight=False)
-    lt = Table("link", "pieces", "triangles", "watertight", "source", title="collision links")
-    for n, g in m.geometry.items():
-        closed = all(p.is_watertight for p in g.pieces)
-        lt.add_row(n, str(len(g.pieces)), str(len(g.mesh.faces)), "yes" if closed else "[red]no[/]",
-                   Path(g.sources[0]).name)
-    console.print(lt)
-    n_all, n_ok = len(m.all_pairs), len(m.allowed_pairs)
-    geomless = len(set(m.disabled_pairs) - set(m.all_pairs))
-    console.print(
-        f"pairs of collision links: {n_all} total, {n_all - n_ok} disabled, "
-        f"[bold]{n_ok} allowed[/] (checked)"
-        + (f"; {geomless} further SRDF entries name links without collision geometry"
-           if geomless else "") + ":"
-    )
-    for a, b in m.allowed_pairs:
-        console.print(f"  {a} — {b}")
-    console.print("allowed pairs proven never in collision in the joint range (≤ 2 joints "
-                  "between the links; each with a proven lower bound of its distance): "
-                  f"{len(never)}" + (":" if never else ""), highlight=False)
-    for p in never:
-        console.print(f"  {p.line()}", highlight=False)
-    for (a, b), why in m.auto_disabled_pairs.items():
-        console.print(f"[yellow]disabled automatically[/]: {a} — {b}: {why}", highlight=False)
-    for (a, b), f in always.items():
-        console.print(f"[yellow]warning[/]: allowed pair {a} — {b} is in contact in "
-                      f"{100 * f:.0f} % of random configurations; disable it in the SRDF "
-                      "(sampling disables it automatically)", highlight=False)
-    console.print(f"end effector: {m.end_effector}", highlight=False)
-    console.print("model files (in --model-dir, else bundled): " + ", ".join(
-        f"{k} {v}{'' if prof.model_path(k).is_file() else ' (not bundled)'}"
-        for k, v in facts["models"].items()), highlight=False)
-    if facts["sphere_links"] is not None:
-        console.print(f"JSDF sphere bodies: {', '.join(facts['sphere_links'])}", highlight=False)
-    if facts["scenarios"]:
-        console.print(f"scenarios placed for this arm: {', '.join(facts['scenarios'])}",
-                      highlight=False)
+    _print_info(prof, m, facts, always, never)
 
 
 @app.command("pairs")
@@ -504,3 +416,101 @@ def _intake_report(m: Any, prof: Any, out: Path, rep: Any, gen_srdf: Path | None
                   highlight=False)
     console.print(f"next: boundary-learn robot info --profile {out}; boundary-learn sample "
                   f"self-collision --profile {out} --out DIR", highlight=False)
+
+
+def _info_json(m: Any, facts: dict[str, Any], always: dict[Any, float], never: list[Any]
+               ) -> dict[str, Any]:
+    """``robot info --json``: the robot's identity, joints, links, pairs and profile facts."""
+    return {
+        **m.identity(),
+        "urdf": str(m.urdf_path),
+        "srdf": str(m.srdf_path) if m.srdf_path else None,
+        "effort": m.effort.tolist(),
+        "velocity": m.velocity.tolist(),
+        "continuous_joints": continuous_joints(m),
+        "collision_links": m.collision_links,
+        "allowed_pairs": [list(p) for p in m.allowed_pairs],
+        "pair_counts": {
+            "total": len(m.all_pairs),
+            "disabled": len(m.all_pairs) - len(m.allowed_pairs),
+            "allowed": len(m.allowed_pairs),
+            "srdf_entries_without_geometry": len(set(m.disabled_pairs)
+                                                 - set(m.all_pairs)),
+        },
+        "disabled_pairs": {f"{a} {b}": r for (a, b), r in m.disabled_pairs.items()},
+        "auto_disabled_pairs": {
+            f"{a} {b}": r for (a, b), r in m.auto_disabled_pairs.items()
+        },
+        "always_colliding_allowed_pairs": {f"{a} {b}": f for (a, b), f in
+                                           always.items()},
+        # allowed pairs proven never in collision anywhere in the joint range (at most
+        # 2 joints between the links; boundary_learn.robot.never_pairs): their proofs
+        "never_colliding_pairs": [p.to_dict() for p in never],
+        "end_effector": m.end_effector,
+        "profile": facts,
+    }
+
+
+def _print_info(prof: Any, m: Any, facts: dict[str, Any], always: dict[Any, float],
+                never: list[Any]) -> None:
+    """``robot info`` as tables and lines."""
+    src = facts["source"] or "(built from --urdf: defaults everywhere)"
+    console.print(f"[bold]{m.name}[/]  profile {src}", highlight=False)
+    if prof.description:
+        console.print(prof.description, highlight=False)
+    console.print(f"URDF {m.urdf_path}  (sha256 {m.urdf_sha256[:16]}…)", highlight=False)
+    console.print(f"SRDF {m.srdf_path or '(none: all pairs checked)'}", highlight=False)
+    lim = prof.arm_limits(m)
+    home = facts["home"]
+    cont = set(continuous_joints(m))
+    t = Table("#", "joint", "lower", "upper", "home", "velocity", "accel.", "jerk", "torque",
+              "torque rate", title="actuated joints (rad, rad/s, rad/s², rad/s³, N·m, N·m/s)")
+    for i, n in enumerate(m.joint_names):
+        t.add_row(
+            str(i), n + (" (continuous)" if n in cont else ""), f"{m.lower[i]:+.4f}",
+            f"{m.upper[i]:+.4f}", f"{home[i]:+.4f}", _fmt(lim.velocity[i]),
+            _fmt(lim.acceleration[i]), _fmt(lim.jerk[i]), _fmt(lim.torque[i]),
+            _fmt(lim.torque_rate[i]),
+        )
+    console.print(t)
+    console.print(f"limits source: {lim.source} (— = unknown, not checked)"
+                  + ("; home: middle of the joint range (the profile sets none)"
+                     if facts["home_is_default"] else ""), highlight=False)
+    if m.spec.locked_joints:
+        console.print(f"locked joints: {m.spec.locked_joints}", highlight=False)
+    lt = Table("link", "pieces", "triangles", "watertight", "source", title="collision links")
+    for n, g in m.geometry.items():
+        closed = all(p.is_watertight for p in g.pieces)
+        lt.add_row(n, str(len(g.pieces)), str(len(g.mesh.faces)), "yes" if closed else "[red]no[/]",
+                   Path(g.sources[0]).name)
+    console.print(lt)
+    n_all, n_ok = len(m.all_pairs), len(m.allowed_pairs)
+    geomless = len(set(m.disabled_pairs) - set(m.all_pairs))
+    console.print(
+        f"pairs of collision links: {n_all} total, {n_all - n_ok} disabled, "
+        f"[bold]{n_ok} allowed[/] (checked)"
+        + (f"; {geomless} further SRDF entries name links without collision geometry"
+           if geomless else "") + ":"
+    )
+    for a, b in m.allowed_pairs:
+        console.print(f"  {a} — {b}")
+    console.print("allowed pairs proven never in collision in the joint range (≤ 2 joints "
+                  "between the links; each with a proven lower bound of its distance): "
+                  f"{len(never)}" + (":" if never else ""), highlight=False)
+    for p in never:
+        console.print(f"  {p.line()}", highlight=False)
+    for (a, b), why in m.auto_disabled_pairs.items():
+        console.print(f"[yellow]disabled automatically[/]: {a} — {b}: {why}", highlight=False)
+    for (a, b), f in always.items():
+        console.print(f"[yellow]warning[/]: allowed pair {a} — {b} is in contact in "
+                      f"{100 * f:.0f} % of random configurations; disable it in the SRDF "
+                      "(sampling disables it automatically)", highlight=False)
+    console.print(f"end effector: {m.end_effector}", highlight=False)
+    console.print("model files (in --model-dir, else bundled): " + ", ".join(
+        f"{k} {v}{'' if prof.model_path(k).is_file() else ' (not bundled)'}"
+        for k, v in facts["models"].items()), highlight=False)
+    if facts["sphere_links"] is not None:
+        console.print(f"JSDF sphere bodies: {', '.join(facts['sphere_links'])}", highlight=False)
+    if facts["scenarios"]:
+        console.print(f"scenarios placed for this arm: {', '.join(facts['scenarios'])}",
+                      highlight=False)
