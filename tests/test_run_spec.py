@@ -199,3 +199,18 @@ def test_plugin_paths_record_files_absolutely(tmp_path: Path, monkeypatch) -> No
     monkeypatch.chdir(tmp_path)
     assert plugin_paths(["mine.py", "json"]) == (str(tmp_path / "mine.py"), "json")
     assert plugin_paths(None) == ()
+
+
+def test_a_constraint_override_is_what_the_metrics_report() -> None:
+    """``--constraint external_collision:eps=0.05`` replaces C3's ε (the certified JSDF margin
+    is then not added) and the metrics say so; the other ε stay the run's own."""
+    sc = get_scenario("eca-jl", "panda").with_duration(0.05)
+    base = simulate(RunSpec(sc, plant="pinocchio")).metrics
+    over = simulate(RunSpec(sc, plant="pinocchio", constraints=(
+        ConstraintSpec.parse("external_collision:eps=0.05"),))).metrics
+    assert over["eps"]["external_collision"] == 0.05
+    assert over["eps_external_collision"]["eps_m"] == 0.05
+    assert not over["eps_external_collision"]["certified_margin_added"]
+    assert base["eps"]["external_collision"] != 0.05
+    assert {k: v for k, v in over["eps"].items() if k != "external_collision"} == {
+        k: v for k, v in base["eps"].items() if k != "external_collision"}

@@ -273,7 +273,9 @@ def build_run(run: RunSpec | Scenario, /, **options: Any) -> RunSetup:
                     jsdf, model_dir, spec.sca_form, files, spec.arm_limits,
                     spec.external_torque_estimate, spec.evaluator,
                     eca_margin_info(jsdf, effective_eps(spec, cfg)["external_collision"],
-                                    spec.config is None, scenario.obstacles),
+                                    spec.config is None and "eps" not in
+                                    spec.constraint_configs().get("external_collision", {}),
+                                    scenario.obstacles),
                     variant, observer, spec)
 
 
