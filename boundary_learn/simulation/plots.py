@@ -39,30 +39,42 @@ def plot_runs(results: Sequence[SimulationResult], out_dir: str | Path,
     out.mkdir(parents=True, exist_ok=True)
     files: dict[str, str] = {}
     title = results[0].scenario.name
-
-    def save(fig: Any, kind: str) -> None:
+    con = [r for r in results if r.scenario.constrained] or list(results)
+    figures = (("h", _fig_h(plt, con[0], title)),
+               ("distances", _fig_distances(plt, results, title)),
+               ("manipulability", _fig_mi(plt, results, title)),
+               ("energy", _fig_energy(plt, results, title)),
+               ("force", _fig_force(plt, con[0], title)))
+    for kind, fig in figures:
+        if fig is None:
+            continue
         name = f"{prefix}{kind}.png"
         fig.tight_layout()
         fig.savefig(out / name, dpi=90)
         plt.close(fig)
         files[kind] = name
+    return files
 
-    # h(t) per constraint (learned/analytic barrier values seen by the controller)
-    con = [r for r in results if r.scenario.constrained] or list(results)
-    r0 = con[0]
+
+def _fig_h(plt: Any, r0: SimulationResult, title: str) -> Any:
+    """h(t) per constraint (learned/analytic barrier values seen by the controller); None
+    without constraint values in the log."""
     hkeys = [k for k in r0.log if k.startswith("h_")]
-    if hkeys:
-        fig, axes = plt.subplots(len(hkeys), 1, figsize=(6, 1.8 * len(hkeys) + 0.6),
-                                 sharex=True, squeeze=False)
-        for ax, k in zip(axes[:, 0], hkeys, strict=True):
-            ax.plot(r0.log["t"], r0.log[k])
-            ax.axhline(0.0, color="k", lw=0.7, ls="--")
-            ax.set_ylabel(k[2:].replace("_", " "), fontsize=8)
-        axes[0, 0].set_title(f"{title}: h(t), {_label(r0)} (min over rows)")
-        axes[-1, 0].set_xlabel("t (s)")
-        save(fig, "h")
+    if not hkeys:
+        return None
+    fig, axes = plt.subplots(len(hkeys), 1, figsize=(6, 1.8 * len(hkeys) + 0.6),
+                             sharex=True, squeeze=False)
+    for ax, k in zip(axes[:, 0], hkeys, strict=True):
+        ax.plot(r0.log["t"], r0.log[k])
+        ax.axhline(0.0, color="k", lw=0.7, ls="--")
+        ax.set_ylabel(k[2:].replace("_", " "), fontsize=8)
+    axes[0, 0].set_title(f"{title}: h(t), {_label(r0)} (min over rows)")
+    axes[-1, 0].set_xlabel("t (s)")
+    return fig
 
-    # true distances (exact geometry)
+
+def _fig_distances(plt: Any, results: Sequence[SimulationResult], title: str) -> Any:
+    """True distances (exact geometry): self distance, and obstacle clearance if any."""
     has_obs = any("obstacle_clearance" in r.log for r in results)
     fig, axes = plt.subplots(1 + has_obs, 1, figsize=(6, 2.4 * (1 + has_obs) + 0.4),
                              squeeze=False)
@@ -80,8 +92,11 @@ def plot_runs(results: Sequence[SimulationResult], out_dir: str | Path,
         axes[1, 0].set_ylabel("obstacle clearance (cm)")
         axes[1, 0].legend(fontsize=7)
     axes[-1, 0].set_xlabel("t (s)")
-    save(fig, "distances")
+    return fig
 
+
+def _fig_mi(plt: Any, results: Sequence[SimulationResult], title: str) -> Any:
+    """Manipulability, with C4's floor where a run has the singularity constraint."""
     fig, ax = plt.subplots(figsize=(6, 2.6))
     for r in results:
         ax.plot(r.log["t"], r.log["mi"], label=_label(r))
@@ -91,8 +106,11 @@ def plot_runs(results: Sequence[SimulationResult], out_dir: str | Path,
     ax.set_ylabel("MI (m³)")
     ax.set_title(f"{title}: manipulability")
     ax.legend(fontsize=7)
-    save(fig, "manipulability")
+    return fig
 
+
+def _fig_energy(plt: Any, results: Sequence[SimulationResult], title: str) -> Any:
+    """Storage S(t) and the passivity balance on passive intervals."""
     fig, axes = plt.subplots(2, 1, figsize=(6, 4.2), sharex=True)
     for r in results:
         axes[0].plot(r.log["t"], r.log["storage"], label=_label(r))
@@ -103,8 +121,11 @@ def plot_runs(results: Sequence[SimulationResult], out_dir: str | Path,
     axes[1].axhline(0.0, color="k", lw=0.7, ls="--")
     axes[1].set_ylabel("balance (J)")
     axes[1].set_xlabel("t (s)")
-    save(fig, "energy")
+    return fig
 
+
+def _fig_force(plt: Any, r0: SimulationResult, title: str) -> Any:
+    """The external force on the EE (world frame)."""
     fig, ax = plt.subplots(figsize=(6, 2.4))
     f = np.asarray(r0.log["f_ext"])
     for i, c in enumerate("xyz"):
@@ -113,5 +134,4 @@ def plot_runs(results: Sequence[SimulationResult], out_dir: str | Path,
     ax.set_ylabel("F_ext (N)")
     ax.set_title(f"{title}: external force on the EE")
     ax.legend(fontsize=7)
-    save(fig, "force")
-    return files
+    return fig
