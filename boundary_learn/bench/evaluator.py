@@ -81,6 +81,30 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
     q1 = rng.uniform(sca.lower, sca.upper)
     qb = rng.uniform(sca.lower, sca.upper, size=(batch, sca.n_joints))
     res: dict[str, Any] = {"batch": batch, "torch_threads": 1, "torch_dtype": "float32"}
+    dq1 = _time_sca(sca, q1, qb, rng, repeats, res)
+    jsdf_timed = _time_jsdf(jsdf, q1, dq1, qb, rng, batch, repeats, res)
+    res["ratios"] = {
+        "sca_single_vs_autograd": res["sca_single_autograd_us"] / res["sca_single_ours_us"],
+        "sca_batch_vs_autograd": res["sca_batch_autograd_us_per_q"]
+        / res["sca_batch_ours_us_per_q"],
+        "sca_directional_vs_autograd": res["sca_directional_autograd_us"]
+        / res["sca_directional_ours_us"],
+    }
+    if jsdf_timed:
+        res["ratios"]["jsdf_single_vs_autograd"] = (
+            res["jsdf_single_autograd_us"] / res["jsdf_single_ours_us"])
+        res["ratios"]["jsdf_batch_vs_autograd"] = (
+            res["jsdf_batch_autograd_us_per_q"] / res["jsdf_batch_ours_us_per_q"])
+        res["ratios"]["jsdf_directional_vs_autograd"] = (
+            res["jsdf_directional_autograd_us"] / res["jsdf_directional_ours_us"])
+    return res
+
+
+def _time_sca(sca: Any, q1: np.ndarray, qb: np.ndarray, rng: np.random.Generator,
+              repeats: int, res: dict[str, Any]) -> np.ndarray:
+    """The SCA rows of :func:`run` (single, directional, batch; ours and autograd) into
+    ``res``; returns the directional q̇ used (the JSDF rows use the same)."""
+    batch = len(qb)
     f = _torch_mlp(sca.net, torch.float32)
     imap = getattr(sca, "input_map", None)
 
@@ -120,53 +144,49 @@ def run(sca: Any, jsdf: Any, *, batch: int = 10_000, repeats: int = 200,
     res["sca_batch_autograd_us_per_q"] = _median_us(
         lambda: (f(qbt) if imap is None else torch.func.vmap(sca_f)(qbt), grad_v(qbt),
                  hess_v(qbt)), 5) / batch
-    # JSDF: one (q, x), all links.
+    return dq1
+
+
+def _time_jsdf(jsdf: Any, q1: np.ndarray, dq1: np.ndarray, qb: np.ndarray,
+               rng: np.random.Generator, batch: int, repeats: int,
+               res: dict[str, Any]) -> bool:
+    """The JSDF rows of :func:`run` (one (q, x), all links; directional; batch) into ``res``;
+    False (nothing timed) for a JSDF form without a torch twin."""
     x1 = np.array([0.4, -0.2, 0.5])
     jf = torch_structured(jsdf, torch.float32) if isinstance(jsdf, StructuredJSDF) else None
-    if jf is not None:
-        xt = torch.tensor(x1, dtype=torch.float32)
+    if jf is None:
+        return False
+    qt = torch.tensor(q1, dtype=torch.float32)
+    dqt = torch.tensor(dq1, dtype=torch.float32)
+    xt = torch.tensor(x1, dtype=torch.float32)
 
-        def jsdf_single() -> None:
-            jf(qt, xt)
-            torch.autograd.functional.jacobian(lambda z: jf(z, xt), qt)
-            torch.autograd.functional.hessian(lambda z: jf(z, xt).sum(), qt)  # one link's worth
-            for i in range(jsdf.n_links - 1):
-                torch.autograd.functional.hessian(lambda z, i=i: jf(z, xt)[i], qt)
+    def jsdf_single() -> None:
+        jf(qt, xt)
+        torch.autograd.functional.jacobian(lambda z: jf(z, xt), qt)
+        torch.autograd.functional.hessian(lambda z: jf(z, xt).sum(), qt)  # one link's worth
+        for i in range(jsdf.n_links - 1):
+            torch.autograd.functional.hessian(lambda z, i=i: jf(z, xt)[i], qt)
 
-        res["jsdf_single_ours_us"] = _median_us(lambda: jsdf.evaluate(q1, x1), repeats)
-        res["jsdf_single_autograd_us"] = _median_us(jsdf_single, max(5, repeats // 20))
-        jq = torch.func.jacrev(lambda z: jf(z, xt))
+    res["jsdf_single_ours_us"] = _median_us(lambda: jsdf.evaluate(q1, x1), repeats)
+    res["jsdf_single_autograd_us"] = _median_us(jsdf_single, max(5, repeats // 20))
+    jq = torch.func.jacrev(lambda z: jf(z, xt))
 
-        def jsdf_directional() -> None:
-            jq(qt)
-            torch.func.jvp(lambda z: torch.func.jvp(lambda w: jf(w, xt), (z,), (dqt,))[1],
-                           (qt,), (dqt,))
+    def jsdf_directional() -> None:
+        jq(qt)
+        torch.func.jvp(lambda z: torch.func.jvp(lambda w: jf(w, xt), (z,), (dqt,))[1],
+                       (qt,), (dqt,))
 
-        res["jsdf_directional_ours_us"] = _median_us(
-            lambda: jsdf.evaluate_directional(q1, dq1, x1), repeats)
-        res["jsdf_directional_jvp_us"] = _median_us(jsdf_directional, max(5, repeats // 4))
-        res["jsdf_directional_autograd_us"] = min(res["jsdf_directional_jvp_us"],
-                                                  res["jsdf_single_autograd_us"])
-        nb = min(batch, 2000)
-        xb = rng.uniform(-0.6, 0.8, size=(nb, 3))
-        res["jsdf_batch"] = nb
-        res["jsdf_batch_ours_us_per_q"] = _median_us(lambda: jsdf.evaluate(qb[:nb], xb), 3) / nb
-        jh = torch.func.vmap(torch.func.jacfwd(torch.func.jacrev(jf)), in_dims=(0, 0))
-        qbt2 = torch.tensor(qb[:nb], dtype=torch.float32)
-        xbt = torch.tensor(xb, dtype=torch.float32)
-        res["jsdf_batch_autograd_us_per_q"] = _median_us(lambda: jh(qbt2, xbt), 3) / nb
-    res["ratios"] = {
-        "sca_single_vs_autograd": res["sca_single_autograd_us"] / res["sca_single_ours_us"],
-        "sca_batch_vs_autograd": res["sca_batch_autograd_us_per_q"]
-        / res["sca_batch_ours_us_per_q"],
-        "sca_directional_vs_autograd": res["sca_directional_autograd_us"]
-        / res["sca_directional_ours_us"],
-    }
-    if jf is not None:
-        res["ratios"]["jsdf_single_vs_autograd"] = (
-            res["jsdf_single_autograd_us"] / res["jsdf_single_ours_us"])
-        res["ratios"]["jsdf_batch_vs_autograd"] = (
-            res["jsdf_batch_autograd_us_per_q"] / res["jsdf_batch_ours_us_per_q"])
-        res["ratios"]["jsdf_directional_vs_autograd"] = (
-            res["jsdf_directional_autograd_us"] / res["jsdf_directional_ours_us"])
-    return res
+    res["jsdf_directional_ours_us"] = _median_us(
+        lambda: jsdf.evaluate_directional(q1, dq1, x1), repeats)
+    res["jsdf_directional_jvp_us"] = _median_us(jsdf_directional, max(5, repeats // 4))
+    res["jsdf_directional_autograd_us"] = min(res["jsdf_directional_jvp_us"],
+                                              res["jsdf_single_autograd_us"])
+    nb = min(batch, 2000)
+    xb = rng.uniform(-0.6, 0.8, size=(nb, 3))
+    res["jsdf_batch"] = nb
+    res["jsdf_batch_ours_us_per_q"] = _median_us(lambda: jsdf.evaluate(qb[:nb], xb), 3) / nb
+    jh = torch.func.vmap(torch.func.jacfwd(torch.func.jacrev(jf)), in_dims=(0, 0))
+    qbt2 = torch.tensor(qb[:nb], dtype=torch.float32)
+    xbt = torch.tensor(xb, dtype=torch.float32)
+    res["jsdf_batch_autograd_us_per_q"] = _median_us(lambda: jh(qbt2, xbt), 3) / nb
+    return True
