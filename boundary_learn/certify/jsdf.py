@@ -229,29 +229,8 @@ def certify_jsdf(
     per_link: dict[str, dict[str, Any]] = {}
     ub_links: list[float] = []
     for li, name in enumerate(model.link_names):
-        what = f"link {name}"
-        if progress is not None:
-            progress(what, 0, n)
-        rq = np.random.default_rng(np.random.SeedSequence([seed, _TAG_Q, li]))
-        rx = np.random.default_rng(np.random.SeedSequence([seed, _TAG_X, li]))
-        p, d = band_points(bodies[name], n, band_min_m, band_max_m, rx)
-        if len(p) < n:
-            raise ConfigError(
-                f"link {name}: only {len(p)} of {n} points fall at true distance "
-                f"{band_min_m}–{band_max_m} m from its collision mesh; widen the band")
-        q = lo + rq.random((n, lo.size)) * (hi - lo)
-        ti = tree.forward(q, [tree.link_index(name)])[:, 0]  # (n, 4, 4)
-        x = np.einsum("bij,bj->bi", ti[:, :3, :3], p) + ti[:, :3, 3]
-        g = np.empty(n)
-        for s in range(0, n, chunk):
-            g[s : s + chunk] = model.value(q[s : s + chunk], x[s : s + chunk])[:, li]
-            if progress is not None:
-                progress(what, min(s + chunk, n), n)
-        e = g - d
-        st = _stats(e)
-        ub = clopper_pearson_upper(0, n)
-        st.update(margin_m=max(0.0, float(e.max())), exceed_ub95=ub,
-                  true_distance_m=[float(d.min()), float(d.max())])
+        e, d, st, ub = _link_errors(model, tree, bodies[name], li, name, lo, hi, n, band_min_m,
+                                    band_max_m, seed, chunk, progress)
         per_link[name] = st
         ub_links.append(ub)
         all_e.append(e)
@@ -264,16 +243,7 @@ def certify_jsdf(
         sel = (d_all >= a) & ((d_all < b) | ((b == band_max_m) & (d_all <= b)))
         bins.append({"from_m": a, "to_m": b, **_stats(e_all[sel])})
     max_e = float(e_all.max())
-    meta = getattr(model, "meta", {}) or {}
-    info: dict[str, Any] = {}
-    if meta:
-        from boundary_learn.certify.certify import model_digest
-
-        info = {"kind": "jsdf", "form": meta.get("form"), "robot": meta["robot"].get("name"),
-                "urdf_sha256": meta["robot"].get("urdf_sha256"),
-                "arrays_sha256": model_digest(meta)}
-        if getattr(model, "path", None) is not None:
-            info["file"] = Path(model.path).name
+    info = _model_info(model)
     config = {
         "n_per_link": n, "links": list(model.link_names), "band_min_m": band_min_m,
         "band_max_m": band_max_m, "seed": seed, "joint_range": joint_range,
@@ -291,3 +261,50 @@ def certify_jsdf(
         margin=max(0.0, max_e), max_over_estimation_m=max_e, n=int(e_all.size),
         exceed_ub95=max(ub_links), overall=_stats(e_all), per_link=per_link, by_distance=bins,
         config=config, model=info, seconds=time.perf_counter() - t0)
+
+
+def _link_errors(model: Any, tree: Any, body: Any, li: int, name: str, lo: np.ndarray,
+                 hi: np.ndarray, n: int, band_min_m: float, band_max_m: float, seed: int,
+                 chunk: int, progress: Progress | None
+                 ) -> tuple[np.ndarray, np.ndarray, dict[str, Any], float]:
+    """(over-estimations Γ − d, true distances d, statistics, 95 % exceedance bound) of link
+    ``li`` at ``n`` band points of its body, in uniform configurations of [lo, hi]."""
+    what = f"link {name}"
+    if progress is not None:
+        progress(what, 0, n)
+    rq = np.random.default_rng(np.random.SeedSequence([seed, _TAG_Q, li]))
+    rx = np.random.default_rng(np.random.SeedSequence([seed, _TAG_X, li]))
+    p, d = band_points(body, n, band_min_m, band_max_m, rx)
+    if len(p) < n:
+        raise ConfigError(
+            f"link {name}: only {len(p)} of {n} points fall at true distance "
+            f"{band_min_m}–{band_max_m} m from its collision mesh; widen the band")
+    q = lo + rq.random((n, lo.size)) * (hi - lo)
+    ti = tree.forward(q, [tree.link_index(name)])[:, 0]  # (n, 4, 4)
+    x = np.einsum("bij,bj->bi", ti[:, :3, :3], p) + ti[:, :3, 3]
+    g = np.empty(n)
+    for s in range(0, n, chunk):
+        g[s : s + chunk] = model.value(q[s : s + chunk], x[s : s + chunk])[:, li]
+        if progress is not None:
+            progress(what, min(s + chunk, n), n)
+    e = g - d
+    st = _stats(e)
+    ub = clopper_pearson_upper(0, n)
+    st.update(margin_m=max(0.0, float(e.max())), exceed_ub95=ub,
+              true_distance_m=[float(d.min()), float(d.max())])
+    return e, d, st, ub
+
+
+def _model_info(model: Any) -> dict[str, Any]:
+    """What the certificate records of the model it measured (kind, form, robot, hashes)."""
+    meta = getattr(model, "meta", {}) or {}
+    info: dict[str, Any] = {}
+    if meta:
+        from boundary_learn.certify.certify import model_digest
+
+        info = {"kind": "jsdf", "form": meta.get("form"), "robot": meta["robot"].get("name"),
+                "urdf_sha256": meta["robot"].get("urdf_sha256"),
+                "arrays_sha256": model_digest(meta)}
+        if getattr(model, "path", None) is not None:
+            info["file"] = Path(model.path).name
+    return info
