@@ -427,6 +427,59 @@ class _NetGroup(StackedDirectionalMLP):
         self.links = links
 
 
+def _anchor_frames(tree: KinematicTree, link_pos: dict[int, int], n: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fixed and locked joints collapsed into constants: per tree link its anchor (the FK
+    position of its nearest actuated ancestor-or-self, −1: world) and the constant frame from
+    the anchor's moved frame to it; per actuated joint (FK position ``link_pos``) the frame from
+    its parent anchor to the joint before its motion, and that parent anchor."""
+    k1, k2 = tree.motion_basis[:2]
+    eye = np.eye(4)
+    n_t = tree.n_links
+    anchor = np.full(n_t, -1, dtype=np.int64)
+    const = np.empty((n_t, 4, 4))
+    pre = np.empty((n, 4, 4))
+    par = np.full(n, -1, dtype=np.int64)
+    for li in range(n_t):
+        pl = int(tree.parent[li])
+        if pl >= li:
+            raise ModelFileError("kinematic tree links are not in topological order")
+        ba, bt = (-1, eye) if pl < 0 else (int(anchor[pl]), const[pl])
+        a = bt @ tree.origin[li]
+        if li in link_pos:
+            p = link_pos[li]
+            pre[p], par[p], anchor[li], const[li] = a, ba, p, eye
+        else:  # fixed or locked joint: its motion at the constant offset
+            th = float(tree.offset[li])
+            kind = int(tree.joint_type[li])
+            sa = math.sin(th) if kind == REVOLUTE else (th if kind == PRISMATIC else 0.0)
+            sb = 1.0 - math.cos(th) if kind == REVOLUTE else 0.0
+            anchor[li], const[li] = ba, a @ (eye + sa * k1[li] + sb * k2[li])
+    return anchor, const, pre, par
+
+
+def _ancestor_weights(par: np.ndarray) -> np.ndarray:
+    """(n, n): 1 on the diagonal, 2 where column b is a strict ancestor of row a (FK order)."""
+    n = len(par)
+    anc2 = np.eye(n)
+    for p in range(n):
+        a = int(par[p])
+        while a >= 0:
+            anc2[p, a] = 2.0
+            a = int(par[a])
+    return anc2
+
+
+def _net_groups(nets: list[MLPWeights]) -> list[_NetGroup]:
+    """The link networks grouped by their widths (each must take the 3 point coordinates)."""
+    groups: dict[tuple[int, ...], list[int]] = {}
+    for i, net in enumerate(nets):
+        if net.n_in != 3:
+            raise ModelFileError(f"structured JSDF: link {i} network must take 3 inputs")
+        groups.setdefault(tuple(net.widths), []).append(i)
+    return [_NetGroup(np.asarray(ix), [nets[i] for i in ix]) for ix in groups.values()]
+
+
 class _DirectionalKernel:
     """Single-q value, q-gradient and directional curvature of a :class:`StructuredJSDF`.
 
@@ -451,27 +504,7 @@ class _DirectionalKernel:
         self.identity = bool(np.array_equal(order, np.arange(n)))
         link_pos = {int(jl[j]): int(self.pos[j]) for j in range(n)}
         k1, k2 = tree.motion_basis[:2]
-        eye = np.eye(4)
-        n_t = tree.n_links
-        anchor = np.full(n_t, -1, dtype=np.int64)  # nearest actuated ancestor-or-self (FK pos)
-        const = np.empty((n_t, 4, 4))  # anchor's moved frame → link frame
-        pre = np.empty((n, 4, 4))  # parent anchor's frame → joint frame (before the motion)
-        par = np.full(n, -1, dtype=np.int64)  # FK position of the parent anchor (−1: world)
-        for li in range(n_t):
-            pl = int(tree.parent[li])
-            if pl >= li:
-                raise ModelFileError("kinematic tree links are not in topological order")
-            ba, bt = (-1, eye) if pl < 0 else (int(anchor[pl]), const[pl])
-            a = bt @ tree.origin[li]
-            if li in link_pos:
-                p = link_pos[li]
-                pre[p], par[p], anchor[li], const[li] = a, ba, p, eye
-            else:  # fixed or locked joint: its motion at the constant offset
-                th = float(tree.offset[li])
-                kind = int(tree.joint_type[li])
-                sa = math.sin(th) if kind == REVOLUTE else (th if kind == PRISMATIC else 0.0)
-                sb = 1.0 - math.cos(th) if kind == REVOLUTE else 0.0
-                anchor[li], const[li] = ba, a @ (eye + sa * k1[li] + sb * k2[li])
+        anchor, const, pre, par = _anchor_frames(tree, link_pos, n)
         jlo = jl[order]
         # local_p = pre_p · M(θ_p) = [1, a, b] · [pre, pre K₁, pre K₂]  (one batched product)
         self.basis = np.stack([pre, pre @ k1[jlo], pre @ k2[jlo]], axis=1).reshape(n, 3, 16)
@@ -500,27 +533,14 @@ class _DirectionalKernel:
         self.mask = mask
         self.neg_mask = -mask
         self.neg_sqrt2_mask = -_SQRT2 * mask
-        anc2 = np.eye(n)
-        for p in range(n):
-            a = int(par[p])
-            while a >= 0:
-                anc2[p, a] = 2.0
-                a = int(par[a])
-        self.anc2 = anc2
+        self.anc2 = _ancestor_weights(par)
         # Far-field base b(p) = √(|p − c|² + δ²) − r on the links with δ > 0.
         self.has_base = model.has_base
         self.base_all = bool(np.all(model.base_on > 0))
         self.base_on = model.base_on
         self.base_d2 = np.where(model.base_on > 0, base[:, 3] ** 2, 1.0)  # 1: no 1/0 when off
         self.base_r = base[:, 4] * model.base_on
-        # Networks grouped by widths (one group for the shipped models).
-        groups: dict[tuple[int, ...], list[int]] = {}
-        for i, net in enumerate(model.nets):
-            if net.n_in != 3:
-                raise ModelFileError(f"structured JSDF: link {i} network must take 3 inputs")
-            groups.setdefault(tuple(net.widths), []).append(i)
-        self.groups = [_NetGroup(np.asarray(ix), [model.nets[i] for i in ix])
-                       for ix in groups.values()]
+        self.groups = _net_groups(model.nets)  # by widths (one group for the shipped models)
         self.one_group = len(self.groups) == 1
         bo = np.empty(n_l)
         for g in self.groups:
