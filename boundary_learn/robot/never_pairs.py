@@ -342,6 +342,23 @@ class PairDistanceBound:
         return d, lip, lb
 
 
+def _initial_grid(lo: np.ndarray, hi: np.ndarray, initial_cells: int
+                  ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The branch and bound's first cells: ``initial_cells`` per coordinate of the box
+    [lo, hi] (one cell without coordinates) — (cells per axis, cell widths, centres (m, k),
+    half-widths (m, k), the 2^k child offsets in half-widths)."""
+    k = len(lo)
+    n0 = max(1, int(initial_cells)) if k else 1
+    width0 = (hi - lo) / n0
+    axes = [lo[i] + (np.arange(n0) + 0.5) * width0[i] for i in range(k)]
+    centres = (np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, k) if k
+               else np.zeros((1, 0)))
+    half = np.repeat((0.5 * width0)[None], len(centres), axis=0)
+    children = np.array(np.meshgrid(*([[-0.5, 0.5]] * k), indexing="ij")).reshape(k, -1).T \
+        if k else np.zeros((1, 0))
+    return n0, width0, centres, half, children
+
+
 def prove_pair(
     robot: RobotModel,
     pair: tuple[str, str],
@@ -384,14 +401,7 @@ def prove_pair(
     pb = PairDistanceBound(robot, key, labeler)
     k = len(coords)
     lo, hi = pb.lower, pb.upper
-    n0 = max(1, int(initial_cells)) if k else 1
-    width0 = (hi - lo) / n0
-    axes = [lo[i] + (np.arange(n0) + 0.5) * width0[i] for i in range(k)]
-    centres = (np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, k) if k
-               else np.zeros((1, 0)))
-    half = np.repeat((0.5 * width0)[None], len(centres), axis=0)
-    children = np.array(np.meshgrid(*([[-0.5, 0.5]] * k), indexing="ij")).reshape(k, -1).T \
-        if k else np.zeros((1, 0))
+    n0, width0, centres, half, children = _initial_grid(lo, hi, initial_cells)
     evaluations, cells, bound, dmin = 0, 0, np.inf, np.inf
     lips = np.zeros(k)
     finest = width0.copy()
