@@ -210,135 +210,14 @@ class RobotModel:
         )
 
     def _build_tree(self, robot: Any) -> None:
-        links = [lk.name for lk in robot.links]
-        joints_by_child = {j.child: j for j in robot.joints}
-        roots = [n for n in links if n not in joints_by_child]
-        if len(roots) != 1:
-            raise RobotModelError(
-                f"URDF {self.spec.urdf} must have exactly one root link, found {roots or 'none'}"
-                " (is it a URDF?)"
-            )
-        children: dict[str, list[str]] = {n: [] for n in links}
-        for j in robot.joints:
-            if j.parent not in children or j.child not in children:
-                raise RobotModelError(f"joint {j.name} connects unknown links")
-            children[j.parent].append(j.child)
-        order: list[str] = []
-        stack = [roots[0]]
-        while stack:
-            n = stack.pop(0)
-            order.append(n)
-            stack = children[n] + stack
+        urdf = self.spec.urdf
+        joints_by_child, order = _link_order(robot, urdf)
         locked = dict(self.spec.locked_joints)
-        known_joints = {j.name for j in robot.joints}
-        unknown = sorted(set(locked) - known_joints)
-        if unknown:
-            raise RobotModelError(f"locked joints not in the URDF: {', '.join(unknown)}")
-        by_name = {j.name: j for j in robot.joints}
-        for name, val in locked.items():
-            _check_lock(by_name[name], val, locked)
-        for j in robot.joints:
-            if j.type not in ("revolute", "continuous", "prismatic", "fixed"):
-                raise RobotModelError(f"joint {j.name}: type {j.type!r} is not supported")
-        # q order: depth first with each link's child joints in name order — the order
-        # Pinocchio's URDF reader gives (one order for every back-end; on a serial chain it is
-        # simply the URDF's). Mimic joints follow their master and are not in q.
-        child_joints: dict[str, list[Any]] = {n: [] for n in links}
-        for j in robot.joints:
-            child_joints[j.parent].append(j)
-        actuated: list[Any] = []
-        jstack = sorted(child_joints[roots[0]], key=lambda jj: jj.name)
-        while jstack:
-            j = jstack.pop(0)
-            if (j.type in ("revolute", "continuous", "prismatic") and j.mimic is None
-                    and j.name not in locked):
-                actuated.append(j)
-            jstack = sorted(child_joints[j.child], key=lambda jj: jj.name) + jstack
+        _check_joints(robot, locked)
+        actuated = _actuated_joints(robot, order[0], locked)
         self.joint_names: tuple[str, ...] = tuple(j.name for j in actuated)
-        qi = {name: i for i, name in enumerate(self.joint_names)}
-        lo, hi, eff, vel = [], [], [], []
-        for j in actuated:
-            lim = j.limit
-            if j.type == "continuous" or lim is None or lim.lower is None or lim.upper is None:
-                lo.append(-np.pi)
-                hi.append(np.pi)
-            else:
-                lo.append(float(lim.lower))
-                hi.append(float(lim.upper))
-            eff.append(float(lim.effort) if lim is not None and lim.effort is not None else np.inf)
-            vel.append(
-                float(lim.velocity) if lim is not None and lim.velocity is not None else np.inf
-            )
-        if not actuated:
-            raise RobotModelError(
-                f"URDF {self.spec.urdf} has no movable joints (revolute, continuous or prismatic "
-                "that are neither locked nor mimic): there is no joint space to learn"
-            )
-        for j, a, b in zip(actuated, lo, hi, strict=True):
-            if not (np.isfinite(a) and np.isfinite(b)):
-                raise RobotModelError(
-                    f"URDF {self.spec.urdf}: joint {j.name} has non-finite limits "
-                    f"[{a}, {b}]; give finite lower/upper values"
-                )
-            if not a < b:
-                raise RobotModelError(
-                    f"URDF {self.spec.urdf}: joint {j.name} has lower limit {a} >= upper limit "
-                    f"{b} (inverted or empty range); swap them, or make the joint fixed"
-                )
-        self.lower = np.array(lo)
-        self.upper = np.array(hi)
-        self.effort = np.array(eff)
-        self.velocity = np.array(vel)
-        n_l = len(order)
-        parent = np.full(n_l, -1, dtype=np.int64)
-        jtype = np.zeros(n_l, dtype=np.int64)
-        origin = np.tile(np.eye(4), (n_l, 1, 1))
-        axis = np.tile(np.array([0.0, 0.0, 1.0]), (n_l, 1))
-        q_index = np.full(n_l, -1, dtype=np.int64)
-        offset = np.zeros(n_l)
-        mimic_index = np.full(n_l, -1, dtype=np.int64)
-        mimic_mult = np.zeros(n_l)
-        jnames = [""]
-        for i, n in enumerate(order[1:], start=1):
-            j = joints_by_child[n]
-            jnames.append(j.name)
-            parent[i] = order.index(j.parent)
-            if j.origin is not None:
-                origin[i] = np.asarray(j.origin, dtype=np.float64)
-            if j.type == "fixed":
-                jtype[i] = FIXED
-                continue
-            jtype[i] = PRISMATIC if j.type == "prismatic" else REVOLUTE
-            ax = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=np.float64)
-            axis[i] = ax / np.linalg.norm(ax)
-            if j.name in qi:
-                q_index[i] = qi[j.name]
-            elif j.name in locked:
-                offset[i] = float(locked[j.name])
-            elif j.mimic is not None:
-                master = j.mimic.joint
-                mult = float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0)
-                off = float(j.mimic.offset if j.mimic.offset is not None else 0.0)
-                if master in qi:
-                    mimic_index[i] = qi[master]
-                    mimic_mult[i] = mult
-                    offset[i] = off
-                elif master in locked:
-                    offset[i] = mult * float(locked[master]) + off
-                else:
-                    raise RobotModelError(f"mimic joint {j.name} follows unsupported {master}")
-        self.tree = KinematicTree(
-            link_names=tuple(order),
-            parent=parent,
-            joint_names=tuple(jnames),
-            joint_type=jtype,
-            origin=origin,
-            axis=axis,
-            q_index=q_index,
-            offset=offset,
-            mimic_index=mimic_index,
-            mimic_multiplier=mimic_mult,
-        )
+        self.lower, self.upper, self.effort, self.velocity = _joint_limits(actuated, urdf)
+        self.tree = _tree(order, joints_by_child, self.joint_names, locked)
 
     def _load_geometry(self, robot: Any) -> None:
         base = self.urdf_path.parent
@@ -884,6 +763,157 @@ def repair_mesh(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     if m.is_watertight:
         trimesh.repair.fix_inversion(m)
     return m
+
+
+def _link_order(robot: Any, urdf: str | Path) -> tuple[dict[str, Any], list[str]]:
+    """({child link: its joint}, the links depth first from the one root)."""
+    links = [lk.name for lk in robot.links]
+    joints_by_child = {j.child: j for j in robot.joints}
+    roots = [n for n in links if n not in joints_by_child]
+    if len(roots) != 1:
+        raise RobotModelError(
+            f"URDF {urdf} must have exactly one root link, found {roots or 'none'}"
+            " (is it a URDF?)"
+        )
+    children: dict[str, list[str]] = {n: [] for n in links}
+    for j in robot.joints:
+        if j.parent not in children or j.child not in children:
+            raise RobotModelError(f"joint {j.name} connects unknown links")
+        children[j.parent].append(j.child)
+    order: list[str] = []
+    stack = [roots[0]]
+    while stack:
+        n = stack.pop(0)
+        order.append(n)
+        stack = children[n] + stack
+    return joints_by_child, order
+
+
+def _check_joints(robot: Any, locked: dict[str, float]) -> None:
+    """Refuse locks of joints the URDF lacks or out of their range, and unsupported types."""
+    known_joints = {j.name for j in robot.joints}
+    unknown = sorted(set(locked) - known_joints)
+    if unknown:
+        raise RobotModelError(f"locked joints not in the URDF: {', '.join(unknown)}")
+    by_name = {j.name: j for j in robot.joints}
+    for name, val in locked.items():
+        _check_lock(by_name[name], val, locked)
+    for j in robot.joints:
+        if j.type not in ("revolute", "continuous", "prismatic", "fixed"):
+            raise RobotModelError(f"joint {j.name}: type {j.type!r} is not supported")
+
+
+def _actuated_joints(robot: Any, root: str, locked: dict[str, float]) -> list[Any]:
+    """The joints in q, in q order: depth first with each link's child joints in name order —
+    the order Pinocchio's URDF reader gives (one order for every back-end; on a serial chain it
+    is simply the URDF's). Mimic and locked joints are not in q."""
+    child_joints: dict[str, list[Any]] = {lk.name: [] for lk in robot.links}
+    for j in robot.joints:
+        child_joints[j.parent].append(j)
+    actuated: list[Any] = []
+    jstack = sorted(child_joints[root], key=lambda jj: jj.name)
+    while jstack:
+        j = jstack.pop(0)
+        if (j.type in ("revolute", "continuous", "prismatic") and j.mimic is None
+                and j.name not in locked):
+            actuated.append(j)
+        jstack = sorted(child_joints[j.child], key=lambda jj: jj.name) + jstack
+    return actuated
+
+
+def _joint_limits(actuated: list[Any], urdf: str | Path
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(lower, upper, effort, velocity) of the joints in q (continuous: ±π; no effort or
+    velocity limit: inf), refusing a URDF without movable joints and empty or non-finite
+    ranges."""
+    lo, hi, eff, vel = [], [], [], []
+    for j in actuated:
+        lim = j.limit
+        if j.type == "continuous" or lim is None or lim.lower is None or lim.upper is None:
+            lo.append(-np.pi)
+            hi.append(np.pi)
+        else:
+            lo.append(float(lim.lower))
+            hi.append(float(lim.upper))
+        eff.append(float(lim.effort) if lim is not None and lim.effort is not None else np.inf)
+        vel.append(
+            float(lim.velocity) if lim is not None and lim.velocity is not None else np.inf
+        )
+    if not actuated:
+        raise RobotModelError(
+            f"URDF {urdf} has no movable joints (revolute, continuous or prismatic "
+            "that are neither locked nor mimic): there is no joint space to learn"
+        )
+    for j, a, b in zip(actuated, lo, hi, strict=True):
+        if not (np.isfinite(a) and np.isfinite(b)):
+            raise RobotModelError(
+                f"URDF {urdf}: joint {j.name} has non-finite limits "
+                f"[{a}, {b}]; give finite lower/upper values"
+            )
+        if not a < b:
+            raise RobotModelError(
+                f"URDF {urdf}: joint {j.name} has lower limit {a} >= upper limit "
+                f"{b} (inverted or empty range); swap them, or make the joint fixed"
+            )
+    return np.array(lo), np.array(hi), np.array(eff), np.array(vel)
+
+
+def _tree(order: list[str], joints_by_child: dict[str, Any], joint_names: tuple[str, ...],
+          locked: dict[str, float]) -> KinematicTree:
+    """The numpy kinematic tree of the links in ``order``: per link its parent, joint type,
+    origin, axis, q index (−1: not in q), constant offset (locked joints, mimic offsets) and
+    mimic master."""
+    qi = {name: i for i, name in enumerate(joint_names)}
+    n_l = len(order)
+    parent = np.full(n_l, -1, dtype=np.int64)
+    jtype = np.zeros(n_l, dtype=np.int64)
+    origin = np.tile(np.eye(4), (n_l, 1, 1))
+    axis = np.tile(np.array([0.0, 0.0, 1.0]), (n_l, 1))
+    q_index = np.full(n_l, -1, dtype=np.int64)
+    offset = np.zeros(n_l)
+    mimic_index = np.full(n_l, -1, dtype=np.int64)
+    mimic_mult = np.zeros(n_l)
+    jnames = [""]
+    for i, n in enumerate(order[1:], start=1):
+        j = joints_by_child[n]
+        jnames.append(j.name)
+        parent[i] = order.index(j.parent)
+        if j.origin is not None:
+            origin[i] = np.asarray(j.origin, dtype=np.float64)
+        if j.type == "fixed":
+            jtype[i] = FIXED
+            continue
+        jtype[i] = PRISMATIC if j.type == "prismatic" else REVOLUTE
+        ax = np.asarray(j.axis if j.axis is not None else [1.0, 0.0, 0.0], dtype=np.float64)
+        axis[i] = ax / np.linalg.norm(ax)
+        if j.name in qi:
+            q_index[i] = qi[j.name]
+        elif j.name in locked:
+            offset[i] = float(locked[j.name])
+        elif j.mimic is not None:
+            master = j.mimic.joint
+            mult = float(j.mimic.multiplier if j.mimic.multiplier is not None else 1.0)
+            off = float(j.mimic.offset if j.mimic.offset is not None else 0.0)
+            if master in qi:
+                mimic_index[i] = qi[master]
+                mimic_mult[i] = mult
+                offset[i] = off
+            elif master in locked:
+                offset[i] = mult * float(locked[master]) + off
+            else:
+                raise RobotModelError(f"mimic joint {j.name} follows unsupported {master}")
+    return KinematicTree(
+        link_names=tuple(order),
+        parent=parent,
+        joint_names=tuple(jnames),
+        joint_type=jtype,
+        origin=origin,
+        axis=axis,
+        q_index=q_index,
+        offset=offset,
+        mimic_index=mimic_index,
+        mimic_multiplier=mimic_mult,
+    )
 
 
 def adjacent_pairs(robot: RobotModel) -> set[tuple[str, str]]:
