@@ -315,6 +315,191 @@ def _closed_loop(
     return out
 
 
+
+def _cvxpy_on(recorded: list[Any], dyn: Any, qp: Any, cfg: ControllerConfig,
+              cvxpy_solver: str, cvxpy_iterations: int, cvxpy_rebuild_iterations: int
+              ) -> tuple[list[int], list[int], list[int], list[float]]:
+    """CVXPY on the recorded states (same dynamics and constraint evaluation, then CVXPY):
+    (step ns with the parametrised problem, its solve ns, step ns formulating the problem every
+    step, |τ_cvxpy − τ_ours|∞ per solve)."""
+    cvx: list[int] = []
+    cvx_solve: list[int] = []
+    rebuild: list[int] = []
+    diffs: list[float] = []
+    qp.reset()
+    prob = qp.assemble(dyn.compute(*recorded[0][:2]))
+    cvx_qp = _CvxpyQP(prob, cfg, cvxpy_solver)
+    cvx_qp.solve(prob, recorded[0][3:])  # compiles the parametrised problem once (untimed)
+    for j, (qj, dqj, tau_j, lo_j, hi_j) in enumerate(recorded):
+        if j < cvxpy_iterations:
+            t3 = time.perf_counter_ns()
+            prob = qp.assemble(dyn.compute(qj, dqj))
+            t4 = time.perf_counter_ns()
+            tau_c = cvx_qp.solve(prob, (lo_j, hi_j))
+            t5 = time.perf_counter_ns()
+            cvx.append(t5 - t3)
+            cvx_solve.append(t5 - t4)
+            diffs.append(float(np.max(np.abs(tau_c - tau_j))))
+        if j < cvxpy_rebuild_iterations:
+            t6 = time.perf_counter_ns()
+            tau_r = cvx_qp.solve_rebuilt(qp.assemble(dyn.compute(qj, dqj)), (lo_j, hi_j))
+            rebuild.append(time.perf_counter_ns() - t6)
+            diffs.append(float(np.max(np.abs(tau_r - tau_j))))
+    return cvx, cvx_solve, rebuild, diffs
+
+
+def _variant_models(prof: RobotProfile, robot: RobotModel, dyn0: Any, home: np.ndarray,
+                    sca: Any, jsdf: Any, desc: dict[str, str], floor: bool
+                    ) -> dict[str, tuple[Any, Any, dict[str, str], bool]]:
+    """{variant: (SCA, JSDF, their description, floor rows)} the headline loop is repeated
+    with: the small control models, the headline models with the floor toggled, both with full
+    Hessians, and the profile's pairwise SCA where it has one."""
+    sca_c, jsdf_c, desc_c = _load_evaluators(prof, robot, dyn0, home, None, None, control=True)
+    hess = directional_from_hessian
+    runs: dict[str, tuple[Any, Any, dict[str, str], bool]] = {
+        "control_models": (sca_c, jsdf_c, desc_c, floor),
+        "headline_models_without_floor" if floor else "headline_models_with_floor":
+            (sca, jsdf, desc, not floor),
+        "headline_models_full_hessians": (hess(sca), hess(jsdf), desc, floor),
+        "control_models_full_hessians": (hess(sca_c), hess(jsdf_c), desc_c, floor),
+    }
+    pw = _pairwise_sca(prof, robot)
+    if pw is not None:  # the pairwise form with the headline JSDF
+        runs["pairwise_sca"] = (pw[0], jsdf, {**desc, "sca": pw[1]}, floor)
+    return runs
+
+
+
+
+def _cvxpy_rows(cvxpy_solver: str, s_reb: dict[str, float], s_cvx: dict[str, float],
+                cvx_solve_med: float, med: float, solve_med: float) -> dict[str, Any]:
+    """The result's CVXPY rows (formulated every step; parametrised) and the ratios to ours."""
+    ratio = s_reb["median_us"] / med
+    return {
+        "cvxpy_rebuild": {
+            "solver": cvxpy_solver,
+            "what": "CVXPY problem formulated and solved every step (the paper's simulation)",
+            "step_median_us": s_reb["median_us"],
+            "step_p99_us": s_reb["p99_us"],
+            "step_max_us": s_reb["max_us"],
+            "n": s_reb["n"],
+        },
+        "cvxpy": {
+            "solver": cvxpy_solver,
+            "what": "CVXPY problem with Parameters (DPP), compiled once, re-solved every step",
+            "step_median_us": s_cvx["median_us"],
+            "step_p99_us": s_cvx["p99_us"],
+            "step_max_us": s_cvx["max_us"],
+            "solve_median_us": cvx_solve_med,
+            "n": s_cvx["n"],
+        },
+        "ratios": {
+            "step_vs_cvxpy": ratio,
+            "step_vs_cvxpy_parametrized": s_cvx["median_us"] / med,
+            "qp_solve_vs_cvxpy": cvx_solve_med / solve_med,
+        },
+    }
+
+
+
+def _targets(med: float, ratio: float, p99: float) -> dict[str, Any]:
+    """The targets and whether the headline meets them (median, p99, ratio to CVXPY)."""
+    return {"targets": {"step_median_us_max": TARGET_MEDIAN_US,
+                        "step_p99_us_max": TARGET_P99_US, "step_vs_cvxpy_min": TARGET_RATIO},
+            "meets_targets": bool(med <= TARGET_MEDIAN_US and ratio >= TARGET_RATIO
+                                  and p99 <= TARGET_P99_US)}
+
+
+def _result(robot: str, iterations: int, loop: dict[str, Any], qp: Any, desc: dict[str, str],
+            headline: str, evaluator: str, cvxpy_solver: str,
+            cvxpy_runs: tuple[list[int], list[int], list[int], list[float]],
+            variant_res: dict[str, Any], pinned: int | None) -> dict[str, Any]:
+    """The benchmark's result (keys: :func:`run`) from the timed loops."""
+    cvx, cvx_solve, rebuild, diffs = cvxpy_runs
+    s_ours = _stats(loop["step"])
+    s_cvx = _stats(cvx)
+    s_reb = _stats(rebuild)
+    t_solve = loop["solve"]
+    solve_med = float(np.median(t_solve)) * 1e6 if t_solve else float("nan")
+    dyn_med = float(np.median(loop["dyn"])) / 1e3 if loop["dyn"] else float("nan")
+    cvx_solve_med = _stats(cvx_solve)["median_us"]
+    med = s_ours["median_us"]
+    ratio = s_reb["median_us"] / med
+    for v in variant_res.values():
+        v["vs_headline"] = v["step_median_us"] / med
+    return {
+        "robot": robot,
+        "iterations": iterations,
+        "cvxpy_compared_on": "steps ours solved at fallback level 0 (same QP); "
+        f"{loop['not_level0']} steps with a fallback were not given to CVXPY",
+        "control_rate_hz": 1000.0,
+        "solver": qp.solver_name,
+        "evaluators": desc,
+        "headline": headline,
+        "evaluator_backend": evaluator,
+        "curvature": "directional (exact q̇ᵀ∇²h q̇ by second-order forward mode; no n×n Hessian)",
+        "constraints": [b.name for b in qp.barriers] + ["torque_limits", "torque_rate"],
+        "qp_size": {
+            "variables": qp.n + (qp._layout.ns if qp._layout else 0),
+            "rows": qp._layout.m if qp._layout else 0,
+        },
+        "step_median_us": med,
+        "step_p99_us": s_ours["p99_us"],
+        "step_max_us": s_ours["max_us"],
+        "step_mean_us": s_ours["mean_us"],
+        "step_p99_cpu_us": _stats(loop["cpu"])["p99_us"],
+        "step_median_cpu_us": float(np.median(loop["cpu"])) / 1e3,
+        "breakdown_median_us": {
+            "dynamics": dyn_med,
+            "qp_solve": solve_med,
+            "law_constraints_assembly_diagnostics": med - dyn_med - solve_med,
+        },
+        **_cvxpy_rows(cvxpy_solver, s_reb, s_cvx, cvx_solve_med, med, solve_med),
+        "max_abs_tau_diff_Nm": max(diffs) if diffs else float("nan"),
+        "variants": variant_res,
+        "fallback_levels": {str(i): int(v) for i, v in enumerate(loop["levels"])},
+        "passive_fraction": loop["passive"] / max(iterations, 1),
+        "active_fraction": {k: v / max(iterations, 1) for k, v in sorted(loop["active"].items())},
+        "gc_disabled_while_timing": True,
+        "pinned_cpu": pinned,
+        "cpu_count": os.cpu_count(),
+        **_targets(med, ratio, s_ours["p99_us"]),
+    }
+
+
+
+def _on_backend(sca: Any, jsdf: Any, desc: dict[str, str], evaluator: str) -> tuple[Any, Any]:
+    """The learned models (not the analytic stand-ins) on the ``evaluator`` back-end (the
+    numpy evaluators themselves for ``"numpy"``); ``desc`` records the choice."""
+    if evaluator == "numpy":
+        return sca, jsdf
+    from boundary_learn.export.c.compiled import select_backend
+
+    for kind in ("sca", "jsdf"):
+        if desc[kind].startswith("model file"):
+            if kind == "sca":
+                sca = select_backend(sca, evaluator)
+            else:
+                jsdf = select_backend(jsdf, evaluator)
+            desc[kind] += f" ({evaluator} evaluator)"
+    return sca, jsdf
+
+
+def _constraint_names(lim: Any, sca: Any, jsdf: Any, with_floor: bool) -> tuple[str, ...]:
+    """The campaign's constraints for the arm's known limits and the given models (and the
+    floor rows when ``with_floor``)."""
+    from boundary_learn.control import legacy_constraints
+    from boundary_learn.control.constraints.registry import finite_any
+
+    def known(a: np.ndarray) -> np.ndarray | None:
+        return a if finite_any(a) else None
+
+    names = legacy_constraints(velocity_limits=known(lim.velocity), sca=sca, jsdf=jsdf,
+                               acceleration_limits=known(lim.acceleration),
+                               torque_rate_limits=known(lim.torque_rate))
+    return (*names, "floor") if with_floor else names
+
+
 def run(
     *,
     iterations: int = 3000,
@@ -359,18 +544,8 @@ def run(
     robot = robot or prof.robot()
     dyn0 = PinocchioDynamics.from_robot(robot)
     home = prof.home_q(robot)
-    sca, jsdf, desc = _load_evaluators(prof, robot, dyn0, home, sca_path, jsdf_path)
-    sca_np, jsdf_np = sca, jsdf
-    if evaluator != "numpy":
-        from boundary_learn.export.c.compiled import select_backend
-
-        for kind in ("sca", "jsdf"):
-            if desc[kind].startswith("model file"):
-                if kind == "sca":
-                    sca = select_backend(sca, evaluator)
-                else:
-                    jsdf = select_backend(jsdf, evaluator)
-                desc[kind] += f" ({evaluator} evaluator)"
+    sca_np, jsdf_np, desc = _load_evaluators(prof, robot, dyn0, home, sca_path, jsdf_path)
+    sca, jsdf = _on_backend(sca_np, jsdf_np, desc, evaluator)
     cfg = ControllerConfig()
     x_home = dyn0.compute(home, np.zeros(dyn0.n)).x
     ds = LinearDS(x_home + X_STAR_OFFSET, 5.0)
@@ -378,16 +553,7 @@ def run(
     lim = prof.arm_limits(robot)
 
     def constraints(with_floor: bool) -> tuple[str, ...]:
-        from boundary_learn.control import legacy_constraints
-        from boundary_learn.control.constraints.registry import finite_any
-
-        def known(a: np.ndarray) -> np.ndarray | None:
-            return a if finite_any(a) else None
-
-        names = legacy_constraints(velocity_limits=known(lim.velocity), sca=sca, jsdf=jsdf,
-                                   acceleration_limits=known(lim.acceleration),
-                                   torque_rate_limits=known(lim.torque_rate))
-        return (*names, "floor") if with_floor else names
+        return _constraint_names(lim, sca, jsdf, with_floor)
 
     dyn, qp = controller_for(prof, ds, robot=robot, config=cfg, sca=sca, jsdf=jsdf,
                              obstacles=[obstacle], solver=solver, constraints=constraints(floor))
@@ -412,145 +578,35 @@ def run(
 
             raise ConfigError(_no_level0_message(dyn, qp, q0, prof, iterations))
         # 2) CVXPY on the same states (same dynamics + constraint evaluation, then CVXPY)
-        cvx: list[int] = []
-        cvx_solve: list[int] = []
-        rebuild: list[int] = []
-        diffs: list[float] = []
-        qp.reset()
-        prob = qp.assemble(dyn.compute(*recorded[0][:2]))
-        cvx_qp = _CvxpyQP(prob, cfg, cvxpy_solver)
-        cvx_qp.solve(prob, recorded[0][3:])  # compiles the parametrised problem once (untimed)
-        for j, (qj, dqj, tau_j, lo_j, hi_j) in enumerate(recorded):
-            if j < cvxpy_iterations:
-                t3 = time.perf_counter_ns()
-                prob = qp.assemble(dyn.compute(qj, dqj))
-                t4 = time.perf_counter_ns()
-                tau_c = cvx_qp.solve(prob, (lo_j, hi_j))
-                t5 = time.perf_counter_ns()
-                cvx.append(t5 - t3)
-                cvx_solve.append(t5 - t4)
-                diffs.append(float(np.max(np.abs(tau_c - tau_j))))
-            if j < cvxpy_rebuild_iterations:
-                t6 = time.perf_counter_ns()
-                tau_r = cvx_qp.solve_rebuilt(qp.assemble(dyn.compute(qj, dqj)), (lo_j, hi_j))
-                rebuild.append(time.perf_counter_ns() - t6)
-                diffs.append(float(np.max(np.abs(tau_r - tau_j))))
+        cvx, cvx_solve, rebuild, diffs = _cvxpy_on(recorded, dyn, qp, cfg, cvxpy_solver,
+                                                   cvxpy_iterations, cvxpy_rebuild_iterations)
         # 3) the same loop with other evaluators (same run, same machine state)
         runs: dict[str, tuple[Any, Any, dict[str, str], bool]] = {}
         if evaluator != "numpy":  # the headline models on numpy, for the same-run ratio
             runs["numpy_evaluators"] = (sca_np, jsdf_np, {k: v.split(" (")[0]
                                                           for k, v in desc.items()}, floor)
         if variants:
-            sca_c, jsdf_c, desc_c = _load_evaluators(prof, robot, dyn0, home, None, None,
-                                                     control=True)
-            hess = directional_from_hessian
-            runs.update({
-                "control_models": (sca_c, jsdf_c, desc_c, floor),
-                "headline_models_without_floor" if floor else "headline_models_with_floor":
-                    (sca, jsdf, desc, not floor),
-                "headline_models_full_hessians": (hess(sca), hess(jsdf), desc, floor),
-                "control_models_full_hessians": (hess(sca_c), hess(jsdf_c), desc_c, floor),
-            })
-            pw = _pairwise_sca(prof, robot)
-            if pw is not None:  # the pairwise form with the headline JSDF
-                runs["pairwise_sca"] = (pw[0], jsdf, {**desc, "sca": pw[1]}, floor)
-        if runs:
-            n_var = max(iterations // 2, 1)
-            for name, (s_ev, j_ev, d_ev, fl) in runs.items():
-                dyn_v, qp_v = controller_for(prof, ds, robot=robot, config=cfg, sca=s_ev,
-                                             jsdf=j_ev, obstacles=[obstacle], solver=solver,
-                                             constraints=constraints(fl))
-                lv = _closed_loop(dyn_v, qp_v, q0, n_var, warmup)
-                st = _stats(lv["step"])
-                variant_res[name] = {
-                    "evaluators": d_ev,
-                    "curvature": "full Hessians" if "hessian" in name else "directional",
-                    "floor": fl,
-                    "step_median_us": st["median_us"],
-                    "step_p99_us": st["p99_us"],
-                    "step_max_us": st["max_us"],
-                    "n": st["n"],
-                }
+            runs.update(_variant_models(prof, robot, dyn0, home, sca, jsdf, desc, floor))
+        for name, (s_ev, j_ev, d_ev, fl) in runs.items():
+            dyn_v, qp_v = controller_for(prof, ds, robot=robot, config=cfg, sca=s_ev,
+                                         jsdf=j_ev, obstacles=[obstacle], solver=solver,
+                                         constraints=constraints(fl))
+            st = _stats(_closed_loop(dyn_v, qp_v, q0, max(iterations // 2, 1), warmup)["step"])
+            variant_res[name] = {
+                "evaluators": d_ev,
+                "curvature": "full Hessians" if "hessian" in name else "directional",
+                "floor": fl, "step_median_us": st["median_us"], "step_p99_us": st["p99_us"],
+                "step_max_us": st["max_us"], "n": st["n"],
+            }
     finally:
         if gc_was:
             gc.enable()
         if affinity:
             os.sched_setaffinity(0, affinity)
-    s_ours = _stats(loop["step"])
-    s_cvx = _stats(cvx)
-    s_reb = _stats(rebuild)
-    t_solve = loop["solve"]
-    solve_med = float(np.median(t_solve)) * 1e6 if t_solve else float("nan")
-    dyn_med = float(np.median(loop["dyn"])) / 1e3 if loop["dyn"] else float("nan")
-    cvx_solve_med = _stats(cvx_solve)["median_us"]
-    med = s_ours["median_us"]
-    ratio = s_reb["median_us"] / med
-    for v in variant_res.values():
-        v["vs_headline"] = v["step_median_us"] / med
-    res: dict[str, Any] = {
-        "robot": prof.name,
-        "iterations": iterations,
-        "cvxpy_compared_on": "steps ours solved at fallback level 0 (same QP); "
-        f"{loop['not_level0']} steps with a fallback were not given to CVXPY",
-        "control_rate_hz": 1000.0,
-        "solver": qp.solver_name,
-        "evaluators": desc,
-        "headline": ("the campaign's controller: its models (the profile's [models] sca, jsdf, "
-                     "as simulate() and campaign load them) and constraints"
-                     + (" (with the floor rows)" if floor else " without the floor rows")
-                     if sca_path is None and jsdf_path is None else
-                     "the model files given (--sca-model / --jsdf-model)"),
-        "evaluator_backend": evaluator,
-        "curvature": "directional (exact q̇ᵀ∇²h q̇ by second-order forward mode; no n×n Hessian)",
-        "constraints": [b.name for b in qp.barriers] + ["torque_limits", "torque_rate"],
-        "qp_size": {
-            "variables": qp.n + (qp._layout.ns if qp._layout else 0),
-            "rows": qp._layout.m if qp._layout else 0,
-        },
-        "step_median_us": med,
-        "step_p99_us": s_ours["p99_us"],
-        "step_max_us": s_ours["max_us"],
-        "step_mean_us": s_ours["mean_us"],
-        "step_p99_cpu_us": _stats(loop["cpu"])["p99_us"],
-        "step_median_cpu_us": float(np.median(loop["cpu"])) / 1e3,
-        "breakdown_median_us": {
-            "dynamics": dyn_med,
-            "qp_solve": solve_med,
-            "law_constraints_assembly_diagnostics": med - dyn_med - solve_med,
-        },
-        "cvxpy_rebuild": {
-            "solver": cvxpy_solver,
-            "what": "CVXPY problem formulated and solved every step (the paper's simulation)",
-            "step_median_us": s_reb["median_us"],
-            "step_p99_us": s_reb["p99_us"],
-            "step_max_us": s_reb["max_us"],
-            "n": s_reb["n"],
-        },
-        "cvxpy": {
-            "solver": cvxpy_solver,
-            "what": "CVXPY problem with Parameters (DPP), compiled once, re-solved every step",
-            "step_median_us": s_cvx["median_us"],
-            "step_p99_us": s_cvx["p99_us"],
-            "step_max_us": s_cvx["max_us"],
-            "solve_median_us": cvx_solve_med,
-            "n": s_cvx["n"],
-        },
-        "ratios": {
-            "step_vs_cvxpy": ratio,
-            "step_vs_cvxpy_parametrized": s_cvx["median_us"] / med,
-            "qp_solve_vs_cvxpy": cvx_solve_med / solve_med,
-        },
-        "max_abs_tau_diff_Nm": max(diffs) if diffs else float("nan"),
-        "variants": variant_res,
-        "fallback_levels": {str(i): int(v) for i, v in enumerate(loop["levels"])},
-        "passive_fraction": loop["passive"] / max(iterations, 1),
-        "active_fraction": {k: v / max(iterations, 1) for k, v in sorted(loop["active"].items())},
-        "gc_disabled_while_timing": True,
-        "pinned_cpu": pinned,
-        "cpu_count": os.cpu_count(),
-        "targets": {"step_median_us_max": TARGET_MEDIAN_US, "step_p99_us_max": TARGET_P99_US,
-                    "step_vs_cvxpy_min": TARGET_RATIO},
-        "meets_targets": bool(med <= TARGET_MEDIAN_US and ratio >= TARGET_RATIO
-                              and s_ours["p99_us"] <= TARGET_P99_US),
-    }
-    return res
+    headline = ("the campaign's controller: its models (the profile's [models] sca, jsdf, "
+                "as simulate() and campaign load them) and constraints"
+                + (" (with the floor rows)" if floor else " without the floor rows")
+                if sca_path is None and jsdf_path is None else
+                "the model files given (--sca-model / --jsdf-model)")
+    return _result(prof.name, iterations, loop, qp, desc, headline, evaluator, cvxpy_solver,
+                   (cvx, cvx_solve, rebuild, diffs), variant_res, pinned)
