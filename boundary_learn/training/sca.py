@@ -200,17 +200,7 @@ def train_sca(
     """
     cfg.validate()
     out = Path(out)
-    ds = load_dataset(data)
-    if ds.manifest["kind"] != "self_collision":
-        raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset, SCA needs self_collision")
-    rows = ShardedRows(ds, cfg.max_rows)
-    if cfg.form == "distance" and not all(
-        np.all(np.isfinite(c["min_distance"])) for c in rows.chunks(("min_distance",))
-    ):
-        raise ConfigError(
-            f"{data} has rows without distances; the distance form needs a dataset sampled with "
-            "--distances (or the boundary strategy)"
-        )
+    ds, rows = _sca_rows(data, cfg)
     n_rows = len(rows)
     dof = int(rows.fields["q"]["shape"][0])
     robot = ds.manifest["robot"]
@@ -231,41 +221,8 @@ def train_sca(
         out_scale=cfg.distance_clip_m if cfg.form == "distance" else 1.0,
         periodic=periodic,
     ).to(dev)
-    clip = cfg.distance_clip_m
-    train: tuple[torch.Tensor, ...] | SCABatches
-    if stream:
-        train = SCABatches(rows, ti, cfg.form, clip, dev)
-        qv: torch.Tensor | None = None
-        cv = np.asarray(rows.gather(vi, ("collided",))["collided"], dtype=bool)  # (n_val,)
-    else:  # the whole split as tensors (the pre-streaming path; kept for comparison)
-        q = np.asarray(ds.q, dtype=np.float64)[:n_rows]
-        col = np.asarray(ds.collided, dtype=bool)[:n_rows]
-        qt = torch.tensor(q[ti], dtype=torch.float32, device=dev)
-        qv = torch.tensor(q[vi], dtype=torch.float32, device=dev)
-        cv = col[vi]
-        if cfg.form == "classification":
-            train = (qt, torch.tensor(col[ti], dtype=torch.long, device=dev))
-        else:
-            dist = np.asarray(ds.min_distance, dtype=np.float64)[:n_rows]
-            train = (qt, torch.tensor(np.clip(dist[ti], -clip, clip) / clip,
-                                      dtype=torch.float32, device=dev))
-    if cfg.form == "classification":
-        ce = torch.nn.CrossEntropyLoss()
-
-        def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
-            return ce(model(x), batch[1])
-
-        def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
-            o = m(x)
-            return o[:, 0] - o[:, 1]
-    else:
-        w_over = cfg.overestimate_weight
-
-        def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
-            return conservative_huber(model(x)[:, 0] / clip, batch[1], w_over)
-
-        def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
-            return m(x)[:, 0]
+    train, qv, cv = _sca_split(ds, rows, ti, vi, n_rows, cfg, dev, stream)
+    loss_fn, gamma_t = _sca_loss(model, cfg)
 
     def val_chunks() -> Iterator[torch.Tensor]:
         if qv is not None:
@@ -298,6 +255,46 @@ def train_sca(
     metrics: dict[str, Any] = {"validation": state.history[-1] if state.history else {}}
     if uniform_test is not None and near_test is not None:
         metrics.update(evaluate_sca_net(net, uniform_test, near_test, near_band_m, imap))
+    training = {
+        "config": cfg.to_dict(),
+        "data": str(data),
+        "data_manifest_sha256": data_hash,
+        "train_rows": len(ti),
+        "val_rows": len(vi),
+        "epochs_run": state.epoch,
+        "best_epoch": state.best_epoch,
+        "stopped": state.stopped,
+        "seconds_this_run": seconds,
+        "device": str(dev),
+        "data_access": "streamed from memory-mapped shards" if stream else "in memory",
+        "torch_version": torch.__version__,
+    }
+    meta = _sca_meta(cfg, robot, net, training, metrics, imap, periodic)
+    write_model_file(out, mlp_to_arrays(net), meta)
+    return {"out": str(out), "metrics": metrics, "training": meta["training"]}
+
+
+def _sca_rows(data: str | Path, cfg: SCATrainConfig) -> tuple[Any, ShardedRows]:
+    """The dataset and its rows (``cfg.max_rows`` at most), refusing a dataset of another
+    kind and, for the distance form, rows without distances."""
+    ds = load_dataset(data)
+    if ds.manifest["kind"] != "self_collision":
+        raise ConfigError(f"{data} is a {ds.manifest['kind']} dataset, SCA needs self_collision")
+    rows = ShardedRows(ds, cfg.max_rows)
+    if cfg.form == "distance" and not all(
+        np.all(np.isfinite(c["min_distance"])) for c in rows.chunks(("min_distance",))
+    ):
+        raise ConfigError(
+            f"{data} has rows without distances; the distance form needs a dataset sampled with "
+            "--distances (or the boundary strategy)"
+        )
+    return ds, rows
+
+
+def _sca_meta(cfg: SCATrainConfig, robot: dict[str, Any], net: Any, training: dict[str, Any],
+              metrics: dict[str, Any], imap: Any, periodic: tuple[int, ...]) -> dict[str, Any]:
+    """The model file's metadata: kind and form, robot, architecture, units, training record,
+    metrics, and the periodic input map."""
     meta: dict[str, Any] = {
         "kind": "sca",
         "form": cfg.form,
@@ -307,20 +304,7 @@ def train_sca(
         "units": {"input": "rad", "output": "m (clipped signed min distance)"
                   if cfg.form == "distance" else "logit difference γ_free − γ_collided"},
         "sign": "positive = free",
-        "training": {
-            "config": cfg.to_dict(),
-            "data": str(data),
-            "data_manifest_sha256": data_hash,
-            "train_rows": len(ti),
-            "val_rows": len(vi),
-            "epochs_run": state.epoch,
-            "best_epoch": state.best_epoch,
-            "stopped": state.stopped,
-            "seconds_this_run": seconds,
-            "device": str(dev),
-            "data_access": "streamed from memory-mapped shards" if stream else "in memory",
-            "torch_version": torch.__version__,
-        },
+        "training": training,
         "metrics": metrics,
         "toolkit_version": __version__,
     }
@@ -328,8 +312,57 @@ def train_sca(
         meta["input_map"] = imap.to_meta()
         meta["units"]["input"] = ("rad (periodic joints " + ", ".join(
             robot["joint_names"][j] for j in periodic) + " enter as sin, cos)")
-    write_model_file(out, mlp_to_arrays(net), meta)
-    return {"out": str(out), "metrics": metrics, "training": meta["training"]}
+    return meta
+
+
+def _sca_split(ds: Any, rows: ShardedRows, ti: np.ndarray, vi: np.ndarray, n_rows: int,
+               cfg: SCATrainConfig, dev: Any, stream: bool
+               ) -> tuple[Any, torch.Tensor | None, np.ndarray]:
+    """(training batches, validation q as one tensor or None when streamed, validation labels):
+    streamed from the memory-mapped shards, or (``stream=False``) the whole split as tensors
+    (the pre-streaming path, kept for comparison)."""
+    clip = cfg.distance_clip_m
+    train: tuple[torch.Tensor, ...] | SCABatches
+    if stream:
+        train = SCABatches(rows, ti, cfg.form, clip, dev)
+        cv = np.asarray(rows.gather(vi, ("collided",))["collided"], dtype=bool)  # (n_val,)
+        return train, None, cv
+    q = np.asarray(ds.q, dtype=np.float64)[:n_rows]
+    col = np.asarray(ds.collided, dtype=bool)[:n_rows]
+    qt = torch.tensor(q[ti], dtype=torch.float32, device=dev)
+    qv = torch.tensor(q[vi], dtype=torch.float32, device=dev)
+    if cfg.form == "classification":
+        train = (qt, torch.tensor(col[ti], dtype=torch.long, device=dev))
+    else:
+        dist = np.asarray(ds.min_distance, dtype=np.float64)[:n_rows]
+        train = (qt, torch.tensor(np.clip(dist[ti], -clip, clip) / clip,
+                                  dtype=torch.float32, device=dev))
+    return train, qv, col[vi]
+
+
+def _sca_loss(model: torch.nn.Module, cfg: SCATrainConfig) -> tuple[Any, Any]:
+    """(loss(x, batch), Γ(m, x)) of the form: cross-entropy and γ₁ − γ₂ (classification), or
+    the conservative Huber loss on the clipped distance and the distance (distance form)."""
+    if cfg.form == "classification":
+        ce = torch.nn.CrossEntropyLoss()
+
+        def loss_fn(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+            return ce(model(x), batch[1])
+
+        def gamma_t(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+            o = m(x)
+            return o[:, 0] - o[:, 1]
+
+        return loss_fn, gamma_t
+    clip, w_over = cfg.distance_clip_m, cfg.overestimate_weight
+
+    def loss_fn_d(x: torch.Tensor, batch: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        return conservative_huber(model(x)[:, 0] / clip, batch[1], w_over)
+
+    def gamma_d(m: torch.nn.Module, x: torch.Tensor) -> torch.Tensor:
+        return m(x)[:, 0]
+
+    return loss_fn_d, gamma_d
 
 
 def evaluate_sca_net(
