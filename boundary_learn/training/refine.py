@@ -272,34 +272,8 @@ def refine(
         raise ConfigError("--out must differ from --model (the input model is never modified)")
     if out.exists() and not force:
         raise ConfigError(f"{out} exists; pass --force to overwrite it")
-    m0 = load_model(model)
-    if not isinstance(m0, SCAModel):
-        raise ConfigError(f"{model} is a {m0.kind} model; refine needs an SCA model")
-    if robot is None:
-        try:
-            robot = RobotModel.from_preset(m0.robot_name)
-        except Exception:
-            raise RobotMismatchError(
-                f"model {model} is for robot {m0.robot_name!r}, which is not bundled; pass the "
-                "robot (`refine --profile FILE` or `--urdf PATH [--srdf PATH]`; Python: "
-                "refine(..., robot=RobotProfile.load(FILE).robot()))"
-            ) from None
-    m0.check_robot(robot)
-    man = read_manifest(data)
-    if man.get("kind") != "self_collision":
-        raise ConfigError(f"{data} is a {man.get('kind')} dataset; refine needs self_collision")
-    check_robot(man["robot"], robot.identity(), what=f"dataset {data}")
+    m0, robot = _refine_inputs(model, data, robot, uniform_test, near_test)
     vis = _visited_configs(list(visited or []), robot)
-    for opt, tp in (("--uniform-test", uniform_test), ("--near-test", near_test)):
-        if tp is not None:  # checked before the first round, not after it
-            try:
-                tm = read_manifest(tp)
-            except BoundaryLearnError as e:
-                raise ConfigError(f"{opt}: {e}") from None
-            if tm.get("kind") != "self_collision":
-                raise ConfigError(f"{opt} {tp} is a {tm.get('kind')} dataset; it must be "
-                                  "self_collision")
-            check_robot(tm["robot"], robot.identity(), what=f"{opt} dataset {tp}")
     work, ddir = _round_paths(out)
     ddir = Path(data_out) if data_out is not None else ddir
     if ddir.resolve() == data.resolve():
@@ -346,17 +320,7 @@ def refine(
         # --- sample + label + append shard r
         if r not in writer.done_indices:
             say(f"round {r}: sampling {cfg.per_round} configurations (ε* = {eps:.4g})")
-            n_x = round(cfg.per_round * cfg.exploit_fraction)
-            q_new = _round_configs(current, eps, vis, cfg, r, robot, cfg.per_round - n_x)
-            lab = labels(q_new)
-            col, dist = lab.collided, lab.distance
-            if n_x:
-                q_x = _exploit(current, eps, q_new, col, n_x, cfg, r, robot)
-                lab_x = labels(q_x)
-                q_new = np.concatenate([q_new, q_x])
-                col = np.concatenate([col, lab_x.collided])
-                dist = np.concatenate([dist, lab_x.distance])
-            writer.write_shard(r, {"q": q_new, "collided": col, "min_distance": dist})
+            writer.write_shard(r, _round_rows(current, eps, vis, cfg, r, robot, labels))
         ds_new = load_dataset(ddir, allow_incomplete=True)
         shard_rows = np.cumsum([0] + [int(s["rows"]) for s in ds_new.manifest["shards"]])
         c_r = np.asarray(ds_new.collided)[shard_rows[r] : shard_rows[r + 1]]
@@ -378,6 +342,67 @@ def refine(
         records.append(rec)
         current = load_model(rpath, robot=robot)
         current_path = rpath
+    return _finish(model, out, ddir, writer, records, current_path, base_sha, cfg, visited)
+
+
+def _round_rows(current: SCAModel, eps: float, vis: np.ndarray, cfg: RefineConfig, r: int,
+                robot: RobotModel, labels: ExactLabeler) -> dict[str, np.ndarray]:
+    """Round ``r``'s new rows, exactly labelled: configurations near the current model's
+    certified level set (and the visited ones), plus the exploitation share around its errors."""
+    n_x = round(cfg.per_round * cfg.exploit_fraction)
+    q_new = _round_configs(current, eps, vis, cfg, r, robot, cfg.per_round - n_x)
+    lab = labels(q_new)
+    col, dist = lab.collided, lab.distance
+    if n_x:
+        q_x = _exploit(current, eps, q_new, col, n_x, cfg, r, robot)
+        lab_x = labels(q_x)
+        q_new = np.concatenate([q_new, q_x])
+        col = np.concatenate([col, lab_x.collided])
+        dist = np.concatenate([dist, lab_x.distance])
+    return {"q": q_new, "collided": col, "min_distance": dist}
+
+
+def _refine_inputs(model: Path, data: Path, robot: RobotModel | None,
+                   uniform_test: str | Path | None, near_test: str | Path | None
+                   ) -> tuple[SCAModel, RobotModel]:
+    """The model to refine and its robot (default: the bundled preset it names), every input
+    checked against them before the first round: an SCA model, a self-collision dataset and
+    test datasets of the same robot."""
+    m0 = load_model(model)
+    if not isinstance(m0, SCAModel):
+        raise ConfigError(f"{model} is a {m0.kind} model; refine needs an SCA model")
+    if robot is None:
+        try:
+            robot = RobotModel.from_preset(m0.robot_name)
+        except Exception:
+            raise RobotMismatchError(
+                f"model {model} is for robot {m0.robot_name!r}, which is not bundled; pass the "
+                "robot (`refine --profile FILE` or `--urdf PATH [--srdf PATH]`; Python: "
+                "refine(..., robot=RobotProfile.load(FILE).robot()))"
+            ) from None
+    m0.check_robot(robot)
+    man = read_manifest(data)
+    if man.get("kind") != "self_collision":
+        raise ConfigError(f"{data} is a {man.get('kind')} dataset; refine needs self_collision")
+    check_robot(man["robot"], robot.identity(), what=f"dataset {data}")
+    for opt, tp in (("--uniform-test", uniform_test), ("--near-test", near_test)):
+        if tp is not None:  # checked before the first round, not after it
+            try:
+                tm = read_manifest(tp)
+            except BoundaryLearnError as e:
+                raise ConfigError(f"{opt}: {e}") from None
+            if tm.get("kind") != "self_collision":
+                raise ConfigError(f"{opt} {tp} is a {tm.get('kind')} dataset; it must be "
+                                  "self_collision")
+            check_robot(tm["robot"], robot.identity(), what=f"{opt} dataset {tp}")
+    return m0, robot
+
+
+def _finish(model: Path, out: Path, ddir: Path, writer: DatasetWriter,
+            records: list[dict[str, Any]], current_path: Path, base_sha: str,
+            cfg: RefineConfig, visited: Any) -> dict[str, Any]:
+    """Close the refinement dataset, write the refined model (the last round's, with the
+    refinement record) and ``<out>.refine.json``; return the summary."""
     ds_final = load_dataset(ddir, allow_incomplete=True, verify=False)
     if not read_manifest(ddir).get("complete"):
         writer.finish(summarize(np.asarray(ds_final.collided), np.asarray(ds_final.min_distance)))
