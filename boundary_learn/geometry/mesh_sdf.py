@@ -227,22 +227,7 @@ class MeshSDF:
         tri_lo, tri_hi = tri_v.min(axis=1), tri_v.max(axis=1)
         n_tri = len(f)
         depth = int(np.ceil(np.log2(n_tri / _LEAF_SIZE))) if n_tri > _LEAF_SIZE else 0
-        groups: list[IntArray] = [np.arange(n_tri)]
-        for _ in range(depth):
-            nxt: list[IntArray] = []
-            for g in groups:
-                half = (len(g) + 1) // 2
-                best_cost, best_order = np.inf, g
-                for axis in range(3):
-                    order = g[np.argsort(cen[g, axis], kind="stable")]
-                    cost = 0.0
-                    for part in (order[:half], order[half:]):
-                        ext = tri_hi[part].max(axis=0) - tri_lo[part].min(axis=0)
-                        cost += ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0]
-                    if cost < best_cost:
-                        best_cost, best_order = cost, order
-                nxt.extend([best_order[:half], best_order[half:]])
-            groups = nxt
+        groups = _median_split(cen, tri_lo, tri_hi, depth)
         leaf_size = max(len(g) for g in groups)
         n_leaves = len(groups)
         # (n_leaves, leaf_size) triangle ids; short leaves padded with -1 (an empty slot).
@@ -283,33 +268,12 @@ class MeshSDF:
         # {h = 0, s_e ≤ 0}, so dist² ≥ h² + max(0, s_ab, s_bc, s_ca)² (exact in the face and edge
         # regions). Table (12, T) float32.
         corners = v[f]
-        rows = []
-        for k in range(3):
-            start, end = corners[:, k], corners[:, (k + 1) % 3]
-            m = np.cross(end - start, n)
-            m /= np.linalg.norm(m, axis=1, keepdims=True)
-            rows += [m[:, 0], m[:, 1], m[:, 2], (m * start).sum(1)]
+        rows = _edge_planes(corners, n)
         self._edge_planes = np.ascontiguousarray(np.stack(rows).astype(np.float32))
         # Smallest enclosing circle of each triangle (circumcircle, or for an obtuse triangle the
         # circle on its longest edge): the in-plane distance to the triangle is at least the
         # distance to the circle. Table (7, T) float32: centre, radius (rounded up), unit normal.
-        a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
-        ab, ac = b - a, c - a
-        cr = np.cross(ab, ac)
-        circum = a + (
-            np.cross(cr, ab) * (ac * ac).sum(1, keepdims=True)
-            + np.cross(ac, cr) * (ab * ab).sum(1, keepdims=True)
-        ) / (2.0 * (cr * cr).sum(1, keepdims=True))
-        edge2 = np.stack([(ab * ab).sum(1), ((c - b) ** 2).sum(1), (ac * ac).sum(1)], axis=1)
-        mids = np.stack([(a + b) / 2, (b + c) / 2, (c + a) / 2], axis=1)
-        k = np.argmax(edge2, axis=1)
-        longest = edge2[np.arange(len(f)), k]
-        obtuse = longest > edge2.sum(1) - longest
-        centre = np.where(obtuse[:, None], mids[np.arange(len(f)), k], circum)
-        radius = np.linalg.norm(corners - centre[:, None], axis=2).max(axis=1)
-        radius = radius * (1.0 + 1e-6) + 8.0 * _EPS32 * np.abs(centre).max(axis=1)
-        disc = np.concatenate([centre.T, radius[None], n.T]).astype(np.float32)
-        self._disc = np.ascontiguousarray(disc)
+        self._disc = np.ascontiguousarray(_enclosing_discs(corners, n))
         self._table_scale = float(
             max(np.abs(box).max(), np.abs(off).max(), np.abs(rows[3::4]).max())
         )
@@ -742,3 +706,61 @@ def _signed_volume(v: FloatArray, f: IntArray) -> float:
     """Enclosed volume (divergence theorem); negative for an inside-out closed mesh."""
     a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
     return float(np.einsum("ij,ij->", a, np.cross(b, c)) / 6.0)
+
+
+def _median_split(cen: np.ndarray, tri_lo: np.ndarray, tri_hi: np.ndarray, depth: int
+                  ) -> list[IntArray]:
+    """The triangles' leaf groups after ``depth`` median splits: each group is halved by
+    centroid along the axis whose two halves have the smallest total box surface area."""
+    groups: list[IntArray] = [np.arange(len(cen))]
+    for _ in range(depth):
+        nxt: list[IntArray] = []
+        for g in groups:
+            half = (len(g) + 1) // 2
+            best_cost, best_order = np.inf, g
+            for axis in range(3):
+                order = g[np.argsort(cen[g, axis], kind="stable")]
+                cost = 0.0
+                for part in (order[:half], order[half:]):
+                    ext = tri_hi[part].max(axis=0) - tri_lo[part].min(axis=0)
+                    cost += ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0]
+                if cost < best_cost:
+                    best_cost, best_order = cost, order
+            nxt.extend([best_order[:half], best_order[half:]])
+        groups = nxt
+    return groups
+
+
+def _edge_planes(corners: np.ndarray, n: np.ndarray) -> list[np.ndarray]:
+    """Rows (m_x, m_y, m_z, m·P) per edge ab, bc, ca of each triangle: the outward in-plane
+    edge normals m_e = (Q − P) × n / |.| and their offsets (12 rows of (T,))."""
+    rows = []
+    for k in range(3):
+        start, end = corners[:, k], corners[:, (k + 1) % 3]
+        m = np.cross(end - start, n)
+        m /= np.linalg.norm(m, axis=1, keepdims=True)
+        rows += [m[:, 0], m[:, 1], m[:, 2], (m * start).sum(1)]
+    return rows
+
+
+def _enclosing_discs(corners: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """(7, T) float32: each triangle's smallest enclosing circle (circumcircle, or for an
+    obtuse triangle the circle on its longest edge) — centre, radius rounded up — and its unit
+    normal."""
+    a, b, c = corners[:, 0], corners[:, 1], corners[:, 2]
+    ab, ac = b - a, c - a
+    cr = np.cross(ab, ac)
+    circum = a + (
+        np.cross(cr, ab) * (ac * ac).sum(1, keepdims=True)
+        + np.cross(ac, cr) * (ab * ab).sum(1, keepdims=True)
+    ) / (2.0 * (cr * cr).sum(1, keepdims=True))
+    edge2 = np.stack([(ab * ab).sum(1), ((c - b) ** 2).sum(1), (ac * ac).sum(1)], axis=1)
+    mids = np.stack([(a + b) / 2, (b + c) / 2, (c + a) / 2], axis=1)
+    t = np.arange(len(corners))
+    k = np.argmax(edge2, axis=1)
+    longest = edge2[t, k]
+    obtuse = longest > edge2.sum(1) - longest
+    centre = np.where(obtuse[:, None], mids[t, k], circum)
+    radius = np.linalg.norm(corners - centre[:, None], axis=2).max(axis=1)
+    radius = radius * (1.0 + 1e-6) + 8.0 * _EPS32 * np.abs(centre).max(axis=1)
+    return np.concatenate([centre.T, radius[None], n.T]).astype(np.float32)
