@@ -14,8 +14,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: The cycles still open (each a set of modules); any other cycle fails. None are left.
 KNOWN_CYCLES: list[set[str]] = []
 #: Function bodies (statements after the docstring) over 50 and over 80 lines, at most.
-MAX_OVER_50 = 58
-MAX_OVER_80 = 7
+MAX_OVER_50 = 57
+MAX_OVER_80 = 5
 
 
 def _metrics():

@@ -387,8 +387,48 @@ class MeshSDF:
         ``_build_bvh``). All in float32; ``thr`` carries the rounding slack.
         """
         n = len(p32)
-        too_many = n > 1 and n * (1 << min(_START_LEVEL, self._depth)) > _MAX_FRONTIER
         px, py, pz = p32[:, 0], p32[:, 1], p32[:, 2]
+        front = self._descend(px, py, pz, thr)
+        if front is None:
+            return None
+        pts, nodes, too_many = front
+        if n > 1 and (too_many or len(pts) * self._leaf_size > _MAX_FRONTIER):
+            return None
+        # Leaf slots, (leaf_size, M): plane bound.
+        leaf = nodes - self._first_leaf
+        lp = self._leaf_plane
+        h = np.take(px, pts) * np.take(lp[0], leaf, axis=1)
+        h += np.take(py, pts) * np.take(lp[1], leaf, axis=1)
+        h += np.take(pz, pts) * np.take(lp[2], leaf, axis=1)
+        h -= np.take(lp[3], leaf, axis=1)
+        h2 = h * h
+        m = len(pts)
+        hit = np.flatnonzero((h2 <= np.take(thr, pts)).T)
+        pair, slot = np.divmod(hit, self._leaf_size)
+        tris = np.take(self._leaf_tris_flat, np.take(leaf, pair) * self._leaf_size + slot)
+        pts = np.take(pts, pair)
+        flat = slot * m + pair
+        hs = np.take(h, flat)
+        h2 = np.take(h2, flat)
+        # Prism bound on the survivors (flat).
+        x = np.take(px, pts)
+        y = np.take(py, pts)
+        z = np.take(pz, pts)
+        out = self._prism_bound(x, y, z, tris, hs)
+        np.maximum(out, 0.0, out=out)
+        out *= out
+        out += h2
+        keep = np.flatnonzero(out <= np.take(thr, pts))
+        return np.take(pts, keep), np.take(tris, keep), np.take(out, keep)
+
+    def _descend(self, px: NDArray[np.float32], py: NDArray[np.float32],
+                 pz: NDArray[np.float32], thr: NDArray[np.float32]
+                 ) -> tuple[IntArray, IntArray, bool] | None:
+        """The frontier (point, leaf node) pairs whose point-box bound is within ``thr``, from
+        level ``_START_LEVEL`` down to the leaves, and whether the frontier grew too large (None
+        when the start level alone would exceed ``_MAX_FRONTIER``)."""
+        n = len(px)
+        too_many = n > 1 and n * (1 << min(_START_LEVEL, self._depth)) > _MAX_FRONTIER
         if self._depth == 0:
             pts = np.arange(n)
             nodes = np.zeros(n, dtype=np.int64)
@@ -427,28 +467,13 @@ class MeshSDF:
                 too_many = n > 1 and 2 * len(pts) > _MAX_FRONTIER
                 if level == self._depth or too_many:
                     break
-        if n > 1 and (too_many or len(pts) * self._leaf_size > _MAX_FRONTIER):
-            return None
-        # Leaf slots, (leaf_size, M): plane bound.
-        leaf = nodes - self._first_leaf
-        lp = self._leaf_plane
-        h = np.take(px, pts) * np.take(lp[0], leaf, axis=1)
-        h += np.take(py, pts) * np.take(lp[1], leaf, axis=1)
-        h += np.take(pz, pts) * np.take(lp[2], leaf, axis=1)
-        h -= np.take(lp[3], leaf, axis=1)
-        h2 = h * h
-        m = len(pts)
-        hit = np.flatnonzero((h2 <= np.take(thr, pts)).T)
-        pair, slot = np.divmod(hit, self._leaf_size)
-        tris = np.take(self._leaf_tris_flat, np.take(leaf, pair) * self._leaf_size + slot)
-        pts = np.take(pts, pair)
-        flat = slot * m + pair
-        hs = np.take(h, flat)
-        h2 = np.take(h2, flat)
-        # Prism bound on the survivors (flat).
-        x = np.take(px, pts)
-        y = np.take(py, pts)
-        z = np.take(pz, pts)
+        return pts, nodes, too_many
+
+    def _prism_bound(self, x: NDArray[np.float32], y: NDArray[np.float32],
+                     z: NDArray[np.float32], tris: IntArray, hs: NDArray[np.float32]
+                     ) -> NDArray[np.float32]:
+        """max(s_ab, s_bc, s_ca, |w| − r) per (point, triangle) pair: the edge-plane offsets
+        and the in-plane distance to the enclosing circle (``hs``: the signed plane offsets)."""
         ep = self._edge_planes
         out = None
         for k in range(0, 12, 4):
@@ -474,11 +499,7 @@ class MeshSDF:
         np.sqrt(wx, out=wx)
         wx -= np.take(dc[3], tris)
         np.maximum(out, wx, out=out)
-        np.maximum(out, 0.0, out=out)
-        out *= out
-        out += h2
-        keep = np.flatnonzero(out <= np.take(thr, pts))
-        return np.take(pts, keep), np.take(tris, keep), np.take(out, keep)
+        return out
 
     @staticmethod
     def _thresholds(d2: FloatArray, slack: FloatArray) -> NDArray[np.float32]:
