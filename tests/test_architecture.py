@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 KNOWN_CYCLES: list[set[str]] = []
 #: Function bodies (statements after the docstring) over 50 and over 80 lines, at most.
 MAX_OVER_50 = 57
-MAX_OVER_80 = 5
+MAX_OVER_80 = 4
 
 
 def _metrics():

@@ -265,6 +265,17 @@ def _head_kernel(widths: list[int]) -> str:
     return "\n".join(x for x in out if x != "") + "\n"
 
 
+def _recentred(model: Any, heads: list[MLPWeights]) -> tuple[list[MLPWeights], np.ndarray]:
+    """Single-precision weights: the heads' inputs re-centred at the features μ of the range's
+    centre configuration (x = f − μ, b₀ ← b₀ + W₀μ in double, then rounded), so a first layer
+    with an input normalisation folded in (large weights and biases that cancel, e.g. for a
+    feature that is constant over the range) keeps its precision. Returns (heads, μ (P, 12))."""
+    qc = (np.asarray(model.q_low) + np.asarray(model.q_high)) / 2
+    mu = model.kin.features(qc[None])[0]  # (P, 12)
+    return [MLPWeights(h.weights, (h.biases[0] + h.weights[0] @ mu[k], *h.biases[1:]))
+            for k, h in enumerate(heads)], mu
+
+
 def gen_sca_pairwise(model: Any, ctx: _Ctx) -> _Parts:
     """The ``sca_pairwise`` generator (registered in :data:`~.generator.GENERATORS`)."""
     p, t, a = ctx.prefix, ctx.t, ctx.a
@@ -275,14 +286,7 @@ def gen_sca_pairwise(model: Any, ctx: _Ctx) -> _Parts:
     heads: list[MLPWeights] = list(model.heads)
     center = ""
     if ctx.single:
-        # Single-precision weights: the heads' inputs are re-centred at the features of the
-        # range's centre configuration (x = f − μ, b₀ ← b₀ + W₀μ in double, then rounded), so a
-        # first layer with an input normalisation folded in (large weights and biases that
-        # cancel, e.g. for a feature that is constant over the range) keeps its precision.
-        qc = (np.asarray(model.q_low) + np.asarray(model.q_high)) / 2
-        mu = model.kin.features(qc[None])[0]  # (P, 12)
-        heads = [MLPWeights(h.weights, (h.biases[0] + h.weights[0] @ mu[k], *h.biases[1:]))
-                 for k, h in enumerate(heads)]
+        heads, mu = _recentred(model, heads)
         center = "for (r = 0; r < 12; ++r) x[r] -= @P@_FMU[12 * k + r];"
     maxw, sumw, maxin = _net_sizes(heads)
     body = _source_prelude(ctx, maxw, sumw, maxin, 1, with_fwd=False)
