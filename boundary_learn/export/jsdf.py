@@ -58,7 +58,7 @@ from boundary_learn.export.tanh_core import (
     mlp_value,
     stacked_evaluate,
 )
-from boundary_learn.robot.kinematics import PRISMATIC, REVOLUTE, KinematicTree
+from boundary_learn.robot.kinematics import PRISMATIC, REVOLUTE, KinematicTree, anchor_frames
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -427,37 +427,6 @@ class _NetGroup(StackedDirectionalMLP):
         self.links = links
 
 
-def _anchor_frames(tree: KinematicTree, link_pos: dict[int, int], n: int
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Fixed and locked joints collapsed into constants: per tree link its anchor (the FK
-    position of its nearest actuated ancestor-or-self, −1: world) and the constant frame from
-    the anchor's moved frame to it; per actuated joint (FK position ``link_pos``) the frame from
-    its parent anchor to the joint before its motion, and that parent anchor."""
-    k1, k2 = tree.motion_basis[:2]
-    eye = np.eye(4)
-    n_t = tree.n_links
-    anchor = np.full(n_t, -1, dtype=np.int64)
-    const = np.empty((n_t, 4, 4))
-    pre = np.empty((n, 4, 4))
-    par = np.full(n, -1, dtype=np.int64)
-    for li in range(n_t):
-        pl = int(tree.parent[li])
-        if pl >= li:
-            raise ModelFileError("kinematic tree links are not in topological order")
-        ba, bt = (-1, eye) if pl < 0 else (int(anchor[pl]), const[pl])
-        a = bt @ tree.origin[li]
-        if li in link_pos:
-            p = link_pos[li]
-            pre[p], par[p], anchor[li], const[li] = a, ba, p, eye
-        else:  # fixed or locked joint: its motion at the constant offset
-            th = float(tree.offset[li])
-            kind = int(tree.joint_type[li])
-            sa = math.sin(th) if kind == REVOLUTE else (th if kind == PRISMATIC else 0.0)
-            sb = 1.0 - math.cos(th) if kind == REVOLUTE else 0.0
-            anchor[li], const[li] = ba, a @ (eye + sa * k1[li] + sb * k2[li])
-    return anchor, const, pre, par
-
-
 def _ancestor_weights(par: np.ndarray) -> np.ndarray:
     """(n, n): 1 on the diagonal, 2 where column b is a strict ancestor of row a (FK order)."""
     n = len(par)
@@ -504,7 +473,10 @@ class _DirectionalKernel:
         self.identity = bool(np.array_equal(order, np.arange(n)))
         link_pos = {int(jl[j]): int(self.pos[j]) for j in range(n)}
         k1, k2 = tree.motion_basis[:2]
-        anchor, const, pre, par = _anchor_frames(tree, link_pos, n)
+        try:
+            anchor, const, pre, par = anchor_frames(tree, link_pos, n)
+        except ValueError as e:
+            raise ModelFileError(str(e)) from None
         jlo = jl[order]
         # local_p = pre_p · M(θ_p) = [1, a, b] · [pre, pre K₁, pre K₂]  (one batched product)
         self.basis = np.stack([pre, pre @ k1[jlo], pre @ k2[jlo]], axis=1).reshape(n, 3, 16)

@@ -12,6 +12,7 @@ coordinates to world (root-link) coordinates.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -125,3 +126,34 @@ class KinematicTree:
             f"{prefix}mimic_index": self.mimic_index,
             f"{prefix}mimic_multiplier": self.mimic_multiplier,
         }
+
+
+def anchor_frames(tree: KinematicTree, link_pos: dict[int, int], n: int
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Fixed and locked joints collapsed into constants: per tree link its anchor (the FK
+    position of its nearest actuated ancestor-or-self, −1: world) and the constant frame from
+    the anchor's moved frame to it; per actuated joint (FK position ``link_pos``) the frame from
+    its parent anchor to the joint before its motion, and that parent anchor."""
+    k1, k2 = tree.motion_basis[:2]
+    eye = np.eye(4)
+    n_t = tree.n_links
+    anchor = np.full(n_t, -1, dtype=np.int64)
+    const = np.empty((n_t, 4, 4))
+    pre = np.empty((n, 4, 4))
+    par = np.full(n, -1, dtype=np.int64)
+    for li in range(n_t):
+        pl = int(tree.parent[li])
+        if pl >= li:
+            raise ValueError("kinematic tree links are not in topological order")
+        ba, bt = (-1, eye) if pl < 0 else (int(anchor[pl]), const[pl])
+        a = bt @ tree.origin[li]
+        if li in link_pos:
+            p = link_pos[li]
+            pre[p], par[p], anchor[li], const[li] = a, ba, p, eye
+        else:  # fixed or locked joint: its motion at the constant offset
+            th = float(tree.offset[li])
+            kind = int(tree.joint_type[li])
+            sa = math.sin(th) if kind == REVOLUTE else (th if kind == PRISMATIC else 0.0)
+            sb = 1.0 - math.cos(th) if kind == REVOLUTE else 0.0
+            anchor[li], const[li] = ba, a @ (eye + sa * k1[li] + sb * k2[li])
+    return anchor, const, pre, par

@@ -36,7 +36,6 @@ head error). The double variant uses the model file's weights unchanged.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -57,7 +56,7 @@ from boundary_learn.export.c.common import (
     _source_prelude,
 )
 from boundary_learn.export.tanh_core import MLPWeights
-from boundary_learn.robot.kinematics import FIXED, PRISMATIC, REVOLUTE
+from boundary_learn.robot.kinematics import FIXED, PRISMATIC, REVOLUTE, anchor_frames
 
 __all__ = ["gen_sca_pairwise"]
 
@@ -82,26 +81,10 @@ def _tables(model: Any) -> dict[str, Any]:
     frames = [i for i in range(nl) if moving[i] and i in needed]
     fpos = {li: k for k, li in enumerate(frames)}
     k1, k2 = tree.motion_basis[:2]
-    eye = np.eye(4)
-    anchor = np.full(nl, -1, dtype=np.int64)  # nearest frame at or above the link (−1: world)
-    const = np.empty((nl, 4, 4))  # that frame → the link frame
-    pre = np.empty((len(frames), 4, 4))
-    par = np.full(len(frames), -1, dtype=np.int64)
-    for li in range(nl):
-        pl = int(tree.parent[li])
-        if pl >= li:
-            raise CodegenError("kinematic tree links are not in topological order")
-        ba, bt = (-1, eye) if pl < 0 else (int(anchor[pl]), const[pl])
-        a = bt @ tree.origin[li]
-        if li in fpos:
-            k = fpos[li]
-            pre[k], par[k], anchor[li], const[li] = a, ba, k, eye
-        else:  # fixed or locked joint (or a moving one no pair depends on): motion at its offset
-            th = float(tree.offset[li])
-            kind = int(tree.joint_type[li])
-            sa = math.sin(th) if kind == REVOLUTE else (th if kind == PRISMATIC else 0.0)
-            sb = 1.0 - math.cos(th) if kind == REVOLUTE else 0.0
-            anchor[li], const[li] = ba, a @ (eye + sa * k1[li] + sb * k2[li])
+    try:  # links no pair depends on (fixed, locked, or moving elsewhere) at their offsets
+        anchor, const, pre, par = anchor_frames(tree, fpos, len(frames))
+    except ValueError as e:
+        raise CodegenError(str(e)) from None
     fl = np.asarray(frames, dtype=np.int64)
     basis = np.stack([pre, pre @ k1[fl], pre @ k2[fl]], axis=1)[:, :, :3, :] if frames else \
         np.zeros((0, 3, 3, 4))
